@@ -1,0 +1,88 @@
+//! Hand-model benchmarks (divan): forward kinematics, and forward + the full 61-column
+//! Jacobian of vertices and joints (keypoints are rows of these), single thread.
+//!
+//! Two models: the built-in hand (sparse LBS weights and pose correctives, as generated) and
+//! "dense", the built-in surface with every weight and pose-corrective entry non-zero — the
+//! cost a real MANO file (dense posedirs) has. Run: `cargo bench --bench hand_model`.
+
+use divan::{black_box, Bencher};
+use hand_model::{builtin, HandJacobian, HandModel, HandOutput, HandParams, KeypointOrder};
+
+fn main() {
+    divan::main();
+}
+
+/// Deterministic generic parameters (xorshift), ~0.3 rad per pose component.
+fn params(seed: u64) -> HandParams {
+    let mut s = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+    let mut rnd = move || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+    };
+    let phi: Vec<f64> = (0..61).map(|i| if i < 3 { 0.1 * rnd() } else { 0.3 * rnd() }).collect();
+    HandParams::try_from_slice(&phi).expect("61 finite values")
+}
+
+/// The built-in hand with dense weights and posedirs (MANO's cost profile).
+fn dense_model() -> HandModel {
+    let mut m = builtin::load().expect("built-in hand");
+    let mut s = 12345u64;
+    let mut rnd = move || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for x in &mut m.posedirs {
+        *x += 1e-4 * (rnd() - 0.5);
+    }
+    for row in m.weights.chunks_exact_mut(16) {
+        for w in row.iter_mut() {
+            *w += 1e-3 * rnd() + 1e-6;
+        }
+        let t: f64 = row.iter().sum();
+        row.iter_mut().for_each(|w| *w /= t);
+    }
+    m.derive();
+    m
+}
+
+fn model(name: &str) -> HandModel {
+    match name {
+        "dense" => dense_model(),
+        _ => builtin::load().expect("built-in hand"),
+    }
+}
+
+#[divan::bench(args = ["builtin", "dense"])]
+fn forward(b: Bencher, name: &str) {
+    let m = model(name);
+    let p = params(1);
+    b.bench(|| black_box(m.forward(black_box(&p))));
+}
+
+#[divan::bench(args = ["builtin", "dense"])]
+fn forward_with_jacobian(b: Bencher, name: &str) {
+    let m = model(name);
+    let p = params(2);
+    let (mut out, mut jac) = (HandOutput::default(), HandJacobian::default());
+    b.bench_local(|| {
+        m.forward_with_jacobian_into(black_box(&p), &mut out, &mut jac);
+        black_box((&out.vertices, &jac.vertices));
+    });
+}
+
+#[divan::bench(args = ["builtin", "dense"])]
+fn forward_with_jacobian_and_keypoints(b: Bencher, name: &str) {
+    let m = model(name);
+    let p = params(3);
+    let (mut out, mut jac) = (HandOutput::default(), HandJacobian::default());
+    b.bench_local(|| {
+        m.forward_with_jacobian_into(black_box(&p), &mut out, &mut jac);
+        let kp = out.keypoints(KeypointOrder::Native);
+        let kj = jac.keypoints(&m.fingertip_ids, KeypointOrder::Native);
+        black_box((kp, kj));
+    });
+}

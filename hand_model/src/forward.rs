@@ -1,0 +1,456 @@
+//! MANO forward kinematics and its exact Jacobian w.r.t. φ = [trans, global_orient, pose, betas].
+//!
+//! Forward (REFERENCE.md §1): v_s = v_template + S·β; J = J_regressor·v_s = J_t + (∂J/∂β)·β;
+//! θ_k = global_orient (k = 0) or pose_k (+ hands_mean unless flat); R_k = exp(θ_k);
+//! world transforms along the tree, R^w_k = R^w_{p(k)} R_k, t^w_k = t^w_{p(k)} + R^w_{p(k)}(J_k − J_{p(k)}),
+//! t^w_0 = J_0 (global rotation about the wrist); v_p = v_s + P·vec(R_k − I)_{k=1..15};
+//! y_ij = R^w_j (v_p,i − J_j) + t^w_j; v_i = Σ_j w_ij y_ij + trans. Joints = t^w_k + trans.
+//!
+//! Jacobian (all analytic):
+//! - ∂v/∂trans = I.
+//! - θ_k component p: ω_kp = R^w_{p(k)} J_l(θ_k) e_p is the world rotation axis of the subtree of
+//!   k about t^w_k, so ∂v_i/∂θ_kp = ω_kp × (Σ_{j∈sub(k)} w_ij y_ij − W_ik t^w_k) + M_i P_i,k vec(∂R_k/∂θ_kp),
+//!   with W_ik = Σ_{j∈sub(k)} w_ij, M_i = Σ_j w_ij R^w_j, P_i,k the posedirs columns of joint k.
+//! - β_b: ∂v_i/∂β_b = M_i S_ib + Σ_j w_ij ∂T_j/∂β_b with T_j = t^w_j − R^w_j J_j.
+//! - joints: ∂J^w_k/∂θ_mp = ω_mp × (t^w_k − t^w_m) for m on the path root..k; ∂/∂β = ∂t^w_k/∂β.
+//!
+//! Units: metres, radians. Layouts: vertices [V][3]; Jacobians row-major [V·3][61] and [16·3][61].
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::model::{HandModel, NUM_BETAS, NUM_JOINTS, NUM_POSE_FEATURES};
+use crate::params::{HandParams, BETAS, GLOBAL_ORIENT, NUM_PARAMS, TRANS};
+use crate::rotation;
+
+/// Posed vertices and the 16 chain joints.
+#[derive(Debug, Clone, Default)]
+pub struct HandOutput {
+    /// Vertices [V][3], metres.
+    pub vertices: Vec<[f64; 3]>,
+    /// Chain joints [16][3] (MANO native order), metres.
+    pub joints: [[f64; 3]; NUM_JOINTS],
+    /// Fingertip vertex ids used for keypoints (thumb, index, middle, ring, pinky).
+    pub fingertip_ids: [usize; 5],
+}
+
+/// ∂(vertices, joints)/∂φ.
+#[derive(Debug, Clone, Default)]
+pub struct HandJacobian {
+    /// [V·3][61], row `3i + c` is ∂v_i,c/∂φ.
+    pub vertices: Vec<f64>,
+    /// [16·3][61], row `3k + c` is ∂J_k,c/∂φ.
+    pub joints: Vec<f64>,
+}
+
+/// Everything that depends on φ but not on the vertex: computed once per evaluation.
+struct Kinematics {
+    /// World rotations R^w_k.
+    rw: [Matrix3<f64>; NUM_JOINTS],
+    /// World joint positions t^w_k (without trans).
+    tw: [Vector3<f64>; NUM_JOINTS],
+    /// T_k = t^w_k − R^w_k J_k, so y_ik = R^w_k v_p + T_k.
+    tk: [Vector3<f64>; NUM_JOINTS],
+    /// Pose feature vec(R_k − I), k = 1..15, row-major 3×3 each.
+    feat: [f64; NUM_POSE_FEATURES],
+    /// ω_kp: world axes of the 48 rotation parameters.
+    omega: [[Vector3<f64>; 3]; NUM_JOINTS],
+    /// vec(∂R_k/∂θ_kp) for k = 1..15: [k−1][e][p], e = 3a + b.
+    dfeat: [[[f64; 3]; 9]; NUM_JOINTS - 1],
+    /// ∂t^w_k/∂β_b [k][b].
+    dtw: [[Vector3<f64>; NUM_BETAS]; NUM_JOINTS],
+    /// ∂T_k/∂β_b [k][b].
+    dtk: [[Vector3<f64>; NUM_BETAS]; NUM_JOINTS],
+}
+
+impl HandModel {
+    /// Full rotation vector of joint k (0 = global orient) under the model's pose convention.
+    pub fn joint_rotvec(&self, p: &HandParams, k: usize) -> Vector3<f64> {
+        if k == 0 {
+            return Vector3::from(p.global_orient);
+        }
+        let o = 3 * (k - 1);
+        let mut r = Vector3::new(p.pose[o], p.pose[o + 1], p.pose[o + 2]);
+        if !self.flat_hand_mean {
+            r += Vector3::new(self.hands_mean[o], self.hands_mean[o + 1], self.hands_mean[o + 2]);
+        }
+        r
+    }
+
+    fn kinematics(&self, p: &HandParams, with_derivatives: bool) -> Kinematics {
+        let joints = self.joints_for_shape(&p.betas);
+        let jv: [Vector3<f64>; NUM_JOINTS] = joints.map(Vector3::from);
+        let mut kin = Kinematics {
+            rw: [Matrix3::identity(); NUM_JOINTS],
+            tw: [Vector3::zeros(); NUM_JOINTS],
+            tk: [Vector3::zeros(); NUM_JOINTS],
+            feat: [0.0; NUM_POSE_FEATURES],
+            omega: [[Vector3::zeros(); 3]; NUM_JOINTS],
+            dfeat: [[[0.0; 3]; 9]; NUM_JOINTS - 1],
+            dtw: [[Vector3::zeros(); NUM_BETAS]; NUM_JOINTS],
+            dtk: [[Vector3::zeros(); NUM_BETAS]; NUM_JOINTS],
+        };
+        let dj = |k: usize, b: usize| {
+            let s = &self.joint_shapedirs;
+            Vector3::new(s[(k * 3) * NUM_BETAS + b], s[(k * 3 + 1) * NUM_BETAS + b], s[(k * 3 + 2) * NUM_BETAS + b])
+        };
+        for k in 0..NUM_JOINTS {
+            let r = self.joint_rotvec(p, k);
+            let (rot, drot) = rotation::exp_and_derivatives(&r);
+            let (rw_par, tw_par, jpar) = match self.parents[k] {
+                Some(par) => (kin.rw[par], kin.tw[par], jv[par]),
+                None => (Matrix3::identity(), Vector3::zeros(), Vector3::zeros()),
+            };
+            kin.rw[k] = rw_par * rot;
+            kin.tw[k] = tw_par + rw_par * (jv[k] - jpar);
+            kin.tk[k] = kin.tw[k] - kin.rw[k] * jv[k];
+            if k > 0 {
+                for a in 0..3 {
+                    for b in 0..3 {
+                        kin.feat[9 * (k - 1) + 3 * a + b] = rot[(a, b)] - if a == b { 1.0 } else { 0.0 };
+                    }
+                }
+            }
+            if !with_derivatives {
+                continue;
+            }
+            let jl = rotation::left_jacobian(&r);
+            for q in 0..3 {
+                kin.omega[k][q] = rw_par * jl.column(q);
+                if k > 0 {
+                    for a in 0..3 {
+                        for b in 0..3 {
+                            kin.dfeat[k - 1][3 * a + b][q] = drot[q][(a, b)];
+                        }
+                    }
+                }
+            }
+            for b in 0..NUM_BETAS {
+                let (dtw_par, djpar) = match self.parents[k] {
+                    Some(par) => (kin.dtw[par][b], dj(par, b)),
+                    None => (Vector3::zeros(), Vector3::zeros()),
+                };
+                kin.dtw[k][b] = dtw_par + rw_par * (dj(k, b) - djpar);
+                kin.dtk[k][b] = kin.dtw[k][b] - kin.rw[k] * dj(k, b);
+            }
+        }
+        kin
+    }
+
+    /// Vertices and chain joints at φ.
+    pub fn forward(&self, p: &HandParams) -> HandOutput {
+        let mut out = HandOutput::default();
+        self.evaluate(p, &mut out, None);
+        out
+    }
+
+    /// Vertices, joints and the full 61-column Jacobians, written into caller-owned buffers
+    /// (resized as needed; reuse them to avoid allocation).
+    pub fn forward_with_jacobian_into(&self, p: &HandParams, out: &mut HandOutput, jac: &mut HandJacobian) {
+        self.evaluate(p, out, Some(jac));
+    }
+
+    /// Convenience: [`HandModel::forward_with_jacobian_into`] with new buffers.
+    pub fn forward_with_jacobian(&self, p: &HandParams) -> (HandOutput, HandJacobian) {
+        let mut out = HandOutput::default();
+        let mut jac = HandJacobian::default();
+        self.evaluate(p, &mut out, Some(&mut jac));
+        (out, jac)
+    }
+
+    fn evaluate(&self, p: &HandParams, out: &mut HandOutput, mut jac: Option<&mut HandJacobian>) {
+        let n = self.n_vertices;
+        let kin = self.kinematics(p, jac.is_some());
+        let trans = Vector3::from(p.trans);
+        out.vertices.resize(n, [0.0; 3]);
+        out.fingertip_ids = self.fingertip_ids;
+        for k in 0..NUM_JOINTS {
+            out.joints[k] = (kin.tw[k] + trans).into();
+        }
+        if let Some(jac) = jac.as_deref_mut() {
+            jac.vertices.resize(n * 3 * NUM_PARAMS, 0.0);
+            self.joint_jacobian(&kin, &mut jac.joints);
+        }
+        // [D_k | f_k] per joint k ≥ 1: columns 0..3 = vec(∂R_k/∂θ_kp), column 3 = vec(R_k − I),
+        // so one 9×4 product per posedirs block gives the corrective and its derivatives.
+        let mut df = [[[0.0f64; 4]; 9]; NUM_JOINTS - 1];
+        for k in 0..NUM_JOINTS - 1 {
+            for e in 0..9 {
+                df[k][e] = [kin.dfeat[k][e][0], kin.dfeat[k][e][1], kin.dfeat[k][e][2], kin.feat[9 * k + e]];
+            }
+        }
+        let rw: [[f64; 9]; NUM_JOINTS] = kin.rw.map(|m| [m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 0)], m[(1, 1)], m[(1, 2)], m[(2, 0)], m[(2, 1)], m[(2, 2)]]);
+        let tk: [[f64; 3]; NUM_JOINTS] = kin.tk.map(Into::into);
+        let tw: [[f64; 3]; NUM_JOINTS] = kin.tw.map(Into::into);
+        let omega: [[[f64; 3]; 3]; NUM_JOINTS] = kin.omega.map(|o| o.map(Into::into));
+        // ∂T_j/∂β as [j][a][b] (betas contiguous).
+        let mut dtk = [[[0.0f64; NUM_BETAS]; 3]; NUM_JOINTS];
+        for j in 0..NUM_JOINTS {
+            for b in 0..NUM_BETAS {
+                for a in 0..3 {
+                    dtk[j][a][b] = kin.dtk[j][b][a];
+                }
+            }
+        }
+        // corr[k][r][p]: ∂v_p,r/∂θ_(k+1)p ; corr[k][r][3]: the corrective itself.
+        let mut corr = [[[0.0f64; 4]; 3]; NUM_JOINTS - 1];
+        for i in 0..n {
+            let (blocks, block_values) = self.correctives.row(i);
+            let mut vp = [0.0f64; 3];
+            for c in 0..3 {
+                let r = i * 3 + c;
+                let sd = &self.shapedirs[r * NUM_BETAS..][..NUM_BETAS];
+                let mut x = self.v_template[r];
+                for b in 0..NUM_BETAS {
+                    x += sd[b] * p.betas[b];
+                }
+                vp[c] = x;
+            }
+            for (&k, bv) in blocks.iter().zip(block_values) {
+                let k = k as usize;
+                for c in 0..3 {
+                    let blk = &bv[c];
+                    let mut acc = [0.0f64; 4];
+                    for e in 0..9 {
+                        for q in 0..4 {
+                            acc[q] += blk[e] * df[k][e][q];
+                        }
+                    }
+                    corr[k][c] = acc;
+                    vp[c] += acc[3];
+                }
+            }
+            let (wj, wv) = self.weights_sparse.row(i);
+            // Per-joint weighted points u_j = w_ij y_ij, then subtree sums (children → parents).
+            let mut u = [[0.0f64; 3]; NUM_JOINTS];
+            let mut wsum = [0.0f64; NUM_JOINTS];
+            let mut m = [0.0f64; 9];
+            for (&j, &w) in wj.iter().zip(wv) {
+                let j = j as usize;
+                let r = &rw[j];
+                for a in 0..3 {
+                    u[j][a] = w * (r[3 * a] * vp[0] + r[3 * a + 1] * vp[1] + r[3 * a + 2] * vp[2] + tk[j][a]);
+                }
+                wsum[j] = w;
+                for e in 0..9 {
+                    m[e] += w * r[e];
+                }
+            }
+            for j in (1..NUM_JOINTS).rev() {
+                if wsum[j] != 0.0 {
+                    if let Some(par) = self.parents[j] {
+                        let uj = u[j];
+                        for a in 0..3 {
+                            u[par][a] += uj[a];
+                        }
+                        wsum[par] += wsum[j];
+                    }
+                }
+            }
+            out.vertices[i] = [u[0][0] + trans.x, u[0][1] + trans.y, u[0][2] + trans.z];
+            let Some(jac) = jac.as_deref_mut() else { continue };
+            let rows = &mut jac.vertices[i * 3 * NUM_PARAMS..][..3 * NUM_PARAMS];
+            let (r0, rest) = rows.split_at_mut(NUM_PARAMS);
+            let (r1, r2) = rest.split_at_mut(NUM_PARAMS);
+            // Every entry is written below (no zero-fill): trans, all 48 rotation columns (zero
+            // where the joint's subtree holds none of this vertex's weight), betas.
+            r0[TRANS..GLOBAL_ORIENT].copy_from_slice(&[1.0, 0.0, 0.0]);
+            r1[TRANS..GLOBAL_ORIENT].copy_from_slice(&[0.0, 1.0, 0.0]);
+            r2[TRANS..GLOBAL_ORIENT].copy_from_slice(&[0.0, 0.0, 1.0]);
+            // ∂v/∂θ_kq = ω_kq × lever_k, lever_k = U_k − W_k t^w_k.
+            {
+                let rot0: &mut [f64; 48] = (&mut r0[GLOBAL_ORIENT..BETAS]).try_into().unwrap_or_else(|_| unreachable!());
+                let rot1: &mut [f64; 48] = (&mut r1[GLOBAL_ORIENT..BETAS]).try_into().unwrap_or_else(|_| unreachable!());
+                let rot2: &mut [f64; 48] = (&mut r2[GLOBAL_ORIENT..BETAS]).try_into().unwrap_or_else(|_| unreachable!());
+                for k in 0..NUM_JOINTS {
+                    let (lx, ly, lz) = (u[k][0] - tw[k][0] * wsum[k], u[k][1] - tw[k][1] * wsum[k], u[k][2] - tw[k][2] * wsum[k]);
+                    for q in 0..3 {
+                        let [ox, oy, oz] = omega[k][q];
+                        rot0[3 * k + q] = oy * lz - oz * ly;
+                        rot1[3 * k + q] = oz * lx - ox * lz;
+                        rot2[3 * k + q] = ox * ly - oy * lx;
+                    }
+                }
+                // Pose correctives: M_i · ∂v_p/∂θ_kq.
+                for &k in blocks {
+                    let k = k as usize;
+                    let cb = &corr[k];
+                    for q in 0..3 {
+                        let c = 3 * (k + 1) + q;
+                        rot0[c] += m[0] * cb[0][q] + m[1] * cb[1][q] + m[2] * cb[2][q];
+                        rot1[c] += m[3] * cb[0][q] + m[4] * cb[1][q] + m[5] * cb[2][q];
+                        rot2[c] += m[6] * cb[0][q] + m[7] * cb[1][q] + m[8] * cb[2][q];
+                    }
+                }
+            }
+            // Shape: M_i S_i + Σ_j w_ij ∂T_j/∂β, all 10 betas at once.
+            for (a, row) in [r0, r1, r2].into_iter().enumerate() {
+                let mut d = [0.0f64; NUM_BETAS];
+                for c in 0..3 {
+                    let mc = m[3 * a + c];
+                    let sdr = &self.shapedirs[(i * 3 + c) * NUM_BETAS..][..NUM_BETAS];
+                    for b in 0..NUM_BETAS {
+                        d[b] += mc * sdr[b];
+                    }
+                }
+                for (&j, &w) in wj.iter().zip(wv) {
+                    let t = &dtk[j as usize][a];
+                    for b in 0..NUM_BETAS {
+                        d[b] += w * t[b];
+                    }
+                }
+                row[BETAS..].copy_from_slice(&d);
+            }
+        }
+    }
+
+    fn joint_jacobian(&self, kin: &Kinematics, out: &mut Vec<f64>) {
+        out.clear();
+        out.resize(NUM_JOINTS * 3 * NUM_PARAMS, 0.0);
+        for k in 0..NUM_JOINTS {
+            let rows = &mut out[k * 3 * NUM_PARAMS..][..3 * NUM_PARAMS];
+            for c in 0..3 {
+                rows[c * NUM_PARAMS + TRANS + c] = 1.0;
+            }
+            // Ancestors m of k (k itself contributes nothing: ω × 0).
+            let mut m = self.parents[k];
+            while let Some(a) = m {
+                let lever = kin.tw[k] - kin.tw[a];
+                for q in 0..3 {
+                    let d = kin.omega[a][q].cross(&lever);
+                    for c in 0..3 {
+                        rows[c * NUM_PARAMS + GLOBAL_ORIENT + 3 * a + q] = d[c];
+                    }
+                }
+                m = self.parents[a];
+            }
+            for b in 0..NUM_BETAS {
+                for c in 0..3 {
+                    rows[c * NUM_PARAMS + BETAS + b] = kin.dtw[k][b][c];
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::LoadOptions;
+    use crate::params::NUM_PARAMS;
+
+    fn fixture_model() -> HandModel {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/mano_format_small_right.pkl");
+        // 24 random vertices: dense weights, dense posedirs — every term of the Jacobian is live.
+        let opts = LoadOptions { fingertip_ids: Some([3, 7, 11, 15, 19]), ..Default::default() };
+        HandModel::load(&path, &opts).unwrap()
+    }
+
+    /// Seeded parameter vectors: generic ones, zero rotations, and rotations near π (global
+    /// orient and several joints, as full rotations).
+    fn samples(model: &HandModel) -> Vec<HandParams> {
+        let mut s = 0x2545_f491_4f6c_dd1d_u64;
+        let mut rnd = move || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        let mut out = vec![];
+        let mut zero = HandParams::zeros();
+        if !model.flat_hand_mean {
+            for i in 0..45 {
+                zero.pose[i] = -model.hands_mean[i]; // full rotations exactly 0
+            }
+        }
+        out.push(zero);
+        for t in 0..6 {
+            let phi: Vec<f64> = (0..NUM_PARAMS).map(|i| if i < 3 { 0.2 * rnd() } else if i < 51 { 0.8 * rnd() } else { 1.5 * rnd() }).collect();
+            let mut p = HandParams::try_from_slice(&phi).unwrap();
+            if t % 2 == 1 {
+                let axis = nalgebra::Vector3::new(rnd(), rnd(), rnd()).normalize() * (std::f64::consts::PI - 1e-4);
+                p.global_orient = axis.into();
+                for j in [0usize, 4, 13] {
+                    let full = axis * (1.0 - 1e-3 * j as f64);
+                    for c in 0..3 {
+                        p.pose[3 * j + c] = full[c] - if model.flat_hand_mean { 0.0 } else { model.hands_mean[3 * j + c] };
+                    }
+                }
+            }
+            out.push(p);
+        }
+        out
+    }
+
+    /// Central differences, h = 1e-6: truncation h²/6·|f'''| ≲ 1e-13 (f''' is O(0.1–1) for a
+    /// hand of 0.1–0.2 m) and rounding ≈ ε|f|/h ≈ 1e-11; the bound 1e-8 (m per unit of φ) is
+    /// ~1000× that, and ~1e-6 of the typical entry (0.01–0.1).
+    fn check(model: &HandModel) -> f64 {
+        const H: f64 = 1e-6;
+        let mut worst_rel = 0.0f64;
+        for p in samples(model) {
+            let (out, jac) = model.forward_with_jacobian(&p);
+            let f = model.forward(&p);
+            assert_eq!(out.vertices, f.vertices);
+            let phi = p.to_vec();
+            for col in 0..NUM_PARAMS {
+                let mut a = phi.clone();
+                let mut b = phi.clone();
+                a[col] += H;
+                b[col] -= H;
+                let fa = model.forward(&HandParams::try_from_slice(&a).unwrap());
+                let fb = model.forward(&HandParams::try_from_slice(&b).unwrap());
+                let mut scale = 1e-3f64;
+                let mut err = 0.0f64;
+                for v in 0..model.n_vertices {
+                    for c in 0..3 {
+                        let fd = (fa.vertices[v][c] - fb.vertices[v][c]) / (2.0 * H);
+                        let an = jac.vertices[(3 * v + c) * NUM_PARAMS + col];
+                        scale = scale.max(an.abs());
+                        err = err.max((fd - an).abs());
+                        assert!((fd - an).abs() < 1e-8, "vertex {v}.{c} column {col}: analytic {an:e} fd {fd:e}");
+                    }
+                }
+                for k in 0..NUM_JOINTS {
+                    for c in 0..3 {
+                        let fd = (fa.joints[k][c] - fb.joints[k][c]) / (2.0 * H);
+                        let an = jac.joints[(3 * k + c) * NUM_PARAMS + col];
+                        err = err.max((fd - an).abs());
+                        assert!((fd - an).abs() < 1e-8, "joint {k}.{c} column {col}: analytic {an:e} fd {fd:e}");
+                    }
+                }
+                worst_rel = worst_rel.max(err / scale);
+            }
+        }
+        worst_rel
+    }
+
+    #[test]
+    fn jacobian_matches_central_differences_on_a_dense_random_model() {
+        let rel = check(&fixture_model());
+        eprintln!("fixture model: max relative error (per column, vs its largest entry) {rel:.2e}");
+        assert!(rel < 1e-6);
+    }
+
+    #[test]
+    fn jacobian_matches_central_differences_on_the_builtin_hand() {
+        let rel = check(&crate::builtin::load().unwrap());
+        eprintln!("built-in hand: max relative error (per column, vs its largest entry) {rel:.2e}");
+        assert!(rel < 1e-6);
+    }
+
+    #[test]
+    fn global_rotation_turns_the_hand_about_the_wrist_and_trans_adds_last() {
+        let m = crate::builtin::load().unwrap();
+        let mut p = HandParams::zeros();
+        let rest = m.forward(&p);
+        p.global_orient = [0.0, 0.0, 1.0];
+        p.trans = [0.1, -0.2, 0.5];
+        let moved = m.forward(&p);
+        let r = crate::rotation::exp(&Vector3::new(0.0, 0.0, 1.0));
+        let j0 = Vector3::from(rest.joints[0]);
+        for (a, b) in rest.vertices.iter().zip(&moved.vertices) {
+            let expect = r * (Vector3::from(*a) - j0) + j0 + Vector3::new(0.1, -0.2, 0.5);
+            assert!((expect - Vector3::from(*b)).norm() < 1e-12);
+        }
+    }
+}

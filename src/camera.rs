@@ -1,0 +1,294 @@
+//! Pinhole camera with OpenCV distortion: projection, its Jacobian, and point undistortion.
+//!
+//! Camera frame OpenCV (x right, y down, z forward), metres; pixels with integer centres.
+//! Normalised point x' = X/Z, y' = Y/Z, r² = x'² + y'²;
+//! radial = (1 + k1 r² + k2 r⁴ + k3 r⁶)/(1 + k4 r² + k5 r⁴ + k6 r⁶);
+//! x'' = x' radial + 2 p1 x'y' + p2 (r² + 2x'²); y'' = y' radial + p1 (r² + 2y'²) + 2 p2 x'y';
+//! u = fx x'' + cx, v = fy y'' + cy (OpenCV's `projectPoints`, rational model, no thin prism).
+
+use nalgebra::{Matrix2, Matrix2x3, Vector2, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// Points closer than this to the camera plane (m) are "behind the camera".
+pub const MIN_DEPTH_M: f64 = 1e-6;
+/// Undistortion stops when the distortion residual is below this (normalised units ≈ 1e-12 px
+/// at f = 500 px).
+const UNDISTORT_TOL: f64 = 1e-14;
+/// Newton iterations allowed for undistortion.
+const UNDISTORT_MAX_ITERS: usize = 50;
+
+/// Camera errors.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum CameraError {
+    /// Focal lengths must be finite and positive, principal point finite, size non-zero.
+    #[error("degenerate intrinsics: fx {fx}, fy {fy}, cx {cx}, cy {cy}, size {width}×{height}")]
+    DegenerateIntrinsics {
+        /// Focal length x (px).
+        fx: f64,
+        /// Focal length y (px).
+        fy: f64,
+        /// Principal point x (px).
+        cx: f64,
+        /// Principal point y (px).
+        cy: f64,
+        /// Width (px).
+        width: u32,
+        /// Height (px).
+        height: u32,
+    },
+    /// A distortion coefficient is NaN or infinite.
+    #[error("distortion coefficient {name} is not finite ({value})")]
+    BadDistortion {
+        /// Coefficient name.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+    },
+    /// A point lies on or behind the camera plane.
+    #[error("point at depth z = {z} m is behind the camera")]
+    BehindCamera {
+        /// Depth (m).
+        z: f64,
+    },
+    /// Undistortion did not converge (the distortion is not invertible there).
+    #[error("undistortion of ({u}, {v}) px did not converge (residual {residual:e})")]
+    UndistortDidNotConverge {
+        /// Pixel x.
+        u: f64,
+        /// Pixel y.
+        v: f64,
+        /// Final residual in normalised units.
+        residual: f64,
+    },
+}
+
+/// OpenCV distortion coefficients (k1 k2 p1 p2 k3 k4 k5 k6 order in OpenCV arrays).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Distortion {
+    /// Radial numerator r².
+    pub k1: f64,
+    /// Radial numerator r⁴.
+    pub k2: f64,
+    /// Tangential.
+    pub p1: f64,
+    /// Tangential.
+    pub p2: f64,
+    /// Radial numerator r⁶.
+    pub k3: f64,
+    /// Radial denominator r².
+    pub k4: f64,
+    /// Radial denominator r⁴.
+    pub k5: f64,
+    /// Radial denominator r⁶.
+    pub k6: f64,
+}
+
+impl Distortion {
+    /// From an OpenCV coefficient array of length 4, 5 or 8 (k1 k2 p1 p2 [k3 [k4 k5 k6]]).
+    pub fn from_opencv(c: &[f64]) -> Option<Self> {
+        let g = |i: usize| c.get(i).copied().unwrap_or(0.0);
+        matches!(c.len(), 4 | 5 | 8).then(|| Self { k1: g(0), k2: g(1), p1: g(2), p2: g(3), k3: g(4), k4: g(5), k5: g(6), k6: g(7) })
+    }
+
+    fn check(&self) -> Result<(), CameraError> {
+        let named = [("k1", self.k1), ("k2", self.k2), ("p1", self.p1), ("p2", self.p2), ("k3", self.k3), ("k4", self.k4), ("k5", self.k5), ("k6", self.k6)];
+        match named.iter().find(|(_, v)| !v.is_finite()) {
+            Some(&(name, value)) => Err(CameraError::BadDistortion { name, value }),
+            None => Ok(()),
+        }
+    }
+
+    /// True when every coefficient is zero.
+    pub fn is_zero(&self) -> bool {
+        *self == Self::default()
+    }
+
+    /// Distorted normalised point and its 2×2 Jacobian w.r.t. the undistorted one.
+    pub fn apply(&self, x: Vector2<f64>) -> (Vector2<f64>, Matrix2<f64>) {
+        let (xn, yn) = (x.x, x.y);
+        let r2 = xn * xn + yn * yn;
+        let num = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
+        let den = 1.0 + r2 * (self.k4 + r2 * (self.k5 + r2 * self.k6));
+        let radial = num / den;
+        let dnum = self.k1 + r2 * (2.0 * self.k2 + 3.0 * r2 * self.k3);
+        let dden = self.k4 + r2 * (2.0 * self.k5 + 3.0 * r2 * self.k6);
+        let dradial_dr2 = (dnum * den - num * dden) / (den * den);
+        let xd = xn * radial + 2.0 * self.p1 * xn * yn + self.p2 * (r2 + 2.0 * xn * xn);
+        let yd = yn * radial + self.p1 * (r2 + 2.0 * yn * yn) + 2.0 * self.p2 * xn * yn;
+        // ∂r²/∂x = 2x, ∂r²/∂y = 2y.
+        let j = Matrix2::new(
+            radial + xn * dradial_dr2 * 2.0 * xn + 2.0 * self.p1 * yn + self.p2 * 6.0 * xn,
+            xn * dradial_dr2 * 2.0 * yn + 2.0 * self.p1 * xn + self.p2 * 2.0 * yn,
+            yn * dradial_dr2 * 2.0 * xn + self.p1 * 2.0 * xn + 2.0 * self.p2 * yn,
+            radial + yn * dradial_dr2 * 2.0 * yn + self.p1 * 6.0 * yn + 2.0 * self.p2 * xn,
+        );
+        (Vector2::new(xd, yd), j)
+    }
+}
+
+/// Pinhole intrinsics, image size and distortion.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Camera {
+    /// Focal length x (px).
+    pub fx: f64,
+    /// Focal length y (px).
+    pub fy: f64,
+    /// Principal point x (px).
+    pub cx: f64,
+    /// Principal point y (px).
+    pub cy: f64,
+    /// Image width (px).
+    pub width: u32,
+    /// Image height (px).
+    pub height: u32,
+    /// Distortion (zero for an undistorted pinhole).
+    #[serde(default)]
+    pub distortion: Distortion,
+}
+
+impl Camera {
+    /// A validated camera.
+    pub fn new(fx: f64, fy: f64, cx: f64, cy: f64, width: u32, height: u32, distortion: Distortion) -> Result<Self, CameraError> {
+        let ok = fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0 && cx.is_finite() && cy.is_finite() && width > 0 && height > 0;
+        if !ok {
+            return Err(CameraError::DegenerateIntrinsics { fx, fy, cx, cy, width, height });
+        }
+        distortion.check()?;
+        Ok(Self { fx, fy, cx, cy, width, height, distortion })
+    }
+
+    /// From a row-major 3×3 K ([[fx, 0, cx], [0, fy, cy], [0, 0, 1]]).
+    pub fn from_k(k: [[f64; 3]; 3], width: u32, height: u32, distortion: Distortion) -> Result<Self, CameraError> {
+        Self::new(k[0][0], k[1][1], k[0][2], k[1][2], width, height, distortion)
+    }
+
+    /// The same intrinsics without distortion.
+    pub fn pinhole(&self) -> Self {
+        Self { distortion: Distortion::default(), ..*self }
+    }
+
+    /// Pixel of a camera-frame point (m). Errors for z ≤ [`MIN_DEPTH_M`].
+    pub fn project(&self, p: &Vector3<f64>) -> Result<Vector2<f64>, CameraError> {
+        self.project_with_jacobian(p).map(|(uv, _)| uv)
+    }
+
+    /// Pixel and ∂(u, v)/∂(X, Y, Z) (2×3, px per m).
+    pub fn project_with_jacobian(&self, p: &Vector3<f64>) -> Result<(Vector2<f64>, Matrix2x3<f64>), CameraError> {
+        if p.z.is_nan() || p.z <= MIN_DEPTH_M {
+            return Err(CameraError::BehindCamera { z: p.z });
+        }
+        let iz = 1.0 / p.z;
+        let xn = Vector2::new(p.x * iz, p.y * iz);
+        // ∂x'/∂P = [[1/z, 0, −x/z²], [0, 1/z, −y/z²]].
+        let dn = Matrix2x3::new(iz, 0.0, -p.x * iz * iz, 0.0, iz, -p.y * iz * iz);
+        let (xd, jd) = if self.distortion.is_zero() { (xn, Matrix2::identity()) } else { self.distortion.apply(xn) };
+        let f = Matrix2::new(self.fx, 0.0, 0.0, self.fy);
+        let uv = Vector2::new(self.fx * xd.x + self.cx, self.fy * xd.y + self.cy);
+        Ok((uv, f * jd * dn))
+    }
+
+    /// Undistorted pixel (in this camera's pinhole) of a raw, distorted pixel: solves
+    /// distort(x) = x_d for the normalised point by Newton's method from x = x_d.
+    pub fn undistort_pixel(&self, uv: Vector2<f64>) -> Result<Vector2<f64>, CameraError> {
+        let xd = Vector2::new((uv.x - self.cx) / self.fx, (uv.y - self.cy) / self.fy);
+        let x = self.undistort_normalised(xd).map_err(|residual| CameraError::UndistortDidNotConverge { u: uv.x, v: uv.y, residual })?;
+        Ok(Vector2::new(self.fx * x.x + self.cx, self.fy * x.y + self.cy))
+    }
+
+    /// Undistorted normalised point; Err(residual) when Newton fails.
+    pub fn undistort_normalised(&self, xd: Vector2<f64>) -> Result<Vector2<f64>, f64> {
+        if self.distortion.is_zero() {
+            return Ok(xd);
+        }
+        let mut x = xd;
+        let mut residual = f64::INFINITY;
+        for _ in 0..UNDISTORT_MAX_ITERS {
+            let (d, j) = self.distortion.apply(x);
+            let r = d - xd;
+            residual = r.norm();
+            if residual < UNDISTORT_TOL {
+                return Ok(x);
+            }
+            let Some(inv) = j.try_inverse() else { return Err(residual) };
+            x -= inv * r;
+            if !x.x.is_finite() || !x.y.is_finite() {
+                return Err(residual);
+            }
+        }
+        if residual < 1e-10 {
+            Ok(x)
+        } else {
+            Err(residual)
+        }
+    }
+
+    /// Whether a pixel lies in the image ([−½, W − ½) × [−½, H − ½), integer centres).
+    pub fn contains(&self, uv: &Vector2<f64>) -> bool {
+        uv.x >= -0.5 && uv.y >= -0.5 && uv.x < self.width as f64 - 0.5 && uv.y < self.height as f64 - 0.5
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A DAVIS346-like camera with realistic, fairly strong distortion.
+    fn cam() -> Camera {
+        let d = Distortion { k1: -0.35, k2: 0.18, p1: 1.2e-3, p2: -8e-4, k3: -0.04, k4: 0.02, k5: -0.01, k6: 0.005 };
+        Camera::new(260.0, 259.0, 172.5, 131.0, 346, 260, d).unwrap()
+    }
+
+    #[test]
+    fn pinhole_projection_by_hand() {
+        let c = Camera::new(100.0, 200.0, 50.0, 40.0, 100, 80, Distortion::default()).unwrap();
+        let uv = c.project(&Vector3::new(0.1, -0.2, 2.0)).unwrap();
+        assert!((uv - Vector2::new(55.0, 20.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn projection_jacobian_matches_central_differences() {
+        // h = 1e-7 m on points at 0.3–1 m: truncation ≈ h²|∂³π| ~ 1e-10 px, rounding
+        // ≈ ε·500 px/h ≈ 1e-6 px/m; bound 1e-4 px/m against entries of order 300–1000 px/m.
+        let c = cam();
+        let mut worst = 0.0f64;
+        for (i, p) in [[0.0, 0.0, 0.5], [0.1, -0.05, 0.4], [-0.12, 0.09, 0.35], [0.2, 0.15, 1.0]].iter().enumerate() {
+            let p = Vector3::from(*p);
+            let (_, j) = c.project_with_jacobian(&p).unwrap();
+            for k in 0..3 {
+                let mut e = Vector3::zeros();
+                e[k] = 1e-7;
+                let fd = (c.project(&(p + e)).unwrap() - c.project(&(p - e)).unwrap()) / 2e-7;
+                let err = (fd - j.column(k)).norm();
+                worst = worst.max(err / j.norm());
+                assert!(err < 1e-4, "point {i} axis {k}: {err}");
+            }
+        }
+        eprintln!("projection Jacobian: max relative error {worst:.2e}");
+    }
+
+    #[test]
+    fn undistortion_inverts_distortion() {
+        let c = cam();
+        for &(x, y) in &[(0.0, 0.0), (0.3, -0.2), (-0.45, 0.35), (0.5, 0.4)] {
+            let p = Vector3::new(x, y, 1.0);
+            let raw = c.project(&p).unwrap();
+            let und = c.undistort_pixel(raw).unwrap();
+            let ideal = c.pinhole().project(&p).unwrap();
+            assert!((und - ideal).norm() < 1e-8, "({x}, {y}): {und} vs {ideal}");
+        }
+    }
+
+    #[test]
+    fn degenerate_inputs_are_typed_errors() {
+        assert!(matches!(Camera::new(0.0, 1.0, 0.0, 0.0, 10, 10, Distortion::default()), Err(CameraError::DegenerateIntrinsics { .. })));
+        assert!(matches!(Camera::new(1.0, f64::NAN, 0.0, 0.0, 10, 10, Distortion::default()), Err(CameraError::DegenerateIntrinsics { .. })));
+        assert!(matches!(Camera::new(1.0, 1.0, 0.0, 0.0, 0, 10, Distortion::default()), Err(CameraError::DegenerateIntrinsics { .. })));
+        let d = Distortion { k2: f64::INFINITY, ..Default::default() };
+        assert!(matches!(Camera::new(1.0, 1.0, 0.0, 0.0, 10, 10, d), Err(CameraError::BadDistortion { name: "k2", .. })));
+        assert!(matches!(cam().project(&Vector3::new(0.0, 0.0, -1.0)), Err(CameraError::BehindCamera { .. })));
+        assert!(matches!(cam().project(&Vector3::new(0.0, 0.0, 0.0)), Err(CameraError::BehindCamera { .. })));
+        assert!(Distortion::from_opencv(&[0.1, 0.2, 0.0]).is_none());
+        assert_eq!(Distortion::from_opencv(&[0.1, 0.2, 0.3, 0.4, 0.5]).map(|d| d.k3), Some(0.5));
+    }
+}

@@ -1,0 +1,211 @@
+//! Pose metrics (REFERENCE.md §10). Inputs in metres (3-D) or pixels (2-D); outputs in mm or px.
+//!
+//! - MPJPE: root-aligned mean Euclidean joint error, (1/N) Σ ‖(p_i − p_r) − (g_i − g_r)‖.
+//!   [`RootInMean::Exclude`] averages the N − 1 non-root joints (the paper's wording);
+//!   [`RootInMean::Include`] averages all N, the root contributing 0 (the reference code).
+//! - PA-MPJPE: MPJPE after the similarity (s, R, t) minimising Σ ‖s R p_i + t − g_i‖²
+//!   (Umeyama 1991, with the reflection fix det R = +1).
+//! - PCK(τ): fraction of non-root joint errors ≤ τ; AUC = mean PCK over the thresholds.
+//! - 2D-MPJPE: wrist-aligned pixel error; the normalised variant first divides each skeleton by
+//!   its own palm length (wrist to middle MCP).
+
+use nalgebra::{Matrix3, Vector3};
+
+/// Metric errors.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[non_exhaustive]
+pub enum MetricsError {
+    /// Predicted and ground-truth skeletons differ in size, or are empty.
+    #[error("skeletons have {pred} and {gt} joints")]
+    SizeMismatch {
+        /// Predicted joints.
+        pred: usize,
+        /// Ground-truth joints.
+        gt: usize,
+    },
+    /// A joint index is out of range.
+    #[error("joint index {index} out of range for {n} joints")]
+    BadIndex {
+        /// The index.
+        index: usize,
+        /// Joints.
+        n: usize,
+    },
+    /// A palm of zero length cannot normalise.
+    #[error("palm length is zero")]
+    ZeroPalm,
+}
+
+/// Whether the (zero-error) root joint counts in the MPJPE mean.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RootInMean {
+    /// Mean over the N − 1 other joints.
+    Exclude,
+    /// Mean over all N joints (the reference code's convention: (N−1)/N of the other).
+    Include,
+}
+
+fn check<const D: usize>(pred: &[[f64; D]], gt: &[[f64; D]], idx: &[usize]) -> Result<(), MetricsError> {
+    if pred.len() != gt.len() || pred.is_empty() {
+        return Err(MetricsError::SizeMismatch { pred: pred.len(), gt: gt.len() });
+    }
+    match idx.iter().find(|&&i| i >= pred.len()) {
+        Some(&index) => Err(MetricsError::BadIndex { index, n: pred.len() }),
+        None => Ok(()),
+    }
+}
+
+/// Per-joint root-aligned errors (mm), root included (its error is 0).
+pub fn joint_errors_mm(pred: &[[f64; 3]], gt: &[[f64; 3]], root: usize) -> Result<Vec<f64>, MetricsError> {
+    check(pred, gt, &[root])?;
+    let (pr, gr) = (Vector3::from(pred[root]), Vector3::from(gt[root]));
+    Ok(pred.iter().zip(gt).map(|(p, g)| ((Vector3::from(*p) - pr) - (Vector3::from(*g) - gr)).norm() * 1000.0).collect())
+}
+
+/// Root-aligned MPJPE (mm).
+pub fn mpjpe_mm(pred: &[[f64; 3]], gt: &[[f64; 3]], root: usize, root_in_mean: RootInMean) -> Result<f64, MetricsError> {
+    let e = joint_errors_mm(pred, gt, root)?;
+    let sum: f64 = e.iter().sum();
+    let n = match root_in_mean {
+        RootInMean::Include => e.len(),
+        RootInMean::Exclude => (e.len() - 1).max(1),
+    };
+    Ok(sum / n as f64)
+}
+
+/// The similarity (s, R, t) aligning `pred` to `gt` in least squares, det R = +1.
+pub fn procrustes(pred: &[[f64; 3]], gt: &[[f64; 3]]) -> Result<(f64, Matrix3<f64>, Vector3<f64>), MetricsError> {
+    check(pred, gt, &[])?;
+    let n = pred.len() as f64;
+    let mp = pred.iter().fold(Vector3::zeros(), |a, p| a + Vector3::from(*p)) / n;
+    let mg = gt.iter().fold(Vector3::zeros(), |a, g| a + Vector3::from(*g)) / n;
+    let mut cov = Matrix3::zeros();
+    let mut var_p = 0.0;
+    for (p, g) in pred.iter().zip(gt) {
+        let (dp, dg) = (Vector3::from(*p) - mp, Vector3::from(*g) - mg);
+        cov += dg * dp.transpose();
+        var_p += dp.norm_squared();
+    }
+    cov /= n;
+    var_p /= n;
+    let svd = cov.svd(true, true);
+    let (Some(u), Some(vt)) = (svd.u, svd.v_t) else { return Ok((1.0, Matrix3::identity(), mg - mp)) };
+    let mut d = Matrix3::identity();
+    if (u * vt).determinant() < 0.0 {
+        d[(2, 2)] = -1.0;
+    }
+    let r = u * d * vt;
+    let sv = svd.singular_values;
+    let trace = sv[0] * d[(0, 0)] + sv[1] * d[(1, 1)] + sv[2] * d[(2, 2)];
+    let s = if var_p > 0.0 { trace / var_p } else { 1.0 };
+    Ok((s, r, mg - r * mp * s))
+}
+
+/// PA-MPJPE (mm): mean error over all joints after Procrustes alignment.
+pub fn pa_mpjpe_mm(pred: &[[f64; 3]], gt: &[[f64; 3]]) -> Result<f64, MetricsError> {
+    let (s, r, t) = procrustes(pred, gt)?;
+    let sum: f64 = pred.iter().zip(gt).map(|(p, g)| (r * Vector3::from(*p) * s + t - Vector3::from(*g)).norm()).sum();
+    Ok(sum / pred.len() as f64 * 1000.0)
+}
+
+/// Thresholds 0, 1, …, 100 mm (the PCK curve of the paper's tables).
+pub fn default_thresholds_mm() -> Vec<f64> {
+    (0..=100).map(f64::from).collect()
+}
+
+/// PCK at each threshold from per-joint errors (mm) with the root removed by the caller.
+pub fn pck_curve(errors_mm: &[f64], thresholds_mm: &[f64]) -> Vec<f64> {
+    let n = errors_mm.len().max(1) as f64;
+    thresholds_mm.iter().map(|&t| errors_mm.iter().filter(|&&e| e <= t).count() as f64 / n).collect()
+}
+
+/// AUC of a PCK curve: the mean PCK over its (evenly spaced) thresholds.
+pub fn auc(pck: &[f64]) -> f64 {
+    if pck.is_empty() {
+        0.0
+    } else {
+        pck.iter().sum::<f64>() / pck.len() as f64
+    }
+}
+
+/// Wrist-aligned 2-D MPJPE (px) over the non-root joints.
+pub fn mpjpe_2d_px(pred: &[[f64; 2]], gt: &[[f64; 2]], root: usize) -> Result<f64, MetricsError> {
+    check(pred, gt, &[root])?;
+    let d = |a: &[f64; 2], r: &[f64; 2]| [a[0] - r[0], a[1] - r[1]];
+    let sum: f64 = pred
+        .iter()
+        .zip(gt)
+        .enumerate()
+        .filter(|(i, _)| *i != root)
+        .map(|(_, (p, g))| {
+            let (a, b) = (d(p, &pred[root]), d(g, &gt[root]));
+            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+        })
+        .sum();
+    Ok(sum / (pred.len() - 1).max(1) as f64)
+}
+
+/// 2-D MPJPE with each skeleton scaled by 1/its palm length ‖middle_mcp − wrist‖ (unitless).
+pub fn mpjpe_2d_palm_normalised(pred: &[[f64; 2]], gt: &[[f64; 2]], wrist: usize, middle_mcp: usize) -> Result<f64, MetricsError> {
+    check(pred, gt, &[wrist, middle_mcp])?;
+    let scale = |s: &[[f64; 2]]| -> Result<Vec<[f64; 2]>, MetricsError> {
+        let l = ((s[middle_mcp][0] - s[wrist][0]).powi(2) + (s[middle_mcp][1] - s[wrist][1]).powi(2)).sqrt();
+        if l <= 0.0 || !l.is_finite() {
+            return Err(MetricsError::ZeroPalm);
+        }
+        Ok(s.iter().map(|p| [p[0] / l, p[1] / l]).collect())
+    };
+    mpjpe_2d_px(&scale(pred)?, &scale(gt)?, wrist)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn skeleton() -> Vec<[f64; 3]> {
+        (0..21).map(|i| [0.01 * i as f64, 0.02 * ((i * 7) % 5) as f64, -0.015 * ((i * 3) % 4) as f64]).collect()
+    }
+
+    #[test]
+    fn mpjpe_by_hand() {
+        let gt = skeleton();
+        let mut pred = gt.clone();
+        // Shift everything by 5 cm (removed by root alignment) and move joint 3 by 6 mm.
+        for p in &mut pred {
+            p[0] += 0.05;
+        }
+        pred[3][1] += 0.006;
+        assert!((mpjpe_mm(&pred, &gt, 0, RootInMean::Exclude).unwrap() - 6.0 / 20.0).abs() < 1e-9);
+        assert!((mpjpe_mm(&pred, &gt, 0, RootInMean::Include).unwrap() - 6.0 / 21.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn procrustes_removes_a_similarity_and_fixes_reflections() {
+        let gt = skeleton();
+        let r = hand_model::rotation::exp(&Vector3::new(0.4, -1.1, 0.7));
+        let pred: Vec<[f64; 3]> = gt.iter().map(|g| (r * Vector3::from(*g) * 1.3 + Vector3::new(0.2, -0.1, 0.5)).into()).collect();
+        assert!(pa_mpjpe_mm(&pred, &gt).unwrap() < 1e-9);
+        assert!(mpjpe_mm(&pred, &gt, 0, RootInMean::Exclude).unwrap() > 1.0);
+        // A mirrored skeleton cannot be aligned by a rotation: PA-MPJPE stays positive.
+        let mirrored: Vec<[f64; 3]> = gt.iter().map(|g| [-g[0], g[1], g[2]]).collect();
+        let (_, rm, _) = procrustes(&mirrored, &gt).unwrap();
+        assert!((rm.determinant() - 1.0).abs() < 1e-12);
+        assert!(pa_mpjpe_mm(&mirrored, &gt).unwrap() > 1.0);
+    }
+
+    #[test]
+    fn pck_auc_and_2d() {
+        let pck = pck_curve(&[0.0, 10.0, 50.0, 150.0], &default_thresholds_mm());
+        assert_eq!(pck[0], 0.25);
+        assert_eq!(pck[10], 0.5);
+        assert_eq!(pck[100], 0.75);
+        // AUC of errors {0, 10, 50, 150} over 0..100: (101 + 91 + 51 + 0) / (4·101).
+        assert!((auc(&pck) - 243.0 / 404.0).abs() < 1e-12);
+        let gt = [[0.0, 0.0], [0.0, 10.0], [3.0, 4.0]];
+        let pred = [[100.0, 100.0], [100.0, 110.0], [103.0, 108.0]];
+        assert!((mpjpe_2d_px(&pred, &gt, 0).unwrap() - 2.0).abs() < 1e-12);
+        assert!((mpjpe_2d_palm_normalised(&pred, &gt, 0, 1).unwrap() - 0.2).abs() < 1e-12);
+        assert_eq!(mpjpe_2d_px(&pred[..2], &gt, 0), Err(MetricsError::SizeMismatch { pred: 2, gt: 3 }));
+        assert_eq!(mpjpe_mm(&skeleton(), &skeleton(), 21, RootInMean::Include), Err(MetricsError::BadIndex { index: 21, n: 21 }));
+    }
+}

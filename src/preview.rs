@@ -1,0 +1,171 @@
+//! A small software renderer for looking at a hand: perspective z-buffer rasterisation of a
+//! triangle mesh with two-sided Lambert shading, written to PNG. For pictures in docs and
+//! `evhandfit model render`, not for the objectives (that is `raster`, a later stage).
+
+use std::path::Path;
+
+use nalgebra::{Matrix3, Vector3};
+
+/// Errors of the preview renderer.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PreviewError {
+    /// Writing the PNG failed.
+    #[error("cannot write {path}: {message}")]
+    Write {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What failed.
+        message: String,
+    },
+    /// An image of zero size or a mesh with nothing in front of the camera.
+    #[error("nothing to render: {0}")]
+    Empty(String),
+}
+
+/// An RGB image, row-major.
+#[derive(Debug, Clone)]
+pub struct RgbImage {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// width·height·3 bytes.
+    pub data: Vec<u8>,
+}
+
+impl RgbImage {
+    /// A uniformly coloured image.
+    pub fn new(width: usize, height: usize, rgb: [u8; 3]) -> Self {
+        Self { width, height, data: rgb.repeat(width * height) }
+    }
+
+    /// Copies `other` into this image with its top-left corner at (x0, y0) (clipped).
+    pub fn blit(&mut self, other: &RgbImage, x0: usize, y0: usize) {
+        for y in 0..other.height.min(self.height.saturating_sub(y0)) {
+            for x in 0..other.width.min(self.width.saturating_sub(x0)) {
+                let s = (y * other.width + x) * 3;
+                let d = ((y + y0) * self.width + x + x0) * 3;
+                self.data[d..d + 3].copy_from_slice(&other.data[s..s + 3]);
+            }
+        }
+    }
+
+    /// Writes the image as an 8-bit RGB PNG.
+    pub fn write_png(&self, path: &Path) -> Result<(), PreviewError> {
+        let err = |m: String| PreviewError::Write { path: path.to_owned(), message: m };
+        let file = std::fs::File::create(path).map_err(|e| err(e.to_string()))?;
+        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), self.width as u32, self.height as u32);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut w = enc.write_header().map_err(|e| err(e.to_string()))?;
+        w.write_image_data(&self.data).map_err(|e| err(e.to_string()))
+    }
+}
+
+/// A look-at camera: `cam_from_world` rotation, camera centre, focal length in pixels.
+#[derive(Debug, Clone)]
+pub struct View {
+    /// Rotation taking world directions to camera (x right, y down, z forward).
+    pub cam_from_world: Matrix3<f64>,
+    /// Camera centre in world coordinates (m).
+    pub eye: Vector3<f64>,
+    /// Focal length (px).
+    pub focal_px: f64,
+}
+
+impl View {
+    /// A camera at `eye` looking at `target`, with `up` (world) pointing up in the image.
+    pub fn look_at(eye: Vector3<f64>, target: Vector3<f64>, up: Vector3<f64>, focal_px: f64) -> Self {
+        let z = (target - eye).normalize();
+        let x = z.cross(&up).normalize();
+        let y = z.cross(&x);
+        Self { cam_from_world: Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]), eye, focal_px }
+    }
+
+    /// A camera framing points seen from direction `from` (unit, target → eye) with `up`.
+    pub fn framing(points: &[[f64; 3]], from: Vector3<f64>, up: Vector3<f64>, size_px: usize) -> Self {
+        let n = points.len().max(1) as f64;
+        let c = points.iter().fold(Vector3::zeros(), |a, p| a + Vector3::from(*p)) / n;
+        let r = points.iter().map(|p| (Vector3::from(*p) - c).norm()).fold(0.0, f64::max).max(1e-3);
+        let dist = r * 3.2;
+        Self::look_at(c + from.normalize() * dist, c, up, size_px as f64 * dist / (2.3 * r))
+    }
+}
+
+/// Renders a mesh (world coordinates) into a `width`×`height` image with a light from the
+/// camera, skin-coloured, on a light grey background.
+pub fn render_mesh(vertices: &[[f64; 3]], faces: &[[u32; 3]], view: &View, width: usize, height: usize) -> Result<RgbImage, PreviewError> {
+    if width == 0 || height == 0 {
+        return Err(PreviewError::Empty("zero-sized image".into()));
+    }
+    let mut img = RgbImage::new(width, height, [236, 238, 242]);
+    let mut depth = vec![f64::INFINITY; width * height];
+    let (cx, cy) = (width as f64 / 2.0, height as f64 / 2.0);
+    let cam: Vec<Vector3<f64>> = vertices.iter().map(|p| view.cam_from_world * (Vector3::from(*p) - view.eye)).collect();
+    let proj: Vec<[f64; 2]> = cam.iter().map(|p| [view.focal_px * p.x / p.z + cx, view.focal_px * p.y / p.z + cy]).collect();
+    let light = Vector3::new(-0.3, -0.5, -1.0).normalize();
+    let mut drawn = 0usize;
+    for f in faces {
+        let [a, b, c] = f.map(|i| i as usize);
+        if cam[a].z <= 1e-6 || cam[b].z <= 1e-6 || cam[c].z <= 1e-6 {
+            continue;
+        }
+        let normal = (cam[b] - cam[a]).cross(&(cam[c] - cam[a])).normalize();
+        let shade = 0.25 + 0.75 * normal.dot(&light).abs();
+        let front = normal.dot(&cam[a]) < 0.0;
+        let base = if front { [232.0, 180.0, 150.0] } else { [150.0, 110.0, 100.0] };
+        let color = base.map(|x: f64| (x * shade).min(255.0) as u8);
+        let (pa, pb, pc) = (proj[a], proj[b], proj[c]);
+        let area = (pb[0] - pa[0]) * (pc[1] - pa[1]) - (pb[1] - pa[1]) * (pc[0] - pa[0]);
+        if area.abs() < 1e-12 {
+            continue;
+        }
+        let x0 = pa[0].min(pb[0]).min(pc[0]).floor().max(0.0) as usize;
+        let x1 = (pa[0].max(pb[0]).max(pc[0]).ceil() as usize).min(width - 1);
+        let y0 = pa[1].min(pb[1]).min(pc[1]).floor().max(0.0) as usize;
+        let y1 = (pa[1].max(pb[1]).max(pc[1]).ceil() as usize).min(height - 1);
+        for y in y0..=y1 {
+            for x in x0..=x1 {
+                let (px, py) = (x as f64, y as f64);
+                let w0 = ((pb[0] - px) * (pc[1] - py) - (pb[1] - py) * (pc[0] - px)) / area;
+                let w1 = ((pc[0] - px) * (pa[1] - py) - (pc[1] - py) * (pa[0] - px)) / area;
+                let w2 = 1.0 - w0 - w1;
+                if w0 < 0.0 || w1 < 0.0 || w2 < 0.0 {
+                    continue;
+                }
+                // Perspective-correct depth: 1/z is affine in screen space.
+                let inv_z = w0 / cam[a].z + w1 / cam[b].z + w2 / cam[c].z;
+                let z = 1.0 / inv_z;
+                let k = y * width + x;
+                if z < depth[k] {
+                    depth[k] = z;
+                    img.data[3 * k..3 * k + 3].copy_from_slice(&color);
+                    drawn += 1;
+                }
+            }
+        }
+    }
+    if drawn == 0 {
+        return Err(PreviewError::Empty("no triangle in view".into()));
+    }
+    Ok(img)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_triangle_in_front_covers_the_centre_and_nothing_behind_is_drawn() {
+        let v = [[-1.0, -1.0, 5.0], [1.0, -1.0, 5.0], [0.0, 1.0, 5.0]];
+        let view = View::look_at(Vector3::zeros(), Vector3::z(), -Vector3::y(), 50.0);
+        let img = render_mesh(&v, &[[0, 1, 2]], &view, 64, 64).unwrap();
+        let centre = (32 * 64 + 32) * 3;
+        assert_ne!(&img.data[centre..centre + 3], &[236, 238, 242]);
+        let corner = 0;
+        assert_eq!(&img.data[corner..corner + 3], &[236, 238, 242]);
+        let behind = [[-1.0, -1.0, -5.0], [1.0, -1.0, -5.0], [0.0, 1.0, -5.0]];
+        assert!(matches!(render_mesh(&behind, &[[0, 1, 2]], &view, 64, 64), Err(PreviewError::Empty(_))));
+    }
+}
