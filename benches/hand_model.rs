@@ -4,6 +4,7 @@
 //! Two models: the built-in hand (sparse LBS weights and pose correctives, as generated) and
 //! "dense", the built-in surface with every weight and pose-corrective entry non-zero — the
 //! cost a real MANO file (dense posedirs) has. Run: `cargo bench --bench hand_model`.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test and bench scaffolding
 
 use divan::{black_box, Bencher};
 use hand_model::{builtin, HandJacobian, HandModel, HandOutput, HandParams, KeypointOrder};

@@ -1,4 +1,5 @@
 //! Runs forward + Jacobian in a loop (for profilers): `cargo run --release --example profile_forward [N]`.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test and bench scaffolding
 use hand_model::{builtin, HandJacobian, HandOutput, HandParams};
 fn main() {
     let n: usize = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(20000);

@@ -92,7 +92,16 @@ impl Distortion {
     }
 
     fn check(&self) -> Result<(), CameraError> {
-        let named = [("k1", self.k1), ("k2", self.k2), ("p1", self.p1), ("p2", self.p2), ("k3", self.k3), ("k4", self.k4), ("k5", self.k5), ("k6", self.k6)];
+        let named = [
+            ("k1", self.k1),
+            ("k2", self.k2),
+            ("p1", self.p1),
+            ("p2", self.p2),
+            ("k3", self.k3),
+            ("k4", self.k4),
+            ("k5", self.k5),
+            ("k6", self.k6),
+        ];
         match named.iter().find(|(_, v)| !v.is_finite()) {
             Some(&(name, value)) => Err(CameraError::BadDistortion { name, value }),
             None => Ok(()),
@@ -158,7 +167,7 @@ impl Camera {
         Ok(Self { fx, fy, cx, cy, width, height, distortion })
     }
 
-    /// From a row-major 3×3 K ([[fx, 0, cx], [0, fy, cy], [0, 0, 1]]).
+    /// From a row-major 3×3 K ([[fx, 0, cx], [0, fy, cy], `[0, 0, 1]`]).
     pub fn from_k(k: [[f64; 3]; 3], width: u32, height: u32, distortion: Distortion) -> Result<Self, CameraError> {
         Self::new(k[0][0], k[1][1], k[0][2], k[1][2], width, height, distortion)
     }
@@ -210,7 +219,9 @@ impl Camera {
             if residual < UNDISTORT_TOL {
                 return Ok(x);
             }
-            let Some(inv) = j.try_inverse() else { return Err(residual) };
+            let Some(inv) = j.try_inverse() else {
+                return Err(residual);
+            };
             x -= inv * r;
             if !x.x.is_finite() || !x.y.is_finite() {
                 return Err(residual);
@@ -282,7 +293,10 @@ mod tests {
     #[test]
     fn degenerate_inputs_are_typed_errors() {
         assert!(matches!(Camera::new(0.0, 1.0, 0.0, 0.0, 10, 10, Distortion::default()), Err(CameraError::DegenerateIntrinsics { .. })));
-        assert!(matches!(Camera::new(1.0, f64::NAN, 0.0, 0.0, 10, 10, Distortion::default()), Err(CameraError::DegenerateIntrinsics { .. })));
+        assert!(matches!(
+            Camera::new(1.0, f64::NAN, 0.0, 0.0, 10, 10, Distortion::default()),
+            Err(CameraError::DegenerateIntrinsics { .. })
+        ));
         assert!(matches!(Camera::new(1.0, 1.0, 0.0, 0.0, 0, 10, Distortion::default()), Err(CameraError::DegenerateIntrinsics { .. })));
         let d = Distortion { k2: f64::INFINITY, ..Default::default() };
         assert!(matches!(Camera::new(1.0, 1.0, 0.0, 0.0, 10, 10, d), Err(CameraError::BadDistortion { name: "k2", .. })));

@@ -89,7 +89,9 @@ pub fn procrustes(pred: &[[f64; 3]], gt: &[[f64; 3]]) -> Result<(f64, Matrix3<f6
     cov /= n;
     var_p /= n;
     let svd = cov.svd(true, true);
-    let (Some(u), Some(vt)) = (svd.u, svd.v_t) else { return Ok((1.0, Matrix3::identity(), mg - mp)) };
+    let (Some(u), Some(vt)) = (svd.u, svd.v_t) else {
+        return Ok((1.0, Matrix3::identity(), mg - mp));
+    };
     let mut d = Matrix3::identity();
     if (u * vt).determinant() < 0.0 {
         d[(2, 2)] = -1.0;

@@ -53,7 +53,7 @@ pub enum ModelError {
         key: String,
         /// What the file has.
         found: Vec<usize>,
-        /// What is required, in words (e.g. "[V, 3]").
+        /// What is required, in words (e.g. "`[V, 3]`").
         expected: String,
     },
     /// An array has an element type that cannot hold this key's values.

@@ -14,7 +14,7 @@
 //! - β_b: ∂v_i/∂β_b = M_i S_ib + Σ_j w_ij ∂T_j/∂β_b with T_j = t^w_j − R^w_j J_j.
 //! - joints: ∂J^w_k/∂θ_mp = ω_mp × (t^w_k − t^w_m) for m on the path root..k; ∂/∂β = ∂t^w_k/∂β.
 //!
-//! Units: metres, radians. Layouts: vertices [V][3]; Jacobians row-major [V·3][61] and [16·3][61].
+//! Units: metres, radians. Layouts: vertices `[V][3]`; Jacobians row-major `[V·3][61]` and `[16·3][61]`.
 
 use nalgebra::{Matrix3, Vector3};
 
@@ -25,9 +25,9 @@ use crate::rotation;
 /// Posed vertices and the 16 chain joints.
 #[derive(Debug, Clone, Default)]
 pub struct HandOutput {
-    /// Vertices [V][3], metres.
+    /// Vertices `[V][3]`, metres.
     pub vertices: Vec<[f64; 3]>,
-    /// Chain joints [16][3] (MANO native order), metres.
+    /// Chain joints `[16][3]` (MANO native order), metres.
     pub joints: [[f64; 3]; NUM_JOINTS],
     /// Fingertip vertex ids used for keypoints (thumb, index, middle, ring, pinky).
     pub fingertip_ids: [usize; 5],
@@ -36,9 +36,9 @@ pub struct HandOutput {
 /// ∂(vertices, joints)/∂φ.
 #[derive(Debug, Clone, Default)]
 pub struct HandJacobian {
-    /// [V·3][61], row `3i + c` is ∂v_i,c/∂φ.
+    /// `[V·3][61]`, row `3i + c` is ∂v_i,c/∂φ.
     pub vertices: Vec<f64>,
-    /// [16·3][61], row `3k + c` is ∂J_k,c/∂φ.
+    /// `[16·3][61]`, row `3k + c` is ∂J_k,c/∂φ.
     pub joints: Vec<f64>,
 }
 
@@ -178,7 +178,8 @@ impl HandModel {
                 df[k][e] = [kin.dfeat[k][e][0], kin.dfeat[k][e][1], kin.dfeat[k][e][2], kin.feat[9 * k + e]];
             }
         }
-        let rw: [[f64; 9]; NUM_JOINTS] = kin.rw.map(|m| [m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 0)], m[(1, 1)], m[(1, 2)], m[(2, 0)], m[(2, 1)], m[(2, 2)]]);
+        let rw: [[f64; 9]; NUM_JOINTS] =
+            kin.rw.map(|m| [m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 0)], m[(1, 1)], m[(1, 2)], m[(2, 0)], m[(2, 1)], m[(2, 2)]]);
         let tk: [[f64; 3]; NUM_JOINTS] = kin.tk.map(Into::into);
         let tw: [[f64; 3]; NUM_JOINTS] = kin.tw.map(Into::into);
         let omega: [[[f64; 3]; 3]; NUM_JOINTS] = kin.omega.map(|o| o.map(Into::into));
@@ -247,7 +248,9 @@ impl HandModel {
                 }
             }
             out.vertices[i] = [u[0][0] + trans.x, u[0][1] + trans.y, u[0][2] + trans.z];
-            let Some(jac) = jac.as_deref_mut() else { continue };
+            let Some(jac) = jac.as_deref_mut() else {
+                continue;
+            };
             let rows = &mut jac.vertices[i * 3 * NUM_PARAMS..][..3 * NUM_PARAMS];
             let (r0, rest) = rows.split_at_mut(NUM_PARAMS);
             let (r1, r2) = rest.split_at_mut(NUM_PARAMS);
@@ -364,7 +367,17 @@ mod tests {
         }
         out.push(zero);
         for t in 0..6 {
-            let phi: Vec<f64> = (0..NUM_PARAMS).map(|i| if i < 3 { 0.2 * rnd() } else if i < 51 { 0.8 * rnd() } else { 1.5 * rnd() }).collect();
+            let phi: Vec<f64> = (0..NUM_PARAMS)
+                .map(|i| {
+                    if i < 3 {
+                        0.2 * rnd()
+                    } else if i < 51 {
+                        0.8 * rnd()
+                    } else {
+                        1.5 * rnd()
+                    }
+                })
+                .collect();
             let mut p = HandParams::try_from_slice(&phi).unwrap();
             if t % 2 == 1 {
                 let axis = nalgebra::Vector3::new(rnd(), rnd(), rnd()).normalize() * (std::f64::consts::PI - 1e-4);

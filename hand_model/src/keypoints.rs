@@ -72,7 +72,7 @@ impl HandOutput {
 }
 
 impl HandJacobian {
-    /// ∂keypoints/∂φ, [21·3][61] row-major, in the given order.
+    /// ∂keypoints/∂φ, `[21·3][61]` row-major, in the given order.
     pub fn keypoints(&self, fingertip_ids: &[usize; 5], order: KeypointOrder) -> Vec<f64> {
         let row3 = 3 * NUM_PARAMS;
         let native_block = |i: usize| -> &[f64] {
@@ -97,6 +97,47 @@ impl HandJacobian {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Central differences (h = 1e-6) of the OpenPose-ordered keypoints against the keypoint
+    /// Jacobian; bound 1e-8 as in the forward tests (entries are O(0.01–0.1)).
+    #[test]
+    fn keypoint_jacobian_matches_central_differences() {
+        let m = crate::builtin::load().unwrap();
+        let phi: Vec<f64> = (0..NUM_PARAMS).map(|i| ((i * 29 % 13) as f64 - 6.0) * 0.07).collect();
+        let p = crate::HandParams::try_from_slice(&phi).unwrap();
+        let (_, jac) = m.forward_with_jacobian(&p);
+        let jk = jac.keypoints(&m.fingertip_ids, KeypointOrder::OpenPose);
+        let mut worst = 0.0f64;
+        for col in 0..NUM_PARAMS {
+            let (mut a, mut b) = (phi.clone(), phi.clone());
+            a[col] += 1e-6;
+            b[col] -= 1e-6;
+            let ka = m.forward(&crate::HandParams::try_from_slice(&a).unwrap()).keypoints(KeypointOrder::OpenPose);
+            let kb = m.forward(&crate::HandParams::try_from_slice(&b).unwrap()).keypoints(KeypointOrder::OpenPose);
+            for k in 0..NUM_KEYPOINTS {
+                for c in 0..3 {
+                    let fd = (ka[k][c] - kb[k][c]) / 2e-6;
+                    worst = worst.max((fd - jk[(3 * k + c) * NUM_PARAMS + col]).abs());
+                }
+            }
+        }
+        eprintln!("keypoint Jacobian: max abs error {worst:.2e}");
+        assert!(worst < 1e-8);
+    }
+
+    #[test]
+    fn normals_of_the_builtin_hand_point_outwards() {
+        let m = crate::builtin::load().unwrap();
+        let out = m.forward(&crate::HandParams::zeros());
+        let n = out.vertex_normals(&m.faces);
+        // Fingertip poles: the normal points along the finger, away from the distal joint.
+        for (t, &dip) in [15usize, 3, 6, 12, 9].iter().enumerate() {
+            let v = out.vertices[m.fingertip_ids[t]];
+            let d: Vec<f64> = (0..3).map(|c| v[c] - out.joints[dip][c]).collect();
+            let dot: f64 = (0..3).map(|c| d[c] * n[m.fingertip_ids[t]][c]).sum();
+            assert!(dot > 0.0, "tip {t}");
+        }
+    }
 
     #[test]
     fn orders_are_inverse_permutations() {

@@ -1,8 +1,8 @@
 //! `HandModel`: the MANO arrays, validated, plus quantities derived once at load time.
 //!
-//! Arrays keep MANO's names and row-major layouts: `v_template` [V,3], `shapedirs` [V,3,10],
-//! `posedirs` [V,3,135], `J_regressor` [16,V], `weights` [V,16], `kintree_table` [2,16],
-//! `f` [F,3], `hands_components` [k,45], `hands_mean` [45]. REFERENCE.md §1.
+//! Arrays keep MANO's names and row-major layouts: `v_template` `[V,3]`, `shapedirs` `[V,3,10]`,
+//! `posedirs` `[V,3,135]`, `J_regressor` `[16,V]`, `weights` `[V,16]`, `kintree_table` `[2,16]`,
+//! `f` `[F,3]`, `hands_components` `[k,45]`, `hands_mean` `[45]`. REFERENCE.md §1.
 //! The model stores no parameters: they are passed to [`HandModel::forward`].
 
 use std::path::Path;
@@ -20,8 +20,24 @@ pub const NUM_POSE: usize = 45;
 pub const NUM_POSE_FEATURES: usize = 135;
 /// MANO's parents (`kintree_table[0]`, root = none): 0 wrist, 1–3 index, 4–6 middle,
 /// 7–9 pinky, 10–12 ring, 13–15 thumb.
-pub const MANO_PARENTS: [Option<usize>; NUM_JOINTS] =
-    [None, Some(0), Some(1), Some(2), Some(0), Some(4), Some(5), Some(0), Some(7), Some(8), Some(0), Some(10), Some(11), Some(0), Some(13), Some(14)];
+pub const MANO_PARENTS: [Option<usize>; NUM_JOINTS] = [
+    None,
+    Some(0),
+    Some(1),
+    Some(2),
+    Some(0),
+    Some(4),
+    Some(5),
+    Some(0),
+    Some(7),
+    Some(8),
+    Some(0),
+    Some(10),
+    Some(11),
+    Some(0),
+    Some(13),
+    Some(14),
+];
 /// Fingertip vertices (thumb, index, middle, ring, pinky) of the smplx set, used by
 /// EvRealHands. REFERENCE.md §1.
 pub const SMPLX_FINGERTIPS: [usize; 5] = [744, 320, 443, 554, 671];
@@ -58,15 +74,15 @@ pub struct LoadOptions {
 pub struct HandModel {
     /// Number of vertices V.
     pub n_vertices: usize,
-    /// Rest vertices [V,3], metres.
+    /// Rest vertices `[V,3]`, metres.
     pub v_template: Vec<f64>,
-    /// Shape blend shapes [V,3,10].
+    /// Shape blend shapes `[V,3,10]`.
     pub shapedirs: Vec<f64>,
-    /// Pose-corrective blend shapes [V,3,135].
+    /// Pose-corrective blend shapes `[V,3,135]`.
     pub posedirs: Vec<f64>,
-    /// Joint regressor [16,V], dense.
+    /// Joint regressor `[16,V]`, dense.
     pub j_regressor: Vec<f64>,
-    /// LBS weights [V,16].
+    /// LBS weights `[V,16]`.
     pub weights: Vec<f64>,
     /// Parent of each joint (`None` for the root, joint 0).
     pub parents: [Option<usize>; NUM_JOINTS],
@@ -74,7 +90,7 @@ pub struct HandModel {
     pub faces: Vec<[u32; 3]>,
     /// Mean pose (45), the relaxed hand.
     pub hands_mean: [f64; NUM_POSE],
-    /// PCA pose basis [k,45] (rows are components).
+    /// PCA pose basis `[k,45]` (rows are components).
     pub hands_components: Vec<f64>,
     /// Fingertip vertex ids: thumb, index, middle, ring, pinky.
     pub fingertip_ids: [usize; 5],
@@ -84,9 +100,9 @@ pub struct HandModel {
     pub flat_hand_mean: bool,
     /// Derived: non-zero regressor entries (joint, vertex, weight).
     pub(crate) j_regressor_sparse: Vec<(usize, usize, f64)>,
-    /// Derived: rest joints J_regressor·v_template [16,3].
+    /// Derived: rest joints J_regressor·v_template `[16,3]`.
     pub(crate) j_template: [[f64; 3]; NUM_JOINTS],
-    /// Derived: ∂J/∂β = J_regressor·shapedirs [16,3,10].
+    /// Derived: ∂J/∂β = J_regressor·shapedirs `[16,3,10]`.
     pub(crate) joint_shapedirs: Vec<f64>,
     /// Derived: per vertex, the joints with non-zero weight and the weights (CSR).
     pub(crate) weights_sparse: SparseRows<f64>,
@@ -130,7 +146,9 @@ fn float_array(raw: &RawModel, key: &str) -> Result<(Vec<usize>, Vec<f64>), Mode
     let a = raw.arrays.get(key).ok_or_else(|| ModelError::MissingKey { key: key.into() })?;
     let data = match &a.data {
         ArrayData::Float(v) => v.clone(),
-        ArrayData::Int(_) => return Err(ModelError::WrongDtype { key: key.into(), found: a.dtype.clone(), expected: "float (f4/f8)".into() }),
+        ArrayData::Int(_) => {
+            return Err(ModelError::WrongDtype { key: key.into(), found: a.dtype.clone(), expected: "float (f4/f8)".into() })
+        }
     };
     if let Some((index, &value)) = data.iter().enumerate().find(|(_, x)| !x.is_finite()) {
         return Err(ModelError::NonFinite { key: key.into(), index, value });
@@ -154,7 +172,7 @@ fn expect_shape(key: &str, found: &[usize], expected: &[usize], words: &str) -> 
     }
 }
 
-/// Parents from `kintree_table` [2,16]: row 0 parents (root = 2³²−1 or −1), row 1 joint ids.
+/// Parents from `kintree_table` `[2,16]`: row 0 parents (root = 2³²−1 or −1), row 1 joint ids.
 fn parents_from_kintree(shape: &[usize], k: &[i64]) -> Result<[Option<usize>; NUM_JOINTS], ModelError> {
     expect_shape("kintree_table", shape, &[2, NUM_JOINTS], "[2, 16]")?;
     let mut parents = [None; NUM_JOINTS];
@@ -239,7 +257,9 @@ impl HandModel {
                 }
                 ids
             }
-            (None, Some(a)) => return Err(ModelError::WrongShape { key: "fingertip_ids".into(), found: a.shape.clone(), expected: "[5] integers".into() }),
+            (None, Some(a)) => {
+                return Err(ModelError::WrongShape { key: "fingertip_ids".into(), found: a.shape.clone(), expected: "[5] integers".into() })
+            }
             (None, None) => SMPLX_FINGERTIPS,
         };
         if let Some(&index) = fingertip_ids.iter().find(|&&i| i >= n) {
@@ -290,7 +310,9 @@ impl HandModel {
             }
         }
         self.weights_sparse = SparseRows::from_rows(
-            self.weights.chunks_exact(NUM_JOINTS).map(|row| row.iter().enumerate().filter(|(_, &w)| w != 0.0).map(|(j, &w)| (j, w)).collect()),
+            self.weights
+                .chunks_exact(NUM_JOINTS)
+                .map(|row| row.iter().enumerate().filter(|(_, &w)| w != 0.0).map(|(j, &w)| (j, w)).collect()),
         );
         let pd = &self.posedirs;
         self.correctives = SparseRows::from_rows((0..n).map(|v| {
@@ -306,7 +328,7 @@ impl HandModel {
         }));
     }
 
-    /// Rest joints J_regressor·v_template [16][3] (β = 0), metres.
+    /// Rest joints J_regressor·v_template `[16][3]` (β = 0), metres.
     pub fn rest_joints(&self) -> [[f64; 3]; NUM_JOINTS] {
         self.j_template
     }
@@ -345,7 +367,14 @@ impl HandModel {
             ("f", RawArray { shape: vec![self.faces.len(), 3], dtype: "<u4".into(), data: ArrayData::Int(f) }),
             ("hands_components", fl(vec![k, NUM_POSE], &self.hands_components)),
             ("hands_mean", fl(vec![NUM_POSE], &self.hands_mean)),
-            ("fingertip_ids", RawArray { shape: vec![5], dtype: "<i8".into(), data: ArrayData::Int(self.fingertip_ids.iter().map(|&i| i as i64).collect()) }),
+            (
+                "fingertip_ids",
+                RawArray {
+                    shape: vec![5],
+                    dtype: "<i8".into(),
+                    data: ArrayData::Int(self.fingertip_ids.iter().map(|&i| i as i64).collect()),
+                },
+            ),
         ]
     }
 
@@ -354,6 +383,45 @@ impl HandModel {
         let raw = self.to_raw();
         let refs: Vec<(&str, &RawArray)> = raw.iter().map(|(k, a)| (*k, a)).collect();
         crate::io::npz::encode(&refs)
+    }
+
+    /// The mirror image of this model in the plane x = 0 (right ↔ left): S = diag(−1, 1, 1)
+    /// applied to v_template and the x rows of shapedirs; posedirs follow R' = S R S, i.e.
+    /// P'[v, c, (a, b)] = s_c s_a s_b P[v, c, (a, b)]; hands_mean and hands_components map each
+    /// rotation vector (a, b, c) to (a, −b, −c); faces are reversed to stay outward.
+    /// With [`crate::HandParams::mirrored`] parameters it gives the mirrored mesh exactly.
+    pub fn mirrored(&self) -> HandModel {
+        let mut m = self.clone();
+        let s = [-1.0, 1.0, 1.0];
+        for v in 0..m.n_vertices {
+            m.v_template[3 * v] = -m.v_template[3 * v];
+            for b in 0..NUM_BETAS {
+                m.shapedirs[v * 3 * NUM_BETAS + b] = -m.shapedirs[v * 3 * NUM_BETAS + b];
+            }
+            for c in 0..3 {
+                for f in 0..NUM_POSE_FEATURES {
+                    let (a, b) = ((f % 9) / 3, f % 3);
+                    m.posedirs[(v * 3 + c) * NUM_POSE_FEATURES + f] *= s[c] * s[a] * s[b];
+                }
+            }
+        }
+        let flip = |x: &mut [f64]| {
+            for r in x.chunks_exact_mut(3) {
+                r[1] = -r[1];
+                r[2] = -r[2];
+            }
+        };
+        flip(&mut m.hands_mean);
+        flip(&mut m.hands_components);
+        for f in &mut m.faces {
+            f.swap(1, 2);
+        }
+        m.side = match self.side {
+            Side::Right => Side::Left,
+            Side::Left => Side::Right,
+        };
+        m.derive();
+        m
     }
 
     /// MANO_LEFT's shapedirs x-sign fix (as smplx applies it): the x rows `shapedirs[:,0,:]` of

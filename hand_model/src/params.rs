@@ -91,7 +91,8 @@ impl HandParams {
             phi.extend_from_slice(&v[0..45]);
             phi.extend_from_slice(&v[48..58]);
         }
-        Self::try_from_slice(&phi).map_err(|_| ModelError::BadParams(format!("EvHandPose layout: {} values, expected {NUM_PARAMS} finite", v.len())))
+        Self::try_from_slice(&phi)
+            .map_err(|_| ModelError::BadParams(format!("EvHandPose layout: {} values, expected {NUM_PARAMS} finite", v.len())))
     }
 
     /// The EvHandPose network layout `[pose 45, trans 3, betas 10, rot 3]`.
@@ -104,7 +105,7 @@ impl HandParams {
         v
     }
 
-    /// Pose from k PCA coefficients: full pose = hands_mean + Σ c_i · hands_components[i];
+    /// Pose from k PCA coefficients: full pose = hands_mean + Σ c_i · hands_components\[i\];
     /// stored in the model's convention (offsets when not flat_hand_mean).
     pub fn set_pose_from_pca(&mut self, model: &HandModel, coeffs: &[f64]) -> Result<(), ModelError> {
         let k = model.hands_components.len() / NUM_POSE;

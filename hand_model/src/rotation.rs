@@ -1,9 +1,9 @@
 //! Rotation utilities: axis-angle (rotation vector) r ↔ unit quaternion q = (w, x, y, z) ↔
 //! rotation matrix R, and the Jacobians the fitting needs.
 //!
-//! - exp: R = I + sin θ/θ [r]× + (1 − cos θ)/θ² [r]×², θ = ‖r‖ (Rodrigues).
+//! - exp: R = I + sin θ/θ \[r\]× + (1 − cos θ)/θ² \[r\]×², θ = ‖r‖ (Rodrigues).
 //! - ∂R/∂r_p = [J_l(r) e_p]× R, with the SO(3) left Jacobian
-//!   J_l(r) = I + (1 − cos θ)/θ² [r]× + (θ − sin θ)/θ³ [r]×².
+//!   J_l(r) = I + (1 − cos θ)/θ² \[r\]× + (θ − sin θ)/θ³ \[r\]×².
 //! - log: the inverse of exp on θ ∈ [0, π], via the quaternion (stable near 0 and near π).
 //!
 //! Every coefficient switches to its Taylor series below `SMALL_ANGLE_RAD`, so all functions
@@ -15,7 +15,7 @@ use nalgebra::{Matrix3, Matrix3x4, Matrix4x3, Vector3, Vector4};
 /// (truncation error < θ⁶/5040 ≈ 2e-22 relative, below f64 rounding).
 const SMALL_ANGLE_RAD: f64 = 1e-4;
 
-/// Skew-symmetric matrix [v]× with [v]× u = v × u.
+/// Skew-symmetric matrix \[v\]× with \[v\]× u = v × u.
 #[inline]
 pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
@@ -37,14 +37,14 @@ fn coefficients(theta2: f64) -> (f64, f64, f64) {
     }
 }
 
-/// R = exp([r]×) (Rodrigues' formula).
+/// R = exp(\[r\]×) (Rodrigues' formula).
 pub fn exp(r: &Vector3<f64>) -> Matrix3<f64> {
     let (a, b, _) = coefficients(r.norm_squared());
     let k = skew(r);
     Matrix3::identity() + k * a + k * k * b
 }
 
-/// SO(3) left Jacobian J_l(r): exp([r + δ]×) ≈ exp([J_l δ]×) exp([r]×) for small δ.
+/// SO(3) left Jacobian J_l(r): exp([r + δ]×) ≈ exp([J_l δ]×) exp(\[r\]×) for small δ.
 pub fn left_jacobian(r: &Vector3<f64>) -> Matrix3<f64> {
     let (_, b, c) = coefficients(r.norm_squared());
     let k = skew(r);
@@ -113,11 +113,7 @@ pub fn rotvec_from_quat_jacobian(q: &Vector4<f64>) -> Matrix3x4<f64> {
     // ∂f/∂n = (2w/(w² + n²) − f)/n, Taylor for small n: f ≈ 2/w − (2/3) n²/w³ ⇒ ∂f/∂n / n ≈ −4/(3w³).
     let s2 = w * w + n * n;
     let df_dw = -2.0 / s2;
-    let df_dn_over_n = if n < SMALL_ANGLE_RAD * w.abs().max(1e-300) {
-        -4.0 / (3.0 * w * w * w)
-    } else {
-        (2.0 * w / s2 - f) / (n * n)
-    };
+    let df_dn_over_n = if n < SMALL_ANGLE_RAD * w.abs().max(1e-300) { -4.0 / (3.0 * w * w * w) } else { (2.0 * w / s2 - f) / (n * n) };
     let mut j = Matrix3x4::zeros();
     for row in 0..3 {
         j[(row, 0)] = df_dw * v[row] * flip;

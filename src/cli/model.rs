@@ -34,17 +34,24 @@ pub struct ModelArgs {
     pub side: Option<String>,
     /// Fingertip vertex ids, thumb,index,middle,ring,pinky (default: the file's, else the
     /// smplx/EvRealHands set 744,320,443,554,671).
-    #[arg(long, value_delimiter = ',', num_args = 5)]
+    #[arg(long, value_delimiter = ',')]
     pub tips: Option<Vec<usize>>,
 }
 
 impl ModelArgs {
-    fn options(&self) -> LoadOptions {
-        LoadOptions {
+    fn options(&self) -> Result<LoadOptions> {
+        let fingertip_ids = match &self.tips {
+            Some(t) => Some(
+                <[usize; 5]>::try_from(t.as_slice())
+                    .map_err(|_| anyhow::anyhow!("--tips takes 5 vertex ids (thumb,index,middle,ring,pinky), got {}", t.len()))?,
+            ),
+            None => None,
+        };
+        Ok(LoadOptions {
             side: self.side.as_deref().map(|s| if s == "left" { Side::Left } else { Side::Right }),
-            fingertip_ids: self.tips.as_ref().and_then(|t| t.clone().try_into().ok()),
+            fingertip_ids,
             flat_hand_mean: false,
-        }
+        })
     }
 
     pub fn load(&self) -> Result<HandModel> {
@@ -52,7 +59,7 @@ impl ModelArgs {
             return builtin::load().context("loading the built-in hand");
         }
         let path = Path::new(&self.model);
-        HandModel::load(path, &self.options()).with_context(|| format!("loading {}", path.display()))
+        HandModel::load(path, &self.options()?).with_context(|| format!("loading {}", path.display()))
     }
 }
 
@@ -63,7 +70,7 @@ pub struct InfoArgs {
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
-    #[arg(long, value_delimiter = ',', num_args = 5, help = "Fingertip vertex ids for validation")]
+    #[arg(long, value_delimiter = ',', help = "Fingertip vertex ids for validation")]
     pub tips: Option<Vec<usize>>,
 }
 
@@ -83,7 +90,7 @@ pub struct ConvertModelArgs {
     #[arg(long, value_parser = ["right", "left"])]
     pub side: Option<String>,
     /// Fingertip vertex ids (thumb,index,middle,ring,pinky) to store.
-    #[arg(long, value_delimiter = ',', num_args = 5)]
+    #[arg(long, value_delimiter = ',')]
     pub tips: Option<Vec<usize>>,
 }
 
@@ -215,7 +222,9 @@ fn info(a: &InfoArgs) -> Result<()> {
         .iter()
         .map(|(k, v)| {
             let (min, max) = match &v.data {
-                ArrayData::Float(x) => x.iter().fold((None, None), |(lo, hi): (Option<f64>, Option<f64>), &y| (Some(lo.map_or(y, |l| l.min(y))), Some(hi.map_or(y, |h| h.max(y))))),
+                ArrayData::Float(x) => x.iter().fold((None, None), |(lo, hi): (Option<f64>, Option<f64>), &y| {
+                    (Some(lo.map_or(y, |l| l.min(y))), Some(hi.map_or(y, |h| h.max(y))))
+                }),
                 ArrayData::Int(x) => (x.iter().min().map(|&y| y as f64), x.iter().max().map(|&y| y as f64)),
             };
             KeyInfo { key: k.clone(), shape: v.shape.clone(), dtype: v.dtype.clone(), min, max }
@@ -225,7 +234,7 @@ fn info(a: &InfoArgs) -> Result<()> {
     let model = if a.file == "builtin" {
         builtin::load().map_err(anyhow::Error::from)
     } else {
-        let mut opts = args.options();
+        let mut opts = args.options()?;
         if opts.side.is_none() {
             let name = Path::new(&a.file).file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default();
             opts.side = Some(if name.contains("left") { Side::Left } else { Side::Right });

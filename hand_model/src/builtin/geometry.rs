@@ -40,7 +40,8 @@ const CHAIN_RADII_M: [[f64; 2]; 5] = [[0.0092, 0.0082], [0.0096, 0.0085], [0.007
 /// Ring stations of a finger, as (segment, fraction): segment 0 = proximal phalanx, 1 = middle,
 /// 2 = distal incl. tip. Joint stations (fraction 1.0 of segments 0, 1) are where the PIP and
 /// DIP rings sit, centred exactly on the joints.
-const FINGER_STATIONS: [(usize, f64); 10] = [(0, 0.3), (0, 0.6), (0, 0.85), (0, 1.0), (1, 0.4), (1, 0.75), (1, 1.0), (2, 0.35), (2, 0.65), (2, 0.88)];
+const FINGER_STATIONS: [(usize, f64); 10] =
+    [(0, 0.3), (0, 0.6), (0, 0.85), (0, 1.0), (1, 0.4), (1, 0.75), (1, 1.0), (2, 0.35), (2, 0.65), (2, 0.88)];
 const THUMB_STATIONS: [(usize, f64); 9] = [(0, 0.35), (0, 0.7), (0, 1.0), (1, 0.5), (1, 1.0), (2, 0.3), (2, 0.55), (2, 0.75), (2, 0.9)];
 /// Fraction of the tip segment where the rounded cap begins.
 const CAP_START: f64 = 0.4;
@@ -395,8 +396,7 @@ impl Builder {
 /// The ring rotated so that it starts at its vertex nearest to vertex `anchor`.
 fn rotate_to_nearest(b: &Builder, ring: &[usize], anchor: usize) -> Vec<usize> {
     let p = b.verts[anchor].pos;
-    let start = (0..ring.len())
-        .min_by(|&i, &j| (b.verts[ring[i]].pos - p).norm().total_cmp(&(b.verts[ring[j]].pos - p).norm()))
-        .unwrap_or(0);
+    let start =
+        (0..ring.len()).min_by(|&i, &j| (b.verts[ring[i]].pos - p).norm().total_cmp(&(b.verts[ring[j]].pos - p).norm())).unwrap_or(0);
     ring[start..].iter().chain(&ring[..start]).copied().collect()
 }

@@ -17,6 +17,7 @@
 //!   countering LBS's collapse;
 //! - `hands_mean`: a relaxed, slightly flexed hand; `hands_components`: an orthonormal basis
 //!   whose first rows are whole-hand synergies (flexion, spread, thumb, hook).
+//!
 //! Stored in `data/builtin_hand.npz` and embedded; [`generate`] rebuilds it bit for bit.
 
 pub mod geometry;
@@ -225,7 +226,7 @@ fn joint_regressor(surf: &Surface) -> Vec<f64> {
     reg
 }
 
-/// The 10 shape modes as displacement fields [V,3,10].
+/// The 10 shape modes as displacement fields `[V,3,10]`.
 fn shape_modes(surf: &Surface) -> Vec<f64> {
     let n = surf.verts.len();
     let mut sd = vec![0.0; n * 3 * NUM_BETAS];
@@ -250,7 +251,13 @@ fn shape_modes(surf: &Surface) -> Vec<f64> {
             radial * 0.08,
             Vector3::new(0.06 * (anchor.x - wrist.x), 0.0, 0.0),
             if is(THUMB) { along * 0.08 } else { Vector3::zeros() },
-            if is(0) { along * 0.05 } else if is(3) { along * -0.05 } else { Vector3::zeros() },
+            if is(0) {
+                along * 0.05
+            } else if is(3) {
+                along * -0.05
+            } else {
+                Vector3::zeros()
+            },
             if is(2) { along * 0.10 } else { Vector3::zeros() },
             match v.part {
                 Part::Chain { chain, s } => radial * (0.10 * s / surf.lengths[chain].iter().sum::<f64>()),
@@ -267,7 +274,7 @@ fn shape_modes(surf: &Surface) -> Vec<f64> {
     sd
 }
 
-/// posedirs [V,3,135]: for joint k ≥ 1 and feature (a, b) = (R_k − I)_{ab},
+/// posedirs `[V,3,135]`: for joint k ≥ 1 and feature (a, b) = (R_k − I)_{ab},
 /// ∂Δv_{a'}/∂(R−I)_{ab} = −c w(1−w)(δ_{a'a} d_b + δ_{a'b} d_a), d = v − J_k.
 fn pose_correctives(surf: &Surface, weights: &[f64]) -> Vec<f64> {
     let n = surf.verts.len();
@@ -302,7 +309,13 @@ fn relaxed_mean() -> [f64; NUM_POSE] {
     for c in 0..4 {
         for (k, &j) in CHAINS[c].iter().enumerate() {
             // Pinky and ring curl a little more at rest.
-            let extra = if c == 2 { 1.25 } else if c == 3 { 1.12 } else { 1.0 };
+            let extra = if c == 2 {
+                1.25
+            } else if c == 3 {
+                1.12
+            } else {
+                1.0
+            };
             m[3 * (j - 1) + 2] = flex[k] * extra;
         }
     }

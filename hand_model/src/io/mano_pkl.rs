@@ -42,7 +42,9 @@ fn bad(key: &str, why: impl Into<String>) -> ModelError {
 
 /// Any array-valued entry → dense C-ordered array.
 fn to_array(key: &str, v: &Value) -> Result<RawArray, ModelError> {
-    let Value::Object(o) = v else { return Err(bad(key, format!("unsupported value {}", kind(v)))) };
+    let Value::Object(o) = v else {
+        return Err(bad(key, format!("unsupported value {}", kind(v))));
+    };
     let o = o.borrow();
     match o.class {
         Global::Ndarray => ndarray(key, &o),
@@ -73,7 +75,9 @@ fn kind(v: &Value) -> &'static str {
 
 /// The value stored under `name` in an object's state dict.
 fn state_field(key: &str, o: &Object, name: &str) -> Result<Value, ModelError> {
-    let Some(Value::Dict(d)) = &o.state else { return Err(bad(key, format!("{:?} object has no state dict", o.class))) };
+    let Some(Value::Dict(d)) = &o.state else {
+        return Err(bad(key, format!("{:?} object has no state dict", o.class)));
+    };
     let found = d.borrow().iter().find(|(k, _)| k.as_bytes() == Some(name.as_bytes())).map(|(_, v)| v.clone());
     found.ok_or_else(|| bad(key, format!("{:?} state has no {name:?}", o.class)))
 }
@@ -87,7 +91,9 @@ fn int(key: &str, v: &Value, what: &str) -> Result<i64, ModelError> {
 }
 
 fn shape_of(key: &str, v: &Value) -> Result<Vec<usize>, ModelError> {
-    let Value::Tuple(t) = v else { return Err(bad(key, format!("shape is a {}", kind(v)))) };
+    let Value::Tuple(t) = v else {
+        return Err(bad(key, format!("shape is a {}", kind(v))));
+    };
     t.iter()
         .map(|d| {
             let n = int(key, d, "shape entry")?;
@@ -98,7 +104,9 @@ fn shape_of(key: &str, v: &Value) -> Result<Vec<usize>, ModelError> {
 
 /// numpy dtype: (kind char, bytes per element, byte order char) from `dtype('f8', 0, 1)` + state.
 fn dtype(key: &str, v: &Value) -> Result<(char, usize, char), ModelError> {
-    let Value::Object(o) = v else { return Err(bad(key, format!("dtype is a {}", kind(v)))) };
+    let Value::Object(o) = v else {
+        return Err(bad(key, format!("dtype is a {}", kind(v))));
+    };
     let o = o.borrow();
     if o.class != Global::Dtype {
         return Err(bad(key, "dtype field is not a numpy.dtype"));
@@ -158,9 +166,7 @@ fn convert(key: &str, raw: &[u8], (kind_char, size, order): (char, usize, char),
         }
         _ => {
             return Err(ModelError::WrongDtype {
-                key: key.to_owned(),
-                found: dtype_name,
-                expected: "f4, f8, i1–i8, u1–u8 or bool".into(),
+                key: key.to_owned(), found: dtype_name, expected: "f4, f8, i1–i8, u1–u8 or bool".into()
             })
         }
     })
@@ -168,7 +174,9 @@ fn convert(key: &str, raw: &[u8], (kind_char, size, order): (char, usize, char),
 
 /// numpy ndarray state: (version, shape, dtype, is_fortran, raw).
 fn ndarray(key: &str, o: &Object) -> Result<RawArray, ModelError> {
-    let Some(Value::Tuple(st)) = &o.state else { return Err(bad(key, "ndarray without a state tuple")) };
+    let Some(Value::Tuple(st)) = &o.state else {
+        return Err(bad(key, "ndarray without a state tuple"));
+    };
     let (shape_v, dtype_v, fortran_v, raw_v) = match st.len() {
         5 => (&st[1], &st[2], &st[3], &st[4]),
         4 => (&st[0], &st[1], &st[2], &st[3]),
@@ -191,7 +199,9 @@ fn select(key: &str, o: &Object) -> Result<RawArray, ModelError> {
     let a = to_array(key, &state_field(key, o, "a")?)?;
     let idxs = to_array(key, &state_field(key, o, "idxs")?)?;
     let shape = shape_of(key, &state_field(key, o, "preferred_shape")?)?;
-    let ArrayData::Int(idxs) = idxs.data else { return Err(bad(key, "Select idxs are not integers")) };
+    let ArrayData::Int(idxs) = idxs.data else {
+        return Err(bad(key, "Select idxs are not integers"));
+    };
     if idxs.len() != shape.iter().product::<usize>() {
         return Err(bad(key, format!("Select of {} indices into shape {shape:?}", idxs.len())));
     }
@@ -207,7 +217,9 @@ fn select(key: &str, o: &Object) -> Result<RawArray, ModelError> {
 /// scipy csc_matrix → dense (m × n), C order.
 fn csc(key: &str, o: &Object) -> Result<RawArray, ModelError> {
     let shape = shape_of(key, &state_field(key, o, "_shape")?)?;
-    let [m, n] = shape[..] else { return Err(bad(key, format!("csc_matrix of shape {shape:?}"))) };
+    let [m, n] = shape[..] else {
+        return Err(bad(key, format!("csc_matrix of shape {shape:?}")));
+    };
     let data = to_array(key, &state_field(key, o, "data")?)?;
     let indices = to_array(key, &state_field(key, o, "indices")?)?;
     let indptr = to_array(key, &state_field(key, o, "indptr")?)?;
@@ -228,7 +240,10 @@ fn csc(key: &str, o: &Object) -> Result<RawArray, ModelError> {
     let mut dense = vec![0.0; m * n];
     for col in 0..n {
         for k in indptr[col] as usize..indptr[col + 1] as usize {
-            let row = usize::try_from(indices[k]).ok().filter(|&r| r < m).ok_or_else(|| bad(key, format!("csc row index {} out of range {m}", indices[k])))?;
+            let row = usize::try_from(indices[k])
+                .ok()
+                .filter(|&r| r < m)
+                .ok_or_else(|| bad(key, format!("csc row index {} out of range {m}", indices[k])))?;
             dense[row * n + col] += vals[k];
         }
     }

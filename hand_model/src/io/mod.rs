@@ -94,4 +94,3 @@ pub(crate) fn fortran_to_c(data: &ArrayData, shape: &[usize]) -> ArrayData {
         ArrayData::Int(v) => ArrayData::Int((0..n).map(|c| v[src_index(c)]).collect()),
     }
 }
-

@@ -24,20 +24,38 @@ pub fn decode(bytes: &[u8]) -> Result<RawModel, ModelError> {
         let file = npz.by_name(name).map_err(|e| npz_err(name, e))?.ok_or_else(|| npz_err(name, "listed but absent"))?;
         let shape: Vec<usize> = file.shape().iter().map(|&d| d as usize).collect();
         let fortran = file.order() == npyz::Order::Fortran;
-        let DType::Plain(ts) = file.dtype() else { return Err(npz_err(name, "structured dtype")) };
+        let DType::Plain(ts) = file.dtype() else {
+            return Err(npz_err(name, "structured dtype"));
+        };
         let dtype = ts.to_string();
         let data = match (ts.type_char(), ts.size_field()) {
             (TypeChar::Float, 8) => ArrayData::Float(file.into_vec::<f64>().map_err(|e| npz_err(name, e))?),
-            (TypeChar::Float, 4) => ArrayData::Float(file.into_vec::<f32>().map_err(|e| npz_err(name, e))?.into_iter().map(f64::from).collect()),
+            (TypeChar::Float, 4) => {
+                ArrayData::Float(file.into_vec::<f32>().map_err(|e| npz_err(name, e))?.into_iter().map(f64::from).collect())
+            }
             (TypeChar::Int, 8) => ArrayData::Int(file.into_vec::<i64>().map_err(|e| npz_err(name, e))?),
-            (TypeChar::Int, 4) => ArrayData::Int(file.into_vec::<i32>().map_err(|e| npz_err(name, e))?.into_iter().map(i64::from).collect()),
-            (TypeChar::Int, 2) => ArrayData::Int(file.into_vec::<i16>().map_err(|e| npz_err(name, e))?.into_iter().map(i64::from).collect()),
+            (TypeChar::Int, 4) => {
+                ArrayData::Int(file.into_vec::<i32>().map_err(|e| npz_err(name, e))?.into_iter().map(i64::from).collect())
+            }
+            (TypeChar::Int, 2) => {
+                ArrayData::Int(file.into_vec::<i16>().map_err(|e| npz_err(name, e))?.into_iter().map(i64::from).collect())
+            }
             (TypeChar::Int, 1) => ArrayData::Int(file.into_vec::<i8>().map_err(|e| npz_err(name, e))?.into_iter().map(i64::from).collect()),
-            (TypeChar::Uint, 8) => ArrayData::Int(file.into_vec::<u64>().map_err(|e| npz_err(name, e))?.into_iter().map(|x| x as i64).collect()),
-            (TypeChar::Uint, 4) => ArrayData::Int(file.into_vec::<u32>().map_err(|e| npz_err(name, e))?.into_iter().map(i64::from).collect()),
-            (TypeChar::Uint, 2) => ArrayData::Int(file.into_vec::<u16>().map_err(|e| npz_err(name, e))?.into_iter().map(i64::from).collect()),
-            (TypeChar::Uint, 1) => ArrayData::Int(file.into_vec::<u8>().map_err(|e| npz_err(name, e))?.into_iter().map(i64::from).collect()),
-            (TypeChar::Bool, 1) => ArrayData::Int(file.into_vec::<bool>().map_err(|e| npz_err(name, e))?.into_iter().map(i64::from).collect()),
+            (TypeChar::Uint, 8) => {
+                ArrayData::Int(file.into_vec::<u64>().map_err(|e| npz_err(name, e))?.into_iter().map(|x| x as i64).collect())
+            }
+            (TypeChar::Uint, 4) => {
+                ArrayData::Int(file.into_vec::<u32>().map_err(|e| npz_err(name, e))?.into_iter().map(i64::from).collect())
+            }
+            (TypeChar::Uint, 2) => {
+                ArrayData::Int(file.into_vec::<u16>().map_err(|e| npz_err(name, e))?.into_iter().map(i64::from).collect())
+            }
+            (TypeChar::Uint, 1) => {
+                ArrayData::Int(file.into_vec::<u8>().map_err(|e| npz_err(name, e))?.into_iter().map(i64::from).collect())
+            }
+            (TypeChar::Bool, 1) => {
+                ArrayData::Int(file.into_vec::<bool>().map_err(|e| npz_err(name, e))?.into_iter().map(i64::from).collect())
+            }
             (TypeChar::ByteStr | TypeChar::UnicodeStr, _) => continue, // e.g. bs_style stored as a string array
             _ => return Err(ModelError::WrongDtype { key: name.clone(), found: dtype, expected: "a numeric dtype".into() }),
         };
@@ -75,12 +93,21 @@ fn densify_sparse_regressor(m: &mut RawModel) -> Result<(), ModelError> {
         return Ok(());
     };
     let bad = |why: &str| ModelError::BadObject { key: KEY.into(), why: why.into() };
-    let (ArrayData::Float(vals), ArrayData::Int(idx), ArrayData::Int(ptr), ArrayData::Int(sh)) = (&data.data, &indices.data, &indptr.data, &shape.data) else {
+    let (ArrayData::Float(vals), ArrayData::Int(idx), ArrayData::Int(ptr), ArrayData::Int(sh)) =
+        (&data.data, &indices.data, &indptr.data, &shape.data)
+    else {
         return Err(bad("sparse J_regressor members have wrong dtypes"));
     };
-    let [rows, cols] = sh[..] else { return Err(bad("sparse J_regressor shape is not 2-D")) };
+    let [rows, cols] = sh[..] else {
+        return Err(bad("sparse J_regressor shape is not 2-D"));
+    };
     let (rows, cols) = (rows.max(0) as usize, cols.max(0) as usize);
-    if ptr.len() != cols + 1 || ptr[0] != 0 || ptr.windows(2).any(|w| w[1] < w[0]) || ptr[cols] as usize != idx.len() || idx.len() != vals.len() {
+    if ptr.len() != cols + 1
+        || ptr[0] != 0
+        || ptr.windows(2).any(|w| w[1] < w[0])
+        || ptr[cols] as usize != idx.len()
+        || idx.len() != vals.len()
+    {
         return Err(bad("sparse J_regressor indptr/indices/data are inconsistent"));
     }
     let mut dense = vec![0.0; rows * cols];

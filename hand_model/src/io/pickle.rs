@@ -243,8 +243,12 @@ impl<'a> Machine<'a> {
 
     /// `REDUCE` / `NEWOBJ`: instantiate an allowed class (record it; run nothing).
     fn instantiate(&mut self, callable: Value, args: Value) -> Result<Value, PickleError> {
-        let Value::Global(g) = callable else { return Err(self.malformed("call of a non-class value")) };
-        let Value::Tuple(args) = args else { return Err(self.malformed("call arguments are not a tuple")) };
+        let Value::Global(g) = callable else {
+            return Err(self.malformed("call of a non-class value"));
+        };
+        let Value::Tuple(args) = args else {
+            return Err(self.malformed("call arguments are not a tuple"));
+        };
         let args: Vec<Value> = args.iter().cloned().collect();
         // _reconstruct(ndarray, shape, dtype) and _reconstructor(cls, base, state): the object's
         // class is the first argument.
@@ -282,10 +286,12 @@ impl<'a> Machine<'a> {
     }
 
     fn set_items(&mut self, items: Vec<Value>) -> Result<(), PickleError> {
-        if items.len() % 2 != 0 {
+        if !items.len().is_multiple_of(2) {
             return Err(self.malformed("odd number of items for SETITEMS"));
         }
-        let Value::Dict(d) = self.top()?.clone() else { return Err(self.malformed("SETITEM(S) on a non-dict")) };
+        let Value::Dict(d) = self.top()?.clone() else {
+            return Err(self.malformed("SETITEM(S) on a non-dict"));
+        };
         let mut it = items.into_iter();
         while let (Some(k), Some(v)) = (it.next(), it.next()) {
             d.borrow_mut().push((k, v));
@@ -294,7 +300,9 @@ impl<'a> Machine<'a> {
     }
 
     fn append(&mut self, items: Vec<Value>) -> Result<(), PickleError> {
-        let Value::List(l) = self.top()?.clone() else { return Err(self.malformed("APPEND(S) on a non-list")) };
+        let Value::List(l) = self.top()?.clone() else {
+            return Err(self.malformed("APPEND(S) on a non-list"));
+        };
         l.borrow_mut().extend(items);
         Ok(())
     }
@@ -532,7 +540,9 @@ mod tests {
     #[test]
     fn refuses_globals_outside_the_allow_list() {
         let p = b"\x80\x02cos\nsystem\nq\x00.";
-        assert!(matches!(parse(p), Err(PickleError::ForbiddenGlobal { ref module, ref name, offset: 2 }) if module == "os" && name == "system"));
+        assert!(
+            matches!(parse(p), Err(PickleError::ForbiddenGlobal { ref module, ref name, offset: 2 }) if module == "os" && name == "system")
+        );
     }
 
     #[test]
