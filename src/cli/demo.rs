@@ -23,22 +23,30 @@ pub struct DemoArgs {
 /// Named demo poses as full (not offset) axis-angle poses, MANO joint order 1..15.
 pub fn demo_poses() -> Vec<(&'static str, [f64; NUM_POSE])> {
     let finger_joints = [[1, 2, 3], [4, 5, 6], [7, 8, 9], [10, 11, 12]];
+    // finger_joints is in chain order (index, middle, pinky, ring), as the axes are.
+    let axes = builtin::finger_flexion_axes();
     let flex = |amount: [f64; 3], fingers: &[usize]| {
         let mut p = [0.0; NUM_POSE];
         for &f in fingers {
             for (k, &j) in finger_joints[f].iter().enumerate() {
-                p[3 * (j - 1) + 2] = amount[k];
+                for a in 0..3 {
+                    p[3 * (j - 1) + a] = amount[k] * axes[f][a];
+                }
             }
         }
         p
     };
     let mut fist = flex([1.45, 1.7, 1.0], &[0, 1, 2, 3]);
-    for (j, a) in [(13, [0.3, 0.0, 0.7]), (14, [0.4, 0.0, 0.4]), (15, [0.6, 0.0, 0.5])] {
-        fist[3 * (j - 1)..3 * j].copy_from_slice(&a);
+    // Thumb folded over the fingers: about its flexion axis ≈ (0.77, 0, 0.64).
+    for (j, t) in [(13, 0.35), (14, 0.6), (15, 0.7)] {
+        for (a, x) in [0.769, 0.0, 0.639].iter().enumerate() {
+            fist[3 * (j - 1) + a] = t * x;
+        }
     }
     let mut point = fist;
     point[..9].copy_from_slice(&[0.0; 9]);
     let mut spread = [0.0; NUM_POSE];
+    // Abduction about the palm normal (y): index towards +z, ring and pinky towards −z.
     for (f, a) in [(0usize, 0.3), (2, -0.45), (3, -0.22)] {
         spread[3 * (finger_joints[f][0] - 1) + 1] = a;
     }

@@ -333,38 +333,27 @@ pub fn build(joints: &[[f64; 3]; NUM_JOINTS]) -> Surface {
         let ch = &chains[c];
         let stations: &[(usize, f64)] = if c == THUMB { &THUMB_STATIONS } else { &FINGER_STATIONS };
         let mut prev = base_loops[c].clone();
-        // Thumb: match ring angles to its (irregular) base loop, relaxing to uniform.
-        let base_angles: Vec<f64> = if c == THUMB {
-            let (c0, d0, _) = ch.at(0, 0.0);
+        // Ring vertex 0 sits in the direction of base-loop vertex 0 (for the thumb, whose base
+        // loop is irregular, measured in its first ring's plane); the loft then follows arc length.
+        let phase = if c == THUMB {
+            let (c0, d0, _) = ch.at(stations[0].0, stations[0].1);
             let (side, up) = frame(&d0);
-            let mut last = f64::NEG_INFINITY;
-            prev.iter()
-                .map(|&v| {
-                    let o = b.verts[v].pos - c0;
-                    let mut a = o.dot(&up).atan2(o.dot(&side));
-                    while a < last {
-                        a += std::f64::consts::TAU;
-                    }
-                    last = a;
-                    a
-                })
-                .collect()
+            let o = b.verts[prev[0]].pos - c0;
+            o.dot(&up).atan2(o.dot(&side))
         } else {
-            (0..FINGER_RING).map(|k| ring_angle(k, FINGER_RING)).collect()
+            ring_angle(0, FINGER_RING)
         };
         let total = ch.total();
-        for (r, &(seg, frac)) in stations.iter().enumerate() {
+        for &(seg, frac) in stations {
             let (center, d, s) = ch.at(seg, frac);
             let (side, up) = frame(&d);
             let taper = 1.0 - 0.2 * s / total;
             let joint_bulge = if frac >= 1.0 { 1.04 } else { 1.0 };
             let cap = if seg == 2 && frac > CAP_START { (1.0 - ((frac - CAP_START) / (1.0 - CAP_START)).powi(2)).sqrt() } else { 1.0 };
             let [rw, rh] = CHAIN_RADII_M[c].map(|x| x * taper * joint_bulge * cap);
-            let relax = if c == THUMB { (r as f64 / 3.0).min(1.0) } else { 1.0 };
             let ring: Vec<usize> = (0..FINGER_RING)
                 .map(|k| {
-                    let uniform = base_angles[0] + std::f64::consts::TAU * k as f64 / FINGER_RING as f64;
-                    let phi = if c == THUMB { base_angles[k] + (uniform - base_angles[k]) * relax } else { base_angles[k] };
+                    let phi = phase + std::f64::consts::TAU * k as f64 / FINGER_RING as f64;
                     let pos = center + side * (rw * phi.cos()) + up * (rh * phi.sin());
                     b.add(pos, center, Part::Chain { chain: c, s })
                 })

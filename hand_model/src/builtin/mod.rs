@@ -299,24 +299,33 @@ fn pose_correctives(surf: &Surface, weights: &[f64]) -> Vec<f64> {
     pd
 }
 
+/// Flexion axis of each finger (chain order index, middle, pinky, ring) at rest: perpendicular
+/// to the proximal bone d within the palm plane, a = d × (−y) normalised, so that a rotation
+/// θ about a curls the finger straight towards the palm (−y). For the middle finger it is ≈ +z.
+pub fn finger_flexion_axes() -> [[f64; 3]; 4] {
+    std::array::from_fn(|c| {
+        let [a, b, _] = CHAINS[c].map(|j| Vector3::from(MANO_REST_JOINTS[j]));
+        let mut d = b - a;
+        d.y = 0.0;
+        d.normalize().cross(&-Vector3::y()).normalize().into()
+    })
+}
+
 /// Flexion axis of the thumb at rest (unit, ≈ perpendicular to the thumb in the palm plane).
 const THUMB_FLEX_AXIS: [f64; 3] = [0.769, 0.0, 0.639];
 
-/// Relaxed hand: fingers slightly curled (flexion is +z for the fingers), thumb slightly flexed.
+/// Relaxed hand: fingers slightly curled about their flexion axes, thumb slightly flexed.
 fn relaxed_mean() -> [f64; NUM_POSE] {
     let mut m = [0.0; NUM_POSE];
     let flex = [0.22, 0.30, 0.15];
+    // Pinky (chain 2) and ring (chain 3) curl a little more at rest.
+    let extra = [1.0, 1.0, 1.25, 1.12];
+    let axes = finger_flexion_axes();
     for c in 0..4 {
         for (k, &j) in CHAINS[c].iter().enumerate() {
-            // Pinky and ring curl a little more at rest.
-            let extra = if c == 2 {
-                1.25
-            } else if c == 3 {
-                1.12
-            } else {
-                1.0
-            };
-            m[3 * (j - 1) + 2] = flex[k] * extra;
+            for a in 0..3 {
+                m[3 * (j - 1) + a] = flex[k] * extra[c] * axes[c][a];
+            }
         }
     }
     for (k, &j) in CHAINS[THUMB].iter().enumerate() {
@@ -335,10 +344,13 @@ fn pose_basis() -> Vec<f64> {
     let mut flex = [0.0; NUM_POSE];
     let mut spread = [0.0; NUM_POSE];
     let mut hook = [0.0; NUM_POSE];
+    let axes = finger_flexion_axes();
     for c in 0..4 {
         for (k, &j) in CHAINS[c].iter().enumerate() {
-            flex[3 * (j - 1) + 2] = 1.0;
-            hook[3 * (j - 1) + 2] = if k == 0 { -1.0 } else { 0.5 };
+            for a in 0..3 {
+                flex[3 * (j - 1) + a] = axes[c][a];
+                hook[3 * (j - 1) + a] = if k == 0 { -axes[c][a] } else { 0.5 * axes[c][a] };
+            }
         }
         // Spread: abduction of MCPs away from the middle finger (index +, ring/pinky −).
         spread[3 * (CHAINS[c][0] - 1) + 1] = [1.0, 0.0, -1.5, -0.7][c];
