@@ -194,18 +194,25 @@ impl HandModel {
         }
         // corr[k][r][p]: ∂v_p,r/∂θ_(k+1)p ; corr[k][r][3]: the corrective itself.
         let mut corr = [[[0.0f64; 4]; 3]; NUM_JOINTS - 1];
+        let Some(jac) = jac else {
+            // Forward only: v_i = Σ_j w_ij (R^w_j v_p,i + T_j) + trans, no subtree sums.
+            for i in 0..n {
+                let vp = self.posed_rest_vertex(i, &p.betas, &kin.feat);
+                let (wj, wv) = self.weights_sparse.row(i);
+                let mut v = [trans.x, trans.y, trans.z];
+                for (&j, &w) in wj.iter().zip(wv) {
+                    let (r, t) = (&rw[j as usize], &tk[j as usize]);
+                    for a in 0..3 {
+                        v[a] += w * (r[3 * a] * vp[0] + r[3 * a + 1] * vp[1] + r[3 * a + 2] * vp[2] + t[a]);
+                    }
+                }
+                out.vertices[i] = v;
+            }
+            return;
+        };
         for i in 0..n {
             let (blocks, block_values) = self.correctives.row(i);
-            let mut vp = [0.0f64; 3];
-            for c in 0..3 {
-                let r = i * 3 + c;
-                let sd = &self.shapedirs[r * NUM_BETAS..][..NUM_BETAS];
-                let mut x = self.v_template[r];
-                for b in 0..NUM_BETAS {
-                    x += sd[b] * p.betas[b];
-                }
-                vp[c] = x;
-            }
+            let mut vp = self.shaped_vertex(i, &p.betas);
             for (&k, bv) in blocks.iter().zip(block_values) {
                 let k = k as usize;
                 for c in 0..3 {
@@ -248,9 +255,6 @@ impl HandModel {
                 }
             }
             out.vertices[i] = [u[0][0] + trans.x, u[0][1] + trans.y, u[0][2] + trans.z];
-            let Some(jac) = jac.as_deref_mut() else {
-                continue;
-            };
             let rows = &mut jac.vertices[i * 3 * NUM_PARAMS..][..3 * NUM_PARAMS];
             let (r0, rest) = rows.split_at_mut(NUM_PARAMS);
             let (r1, r2) = rest.split_at_mut(NUM_PARAMS);
@@ -261,10 +265,18 @@ impl HandModel {
             r2[TRANS..GLOBAL_ORIENT].copy_from_slice(&[0.0, 0.0, 1.0]);
             // ∂v/∂θ_kq = ω_kq × lever_k, lever_k = U_k − W_k t^w_k.
             {
+                // Fixed-size views (the row layout guarantees 48 rotation columns), so the
+                // constant indices below need no bounds checks.
                 let rot0: &mut [f64; 48] = (&mut r0[GLOBAL_ORIENT..BETAS]).try_into().unwrap_or_else(|_| unreachable!());
                 let rot1: &mut [f64; 48] = (&mut r1[GLOBAL_ORIENT..BETAS]).try_into().unwrap_or_else(|_| unreachable!());
                 let rot2: &mut [f64; 48] = (&mut r2[GLOBAL_ORIENT..BETAS]).try_into().unwrap_or_else(|_| unreachable!());
+                rot0.fill(0.0);
+                rot1.fill(0.0);
+                rot2.fill(0.0);
                 for k in 0..NUM_JOINTS {
+                    if wsum[k] == 0.0 {
+                        continue; // no weight in k's subtree: ∂v/∂θ_k = 0
+                    }
                     let (lx, ly, lz) = (u[k][0] - tw[k][0] * wsum[k], u[k][1] - tw[k][1] * wsum[k], u[k][2] - tw[k][2] * wsum[k]);
                     for q in 0..3 {
                         let [ox, oy, oz] = omega[k][q];
@@ -304,6 +316,30 @@ impl HandModel {
                 row[BETAS..].copy_from_slice(&d);
             }
         }
+    }
+
+    /// v_s,i = v_template_i + S_i β.
+    #[inline]
+    fn shaped_vertex(&self, i: usize, betas: &[f64; NUM_BETAS]) -> [f64; 3] {
+        std::array::from_fn(|c| {
+            let r = i * 3 + c;
+            let sd = &self.shapedirs[r * NUM_BETAS..][..NUM_BETAS];
+            self.v_template[r] + sd.iter().zip(betas).map(|(a, b)| a * b).sum::<f64>()
+        })
+    }
+
+    /// v_p,i = v_template_i + S_i β + Σ_k P_i,k vec(R_k − I) (non-zero corrective blocks only).
+    #[inline]
+    fn posed_rest_vertex(&self, i: usize, betas: &[f64; NUM_BETAS], feat: &[f64; NUM_POSE_FEATURES]) -> [f64; 3] {
+        let mut vp = self.shaped_vertex(i, betas);
+        let (blocks, block_values) = self.correctives.row(i);
+        for (&k, bv) in blocks.iter().zip(block_values) {
+            let f = &feat[9 * k as usize..][..9];
+            for c in 0..3 {
+                vp[c] += bv[c].iter().zip(f).map(|(a, b)| a * b).sum::<f64>();
+            }
+        }
+        vp
     }
 
     fn joint_jacobian(&self, kin: &Kinematics, out: &mut Vec<f64>) {
@@ -402,8 +438,12 @@ mod tests {
         let mut worst_rel = 0.0f64;
         for p in samples(model) {
             let (out, jac) = model.forward_with_jacobian(&p);
+            // The forward-only path sums Σ_j w_ij y_ij directly, the Jacobian path through subtree
+            // sums: the same formula in another order, equal to rounding (≈ 1e-17 m).
             let f = model.forward(&p);
-            assert_eq!(out.vertices, f.vertices);
+            for (a, b) in out.vertices.iter().zip(&f.vertices) {
+                assert!((0..3).all(|c| (a[c] - b[c]).abs() < 1e-14), "{a:?} vs {b:?}");
+            }
             let phi = p.to_vec();
             for col in 0..NUM_PARAMS {
                 let mut a = phi.clone();
