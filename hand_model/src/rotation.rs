@@ -162,6 +162,18 @@ pub fn matrix_from_quat(q: &Vector4<f64>) -> Matrix3<f64> {
     )
 }
 
+/// ∂R/∂q_p (p = w, x, y, z) of [`matrix_from_quat`] (the formula's derivative; for a unit q).
+pub fn matrix_from_quat_jacobian(q: &Vector4<f64>) -> [Matrix3<f64>; 4] {
+    let (w, x, y, z) = (q[0], q[1], q[2], q[3]);
+    let m = |a: [f64; 9]| Matrix3::from_row_slice(&a).scale(2.0);
+    [
+        m([0.0, -z, y, z, 0.0, -x, -y, x, 0.0]),
+        m([0.0, y, z, y, -2.0 * x, -w, z, w, -2.0 * x]),
+        m([-2.0 * y, x, w, x, 0.0, z, -w, z, -2.0 * y]),
+        m([-2.0 * z, -w, x, w, -2.0 * z, y, x, y, 0.0]),
+    ]
+}
+
 /// Unit quaternion (w ≥ 0) of a rotation matrix (Shepperd's method: the largest of the four
 /// diagonal combinations is the pivot, so it is stable for every angle, π included).
 pub fn quat_from_matrix(m: &Matrix3<f64>) -> Vector4<f64> {
@@ -285,6 +297,14 @@ mod tests {
                 e[p] = H;
                 let fd = (quat_from_rotvec(&(r + e)) - quat_from_rotvec(&(r - e))) / (2.0 * H);
                 worst = worst.max((fd - j.column(p)).norm());
+            }
+            let jm = matrix_from_quat_jacobian(&quat_from_rotvec(&r));
+            for p in 0..4 {
+                let mut e = Vector4::zeros();
+                e[p] = H;
+                let q = quat_from_rotvec(&r);
+                let fd = (matrix_from_quat(&(q + e)) - matrix_from_quat(&(q - e))) / (2.0 * H);
+                worst = worst.max((fd - jm[p]).norm());
             }
             // rotvec_from_quat: away from θ = π where the canonical branch switches.
             if r.norm() > 3.1 {

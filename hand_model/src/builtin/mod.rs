@@ -193,7 +193,10 @@ fn joint_regressor(surf: &Surface) -> Vec<f64> {
             let c = CHAINS.iter().position(|ch| ch.contains(&j)).unwrap_or(0);
             let k = CHAINS[c].iter().position(|&x| x == j).unwrap_or(0);
             match k {
-                // The proximal joint: base loop and first ring (non-coplanar).
+                // A finger's MCP: its knuckle loop only, so that finger-length modes leave the
+                // palm alone. The thumb's CMC: base loop and first ring (its loop is far from
+                // J13, and the two are not coplanar).
+                0 if c != THUMB => surf.base_loops[c].clone(),
                 0 => surf.base_loops[c].iter().chain(&surf.chain_rings[c][0]).copied().collect(),
                 // Middle and distal joints: the ring centred on the joint.
                 _ => {
@@ -454,6 +457,31 @@ mod tests {
             }
         }
         assert!(crate::JointLimits::anatomical().contains(&m.hands_mean));
+    }
+
+    #[test]
+    fn shape_modes_do_what_their_names_say() {
+        let m = generate();
+        let len = |betas: [f64; NUM_BETAS], a: usize, b: usize| {
+            let p = crate::HandParams { betas, ..crate::HandParams::zeros() };
+            let kp = m.forward(&p).keypoints(crate::KeypointOrder::Native);
+            (Vector3::from(kp[a]) - Vector3::from(kp[b])).norm()
+        };
+        let unit = |k: usize, s: f64| {
+            let mut b = [0.0; NUM_BETAS];
+            b[k] = s;
+            b
+        };
+        // 0 size: everything ×1.05 per unit; 2 finger length: middle finger (MCP 4 → tip 18)
+        // longer, palm (wrist 0 → MCP 4) unchanged; 4 palm length: the reverse; 7 pinky only.
+        let base_finger = len([0.0; NUM_BETAS], 4, 18);
+        let base_palm = len([0.0; NUM_BETAS], 0, 4);
+        assert!((len(unit(0, 1.0), 0, 18) / len([0.0; NUM_BETAS], 0, 18) - 1.05).abs() < 1e-9);
+        assert!(len(unit(2, 1.0), 4, 18) > base_finger * 1.05);
+        assert!((len(unit(2, 1.0), 0, 4) - base_palm).abs() < 1e-9);
+        assert!(len(unit(4, 1.0), 0, 4) > base_palm * 1.04);
+        assert!((len(unit(7, 1.0), 4, 18) - base_finger).abs() < 1e-9);
+        assert!(len(unit(7, 1.0), 7, 20) > len([0.0; NUM_BETAS], 7, 20) * 1.08);
     }
 
     #[test]

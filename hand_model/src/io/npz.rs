@@ -1,7 +1,9 @@
-//! `.npz` model files: the MANO keys as NumPy arrays (the smplx-style converted form), with a
-//! dense or scipy-sparse (`J_regressor` stored as `J_regressor/data`, `…/indices`, `…/indptr`,
-//! `…/shape`, or a scipy `save_npz` layout) `J_regressor`. Writing is deterministic: fixed member
-//! order, fixed timestamps, deflate — so the same arrays give the same bytes.
+//! `.npz` model files: the MANO keys as NumPy arrays (the smplx-style converted form). The
+//! `J_regressor` may be dense, or sparse in scipy's CSC arrays stored as the members
+//! `J_regressor_data`, `J_regressor_indices`, `J_regressor_indptr`, `J_regressor_shape` (what a
+//! converter gets by saving `csc.data`, `csc.indices`, … under those names). Writing is
+//! deterministic: fixed member order, fixed timestamps, deflate — the same arrays give the same
+//! bytes.
 
 use std::io::{Cursor, Write};
 
@@ -174,6 +176,34 @@ mod tests {
         assert_eq!(m.arrays["x"], a);
         assert_eq!(m.arrays["f"].data, f.data);
         assert_eq!(m.arrays["f"].dtype, "<u4");
+    }
+
+    #[test]
+    fn sparse_j_regressor_members_become_the_dense_matrix() {
+        // 2×3 CSC: column 0 has (row 1, 0.5), column 2 has (row 0, 2.0) and (row 1, 1.5).
+        let f = |v: Vec<f64>| RawArray { shape: vec![v.len()], dtype: "<f8".into(), data: ArrayData::Float(v) };
+        let i = |v: Vec<i64>| RawArray { shape: vec![v.len()], dtype: "<i8".into(), data: ArrayData::Int(v) };
+        let (data, idx, ptr, shape) = (f(vec![0.5, 2.0, 1.5]), i(vec![1, 0, 1]), i(vec![0, 1, 1, 3]), i(vec![2, 3]));
+        let b = encode(&[
+            ("J_regressor_data", &data),
+            ("J_regressor_indices", &idx),
+            ("J_regressor_indptr", &ptr),
+            ("J_regressor_shape", &shape),
+        ])
+        .unwrap();
+        let m = decode(&b).unwrap();
+        let j = &m.arrays["J_regressor"];
+        assert_eq!(j.shape, vec![2, 3]);
+        assert_eq!(j.data, ArrayData::Float(vec![0.0, 0.0, 2.0, 0.5, 0.0, 1.5]));
+        let bad = i(vec![0, 1, 1, 4]);
+        let b = encode(&[
+            ("J_regressor_data", &data),
+            ("J_regressor_indices", &idx),
+            ("J_regressor_indptr", &bad),
+            ("J_regressor_shape", &shape),
+        ])
+        .unwrap();
+        assert!(matches!(decode(&b), Err(ModelError::BadObject { .. })));
     }
 
     #[test]
