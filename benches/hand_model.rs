@@ -7,6 +7,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test and bench scaffolding
 
 use divan::{black_box, Bencher};
+use hand_model::testing::XorShift;
 use hand_model::{builtin, HandJacobian, HandModel, HandOutput, HandParams, KeypointOrder};
 
 fn main() {
@@ -15,13 +16,8 @@ fn main() {
 
 /// Deterministic generic parameters (xorshift), ~0.3 rad per pose component.
 fn params(seed: u64) -> HandParams {
-    let mut s = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
-    let mut rnd = move || {
-        s ^= s << 13;
-        s ^= s >> 7;
-        s ^= s << 17;
-        (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-    };
+    let mut g = XorShift::new(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1);
+    let mut rnd = move || g.symmetric();
     let phi: Vec<f64> = (0..61).map(|i| if i < 3 { 0.1 * rnd() } else { 0.3 * rnd() }).collect();
     HandParams::try_from_slice(&phi).expect("61 finite values")
 }
@@ -29,13 +25,8 @@ fn params(seed: u64) -> HandParams {
 /// The built-in hand with dense weights and posedirs (MANO's cost profile).
 fn dense_model() -> HandModel {
     let mut m = builtin::load().expect("built-in hand");
-    let mut s = 12345u64;
-    let mut rnd = move || {
-        s ^= s << 13;
-        s ^= s >> 7;
-        s ^= s << 17;
-        (s >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut g = XorShift::new(12345);
+    let mut rnd = move || g.uniform();
     for x in &mut m.posedirs {
         *x += 1e-4 * (rnd() - 0.5);
     }

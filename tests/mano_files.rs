@@ -70,14 +70,12 @@ fn truncated_pickles_are_typed_errors_at_every_cut() {
 #[test]
 fn corrupted_pickles_never_panic() {
     let bytes = std::fs::read(PKL).unwrap();
-    let mut s = 0x1234_5678_9abc_def1_u64;
+    let mut g = hand_model::testing::XorShift::new(0x1234_5678_9abc_def1);
     let mut rejected = 0;
     for _ in 0..400 {
         let mut b = bytes.clone();
         for _ in 0..3 {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
+            let s = g.next_u64();
             let at = (s % b.len() as u64) as usize;
             b[at] ^= (s >> 32) as u8 | 1;
         }

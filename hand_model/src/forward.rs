@@ -90,7 +90,7 @@ impl HandModel {
             dtk: [[Vector3::zeros(); NUM_BETAS]; NUM_JOINTS],
         };
         let dj = |k: usize, b: usize| {
-            let s = &self.joint_shapedirs;
+            let s = &self.derived.joint_shapedirs;
             Vector3::new(s[(k * 3) * NUM_BETAS + b], s[(k * 3 + 1) * NUM_BETAS + b], s[(k * 3 + 2) * NUM_BETAS + b])
         };
         for k in 0..NUM_JOINTS {
@@ -198,7 +198,7 @@ impl HandModel {
             // Forward only: v_i = Σ_j w_ij (R^w_j v_p,i + T_j) + trans, no subtree sums.
             for i in 0..n {
                 let vp = self.posed_rest_vertex(i, &p.betas, &kin.feat);
-                let (wj, wv) = self.weights_sparse.row(i);
+                let (wj, wv) = self.derived.weights_sparse.row(i);
                 let mut v = [trans.x, trans.y, trans.z];
                 for (&j, &w) in wj.iter().zip(wv) {
                     let (r, t) = (&rw[j as usize], &tk[j as usize]);
@@ -211,7 +211,7 @@ impl HandModel {
             return;
         };
         for i in 0..n {
-            let (blocks, block_values) = self.correctives.row(i);
+            let (blocks, block_values) = self.derived.correctives.row(i);
             let mut vp = self.shaped_vertex(i, &p.betas);
             for (&k, bv) in blocks.iter().zip(block_values) {
                 let k = k as usize;
@@ -227,7 +227,7 @@ impl HandModel {
                     vp[c] += acc[3];
                 }
             }
-            let (wj, wv) = self.weights_sparse.row(i);
+            let (wj, wv) = self.derived.weights_sparse.row(i);
             // Per-joint weighted points u_j = w_ij y_ij, then subtree sums (children → parents).
             let mut u = [[0.0f64; 3]; NUM_JOINTS];
             let mut wsum = [0.0f64; NUM_JOINTS];
@@ -332,7 +332,7 @@ impl HandModel {
     #[inline]
     fn posed_rest_vertex(&self, i: usize, betas: &[f64; NUM_BETAS], feat: &[f64; NUM_POSE_FEATURES]) -> [f64; 3] {
         let mut vp = self.shaped_vertex(i, betas);
-        let (blocks, block_values) = self.correctives.row(i);
+        let (blocks, block_values) = self.derived.correctives.row(i);
         for (&k, bv) in blocks.iter().zip(block_values) {
             let f = &feat[9 * k as usize..][..9];
             for c in 0..3 {
@@ -387,13 +387,8 @@ mod tests {
     /// Seeded parameter vectors: generic ones, zero rotations, and rotations near π (global
     /// orient and several joints, as full rotations).
     fn samples(model: &HandModel) -> Vec<HandParams> {
-        let mut s = 0x2545_f491_4f6c_dd1d_u64;
-        let mut rnd = move || {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        let mut g = crate::testing::XorShift::new(0x2545_f491_4f6c_dd1d);
+        let mut rnd = move || g.symmetric();
         let mut out = vec![];
         let mut zero = HandParams::zeros();
         if !model.flat_hand_mean {

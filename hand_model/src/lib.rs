@@ -25,6 +25,7 @@ pub mod limits;
 pub mod model;
 pub mod params;
 pub mod rotation;
+pub mod testing;
 
 pub use error::ModelError;
 pub use forward::{HandJacobian, HandOutput};

@@ -98,15 +98,22 @@ pub struct HandModel {
     pub side: Side,
     /// Pose convention (see [`LoadOptions::flat_hand_mean`]).
     pub flat_hand_mean: bool,
-    /// Derived: non-zero regressor entries (joint, vertex, weight).
+    /// Quantities derived from the arrays by [`HandModel::derive`].
+    pub(crate) derived: Derived,
+}
+
+/// What the forward pass precomputes from the arrays (recomputed by [`HandModel::derive`]).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Derived {
+    /// non-zero regressor entries (joint, vertex, weight).
     pub(crate) j_regressor_sparse: Vec<(usize, usize, f64)>,
-    /// Derived: rest joints J_regressor·v_template `[16,3]`.
+    /// rest joints J_regressor·v_template `[16,3]`.
     pub(crate) j_template: [[f64; 3]; NUM_JOINTS],
-    /// Derived: ∂J/∂β = J_regressor·shapedirs `[16,3,10]`.
+    /// ∂J/∂β = J_regressor·shapedirs `[16,3,10]`.
     pub(crate) joint_shapedirs: Vec<f64>,
-    /// Derived: per vertex, the joints with non-zero weight and the weights (CSR).
+    /// per vertex, the joints with non-zero weight and the weights (CSR).
     pub(crate) weights_sparse: SparseRows<f64>,
-    /// Derived: per vertex, the non-zero 3×9 posedirs blocks, by joint k − 1 (k = 1..15) (CSR).
+    /// per vertex, the non-zero 3×9 posedirs blocks, by joint k − 1 (k = 1..15) (CSR).
     /// Dense for MANO; for sparse correctives (the built-in hand) this is the compact copy the
     /// forward pass streams instead of the 2.5 MB dense array.
     pub(crate) correctives: SparseRows<[[f64; 9]; 3]>,
@@ -279,11 +286,7 @@ impl HandModel {
             fingertip_ids,
             side: opts.side.unwrap_or(Side::Right),
             flat_hand_mean: opts.flat_hand_mean,
-            j_regressor_sparse: Vec::new(),
-            j_template: [[0.0; 3]; NUM_JOINTS],
-            joint_shapedirs: Vec::new(),
-            weights_sparse: SparseRows::default(),
-            correctives: SparseRows::default(),
+            derived: Derived::default(),
         };
         m.derive();
         Ok(m)
@@ -292,30 +295,30 @@ impl HandModel {
     /// Recomputes the derived quantities after the arrays changed.
     pub fn derive(&mut self) {
         let n = self.n_vertices;
-        self.j_regressor_sparse = (0..NUM_JOINTS)
+        self.derived.j_regressor_sparse = (0..NUM_JOINTS)
             .flat_map(|j| (0..n).map(move |v| (j, v)))
             .filter_map(|(j, v)| {
                 let w = self.j_regressor[j * n + v];
                 (w != 0.0).then_some((j, v, w))
             })
             .collect();
-        self.j_template = [[0.0; 3]; NUM_JOINTS];
-        self.joint_shapedirs = vec![0.0; NUM_JOINTS * 3 * NUM_BETAS];
-        for &(j, v, w) in &self.j_regressor_sparse {
+        self.derived.j_template = [[0.0; 3]; NUM_JOINTS];
+        self.derived.joint_shapedirs = vec![0.0; NUM_JOINTS * 3 * NUM_BETAS];
+        for &(j, v, w) in &self.derived.j_regressor_sparse {
             for c in 0..3 {
-                self.j_template[j][c] += w * self.v_template[v * 3 + c];
+                self.derived.j_template[j][c] += w * self.v_template[v * 3 + c];
                 for b in 0..NUM_BETAS {
-                    self.joint_shapedirs[(j * 3 + c) * NUM_BETAS + b] += w * self.shapedirs[(v * 3 + c) * NUM_BETAS + b];
+                    self.derived.joint_shapedirs[(j * 3 + c) * NUM_BETAS + b] += w * self.shapedirs[(v * 3 + c) * NUM_BETAS + b];
                 }
             }
         }
-        self.weights_sparse = SparseRows::from_rows(
+        self.derived.weights_sparse = SparseRows::from_rows(
             self.weights
                 .chunks_exact(NUM_JOINTS)
                 .map(|row| row.iter().enumerate().filter(|(_, &w)| w != 0.0).map(|(j, &w)| (j, w)).collect()),
         );
         let pd = &self.posedirs;
-        self.correctives = SparseRows::from_rows((0..n).map(|v| {
+        self.derived.correctives = SparseRows::from_rows((0..n).map(|v| {
             (0..NUM_JOINTS - 1)
                 .filter_map(|k| {
                     let mut blk = [[0.0; 9]; 3];
@@ -330,15 +333,15 @@ impl HandModel {
 
     /// Rest joints J_regressor·v_template `[16][3]` (β = 0), metres.
     pub fn rest_joints(&self) -> [[f64; 3]; NUM_JOINTS] {
-        self.j_template
+        self.derived.j_template
     }
 
     /// Rest joints for shape β: J(β) = J_regressor·(v_template + shapedirs·β).
     pub fn joints_for_shape(&self, betas: &[f64; NUM_BETAS]) -> [[f64; 3]; NUM_JOINTS] {
-        let mut j = self.j_template;
+        let mut j = self.derived.j_template;
         for (k, jk) in j.iter_mut().enumerate() {
             for (c, x) in jk.iter_mut().enumerate() {
-                let row = &self.joint_shapedirs[(k * 3 + c) * NUM_BETAS..][..NUM_BETAS];
+                let row = &self.derived.joint_shapedirs[(k * 3 + c) * NUM_BETAS..][..NUM_BETAS];
                 *x += row.iter().zip(betas).map(|(a, b)| a * b).sum::<f64>();
             }
         }

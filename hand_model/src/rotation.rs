@@ -220,13 +220,8 @@ mod tests {
 
     /// Deterministic pseudo-random rotation vectors: small, generic, and near π.
     fn samples() -> Vec<Vector3<f64>> {
-        let mut s = 0x9e37_79b9_7f4a_7c15_u64;
-        let mut rnd = move || {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        let mut g = crate::testing::XorShift::new(0x9e37_79b9_7f4a_7c15);
+        let mut rnd = move || g.symmetric();
         let mut out = vec![Vector3::zeros(), Vector3::new(1e-9, -2e-9, 0.0), Vector3::new(3e-5, 1e-5, -2e-5)];
         for _ in 0..40 {
             let axis = Vector3::new(rnd(), rnd(), rnd()).normalize();

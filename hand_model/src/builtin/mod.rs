@@ -24,7 +24,7 @@ pub mod geometry;
 
 use nalgebra::{DMatrix, DVector, Vector3};
 
-use crate::io::RawModel;
+use crate::io::{ArrayData, RawArray, RawModel};
 use crate::model::{HandModel, LoadOptions, Side, NUM_BETAS, NUM_JOINTS, NUM_POSE, NUM_POSE_FEATURES};
 use geometry::{Part, Surface, CHAINS, THUMB};
 
@@ -68,51 +68,40 @@ fn smoothstep(x: f64) -> f64 {
     x * x * (3.0 - 2.0 * x)
 }
 
-/// Generates the built-in hand from scratch (deterministic).
-pub fn generate() -> HandModel {
+/// Generates the built-in hand from scratch (deterministic), as the raw arrays of its file.
+pub fn generate_raw() -> RawModel {
     let surf = geometry::build(&MANO_REST_JOINTS);
     let n = surf.verts.len();
-    let v_template: Vec<f64> = surf.verts.iter().flat_map(|v| [v.pos.x, v.pos.y, v.pos.z]).collect();
     let weights = skinning_weights(&surf);
-    let j_regressor = joint_regressor(&surf);
-    let shapedirs = shape_modes(&surf);
-    let posedirs = pose_correctives(&surf, &weights);
-    let mut m = HandModel {
-        n_vertices: n,
-        v_template,
-        shapedirs,
-        posedirs,
-        j_regressor,
-        weights,
-        parents: crate::model::MANO_PARENTS,
-        faces: surf.faces.clone(),
-        hands_mean: relaxed_mean(),
-        hands_components: pose_basis(),
-        fingertip_ids: [surf.poles[THUMB], surf.poles[0], surf.poles[1], surf.poles[3], surf.poles[2]],
-        side: Side::Right,
-        flat_hand_mean: false,
-        j_regressor_sparse: Vec::new(),
-        j_template: [[0.0; 3]; NUM_JOINTS],
-        joint_shapedirs: Vec::new(),
-        weights_sparse: Default::default(),
-        correctives: Default::default(),
-    };
-    m.derive();
-    m
+    let float = |shape: Vec<usize>, v: Vec<f64>| RawArray { shape, dtype: "<f8".into(), data: ArrayData::Float(v) };
+    let int = |shape: Vec<usize>, dtype: &str, v: Vec<i64>| RawArray { shape, dtype: dtype.into(), data: ArrayData::Int(v) };
+    let mut kintree: Vec<i64> =
+        crate::model::MANO_PARENTS.iter().map(|p| p.map_or(crate::model::ROOT_PARENT_MARKER, |p| p as i64)).collect();
+    kintree.extend(0..NUM_JOINTS as i64);
+    let tips = [surf.poles[THUMB], surf.poles[0], surf.poles[1], surf.poles[3], surf.poles[2]];
+    let arrays = [
+        ("v_template", float(vec![n, 3], surf.verts.iter().flat_map(|v| [v.pos.x, v.pos.y, v.pos.z]).collect())),
+        ("shapedirs", float(vec![n, 3, NUM_BETAS], shape_modes(&surf))),
+        ("posedirs", float(vec![n, 3, NUM_POSE_FEATURES], pose_correctives(&surf, &weights))),
+        ("J_regressor", float(vec![NUM_JOINTS, n], joint_regressor(&surf))),
+        ("weights", float(vec![n, NUM_JOINTS], weights)),
+        ("kintree_table", int(vec![2, NUM_JOINTS], "<i8", kintree)),
+        ("f", int(vec![surf.faces.len(), 3], "<u4", surf.faces.iter().flatten().map(|&i| i64::from(i)).collect())),
+        ("hands_components", float(vec![NUM_POSE, NUM_POSE], pose_basis())),
+        ("hands_mean", float(vec![NUM_POSE], relaxed_mean().to_vec())),
+        ("fingertip_ids", int(vec![5], "<i8", tips.iter().map(|&i| i as i64).collect())),
+    ];
+    RawModel { arrays: arrays.into_iter().map(|(k, a)| (k.to_owned(), a)).collect(), strings: Default::default() }
+}
+
+/// The generated hand, validated by the same loader as every model file.
+pub fn generate() -> Result<HandModel, crate::ModelError> {
+    HandModel::from_raw(&generate_raw(), &LoadOptions { side: Some(Side::Right), ..Default::default() })
 }
 
 /// The generated model as npz bytes (what `data/builtin_hand.npz` holds).
 pub fn generate_npz() -> Result<Vec<u8>, crate::ModelError> {
-    generate().to_npz_bytes()
-}
-
-/// Raw arrays of the generated model (for comparisons).
-pub fn generate_raw() -> RawModel {
-    let mut raw = RawModel::default();
-    for (k, a) in generate().to_raw() {
-        raw.arrays.insert(k.to_owned(), a);
-    }
-    raw
+    generate()?.to_npz_bytes()
 }
 
 /// Weights of a chain vertex at arc length s along chain c: the proximal joint up to the
@@ -402,7 +391,7 @@ mod tests {
 
     #[test]
     fn has_manos_sizes_and_is_an_oriented_disk_open_at_the_wrist() {
-        let m = generate();
+        let m = generate().unwrap();
         assert_eq!(m.n_vertices, 778);
         assert_eq!(m.faces.len(), 1538);
         // Every directed edge at most once (consistent orientation); undirected edges used by
@@ -428,7 +417,7 @@ mod tests {
 
     #[test]
     fn regresses_manos_rest_skeleton_exactly() {
-        let m = generate();
+        let m = generate().unwrap();
         let j = m.rest_joints();
         for k in 0..NUM_JOINTS {
             for c in 0..3 {
@@ -443,7 +432,7 @@ mod tests {
 
     #[test]
     fn weights_are_a_partition_of_unity_and_basis_is_orthonormal() {
-        let m = generate();
+        let m = generate().unwrap();
         for row in m.weights.chunks_exact(NUM_JOINTS) {
             assert!((row.iter().sum::<f64>() - 1.0).abs() < 1e-12);
             assert!(row.iter().all(|&w| w >= 0.0));
@@ -461,7 +450,7 @@ mod tests {
 
     #[test]
     fn shape_modes_do_what_their_names_say() {
-        let m = generate();
+        let m = generate().unwrap();
         let len = |betas: [f64; NUM_BETAS], a: usize, b: usize| {
             let p = crate::HandParams { betas, ..crate::HandParams::zeros() };
             let kp = m.forward(&p).keypoints(crate::KeypointOrder::Native);
