@@ -188,3 +188,19 @@ fn mirrored_model_with_mirrored_parameters_gives_the_mirrored_hand() {
     assert_eq!(buggy.shapedirs, left.shapedirs);
     assert!(!left.clone().fix_left_shapedirs(&right));
 }
+
+#[test]
+fn a_huge_declared_shape_is_an_error_not_an_allocation() {
+    // hands_mean is pickled with shape (45,) as BININT1 45, TUPLE1; declare (2³¹−1,) instead.
+    let bytes = std::fs::read(PKL).unwrap();
+    let key = b"U\nhands_mean";
+    let at = bytes.windows(key.len()).position(|w| w == key).unwrap();
+    let rel = bytes[at..].windows(3).position(|w| w == b"K-\x85").unwrap();
+    let mut b = bytes[..at + rel].to_vec();
+    b.extend_from_slice(b"J\xff\xff\xff\x7f\x85");
+    b.extend_from_slice(&bytes[at + rel + 3..]);
+    match io::decode_raw(&b) {
+        Err(ModelError::BadObject { key, .. }) => assert_eq!(key, "hands_mean"),
+        other => panic!("expected BadObject, got {other:?}"),
+    }
+}

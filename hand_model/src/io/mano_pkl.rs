@@ -36,6 +36,14 @@ pub fn decode(bytes: &[u8]) -> Result<RawModel, ModelError> {
     Ok(out)
 }
 
+/// Largest sparse matrix densified (elements): MANO's J_regressor has 16 × 778.
+const MAX_DENSE_ELEMENTS: usize = 1 << 26;
+
+/// Product of the dimensions, or an error when it overflows.
+fn element_count(key: &str, shape: &[usize]) -> Result<usize, ModelError> {
+    shape.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d)).ok_or_else(|| bad(key, format!("shape {shape:?} overflows")))
+}
+
 fn bad(key: &str, why: impl Into<String>) -> ModelError {
     ModelError::BadObject { key: key.to_owned(), why: why.into() }
 }
@@ -130,7 +138,7 @@ fn dtype(key: &str, v: &Value) -> Result<(char, usize, char), ModelError> {
 /// Element bytes → widened values.
 fn convert(key: &str, raw: &[u8], (kind_char, size, order): (char, usize, char), n: usize) -> Result<ArrayData, ModelError> {
     let dtype_name = format!("{order}{kind_char}{size}");
-    if raw.len() != n * size {
+    if n.checked_mul(size) != Some(raw.len()) {
         return Err(bad(key, format!("{} data bytes for {n} elements of {dtype_name}", raw.len())));
     }
     let big = order == '>';
@@ -186,7 +194,7 @@ fn ndarray(key: &str, o: &Object) -> Result<RawArray, ModelError> {
     let dt = dtype(key, dtype_v)?;
     let fortran = int(key, fortran_v, "is_fortran")? != 0;
     let raw = raw_v.as_bytes().ok_or_else(|| bad(key, "ndarray data is not raw bytes (object arrays are not supported)"))?;
-    let n: usize = shape.iter().product();
+    let n = element_count(key, &shape)?;
     let mut data = convert(key, raw, dt, n)?;
     if fortran && shape.len() > 1 {
         data = super::fortran_to_c(&data, &shape);
@@ -202,7 +210,7 @@ fn select(key: &str, o: &Object) -> Result<RawArray, ModelError> {
     let ArrayData::Int(idxs) = idxs.data else {
         return Err(bad(key, "Select idxs are not integers"));
     };
-    if idxs.len() != shape.iter().product::<usize>() {
+    if idxs.len() != element_count(key, &shape)? {
         return Err(bad(key, format!("Select of {} indices into shape {shape:?}", idxs.len())));
     }
     let n = a.len();
@@ -220,6 +228,9 @@ fn csc(key: &str, o: &Object) -> Result<RawArray, ModelError> {
     let [m, n] = shape[..] else {
         return Err(bad(key, format!("csc_matrix of shape {shape:?}")));
     };
+    if element_count(key, &shape)? > MAX_DENSE_ELEMENTS {
+        return Err(bad(key, format!("csc_matrix of shape {shape:?} is too large to densify")));
+    }
     let data = to_array(key, &state_field(key, o, "data")?)?;
     let indices = to_array(key, &state_field(key, o, "indices")?)?;
     let indptr = to_array(key, &state_field(key, o, "indptr")?)?;
