@@ -204,3 +204,26 @@ fn a_huge_declared_shape_is_an_error_not_an_allocation() {
         other => panic!("expected BadObject, got {other:?}"),
     }
 }
+
+#[test]
+fn mano_left_beside_mano_right_gets_the_shapedirs_fix() {
+    let right = hand_model::builtin::load().unwrap();
+    let left = right.mirrored();
+    let mut buggy = left.clone();
+    for v in 0..buggy.n_vertices {
+        for b in 0..10 {
+            buggy.shapedirs[v * 30 + b] = right.shapedirs[v * 30 + b];
+        }
+    }
+    let dir = std::env::temp_dir().join(format!("evhandfit-left-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("MANO_LEFT.npz"), buggy.to_npz_bytes().unwrap()).unwrap();
+    // Alone, the left file cannot be fixed (nothing to compare with).
+    let alone = HandModel::load(&dir.join("MANO_LEFT.npz"), &LoadOptions::default()).unwrap();
+    assert_eq!(alone.side, hand_model::Side::Left);
+    assert!(!alone.left_fix_applied());
+    std::fs::write(dir.join("MANO_RIGHT.npz"), right.to_npz_bytes().unwrap()).unwrap();
+    let fixed = HandModel::load(&dir.join("MANO_LEFT.npz"), &LoadOptions::default()).unwrap();
+    assert!(fixed.left_fix_applied());
+    assert_eq!(fixed.shapedirs, left.shapedirs);
+}

@@ -100,6 +100,8 @@ pub struct HandModel {
     pub flat_hand_mean: bool,
     /// Quantities derived from the arrays by [`HandModel::derive`].
     pub(crate) derived: Derived,
+    /// Set when [`HandModel::fix_left_shapedirs`] negated the shapedirs x rows.
+    pub(crate) left_fix_applied: bool,
 }
 
 /// What the forward pass precomputes from the arrays (recomputed by [`HandModel::derive`]).
@@ -204,14 +206,35 @@ fn parents_from_kintree(shape: &[usize], k: &[i64]) -> Result<[Option<usize>; NU
 
 impl HandModel {
     /// Loads and validates a model file (original MANO `.pkl` or `.npz`).
+    ///
+    /// A left model whose file name contains `LEFT` (any case) gets MANO_LEFT's shapedirs fix
+    /// ([`HandModel::fix_left_shapedirs`]) when the right model sits beside it under the same
+    /// name with `RIGHT` (as the MANO download unpacks: `MANO_LEFT.pkl`, `MANO_RIGHT.pkl`);
+    /// [`HandModel::left_fix_applied`] tells whether it was.
     pub fn load(path: &Path, opts: &LoadOptions) -> Result<Self, ModelError> {
         let raw = crate::io::read_raw(path)?;
         let mut opts = opts.clone();
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         if opts.side.is_none() {
-            let name = path.file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default();
-            opts.side = Some(if name.contains("left") { Side::Left } else { Side::Right });
+            opts.side = Some(if name.to_lowercase().contains("left") { Side::Left } else { Side::Right });
         }
-        Self::from_raw(&raw, &opts)
+        let mut model = Self::from_raw(&raw, &opts)?;
+        if model.side == Side::Left {
+            let sibling = [("LEFT", "RIGHT"), ("left", "right"), ("Left", "Right")]
+                .iter()
+                .find(|(l, _)| name.contains(l))
+                .map(|(l, r)| name.replace(l, r));
+            if let Some(right_path) = sibling.map(|n| path.with_file_name(n)).filter(|p| p.is_file()) {
+                let right = Self::load(&right_path, &LoadOptions { side: Some(Side::Right), ..opts.clone() })?;
+                model.fix_left_shapedirs(&right);
+            }
+        }
+        Ok(model)
+    }
+
+    /// Whether MANO_LEFT's shapedirs fix was applied to this model.
+    pub fn left_fix_applied(&self) -> bool {
+        self.left_fix_applied
     }
 
     /// Validates raw arrays and builds the model (see [`ModelError`] for every check).
@@ -287,6 +310,7 @@ impl HandModel {
             side: opts.side.unwrap_or(Side::Right),
             flat_hand_mean: opts.flat_hand_mean,
             derived: Derived::default(),
+            left_fix_applied: false,
         };
         m.derive();
         Ok(m)
@@ -447,6 +471,7 @@ impl HandModel {
                 }
             }
             self.derive();
+            self.left_fix_applied = true;
             return true;
         }
         false

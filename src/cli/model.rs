@@ -196,6 +196,7 @@ struct Info {
     fingertip_ids: Option<[usize; 5]>,
     valid: bool,
     validation: String,
+    left_shapedirs_fix_applied: Option<bool>,
 }
 
 pub fn run(cmd: ModelCommand) -> Result<()> {
@@ -231,16 +232,8 @@ fn info(a: &InfoArgs) -> Result<()> {
         })
         .collect();
     let args = ModelArgs { model: a.file.clone(), side: None, tips: a.tips.clone() };
-    let model = if a.file == "builtin" {
-        builtin::load().map_err(anyhow::Error::from)
-    } else {
-        let mut opts = args.options()?;
-        if opts.side.is_none() {
-            let name = Path::new(&a.file).file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default();
-            opts.side = Some(if name.contains("left") { Side::Left } else { Side::Right });
-        }
-        HandModel::from_raw(&raw, &opts).map_err(anyhow::Error::from)
-    };
+    // The same path as every command (side from the name, MANO_LEFT fix), errors kept as text.
+    let model = args.load();
     let info = Info {
         file: a.file.clone(),
         keys,
@@ -252,8 +245,9 @@ fn info(a: &InfoArgs) -> Result<()> {
         valid: model.is_ok(),
         validation: match &model {
             Ok(_) => "ok".into(),
-            Err(e) => format!("{e:#}"),
+            Err(e) => format!("{:#}", e.root_cause()),
         },
+        left_shapedirs_fix_applied: model.as_ref().ok().map(|m| m.left_fix_applied()),
     };
     if a.json {
         println!("{}", serde_json::to_string_pretty(&info)?);
@@ -273,6 +267,14 @@ fn info(a: &InfoArgs) -> Result<()> {
     match (&model, info.side) {
         (Ok(m), Some(side)) => {
             println!("  side {side:?}, {} vertices, {} faces, fingertips {:?}", m.n_vertices, m.faces.len(), m.fingertip_ids);
+            if side == Side::Left {
+                let fix = if m.left_fix_applied() {
+                    "applied (MANO_RIGHT found beside it)"
+                } else {
+                    "not applied (no MANO_RIGHT beside it, or not needed)"
+                };
+                println!("  MANO_LEFT shapedirs fix: {fix}");
+            }
             let j = m.rest_joints();
             println!("  rest wrist J0 = [{:.5}, {:.5}, {:.5}] m", j[0][0], j[0][1], j[0][2]);
         }
