@@ -1,9 +1,23 @@
-//! Runs forward + Jacobian in a loop (for profilers): `cargo run --release --example profile_forward [N]`.
-#![allow(clippy::unwrap_used, clippy::expect_used)] // test and bench scaffolding
+//! Runs forward + Jacobian in a loop, for profilers and instruction counts:
+//! `cargo run --release --example profile_forward [N] [dense]`. `dense` makes every LBS weight
+//! and pose-corrective entry of the built-in hand non-zero (the cost profile of real MANO).
+#![allow(clippy::unwrap_used, clippy::expect_used)] // example scaffolding
+use hand_model::testing::XorShift;
 use hand_model::{builtin, HandJacobian, HandOutput, HandParams};
+
 fn main() {
     let n: usize = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(20000);
-    let m = builtin::load().expect("built-in hand");
+    let mut m = builtin::load().expect("built-in hand");
+    if std::env::args().nth(2).as_deref() == Some("dense") {
+        let mut g = XorShift::new(12345);
+        m.posedirs.iter_mut().for_each(|x| *x += 1e-4 * (g.uniform() - 0.5));
+        for row in m.weights.chunks_exact_mut(16) {
+            row.iter_mut().for_each(|w| *w += 1e-3 * g.uniform() + 1e-6);
+            let t: f64 = row.iter().sum();
+            row.iter_mut().for_each(|w| *w /= t);
+        }
+        m.derive();
+    }
     let mut p = HandParams::zeros();
     p.pose.iter_mut().enumerate().for_each(|(i, x)| *x = 0.01 * i as f64);
     let (mut out, mut jac) = (HandOutput::default(), HandJacobian::default());
@@ -11,5 +25,5 @@ fn main() {
     for _ in 0..n {
         m.forward_with_jacobian_into(&p, &mut out, &mut jac);
     }
-    println!("{:.1} µs per call", t.elapsed().as_secs_f64() * 1e6 / n as f64);
+    println!("{:.1} µs per call", t.elapsed().as_secs_f64() * 1e6 / n.max(1) as f64);
 }

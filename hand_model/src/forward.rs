@@ -243,15 +243,14 @@ impl HandModel {
                     m[e] += w * r[e];
                 }
             }
-            for j in (1..NUM_JOINTS).rev() {
-                if wsum[j] != 0.0 {
-                    if let Some(par) = self.parents[j] {
-                        let uj = u[j];
-                        for a in 0..3 {
-                            u[par][a] += uj[a];
-                        }
-                        wsum[par] += wsum[j];
+            let (active, _) = self.derived.active_joints.row(i);
+            for &j in active {
+                if let Some(par) = self.parents[j as usize] {
+                    let (uj, wj) = (u[j as usize], wsum[j as usize]);
+                    for a in 0..3 {
+                        u[par][a] += uj[a];
                     }
+                    wsum[par] += wj;
                 }
             }
             out.vertices[i] = [u[0][0] + trans.x, u[0][1] + trans.y, u[0][2] + trans.z];
@@ -273,10 +272,9 @@ impl HandModel {
                 rot0.fill(0.0);
                 rot1.fill(0.0);
                 rot2.fill(0.0);
-                for k in 0..NUM_JOINTS {
-                    if wsum[k] == 0.0 {
-                        continue; // no weight in k's subtree: ∂v/∂θ_k = 0
-                    }
+                // Joints outside `active` hold none of this vertex's weight: ∂v/∂θ_k = 0.
+                for &k in active {
+                    let k = k as usize;
                     let (lx, ly, lz) = (u[k][0] - tw[k][0] * wsum[k], u[k][1] - tw[k][1] * wsum[k], u[k][2] - tw[k][2] * wsum[k]);
                     for q in 0..3 {
                         let [ox, oy, oz] = omega[k][q];

@@ -113,9 +113,12 @@ pub(crate) struct Derived {
     pub(crate) j_template: [[f64; 3]; NUM_JOINTS],
     /// ∂J/∂β = J_regressor·shapedirs `[16,3,10]`.
     pub(crate) joint_shapedirs: Vec<f64>,
-    /// per vertex, the joints with non-zero weight and the weights (CSR).
+    /// Per vertex, the joints with non-zero weight and the weights (CSR).
     pub(crate) weights_sparse: SparseRows<f64>,
-    /// per vertex, the non-zero 3×9 posedirs blocks, by joint k − 1 (k = 1..15) (CSR).
+    /// Per vertex, the joints whose subtree holds some of its weight (the ancestors-or-self of
+    /// its weighted joints), in decreasing index order (children before parents).
+    pub(crate) active_joints: SparseRows<()>,
+    /// Per vertex, the non-zero 3×9 posedirs blocks, by joint k − 1 (k = 1..15) (CSR).
     /// Dense for MANO; for sparse correctives (the built-in hand) this is the compact copy the
     /// forward pass streams instead of the 2.5 MB dense array.
     pub(crate) correctives: SparseRows<[[f64; 9]; 3]>,
@@ -341,6 +344,18 @@ impl HandModel {
                 .chunks_exact(NUM_JOINTS)
                 .map(|row| row.iter().enumerate().filter(|(_, &w)| w != 0.0).map(|(j, &w)| (j, w)).collect()),
         );
+        let parents = self.parents;
+        self.derived.active_joints = SparseRows::from_rows(self.weights.chunks_exact(NUM_JOINTS).map(|row| {
+            let mut on = [false; NUM_JOINTS];
+            for (j, &w) in row.iter().enumerate() {
+                let mut k = (w != 0.0).then_some(j);
+                while let Some(a) = k {
+                    on[a] = true;
+                    k = parents[a];
+                }
+            }
+            (0..NUM_JOINTS).rev().filter(|&k| on[k]).map(|k| (k, ())).collect()
+        }));
         let pd = &self.posedirs;
         self.derived.correctives = SparseRows::from_rows((0..n).map(|v| {
             (0..NUM_JOINTS - 1)

@@ -23,7 +23,15 @@ pub fn decode(bytes: &[u8]) -> Result<RawModel, ModelError> {
     let names: Vec<String> = npz.array_names().map(str::to_owned).collect();
     let mut out = RawModel::default();
     for name in &names {
-        let file = npz.by_name(name).map_err(|e| npz_err(name, e))?.ok_or_else(|| npz_err(name, "listed but absent"))?;
+        // Inflate the member in one go (npyz would otherwise pull it through the zip reader a
+        // few bytes at a time), then parse the .npy from memory.
+        let mut member = Vec::new();
+        {
+            use std::io::Read;
+            let mut zf = npz.zip_archive().by_name(&npyz::npz::file_name_from_array_name(name)).map_err(|e| npz_err(name, e))?;
+            zf.read_to_end(&mut member).map_err(|e| npz_err(name, e))?;
+        }
+        let file = npyz::NpyFile::new(&member[..]).map_err(|e| npz_err(name, e))?;
         let shape: Vec<usize> = file.shape().iter().map(|&d| d as usize).collect();
         let fortran = file.order() == npyz::Order::Fortran;
         let DType::Plain(ts) = file.dtype() else {
