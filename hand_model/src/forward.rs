@@ -62,6 +62,40 @@ struct Kinematics {
     dtk: [[Vector3<f64>; NUM_BETAS]; NUM_JOINTS],
 }
 
+/// [`Kinematics`] in flat arrays laid out for the per-vertex Jacobian loop.
+struct Flat {
+    /// R^w_j row-major.
+    rw: [[f64; 9]; NUM_JOINTS],
+    /// T_j.
+    tk: [[f64; 3]; NUM_JOINTS],
+    /// t^w_k.
+    tw: [[f64; 3]; NUM_JOINTS],
+    /// ω_kq.
+    omega: [[[f64; 3]; 3]; NUM_JOINTS],
+    /// ∂T_j/∂β as [j][a][b] (betas contiguous).
+    dtk: [[[f64; NUM_BETAS]; 3]; NUM_JOINTS],
+    /// [D_k | f_k] per joint k ≥ 1 (index k − 1): columns 0..3 = vec(∂R_k/∂θ_kq), column 3 =
+    /// vec(R_k − I), so one 9×4 product per posedirs block gives the corrective and its derivatives.
+    df: [[[f64; 4]; 9]; NUM_JOINTS - 1],
+}
+
+impl Flat {
+    fn new(kin: &Kinematics, rw: [[f64; 9]; NUM_JOINTS], tk: [[f64; 3]; NUM_JOINTS]) -> Self {
+        let mut dtk = [[[0.0f64; NUM_BETAS]; 3]; NUM_JOINTS];
+        for j in 0..NUM_JOINTS {
+            for b in 0..NUM_BETAS {
+                for a in 0..3 {
+                    dtk[j][a][b] = kin.dtk[j][b][a];
+                }
+            }
+        }
+        let df = std::array::from_fn(|k| {
+            std::array::from_fn(|e| [kin.dfeat[k][e][0], kin.dfeat[k][e][1], kin.dfeat[k][e][2], kin.feat[9 * k + e]])
+        });
+        Flat { rw, tk, tw: kin.tw.map(Into::into), omega: kin.omega.map(|o| o.map(Into::into)), dtk, df }
+    }
+}
+
 impl HandModel {
     /// Full rotation vector of joint k (0 = global orient) under the model's pose convention.
     pub fn joint_rotvec(&self, p: &HandParams, k: usize) -> Vector3<f64> {
@@ -157,7 +191,7 @@ impl HandModel {
         (out, jac)
     }
 
-    fn evaluate(&self, p: &HandParams, out: &mut HandOutput, mut jac: Option<&mut HandJacobian>) {
+    fn evaluate(&self, p: &HandParams, out: &mut HandOutput, jac: Option<&mut HandJacobian>) {
         let n = self.n_vertices;
         let kin = self.kinematics(p, jac.is_some());
         let trans = Vector3::from(p.trans);
@@ -166,34 +200,9 @@ impl HandModel {
         for k in 0..NUM_JOINTS {
             out.joints[k] = (kin.tw[k] + trans).into();
         }
-        if let Some(jac) = jac.as_deref_mut() {
-            jac.vertices.resize(n * 3 * NUM_PARAMS, 0.0);
-            self.joint_jacobian(&kin, &mut jac.joints);
-        }
-        // [D_k | f_k] per joint k ≥ 1: columns 0..3 = vec(∂R_k/∂θ_kp), column 3 = vec(R_k − I),
-        // so one 9×4 product per posedirs block gives the corrective and its derivatives.
-        let mut df = [[[0.0f64; 4]; 9]; NUM_JOINTS - 1];
-        for k in 0..NUM_JOINTS - 1 {
-            for e in 0..9 {
-                df[k][e] = [kin.dfeat[k][e][0], kin.dfeat[k][e][1], kin.dfeat[k][e][2], kin.feat[9 * k + e]];
-            }
-        }
         let rw: [[f64; 9]; NUM_JOINTS] =
             kin.rw.map(|m| [m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 0)], m[(1, 1)], m[(1, 2)], m[(2, 0)], m[(2, 1)], m[(2, 2)]]);
         let tk: [[f64; 3]; NUM_JOINTS] = kin.tk.map(Into::into);
-        let tw: [[f64; 3]; NUM_JOINTS] = kin.tw.map(Into::into);
-        let omega: [[[f64; 3]; 3]; NUM_JOINTS] = kin.omega.map(|o| o.map(Into::into));
-        // ∂T_j/∂β as [j][a][b] (betas contiguous).
-        let mut dtk = [[[0.0f64; NUM_BETAS]; 3]; NUM_JOINTS];
-        for j in 0..NUM_JOINTS {
-            for b in 0..NUM_BETAS {
-                for a in 0..3 {
-                    dtk[j][a][b] = kin.dtk[j][b][a];
-                }
-            }
-        }
-        // corr[k][r][p]: ∂v_p,r/∂θ_(k+1)p ; corr[k][r][3]: the corrective itself.
-        let mut corr = [[[0.0f64; 4]; 3]; NUM_JOINTS - 1];
         let Some(jac) = jac else {
             // Forward only: v_i = Σ_j w_ij (R^w_j v_p,i + T_j) + trans, no subtree sums.
             for i in 0..n {
@@ -210,110 +219,115 @@ impl HandModel {
             }
             return;
         };
-        for i in 0..n {
-            let (blocks, block_values) = self.derived.correctives.row(i);
-            let mut vp = self.shaped_vertex(i, &p.betas);
-            for (&k, bv) in blocks.iter().zip(block_values) {
-                let k = k as usize;
-                for c in 0..3 {
-                    let blk = &bv[c];
-                    let mut acc = [0.0f64; 4];
-                    for e in 0..9 {
-                        for q in 0..4 {
-                            acc[q] += blk[e] * df[k][e][q];
-                        }
-                    }
-                    corr[k][c] = acc;
-                    vp[c] += acc[3];
-                }
-            }
-            let (wj, wv) = self.derived.weights_sparse.row(i);
-            // Per-joint weighted points u_j = w_ij y_ij, then subtree sums (children → parents).
-            let mut u = [[0.0f64; 3]; NUM_JOINTS];
-            let mut wsum = [0.0f64; NUM_JOINTS];
-            let mut m = [0.0f64; 9];
-            for (&j, &w) in wj.iter().zip(wv) {
-                let j = j as usize;
-                let r = &rw[j];
-                for a in 0..3 {
-                    u[j][a] = w * (r[3 * a] * vp[0] + r[3 * a + 1] * vp[1] + r[3 * a + 2] * vp[2] + tk[j][a]);
-                }
-                wsum[j] = w;
+        jac.vertices.resize(n * 3 * NUM_PARAMS, 0.0);
+        self.joint_jacobian(&kin, &mut jac.joints);
+        let flat = Flat::new(&kin, rw, tk);
+        for (i, rows) in jac.vertices.chunks_exact_mut(3 * NUM_PARAMS).enumerate() {
+            let v = self.vertex_with_jacobian(i, &p.betas, &flat, rows);
+            out.vertices[i] = [v[0] + trans.x, v[1] + trans.y, v[2] + trans.z];
+        }
+    }
+
+    /// Vertex i (without trans) and its three Jacobian rows (`rows`: 3 × 61, every entry written).
+    #[inline]
+    fn vertex_with_jacobian(&self, i: usize, betas: &[f64; NUM_BETAS], f: &Flat, rows: &mut [f64]) -> [f64; 3] {
+        // v_p and, per corrective block, ∂v_p/∂θ_(k+1)q (corr[k][row][q]).
+        let mut corr = [[[0.0f64; 4]; 3]; NUM_JOINTS - 1];
+        let (blocks, block_values) = self.derived.correctives.row(i);
+        let mut vp = self.shaped_vertex(i, betas);
+        for (&k, bv) in blocks.iter().zip(block_values) {
+            let k = k as usize;
+            for c in 0..3 {
+                let mut acc = [0.0f64; 4];
                 for e in 0..9 {
-                    m[e] += w * r[e];
-                }
-            }
-            let (active, _) = self.derived.active_joints.row(i);
-            for &j in active {
-                if let Some(par) = self.parents[j as usize] {
-                    let (uj, wj) = (u[j as usize], wsum[j as usize]);
-                    for a in 0..3 {
-                        u[par][a] += uj[a];
-                    }
-                    wsum[par] += wj;
-                }
-            }
-            out.vertices[i] = [u[0][0] + trans.x, u[0][1] + trans.y, u[0][2] + trans.z];
-            let rows = &mut jac.vertices[i * 3 * NUM_PARAMS..][..3 * NUM_PARAMS];
-            let (r0, rest) = rows.split_at_mut(NUM_PARAMS);
-            let (r1, r2) = rest.split_at_mut(NUM_PARAMS);
-            // Every entry is written below (no zero-fill): trans, all 48 rotation columns (zero
-            // where the joint's subtree holds none of this vertex's weight), betas.
-            r0[TRANS..GLOBAL_ORIENT].copy_from_slice(&[1.0, 0.0, 0.0]);
-            r1[TRANS..GLOBAL_ORIENT].copy_from_slice(&[0.0, 1.0, 0.0]);
-            r2[TRANS..GLOBAL_ORIENT].copy_from_slice(&[0.0, 0.0, 1.0]);
-            // ∂v/∂θ_kq = ω_kq × lever_k, lever_k = U_k − W_k t^w_k.
-            {
-                // Fixed-size views (the row layout guarantees 48 rotation columns), so the
-                // constant indices below need no bounds checks.
-                let rot0: &mut [f64; 48] = (&mut r0[GLOBAL_ORIENT..BETAS]).try_into().unwrap_or_else(|_| unreachable!());
-                let rot1: &mut [f64; 48] = (&mut r1[GLOBAL_ORIENT..BETAS]).try_into().unwrap_or_else(|_| unreachable!());
-                let rot2: &mut [f64; 48] = (&mut r2[GLOBAL_ORIENT..BETAS]).try_into().unwrap_or_else(|_| unreachable!());
-                rot0.fill(0.0);
-                rot1.fill(0.0);
-                rot2.fill(0.0);
-                // Joints outside `active` hold none of this vertex's weight: ∂v/∂θ_k = 0.
-                for &k in active {
-                    let k = k as usize;
-                    let (lx, ly, lz) = (u[k][0] - tw[k][0] * wsum[k], u[k][1] - tw[k][1] * wsum[k], u[k][2] - tw[k][2] * wsum[k]);
-                    for q in 0..3 {
-                        let [ox, oy, oz] = omega[k][q];
-                        rot0[3 * k + q] = oy * lz - oz * ly;
-                        rot1[3 * k + q] = oz * lx - ox * lz;
-                        rot2[3 * k + q] = ox * ly - oy * lx;
+                    for q in 0..4 {
+                        acc[q] += bv[c][e] * f.df[k][e][q];
                     }
                 }
-                // Pose correctives: M_i · ∂v_p/∂θ_kq.
-                for &k in blocks {
-                    let k = k as usize;
-                    let cb = &corr[k];
-                    for q in 0..3 {
-                        let c = 3 * (k + 1) + q;
-                        rot0[c] += m[0] * cb[0][q] + m[1] * cb[1][q] + m[2] * cb[2][q];
-                        rot1[c] += m[3] * cb[0][q] + m[4] * cb[1][q] + m[5] * cb[2][q];
-                        rot2[c] += m[6] * cb[0][q] + m[7] * cb[1][q] + m[8] * cb[2][q];
-                    }
-                }
-            }
-            // Shape: M_i S_i + Σ_j w_ij ∂T_j/∂β, all 10 betas at once.
-            for (a, row) in [r0, r1, r2].into_iter().enumerate() {
-                let mut d = [0.0f64; NUM_BETAS];
-                for c in 0..3 {
-                    let mc = m[3 * a + c];
-                    let sdr = &self.shapedirs[(i * 3 + c) * NUM_BETAS..][..NUM_BETAS];
-                    for b in 0..NUM_BETAS {
-                        d[b] += mc * sdr[b];
-                    }
-                }
-                for (&j, &w) in wj.iter().zip(wv) {
-                    let t = &dtk[j as usize][a];
-                    for b in 0..NUM_BETAS {
-                        d[b] += w * t[b];
-                    }
-                }
-                row[BETAS..].copy_from_slice(&d);
+                corr[k][c] = acc;
+                vp[c] += acc[3];
             }
         }
+        // u_j = w_ij y_ij and M_i = Σ_j w_ij R^w_j, then subtree sums over the active joints
+        // (children before parents).
+        let (wj, wv) = self.derived.weights_sparse.row(i);
+        let (active, _) = self.derived.active_joints.row(i);
+        let mut u = [[0.0f64; 3]; NUM_JOINTS];
+        let mut wsum = [0.0f64; NUM_JOINTS];
+        let mut m = [0.0f64; 9];
+        for (&j, &w) in wj.iter().zip(wv) {
+            let (j, r) = (j as usize, &f.rw[j as usize]);
+            for a in 0..3 {
+                u[j][a] = w * (r[3 * a] * vp[0] + r[3 * a + 1] * vp[1] + r[3 * a + 2] * vp[2] + f.tk[j][a]);
+            }
+            wsum[j] = w;
+            for e in 0..9 {
+                m[e] += w * r[e];
+            }
+        }
+        for &j in active {
+            if let Some(par) = self.parents[j as usize] {
+                let (uj, wj) = (u[j as usize], wsum[j as usize]);
+                for a in 0..3 {
+                    u[par][a] += uj[a];
+                }
+                wsum[par] += wj;
+            }
+        }
+        let (r0, rest) = rows.split_at_mut(NUM_PARAMS);
+        let (r1, r2) = rest.split_at_mut(NUM_PARAMS);
+        r0[TRANS..GLOBAL_ORIENT].copy_from_slice(&[1.0, 0.0, 0.0]);
+        r1[TRANS..GLOBAL_ORIENT].copy_from_slice(&[0.0, 1.0, 0.0]);
+        r2[TRANS..GLOBAL_ORIENT].copy_from_slice(&[0.0, 0.0, 1.0]);
+        // Fixed-size views (the row layout guarantees 48 rotation columns), so the constant
+        // indices below need no bounds checks.
+        let rot0: &mut [f64; 48] = (&mut r0[GLOBAL_ORIENT..BETAS]).try_into().unwrap_or_else(|_| unreachable!());
+        let rot1: &mut [f64; 48] = (&mut r1[GLOBAL_ORIENT..BETAS]).try_into().unwrap_or_else(|_| unreachable!());
+        let rot2: &mut [f64; 48] = (&mut r2[GLOBAL_ORIENT..BETAS]).try_into().unwrap_or_else(|_| unreachable!());
+        // ∂v/∂θ_kq = ω_kq × lever_k, lever_k = U_k − W_k t^w_k; zero outside the active joints.
+        rot0.fill(0.0);
+        rot1.fill(0.0);
+        rot2.fill(0.0);
+        for &k in active {
+            let k = k as usize;
+            let (tw, ws) = (&f.tw[k], wsum[k]);
+            let (lx, ly, lz) = (u[k][0] - tw[0] * ws, u[k][1] - tw[1] * ws, u[k][2] - tw[2] * ws);
+            for q in 0..3 {
+                let [ox, oy, oz] = f.omega[k][q];
+                rot0[3 * k + q] = oy * lz - oz * ly;
+                rot1[3 * k + q] = oz * lx - ox * lz;
+                rot2[3 * k + q] = ox * ly - oy * lx;
+            }
+        }
+        // Pose correctives: + M_i · ∂v_p/∂θ_kq.
+        for &k in blocks {
+            let cb = &corr[k as usize];
+            for q in 0..3 {
+                let c = 3 * (k as usize + 1) + q;
+                rot0[c] += m[0] * cb[0][q] + m[1] * cb[1][q] + m[2] * cb[2][q];
+                rot1[c] += m[3] * cb[0][q] + m[4] * cb[1][q] + m[5] * cb[2][q];
+                rot2[c] += m[6] * cb[0][q] + m[7] * cb[1][q] + m[8] * cb[2][q];
+            }
+        }
+        // Shape: M_i S_i + Σ_j w_ij ∂T_j/∂β, all 10 betas at once.
+        for (a, row) in [r0, r1, r2].into_iter().enumerate() {
+            let mut d = [0.0f64; NUM_BETAS];
+            for c in 0..3 {
+                let mc = m[3 * a + c];
+                let sdr = &self.shapedirs[(i * 3 + c) * NUM_BETAS..][..NUM_BETAS];
+                for b in 0..NUM_BETAS {
+                    d[b] += mc * sdr[b];
+                }
+            }
+            for (&j, &w) in wj.iter().zip(wv) {
+                let t = &f.dtk[j as usize][a];
+                for b in 0..NUM_BETAS {
+                    d[b] += w * t[b];
+                }
+            }
+            row[BETAS..].copy_from_slice(&d);
+        }
+        u[0]
     }
 
     /// v_s,i = v_template_i + S_i β.
