@@ -148,6 +148,21 @@ mod tests {
     use super::*;
 
     #[test]
+    fn pca_pose_is_the_mean_plus_components() {
+        let mut m = crate::builtin::load().unwrap();
+        let mut p = HandParams::zeros();
+        p.set_pose_from_pca(&m, &[0.5, -0.25]).unwrap();
+        for i in 0..45 {
+            let want = 0.5 * m.hands_components[i] - 0.25 * m.hands_components[45 + i];
+            assert!((p.pose[i] - want).abs() < 1e-15); // offsets from hands_mean
+        }
+        m.flat_hand_mean = true;
+        p.set_pose_from_pca(&m, &[0.5, -0.25]).unwrap();
+        assert!((p.pose[2] - (m.hands_mean[2] + 0.5 * m.hands_components[2] - 0.25 * m.hands_components[47])).abs() < 1e-15);
+        assert!(matches!(p.set_pose_from_pca(&m, &[0.0; 46]), Err(ModelError::BadParams(_))));
+    }
+
+    #[test]
     fn layouts_round_trip() {
         let phi: Vec<f64> = (0..NUM_PARAMS).map(|i| i as f64 * 0.01).collect();
         let p = HandParams::try_from_slice(&phi).unwrap();
