@@ -79,6 +79,15 @@ struct Flat {
     df: [[[f64; 4]; 9]; NUM_JOINTS - 1],
 }
 
+/// Per-vertex work arrays, allocated once per evaluation: the subtree sums
+/// U_k = Σ_{j∈sub(k)} w_ij y_ij and W_k = Σ_{j∈sub(k)} w_ij (all zero between vertices: each
+/// vertex resets what it wrote) and the corrective derivatives of the current vertex.
+struct Scratch {
+    u: [[f64; 3]; NUM_JOINTS],
+    wsum: [f64; NUM_JOINTS],
+    corr: [[[f64; 4]; 3]; NUM_JOINTS - 1],
+}
+
 impl Flat {
     fn new(kin: &Kinematics, rw: [[f64; 9]; NUM_JOINTS], tk: [[f64; 3]; NUM_JOINTS]) -> Self {
         let mut dtk = [[[0.0f64; NUM_BETAS]; 3]; NUM_JOINTS];
@@ -222,17 +231,19 @@ impl HandModel {
         jac.vertices.resize(n * 3 * NUM_PARAMS, 0.0);
         self.joint_jacobian(&kin, &mut jac.joints);
         let flat = Flat::new(&kin, rw, tk);
+        let mut scratch = Scratch { u: [[0.0; 3]; NUM_JOINTS], wsum: [0.0; NUM_JOINTS], corr: [[[0.0; 4]; 3]; NUM_JOINTS - 1] };
         for (i, rows) in jac.vertices.chunks_exact_mut(3 * NUM_PARAMS).enumerate() {
-            let v = self.vertex_with_jacobian(i, &p.betas, &flat, rows);
+            let v = self.vertex_with_jacobian(i, &p.betas, &flat, &mut scratch, rows);
             out.vertices[i] = [v[0] + trans.x, v[1] + trans.y, v[2] + trans.z];
         }
     }
 
     /// Vertex i (without trans) and its three Jacobian rows (`rows`: 3 × 61, every entry written).
     #[inline]
-    fn vertex_with_jacobian(&self, i: usize, betas: &[f64; NUM_BETAS], f: &Flat, rows: &mut [f64]) -> [f64; 3] {
-        // v_p and, per corrective block, ∂v_p/∂θ_(k+1)q (corr[k][row][q]).
-        let mut corr = [[[0.0f64; 4]; 3]; NUM_JOINTS - 1];
+    fn vertex_with_jacobian(&self, i: usize, betas: &[f64; NUM_BETAS], f: &Flat, scratch: &mut Scratch, rows: &mut [f64]) -> [f64; 3] {
+        // v_p and, per corrective block, ∂v_p/∂θ_(k+1)q (corr[k][row][q]; only the blocks of this
+        // vertex are written, and only those are read).
+        let Scratch { u, wsum, corr } = scratch;
         let (blocks, block_values) = self.derived.correctives.row(i);
         let mut vp = self.shaped_vertex(i, betas);
         for (&k, bv) in blocks.iter().zip(block_values) {
@@ -252,8 +263,6 @@ impl HandModel {
         // (children before parents).
         let (wj, wv) = self.derived.weights_sparse.row(i);
         let (active, _) = self.derived.active_joints.row(i);
-        let mut u = [[0.0f64; 3]; NUM_JOINTS];
-        let mut wsum = [0.0f64; NUM_JOINTS];
         let mut m = [0.0f64; 9];
         for (&j, &w) in wj.iter().zip(wv) {
             let (j, r) = (j as usize, &f.rw[j as usize]);
@@ -274,20 +283,19 @@ impl HandModel {
                 wsum[par] += wj;
             }
         }
+        // One zero-fill of the three rows; then trans, the active rotation columns and betas.
+        rows.fill(0.0);
         let (r0, rest) = rows.split_at_mut(NUM_PARAMS);
         let (r1, r2) = rest.split_at_mut(NUM_PARAMS);
-        r0[TRANS..GLOBAL_ORIENT].copy_from_slice(&[1.0, 0.0, 0.0]);
-        r1[TRANS..GLOBAL_ORIENT].copy_from_slice(&[0.0, 1.0, 0.0]);
-        r2[TRANS..GLOBAL_ORIENT].copy_from_slice(&[0.0, 0.0, 1.0]);
+        r0[TRANS] = 1.0;
+        r1[TRANS + 1] = 1.0;
+        r2[TRANS + 2] = 1.0;
         // Fixed-size views (the row layout guarantees 48 rotation columns), so the constant
         // indices below need no bounds checks.
         let rot0: &mut [f64; 48] = (&mut r0[GLOBAL_ORIENT..BETAS]).try_into().unwrap_or_else(|_| unreachable!());
         let rot1: &mut [f64; 48] = (&mut r1[GLOBAL_ORIENT..BETAS]).try_into().unwrap_or_else(|_| unreachable!());
         let rot2: &mut [f64; 48] = (&mut r2[GLOBAL_ORIENT..BETAS]).try_into().unwrap_or_else(|_| unreachable!());
         // ∂v/∂θ_kq = ω_kq × lever_k, lever_k = U_k − W_k t^w_k; zero outside the active joints.
-        rot0.fill(0.0);
-        rot1.fill(0.0);
-        rot2.fill(0.0);
         for &k in active {
             let k = k as usize;
             let (tw, ws) = (&f.tw[k], wsum[k]);
@@ -325,9 +333,16 @@ impl HandModel {
                     d[b] += w * t[b];
                 }
             }
-            row[BETAS..].copy_from_slice(&d);
+            let dst: &mut [f64; NUM_BETAS] = (&mut row[BETAS..]).try_into().unwrap_or_else(|_| unreachable!());
+            *dst = d;
         }
-        u[0]
+        let v = u[0];
+        // Leave the scratch as found: zero where this vertex wrote.
+        for &k in active {
+            u[k as usize] = [0.0; 3];
+            wsum[k as usize] = 0.0;
+        }
+        v
     }
 
     /// v_s,i = v_template_i + S_i β.
