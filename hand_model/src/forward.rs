@@ -248,16 +248,22 @@ impl HandModel {
         let mut vp = self.shaped_vertex(i, betas);
         for (&k, bv) in blocks.iter().zip(block_values) {
             let k = k as usize;
-            for c in 0..3 {
-                let mut acc = [0.0f64; 4];
-                for e in 0..9 {
+            // The 3×9 block times the 9×4 [D_k | f_k], e outermost so each row of D_k is loaded
+            // once for the three rows of the block.
+            let mut acc = [[0.0f64; 4]; 3];
+            for e in 0..9 {
+                let d = &f.df[k][e];
+                for c in 0..3 {
+                    let x = bv[c][e];
                     for q in 0..4 {
-                        acc[q] += bv[c][e] * f.df[k][e][q];
+                        acc[c][q] += x * d[q];
                     }
                 }
-                corr[k][c] = acc;
-                vp[c] += acc[3];
             }
+            for c in 0..3 {
+                vp[c] += acc[c][3];
+            }
+            corr[k] = acc;
         }
         // u_j = w_ij y_ij and M_i = Σ_j w_ij R^w_j, then subtree sums over the active joints
         // (children before parents).
