@@ -4,7 +4,8 @@
 //! - exp: R = I + sin θ/θ \[r\]× + (1 − cos θ)/θ² \[r\]×², θ = ‖r‖ (Rodrigues).
 //! - ∂R/∂r_p = [J_l(r) e_p]× R, with the SO(3) left Jacobian
 //!   J_l(r) = I + (1 − cos θ)/θ² \[r\]× + (θ − sin θ)/θ³ \[r\]×².
-//! - log: the inverse of exp on θ ∈ [0, π], via the quaternion (stable near 0 and near π).
+//! - log: the inverse of exp on θ ∈ [0, π], via the quaternion (stable near 0 and near π);
+//!   its derivative is J_l⁻¹ ([`left_jacobian_inverse`]).
 //!
 //! Every coefficient switches to its Taylor series below `SMALL_ANGLE_RAD`, so all functions
 //! are smooth and exact to rounding at θ = 0.
@@ -49,6 +50,26 @@ pub fn left_jacobian(r: &Vector3<f64>) -> Matrix3<f64> {
     let (_, b, c) = coefficients(r.norm_squared());
     let k = skew(r);
     Matrix3::identity() + k * b + k * k * c
+}
+
+/// Inverse of the left Jacobian, J_l⁻¹(r) = I − ½[r]× + (1/θ² − (1 + cos θ)/(2θ sin θ))[r]×²: the
+/// derivative of log, r(exp([δ]×) R) ≈ r + J_l⁻¹(r) δ. Taylor below `SMALL_ANGLE_RAD`
+/// (coefficient 1/12 + θ²/720); it is singular at θ = π (where log itself is not smooth), so it
+/// returns `None` within 1e-6 rad of π.
+pub fn left_jacobian_inverse(r: &Vector3<f64>) -> Option<Matrix3<f64>> {
+    let theta2 = r.norm_squared();
+    let theta = theta2.sqrt();
+    if std::f64::consts::PI - theta < 1e-6 {
+        return None;
+    }
+    let c = if theta < SMALL_ANGLE_RAD {
+        1.0 / 12.0 + theta2 / 720.0
+    } else {
+        let (s, co) = theta.sin_cos();
+        1.0 / theta2 - (1.0 + co) / (2.0 * theta * s)
+    };
+    let k = skew(r);
+    Some(Matrix3::identity() - k * 0.5 + k * k * c)
 }
 
 /// R = exp(r) and its partial derivatives ∂R/∂r_p = [J_l(r) e_p]× R, p = 0, 1, 2.
@@ -244,6 +265,22 @@ mod tests {
                 assert!((back - r).norm() < 1e-10 * (1.0 + r.norm()), "r {r:?} back {back:?}");
             }
         }
+    }
+
+    #[test]
+    fn left_jacobian_inverse_inverts_and_is_the_derivative_of_log() {
+        for r in samples().into_iter().filter(|r| r.norm() < 3.0) {
+            let inv = left_jacobian_inverse(&r).unwrap();
+            assert!((inv * left_jacobian(&r) - Matrix3::identity()).norm() < 1e-12, "{r:?}");
+            // log(exp([δ]×) exp(r)) ≈ r + J_l⁻¹ δ, by central differences (h = 1e-6).
+            for p in 0..3 {
+                let mut d = Vector3::zeros();
+                d[p] = 1e-6;
+                let fd = (log(&(exp(&d) * exp(&r))) - log(&(exp(&-d) * exp(&r)))) / 2e-6;
+                assert!((fd - inv.column(p)).norm() < 1e-7, "{r:?} column {p}");
+            }
+        }
+        assert!(left_jacobian_inverse(&Vector3::new(std::f64::consts::PI, 0.0, 0.0)).is_none());
     }
 
     #[test]
