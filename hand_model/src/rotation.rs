@@ -53,7 +53,7 @@ pub fn left_jacobian(r: &Vector3<f64>) -> Matrix3<f64> {
 }
 
 /// Inverse of the left Jacobian, J_l⁻¹(r) = I − ½\[r\]× + (1/θ² − (1 + cos θ)/(2θ sin θ))\[r\]×²: the
-/// derivative of log, r(exp([δ]×) R) ≈ r + J_l⁻¹(r) δ. Taylor below `SMALL_ANGLE_RAD`
+/// derivative of log, r(exp(\[δ\]×) R) ≈ r + J_l⁻¹(r) δ. Taylor below `SMALL_ANGLE_RAD`
 /// (coefficient 1/12 + θ²/720); it is singular at θ = π (where log itself is not smooth), so it
 /// returns `None` within 1e-6 rad of π.
 pub fn left_jacobian_inverse(r: &Vector3<f64>) -> Option<Matrix3<f64>> {
