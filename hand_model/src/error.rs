@@ -8,7 +8,7 @@ use std::path::PathBuf;
 #[non_exhaustive]
 pub enum ModelError {
     /// The file could not be read or written.
-    #[error("cannot access {path}: {source}")]
+    #[error("cannot access {path}")]
     Io {
         /// The file.
         path: PathBuf,
@@ -22,7 +22,7 @@ pub enum ModelError {
         path: PathBuf,
     },
     /// The pickle stream is malformed, truncated or uses something the reader does not allow.
-    #[error("pickle: {0}")]
+    #[error("invalid pickle")]
     Pickle(#[from] crate::io::pickle::PickleError),
     /// The `.npz` archive or one of its `.npy` members is malformed.
     #[error("npz: member {member:?}: {message}")]
