@@ -7,7 +7,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test and bench scaffolding
 
 use divan::{black_box, Bencher};
-use hand_model::testing::XorShift;
+use hand_model::testing::{densified, XorShift};
 use hand_model::{builtin, HandJacobian, HandModel, HandOutput, HandParams, KeypointOrder};
 
 fn main() {
@@ -22,28 +22,9 @@ fn params(seed: u64) -> HandParams {
     HandParams::try_from_slice(&phi).expect("61 finite values")
 }
 
-/// The built-in hand with dense weights and posedirs (MANO's cost profile).
-fn dense_model() -> HandModel {
-    let mut m = builtin::load().expect("built-in hand");
-    let mut g = XorShift::new(12345);
-    let mut rnd = move || g.uniform();
-    for x in &mut m.posedirs {
-        *x += 1e-4 * (rnd() - 0.5);
-    }
-    for row in m.weights.chunks_exact_mut(16) {
-        for w in row.iter_mut() {
-            *w += 1e-3 * rnd() + 1e-6;
-        }
-        let t: f64 = row.iter().sum();
-        row.iter_mut().for_each(|w| *w /= t);
-    }
-    m.derive();
-    m
-}
-
 fn model(name: &str) -> HandModel {
     match name {
-        "dense" => dense_model(),
+        "dense" => densified(builtin::load().expect("built-in hand"), 12345),
         _ => builtin::load().expect("built-in hand"),
     }
 }

@@ -2,21 +2,14 @@
 //! `cargo run --release --example profile_forward [N] [dense]`. `dense` makes every LBS weight
 //! and pose-corrective entry of the built-in hand non-zero (the cost profile of real MANO).
 #![allow(clippy::unwrap_used, clippy::expect_used)] // example scaffolding
-use hand_model::testing::XorShift;
+use hand_model::testing::densified;
 use hand_model::{builtin, HandJacobian, HandOutput, HandParams};
 
 fn main() {
     let n: usize = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(20000);
     let mut m = builtin::load().expect("built-in hand");
     if std::env::args().nth(2).as_deref() == Some("dense") {
-        let mut g = XorShift::new(12345);
-        m.posedirs.iter_mut().for_each(|x| *x += 1e-4 * (g.uniform() - 0.5));
-        for row in m.weights.chunks_exact_mut(16) {
-            row.iter_mut().for_each(|w| *w += 1e-3 * g.uniform() + 1e-6);
-            let t: f64 = row.iter().sum();
-            row.iter_mut().for_each(|w| *w /= t);
-        }
-        m.derive();
+        m = densified(m, 12345);
     }
     let mut p = HandParams::zeros();
     p.pose.iter_mut().enumerate().for_each(|(i, x)| *x = 0.01 * i as f64);

@@ -184,6 +184,12 @@ fn expect_shape(key: &str, found: &[usize], expected: &[usize], words: &str) -> 
     }
 }
 
+/// `kintree_table` `[2,16]` of a tree: row 0 parents (root 2³²−1, as MANO stores it), row 1 ids.
+pub(crate) fn kintree_table(parents: &[Option<usize>; NUM_JOINTS]) -> Vec<i64> {
+    let row0 = parents.iter().map(|p| p.map_or(ROOT_PARENT_MARKER, |p| p as i64));
+    row0.chain(0..NUM_JOINTS as i64).collect()
+}
+
 /// Parents from `kintree_table` `[2,16]`: row 0 parents (root = 2³²−1 or −1), row 1 joint ids.
 fn parents_from_kintree(shape: &[usize], k: &[i64]) -> Result<[Option<usize>; NUM_JOINTS], ModelError> {
     expect_shape("kintree_table", shape, &[2, NUM_JOINTS], "[2, 16]")?;
@@ -392,11 +398,7 @@ impl HandModel {
     pub fn to_raw(&self) -> Vec<(&'static str, RawArray)> {
         let n = self.n_vertices;
         let fl = |shape: Vec<usize>, v: &[f64]| RawArray { shape, dtype: "<f8".into(), data: ArrayData::Float(v.to_vec()) };
-        let mut kt = vec![0i64; 2 * NUM_JOINTS];
-        for j in 0..NUM_JOINTS {
-            kt[j] = self.parents[j].map_or(ROOT_PARENT_MARKER, |p| p as i64);
-            kt[NUM_JOINTS + j] = j as i64;
-        }
+        let kt = kintree_table(&self.parents);
         let f: Vec<i64> = self.faces.iter().flat_map(|t| t.iter().map(|&i| i as i64)).collect();
         let k = self.hands_components.len() / NUM_POSE;
         vec![

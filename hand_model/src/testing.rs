@@ -1,6 +1,23 @@
 //! Helpers shared by the tests and benchmarks of the workspace: a seeded generator for
 //! reproducible inputs (same seed, same sequence, on every machine). Not for the maths.
 
+use crate::model::{HandModel, NUM_JOINTS};
+
+/// The cost profile of the real MANO file on any model: every LBS weight and every posedirs
+/// entry made non-zero (weights + 1e-3·U(0,1) + 1e-6, renormalised; posedirs + 1e-4·U(−½,½)),
+/// seeded. For benchmarks and profiles, not for fitting.
+pub fn densified(mut m: HandModel, seed: u64) -> HandModel {
+    let mut g = XorShift::new(seed);
+    m.posedirs.iter_mut().for_each(|x| *x += 1e-4 * (g.uniform() - 0.5));
+    for row in m.weights.chunks_exact_mut(NUM_JOINTS) {
+        row.iter_mut().for_each(|w| *w += 1e-3 * g.uniform() + 1e-6);
+        let t: f64 = row.iter().sum();
+        row.iter_mut().for_each(|w| *w /= t);
+    }
+    m.derive();
+    m
+}
+
 /// xorshift64 (Marsaglia 2003): fast, deterministic, good enough for test inputs.
 #[derive(Debug, Clone)]
 pub struct XorShift(u64);

@@ -75,9 +75,7 @@ pub fn generate_raw() -> RawModel {
     let weights = skinning_weights(&surf);
     let float = |shape: Vec<usize>, v: Vec<f64>| RawArray { shape, dtype: "<f8".into(), data: ArrayData::Float(v) };
     let int = |shape: Vec<usize>, dtype: &str, v: Vec<i64>| RawArray { shape, dtype: dtype.into(), data: ArrayData::Int(v) };
-    let mut kintree: Vec<i64> =
-        crate::model::MANO_PARENTS.iter().map(|p| p.map_or(crate::model::ROOT_PARENT_MARKER, |p| p as i64)).collect();
-    kintree.extend(0..NUM_JOINTS as i64);
+    let kintree = crate::model::kintree_table(&crate::model::MANO_PARENTS);
     let tips = [surf.poles[THUMB], surf.poles[0], surf.poles[1], surf.poles[3], surf.poles[2]];
     let arrays = [
         ("v_template", float(vec![n, 3], surf.verts.iter().flat_map(|v| [v.pos.x, v.pos.y, v.pos.z]).collect())),

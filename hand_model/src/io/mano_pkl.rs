@@ -260,10 +260,3 @@ fn csc(key: &str, o: &Object) -> Result<RawArray, ModelError> {
     }
     Ok(RawArray { shape: vec![m, n], dtype: data.dtype, data: ArrayData::Float(dense) })
 }
-
-/// Keys sorted for stable listings.
-pub fn keys(raw: &RawModel) -> Vec<&str> {
-    let mut k: Vec<&str> = raw.arrays.keys().chain(raw.strings.keys()).map(|s| s.as_str()).collect();
-    k.sort_unstable();
-    k
-}
