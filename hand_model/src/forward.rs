@@ -54,16 +54,18 @@ struct Kinematics {
     feat: [f64; NUM_POSE_FEATURES],
     /// ω_kp: world axes of the 48 rotation parameters.
     omega: [[Vector3<f64>; 3]; NUM_JOINTS],
-    /// vec(∂R_k/∂θ_kp) for k = 1..15: [k−1][e][p], e = 3a + b.
-    dfeat: [[[f64; 3]; 9]; NUM_JOINTS - 1],
+    /// [D_k | f_k] per joint k ≥ 1 (index k − 1), row e = 3a + b: columns 0..3 = vec(∂R_k/∂θ_kq),
+    /// column 3 = vec(R_k − I), so one 9×4 product per posedirs block gives the corrective and
+    /// its derivatives.
+    df: [[[f64; 4]; 9]; NUM_JOINTS - 1],
     /// ∂t^w_k/∂β_b [k][b].
     dtw: [[Vector3<f64>; NUM_BETAS]; NUM_JOINTS],
-    /// ∂T_k/∂β_b [k][b].
-    dtk: [[Vector3<f64>; NUM_BETAS]; NUM_JOINTS],
+    /// ∂T_k/∂β as [k][a][b] (betas contiguous).
+    dtk: [[[f64; NUM_BETAS]; 3]; NUM_JOINTS],
 }
 
-/// [`Kinematics`] in flat arrays laid out for the per-vertex Jacobian loop.
-struct Flat {
+/// The nalgebra parts of [`Kinematics`] as plain arrays for the per-vertex loops.
+struct Flat<'a> {
     /// R^w_j row-major.
     rw: [[f64; 9]; NUM_JOINTS],
     /// T_j.
@@ -72,11 +74,8 @@ struct Flat {
     tw: [[f64; 3]; NUM_JOINTS],
     /// ω_kq.
     omega: [[[f64; 3]; 3]; NUM_JOINTS],
-    /// ∂T_j/∂β as [j][a][b] (betas contiguous).
-    dtk: [[[f64; NUM_BETAS]; 3]; NUM_JOINTS],
-    /// [D_k | f_k] per joint k ≥ 1 (index k − 1): columns 0..3 = vec(∂R_k/∂θ_kq), column 3 =
-    /// vec(R_k − I), so one 9×4 product per posedirs block gives the corrective and its derivatives.
-    df: [[[f64; 4]; 9]; NUM_JOINTS - 1],
+    /// The rest of the kinematics (`df`, `dtk`).
+    kin: &'a Kinematics,
 }
 
 /// Per-vertex work arrays, allocated once per evaluation: the subtree sums
@@ -88,20 +87,15 @@ struct Scratch {
     corr: [[[f64; 4]; 3]; NUM_JOINTS - 1],
 }
 
-impl Flat {
-    fn new(kin: &Kinematics, rw: [[f64; 9]; NUM_JOINTS], tk: [[f64; 3]; NUM_JOINTS]) -> Self {
-        let mut dtk = [[[0.0f64; NUM_BETAS]; 3]; NUM_JOINTS];
-        for j in 0..NUM_JOINTS {
-            for b in 0..NUM_BETAS {
-                for a in 0..3 {
-                    dtk[j][a][b] = kin.dtk[j][b][a];
-                }
-            }
+impl<'a> Flat<'a> {
+    fn new(kin: &'a Kinematics) -> Self {
+        Flat {
+            rw: kin.rw.map(|m| [m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 0)], m[(1, 1)], m[(1, 2)], m[(2, 0)], m[(2, 1)], m[(2, 2)]]),
+            tk: kin.tk.map(Into::into),
+            tw: kin.tw.map(Into::into),
+            omega: kin.omega.map(|o| o.map(Into::into)),
+            kin,
         }
-        let df = std::array::from_fn(|k| {
-            std::array::from_fn(|e| [kin.dfeat[k][e][0], kin.dfeat[k][e][1], kin.dfeat[k][e][2], kin.feat[9 * k + e]])
-        });
-        Flat { rw, tk, tw: kin.tw.map(Into::into), omega: kin.omega.map(|o| o.map(Into::into)), dtk, df }
     }
 }
 
@@ -128,9 +122,9 @@ impl HandModel {
             tk: [Vector3::zeros(); NUM_JOINTS],
             feat: [0.0; NUM_POSE_FEATURES],
             omega: [[Vector3::zeros(); 3]; NUM_JOINTS],
-            dfeat: [[[0.0; 3]; 9]; NUM_JOINTS - 1],
+            df: [[[0.0; 4]; 9]; NUM_JOINTS - 1],
             dtw: [[Vector3::zeros(); NUM_BETAS]; NUM_JOINTS],
-            dtk: [[Vector3::zeros(); NUM_BETAS]; NUM_JOINTS],
+            dtk: [[[0.0; NUM_BETAS]; 3]; NUM_JOINTS],
         };
         let dj = |k: usize, b: usize| {
             let s = &self.derived.joint_shapedirs;
@@ -138,7 +132,8 @@ impl HandModel {
         };
         for k in 0..NUM_JOINTS {
             let r = self.joint_rotvec(p, k);
-            let (rot, drot) = rotation::exp_and_derivatives(&r);
+            // ∂R/∂θ only when differentiating.
+            let (rot, drot) = if with_derivatives { rotation::exp_and_derivatives(&r) } else { (rotation::exp(&r), [Matrix3::zeros(); 3]) };
             let (rw_par, tw_par, jpar) = match self.parents[k] {
                 Some(par) => (kin.rw[par], kin.tw[par], jv[par]),
                 None => (Matrix3::identity(), Vector3::zeros(), Vector3::zeros()),
@@ -156,13 +151,18 @@ impl HandModel {
             if !with_derivatives {
                 continue;
             }
+            if k > 0 {
+                for e in 0..9 {
+                    kin.df[k - 1][e][3] = kin.feat[9 * (k - 1) + e];
+                }
+            }
             let jl = rotation::left_jacobian(&r);
             for q in 0..3 {
                 kin.omega[k][q] = rw_par * jl.column(q);
                 if k > 0 {
                     for a in 0..3 {
                         for b in 0..3 {
-                            kin.dfeat[k - 1][3 * a + b][q] = drot[q][(a, b)];
+                            kin.df[k - 1][3 * a + b][q] = drot[q][(a, b)];
                         }
                     }
                 }
@@ -173,7 +173,10 @@ impl HandModel {
                     None => (Vector3::zeros(), Vector3::zeros()),
                 };
                 kin.dtw[k][b] = dtw_par + rw_par * (dj(k, b) - djpar);
-                kin.dtk[k][b] = kin.dtw[k][b] - kin.rw[k] * dj(k, b);
+                let dtk = kin.dtw[k][b] - kin.rw[k] * dj(k, b);
+                for a in 0..3 {
+                    kin.dtk[k][a][b] = dtk[a];
+                }
             }
         }
         kin
@@ -209,9 +212,7 @@ impl HandModel {
         for k in 0..NUM_JOINTS {
             out.joints[k] = (kin.tw[k] + trans).into();
         }
-        let rw: [[f64; 9]; NUM_JOINTS] =
-            kin.rw.map(|m| [m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 0)], m[(1, 1)], m[(1, 2)], m[(2, 0)], m[(2, 1)], m[(2, 2)]]);
-        let tk: [[f64; 3]; NUM_JOINTS] = kin.tk.map(Into::into);
+        let flat = Flat::new(&kin);
         let Some(jac) = jac else {
             // Forward only: v_i = Σ_j w_ij (R^w_j v_p,i + T_j) + trans, no subtree sums.
             for i in 0..n {
@@ -219,7 +220,7 @@ impl HandModel {
                 let (wj, wv) = self.derived.weights_sparse.row(i);
                 let mut v = [trans.x, trans.y, trans.z];
                 for (&j, &w) in wj.iter().zip(wv) {
-                    let (r, t) = (&rw[j as usize], &tk[j as usize]);
+                    let (r, t) = (&flat.rw[j as usize], &flat.tk[j as usize]);
                     for a in 0..3 {
                         v[a] += w * (r[3 * a] * vp[0] + r[3 * a + 1] * vp[1] + r[3 * a + 2] * vp[2] + t[a]);
                     }
@@ -230,7 +231,6 @@ impl HandModel {
         };
         jac.vertices.resize(n * 3 * NUM_PARAMS, 0.0);
         self.joint_jacobian(&kin, &mut jac.joints);
-        let flat = Flat::new(&kin, rw, tk);
         let mut scratch = Scratch { u: [[0.0; 3]; NUM_JOINTS], wsum: [0.0; NUM_JOINTS], corr: [[[0.0; 4]; 3]; NUM_JOINTS - 1] };
         for (i, rows) in jac.vertices.chunks_exact_mut(3 * NUM_PARAMS).enumerate() {
             let v = self.vertex_with_jacobian(i, &p.betas, &flat, &mut scratch, rows);
@@ -252,7 +252,7 @@ impl HandModel {
             // once for the three rows of the block.
             let mut acc = [[0.0f64; 4]; 3];
             for e in 0..9 {
-                let d = &f.df[k][e];
+                let d = &f.kin.df[k][e];
                 for c in 0..3 {
                     let x = bv[c][e];
                     for q in 0..4 {
@@ -334,7 +334,7 @@ impl HandModel {
                 }
             }
             for (&j, &w) in wj.iter().zip(wv) {
-                let t = &f.dtk[j as usize][a];
+                let t = &f.kin.dtk[j as usize][a];
                 for b in 0..NUM_BETAS {
                     d[b] += w * t[b];
                 }
