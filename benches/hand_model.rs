@@ -43,7 +43,7 @@ fn forward_with_jacobian(b: Bencher, name: &str) {
     let (mut out, mut jac) = (HandOutput::default(), HandJacobian::default());
     b.bench_local(|| {
         m.forward_with_jacobian_into(black_box(&p), &mut out, &mut jac);
-        black_box((&out.vertices, &jac.vertices));
+        black_box((&out.vertices, &jac));
     });
 }
 

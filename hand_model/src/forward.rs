@@ -14,10 +14,14 @@
 //! - β_b: ∂v_i/∂β_b = M_i S_ib + Σ_j w_ij ∂T_j/∂β_b with T_j = t^w_j − R^w_j J_j.
 //! - joints: ∂J^w_k/∂θ_mp = ω_mp × (t^w_k − t^w_m) for m on the path root..k; ∂/∂β = ∂t^w_k/∂β.
 //!
-//! Units: metres, radians. Layouts: vertices `[V][3]`; Jacobians row-major `[V·3][61]` and `[16·3][61]`.
+//! Units: metres, radians. Layouts: vertices `[V][3]`; the vertex Jacobian in blocks of four
+//! vertices ([`HandJacobian`]), the joint Jacobian row-major `[16·3][61]`. The per-vertex arithmetic
+//! runs four vertices at a time (the private `kernels` and `blocks` modules).
 
 use nalgebra::{Matrix3, Vector3};
 
+use crate::blocks::{Lane, LANES};
+use crate::kernels::{self, Scratch};
 use crate::model::{HandModel, NUM_BETAS, NUM_JOINTS, NUM_POSE_FEATURES};
 use crate::params::{HandParams, BETAS, GLOBAL_ORIENT, NUM_PARAMS, TRANS};
 use crate::rotation;
@@ -34,67 +38,94 @@ pub struct HandOutput {
 }
 
 /// ∂(vertices, joints)/∂φ.
+///
+/// The vertex Jacobian is stored in blocks of four consecutive vertices, the layout the forward
+/// pass computes it in (one vector store per column and coordinate, each block one contiguous
+/// run): entry ∂v_i,a/∂φ_c is lane `i mod 4` of element `61·3·⌊i/4⌋ + 3c + a`. Read it through
+/// [`HandJacobian::vertex_entry`] or [`HandJacobian::vertex_rows`]. Reuse one buffer across
+/// evaluations of the same model: its structural zeros (columns of joints that do not move a
+/// vertex) and the constant ∂v/∂trans = I are written once, later evaluations write only the
+/// other entries.
 #[derive(Debug, Clone, Default)]
 pub struct HandJacobian {
-    /// `[V·3][61]`, row `3i + c` is ∂v_i,c/∂φ.
-    pub vertices: Vec<f64>,
-    /// `[16·3][61]`, row `3k + c` is ∂J_k,c/∂φ.
-    pub joints: Vec<f64>,
+    vertices: Vec<Lane>,
+    n_vertices: usize,
+    joints: Vec<f64>,
+    /// The pattern id of the model whose structure `vertices` holds (0: none yet).
+    pattern: u64,
+}
+
+impl HandJacobian {
+    /// Number of vertices V.
+    pub fn n_vertices(&self) -> usize {
+        self.n_vertices
+    }
+
+    /// ∂v_i,a/∂φ_c.
+    #[inline]
+    pub fn vertex_entry(&self, i: usize, a: usize, c: usize) -> f64 {
+        debug_assert!(i < self.n_vertices && a < 3 && c < NUM_PARAMS);
+        self.vertices[3 * NUM_PARAMS * (i / LANES) + 3 * c + a][i % LANES]
+    }
+
+    /// ∂v_i/∂φ as three rows of 61.
+    pub fn vertex_rows(&self, i: usize) -> [[f64; NUM_PARAMS]; 3] {
+        std::array::from_fn(|a| std::array::from_fn(|c| self.vertex_entry(i, a, c)))
+    }
+
+    /// `[16·3][61]` row-major: row `3k + c` is ∂J_k,c/∂φ.
+    pub fn joints(&self) -> &[f64] {
+        &self.joints
+    }
 }
 
 /// Everything that depends on φ but not on the vertex: computed once per evaluation.
-struct Kinematics {
+pub(crate) struct Kinematics {
     /// World rotations R^w_k.
-    rw: [Matrix3<f64>; NUM_JOINTS],
+    pub(crate) rw: [Matrix3<f64>; NUM_JOINTS],
     /// World joint positions t^w_k (without trans).
-    tw: [Vector3<f64>; NUM_JOINTS],
+    pub(crate) tw: [Vector3<f64>; NUM_JOINTS],
     /// T_k = t^w_k − R^w_k J_k, so y_ik = R^w_k v_p + T_k.
-    tk: [Vector3<f64>; NUM_JOINTS],
+    pub(crate) tk: [Vector3<f64>; NUM_JOINTS],
     /// Pose feature vec(R_k − I), k = 1..15, row-major 3×3 each.
-    feat: [f64; NUM_POSE_FEATURES],
+    pub(crate) feat: [f64; NUM_POSE_FEATURES],
     /// ω_kp: world axes of the 48 rotation parameters.
-    omega: [[Vector3<f64>; 3]; NUM_JOINTS],
+    pub(crate) omega: [[Vector3<f64>; 3]; NUM_JOINTS],
     /// [D_k | f_k] per joint k ≥ 1 (index k − 1), row e = 3a + b: columns 0..3 = vec(∂R_k/∂θ_kq),
     /// column 3 = vec(R_k − I), so one 9×4 product per posedirs block gives the corrective and
     /// its derivatives.
-    df: [[[f64; 4]; 9]; NUM_JOINTS - 1],
+    pub(crate) df: [[[f64; 4]; 9]; NUM_JOINTS - 1],
     /// ∂t^w_k/∂β_b [k][b].
-    dtw: [[Vector3<f64>; NUM_BETAS]; NUM_JOINTS],
+    pub(crate) dtw: [[Vector3<f64>; NUM_BETAS]; NUM_JOINTS],
     /// ∂T_k/∂β as [k][a][b] (betas contiguous).
-    dtk: [[[f64; NUM_BETAS]; 3]; NUM_JOINTS],
+    pub(crate) dtk: [[[f64; NUM_BETAS]; 3]; NUM_JOINTS],
 }
 
 /// The nalgebra parts of [`Kinematics`] as plain arrays for the per-vertex loops.
-struct Flat<'a> {
+pub(crate) struct Flat<'a> {
     /// R^w_j row-major.
-    rw: [[f64; 9]; NUM_JOINTS],
+    pub(crate) rw: [[f64; 9]; NUM_JOINTS],
     /// T_j.
-    tk: [[f64; 3]; NUM_JOINTS],
+    pub(crate) tk: [[f64; 3]; NUM_JOINTS],
     /// t^w_k.
-    tw: [[f64; 3]; NUM_JOINTS],
+    pub(crate) tw: [[f64; 3]; NUM_JOINTS],
     /// ω_kq.
-    omega: [[[f64; 3]; 3]; NUM_JOINTS],
-    /// The rest of the kinematics (`df`, `dtk`).
-    kin: &'a Kinematics,
-}
-
-/// Per-vertex work arrays, allocated once per evaluation: the subtree sums
-/// U_k = Σ_{j∈sub(k)} w_ij y_ij and W_k = Σ_{j∈sub(k)} w_ij (all zero between vertices: each
-/// vertex resets what it wrote) and the corrective derivatives of the current vertex.
-struct Scratch {
-    u: [[f64; 3]; NUM_JOINTS],
-    wsum: [f64; NUM_JOINTS],
-    corr: [[[f64; 4]; 3]; NUM_JOINTS - 1],
+    pub(crate) omega: [[[f64; 3]; 3]; NUM_JOINTS],
+    /// The rest of the kinematics (`df`, `dtk`, `feat`).
+    pub(crate) kin: &'a Kinematics,
+    /// The model's kinematic tree.
+    pub(crate) parents: &'a [Option<usize>; NUM_JOINTS],
 }
 
 impl<'a> Flat<'a> {
-    fn new(kin: &'a Kinematics) -> Self {
+    fn new(kin: &'a Kinematics, parents: &'a [Option<usize>; NUM_JOINTS]) -> Self {
         Flat {
             rw: kin.rw.map(|m| [m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 0)], m[(1, 1)], m[(1, 2)], m[(2, 0)], m[(2, 1)], m[(2, 2)]]),
             tk: kin.tk.map(Into::into),
             tw: kin.tw.map(Into::into),
             omega: kin.omega.map(|o| o.map(Into::into)),
             kin,
+            parents,
         }
     }
 }
@@ -113,7 +144,7 @@ impl HandModel {
         r
     }
 
-    fn kinematics(&self, p: &HandParams, with_derivatives: bool) -> Kinematics {
+    pub(crate) fn kinematics(&self, p: &HandParams, with_derivatives: bool) -> Kinematics {
         let joints = self.joints_for_shape(&p.betas);
         let jv: [Vector3<f64>; NUM_JOINTS] = joints.map(Vector3::from);
         let mut kin = Kinematics {
@@ -206,173 +237,33 @@ impl HandModel {
     fn evaluate(&self, p: &HandParams, out: &mut HandOutput, jac: Option<&mut HandJacobian>) {
         let n = self.n_vertices;
         let kin = self.kinematics(p, jac.is_some());
-        let trans = Vector3::from(p.trans);
+        let trans = p.trans;
         out.vertices.resize(n, [0.0; 3]);
         out.fingertip_ids = self.fingertip_ids;
         for k in 0..NUM_JOINTS {
-            out.joints[k] = (kin.tw[k] + trans).into();
+            out.joints[k] = (kin.tw[k] + Vector3::from(trans)).into();
         }
-        let flat = Flat::new(&kin);
+        let flat = Flat::new(&kin, &self.parents);
+        let mut s = Box::new(Scratch::default());
         let Some(jac) = jac else {
-            // Forward only: v_i = Σ_j w_ij (R^w_j v_p,i + T_j) + trans, no subtree sums.
-            for i in 0..n {
-                let vp = self.posed_rest_vertex(i, &p.betas, &kin.feat);
-                let (wj, wv) = self.derived.weights_sparse.row(i);
-                let mut v = [trans.x, trans.y, trans.z];
-                for (&j, &w) in wj.iter().zip(wv) {
-                    let (r, t) = (&flat.rw[j as usize], &flat.tk[j as usize]);
-                    for a in 0..3 {
-                        v[a] += w * (r[3 * a] * vp[0] + r[3 * a + 1] * vp[1] + r[3 * a + 2] * vp[2] + t[a]);
-                    }
-                }
-                out.vertices[i] = v;
-            }
+            kernels::forward(&self.derived.blocks, &p.betas, &flat, &trans, &mut s, &mut out.vertices);
             return;
         };
-        jac.vertices.resize(n * 3 * NUM_PARAMS, 0.0);
-        self.joint_jacobian(&kin, &mut jac.joints);
-        let mut scratch = Scratch { u: [[0.0; 3]; NUM_JOINTS], wsum: [0.0; NUM_JOINTS], corr: [[[0.0; 4]; 3]; NUM_JOINTS - 1] };
-        for (i, rows) in jac.vertices.chunks_exact_mut(3 * NUM_PARAMS).enumerate() {
-            let v = self.vertex_with_jacobian(i, &p.betas, &flat, &mut scratch, rows);
-            out.vertices[i] = [v[0] + trans.x, v[1] + trans.y, v[2] + trans.z];
-        }
-    }
-
-    /// Vertex i (without trans) and its three Jacobian rows (`rows`: 3 × 61, every entry written).
-    #[inline]
-    fn vertex_with_jacobian(&self, i: usize, betas: &[f64; NUM_BETAS], f: &Flat, scratch: &mut Scratch, rows: &mut [f64]) -> [f64; 3] {
-        // v_p and, per corrective block, ∂v_p/∂θ_(k+1)q (corr[k][row][q]; only the blocks of this
-        // vertex are written, and only those are read).
-        let Scratch { u, wsum, corr } = scratch;
-        let (blocks, block_values) = self.derived.correctives.row(i);
-        let mut vp = self.shaped_vertex(i, betas);
-        for (&k, bv) in blocks.iter().zip(block_values) {
-            let k = k as usize;
-            // The 3×9 block times the 9×4 [D_k | f_k], e outermost so each row of D_k is loaded
-            // once for the three rows of the block.
-            let mut acc = [[0.0f64; 4]; 3];
-            for e in 0..9 {
-                let d = &f.kin.df[k][e];
-                for c in 0..3 {
-                    let x = bv[c][e];
-                    for q in 0..4 {
-                        acc[c][q] += x * d[q];
-                    }
-                }
-            }
-            for c in 0..3 {
-                vp[c] += acc[c][3];
-            }
-            corr[k] = acc;
-        }
-        // u_j = w_ij y_ij and M_i = Σ_j w_ij R^w_j, then subtree sums over the active joints
-        // (children before parents).
-        let (wj, wv) = self.derived.weights_sparse.row(i);
-        let (active, _) = self.derived.active_joints.row(i);
-        let mut m = [0.0f64; 9];
-        for (&j, &w) in wj.iter().zip(wv) {
-            let (j, r) = (j as usize, &f.rw[j as usize]);
-            for a in 0..3 {
-                u[j][a] = w * (r[3 * a] * vp[0] + r[3 * a + 1] * vp[1] + r[3 * a + 2] * vp[2] + f.tk[j][a]);
-            }
-            wsum[j] = w;
-            for e in 0..9 {
-                m[e] += w * r[e];
-            }
-        }
-        for &j in active {
-            if let Some(par) = self.parents[j as usize] {
-                let (uj, wj) = (u[j as usize], wsum[j as usize]);
+        let len = n.div_ceil(LANES) * 3 * NUM_PARAMS;
+        if jac.pattern != self.derived.pattern_id || jac.vertices.len() != len {
+            // Structural zeros and the constant ∂v/∂trans = I, written once per buffer and model.
+            jac.vertices.clear();
+            jac.vertices.resize(len, [0.0; LANES]);
+            for block in jac.vertices.chunks_exact_mut(3 * NUM_PARAMS) {
                 for a in 0..3 {
-                    u[par][a] += uj[a];
-                }
-                wsum[par] += wj;
-            }
-        }
-        // One zero-fill of the three rows; then trans, the active rotation columns and betas.
-        rows.fill(0.0);
-        let (r0, rest) = rows.split_at_mut(NUM_PARAMS);
-        let (r1, r2) = rest.split_at_mut(NUM_PARAMS);
-        r0[TRANS] = 1.0;
-        r1[TRANS + 1] = 1.0;
-        r2[TRANS + 2] = 1.0;
-        // Fixed-size views (the row layout guarantees 48 rotation columns), so the constant
-        // indices below need no bounds checks.
-        let rot0: &mut [f64; 48] = (&mut r0[GLOBAL_ORIENT..BETAS]).try_into().unwrap_or_else(|_| unreachable!());
-        let rot1: &mut [f64; 48] = (&mut r1[GLOBAL_ORIENT..BETAS]).try_into().unwrap_or_else(|_| unreachable!());
-        let rot2: &mut [f64; 48] = (&mut r2[GLOBAL_ORIENT..BETAS]).try_into().unwrap_or_else(|_| unreachable!());
-        // ∂v/∂θ_kq = ω_kq × lever_k, lever_k = U_k − W_k t^w_k; zero outside the active joints.
-        for &k in active {
-            let k = k as usize;
-            let (tw, ws) = (&f.tw[k], wsum[k]);
-            let (lx, ly, lz) = (u[k][0] - tw[0] * ws, u[k][1] - tw[1] * ws, u[k][2] - tw[2] * ws);
-            for q in 0..3 {
-                let [ox, oy, oz] = f.omega[k][q];
-                rot0[3 * k + q] = oy * lz - oz * ly;
-                rot1[3 * k + q] = oz * lx - ox * lz;
-                rot2[3 * k + q] = ox * ly - oy * lx;
-            }
-        }
-        // Pose correctives: + M_i · ∂v_p/∂θ_kq.
-        for &k in blocks {
-            let cb = &corr[k as usize];
-            for q in 0..3 {
-                let c = 3 * (k as usize + 1) + q;
-                rot0[c] += m[0] * cb[0][q] + m[1] * cb[1][q] + m[2] * cb[2][q];
-                rot1[c] += m[3] * cb[0][q] + m[4] * cb[1][q] + m[5] * cb[2][q];
-                rot2[c] += m[6] * cb[0][q] + m[7] * cb[1][q] + m[8] * cb[2][q];
-            }
-        }
-        // Shape: M_i S_i + Σ_j w_ij ∂T_j/∂β, all 10 betas at once.
-        for (a, row) in [r0, r1, r2].into_iter().enumerate() {
-            let mut d = [0.0f64; NUM_BETAS];
-            for c in 0..3 {
-                let mc = m[3 * a + c];
-                let sdr = &self.shapedirs[(i * 3 + c) * NUM_BETAS..][..NUM_BETAS];
-                for b in 0..NUM_BETAS {
-                    d[b] += mc * sdr[b];
+                    block[3 * (TRANS + a) + a] = [1.0; LANES];
                 }
             }
-            for (&j, &w) in wj.iter().zip(wv) {
-                let t = &f.kin.dtk[j as usize][a];
-                for b in 0..NUM_BETAS {
-                    d[b] += w * t[b];
-                }
-            }
-            let dst: &mut [f64; NUM_BETAS] = (&mut row[BETAS..]).try_into().unwrap_or_else(|_| unreachable!());
-            *dst = d;
+            jac.n_vertices = n;
+            jac.pattern = self.derived.pattern_id;
         }
-        let v = u[0];
-        // Leave the scratch as found: zero where this vertex wrote.
-        for &k in active {
-            u[k as usize] = [0.0; 3];
-            wsum[k as usize] = 0.0;
-        }
-        v
-    }
-
-    /// v_s,i = v_template_i + S_i β.
-    #[inline]
-    fn shaped_vertex(&self, i: usize, betas: &[f64; NUM_BETAS]) -> [f64; 3] {
-        std::array::from_fn(|c| {
-            let r = i * 3 + c;
-            let sd = &self.shapedirs[r * NUM_BETAS..][..NUM_BETAS];
-            self.v_template[r] + sd.iter().zip(betas).map(|(a, b)| a * b).sum::<f64>()
-        })
-    }
-
-    /// v_p,i = v_template_i + S_i β + Σ_k P_i,k vec(R_k − I) (non-zero corrective blocks only).
-    #[inline]
-    fn posed_rest_vertex(&self, i: usize, betas: &[f64; NUM_BETAS], feat: &[f64; NUM_POSE_FEATURES]) -> [f64; 3] {
-        let mut vp = self.shaped_vertex(i, betas);
-        let (blocks, block_values) = self.derived.correctives.row(i);
-        for (&k, bv) in blocks.iter().zip(block_values) {
-            let f = &feat[9 * k as usize..][..9];
-            for c in 0..3 {
-                vp[c] += bv[c].iter().zip(f).map(|(a, b)| a * b).sum::<f64>();
-            }
-        }
-        vp
+        self.joint_jacobian(&kin, &mut jac.joints);
+        kernels::with_jacobian(&self.derived.blocks, &p.betas, &flat, &trans, &mut s, &mut out.vertices, &mut jac.vertices);
     }
 
     fn joint_jacobian(&self, kin: &Kinematics, out: &mut Vec<f64>) {
@@ -485,7 +376,7 @@ mod tests {
                 for v in 0..model.n_vertices {
                     for c in 0..3 {
                         let fd = (fa.vertices[v][c] - fb.vertices[v][c]) / (2.0 * H);
-                        let an = jac.vertices[(3 * v + c) * NUM_PARAMS + col];
+                        let an = jac.vertex_entry(v, c, col);
                         scale = scale.max(an.abs());
                         err = err.max((fd - an).abs());
                         assert!((fd - an).abs() < 1e-8, "vertex {v}.{c} column {col}: analytic {an:e} fd {fd:e}");
@@ -494,7 +385,7 @@ mod tests {
                 for k in 0..NUM_JOINTS {
                     for c in 0..3 {
                         let fd = (fa.joints[k][c] - fb.joints[k][c]) / (2.0 * H);
-                        let an = jac.joints[(3 * k + c) * NUM_PARAMS + col];
+                        let an = jac.joints()[(3 * k + c) * NUM_PARAMS + col];
                         err = err.max((fd - an).abs());
                         assert!((fd - an).abs() < 1e-8, "joint {k}.{c} column {col}: analytic {an:e} fd {fd:e}");
                     }
@@ -517,6 +408,57 @@ mod tests {
         let rel = check(&crate::builtin::load().unwrap());
         eprintln!("built-in hand: max relative error (per column, vs its largest entry) {rel:.2e}");
         assert!(rel < 1e-6);
+    }
+
+    /// One buffer reused across parameter vectors and across models (with other structural
+    /// zeros) holds exactly what a fresh buffer gets.
+    #[test]
+    fn a_reused_jacobian_buffer_equals_a_fresh_one() {
+        let builtin = crate::builtin::load().unwrap();
+        let dense = crate::testing::densified(builtin.clone(), 7);
+        let (mut out, mut jac) = (HandOutput::default(), HandJacobian::default());
+        for (model, p) in [&builtin, &dense, &builtin, &fixture_model(), &builtin].into_iter().zip(samples(&builtin)) {
+            model.forward_with_jacobian_into(&p, &mut out, &mut jac);
+            let (fresh_out, fresh) = model.forward_with_jacobian(&p);
+            assert_eq!(out.vertices, fresh_out.vertices);
+            for i in 0..model.n_vertices {
+                assert_eq!(jac.vertex_rows(i), fresh.vertex_rows(i), "vertex {i}");
+            }
+            assert_eq!(jac.joints(), fresh.joints());
+        }
+    }
+
+    /// The baseline (SSE2) build of the block kernels, which machines with AVX2 + FMA never run
+    /// otherwise, agrees with the dispatched one to rounding (FMA rounds once per multiply-add).
+    #[test]
+    fn the_baseline_kernels_agree_with_the_dispatched_ones() {
+        for model in [crate::builtin::load().unwrap(), fixture_model()] {
+            for p in samples(&model) {
+                let (out, jac) = model.forward_with_jacobian(&p);
+                let kin = model.kinematics(&p, true);
+                let flat = Flat::new(&kin, &model.parents);
+                let mut vertices = vec![[0.0; 3]; model.n_vertices];
+                let mut lanes = jac.vertices.clone();
+                lanes.iter_mut().for_each(|l| *l = [f64::NAN; LANES]);
+                let mut s = Box::new(Scratch::default());
+                kernels::with_jacobian_baseline(&model.derived.blocks, &p.betas, &flat, &p.trans, &mut s, &mut vertices, &mut lanes);
+                for (a, b) in vertices.iter().zip(&out.vertices) {
+                    assert!((0..3).all(|c| (a[c] - b[c]).abs() < 1e-14));
+                }
+                // Every entry the kernels write matches to 1e-13; the ones they leave (still NaN)
+                // are the structural zeros and ∂v/∂trans.
+                let mut written = 0;
+                for (x, y) in lanes.iter().flatten().zip(jac.vertices.iter().flatten()) {
+                    if x.is_nan() {
+                        assert!(*y == 0.0 || *y == 1.0, "unwritten entry {y}");
+                    } else {
+                        written += 1;
+                        assert!((x - y).abs() < 1e-13, "{x} vs {y}");
+                    }
+                }
+                assert!(written > 20 * model.n_vertices, "{written} entries written");
+            }
+        }
     }
 
     #[test]

@@ -75,20 +75,22 @@ impl HandJacobian {
     /// ∂keypoints/∂φ, `[21·3][61]` row-major, in the given order.
     pub fn keypoints(&self, fingertip_ids: &[usize; 5], order: KeypointOrder) -> Vec<f64> {
         let row3 = 3 * NUM_PARAMS;
-        let native_block = |i: usize| -> &[f64] {
-            if i < NUM_JOINTS {
-                &self.joints[i * row3..][..row3]
-            } else {
-                &self.vertices[fingertip_ids[i - NUM_JOINTS] * row3..][..row3]
-            }
-        };
-        let mut out = Vec::with_capacity(NUM_KEYPOINTS * row3);
-        for i in 0..NUM_KEYPOINTS {
+        let mut out = vec![0.0; NUM_KEYPOINTS * row3];
+        for (i, rows) in out.chunks_exact_mut(row3).enumerate() {
             let src = match order {
                 KeypointOrder::Native => i,
                 KeypointOrder::OpenPose => NATIVE_OF_OPENPOSE[i],
             };
-            out.extend_from_slice(native_block(src));
+            if src < NUM_JOINTS {
+                rows.copy_from_slice(&self.joints()[src * row3..][..row3]);
+            } else {
+                let v = fingertip_ids[src - NUM_JOINTS];
+                for (a, row) in rows.chunks_exact_mut(NUM_PARAMS).enumerate() {
+                    for (c, x) in row.iter_mut().enumerate() {
+                        *x = self.vertex_entry(v, a, c);
+                    }
+                }
+            }
         }
         out
     }

@@ -16,10 +16,12 @@
 //! # Ok::<(), hand_model::ModelError>(())
 //! ```
 
+mod blocks;
 pub mod builtin;
 pub mod error;
 pub mod forward;
 pub mod io;
+mod kernels;
 pub mod keypoints;
 pub mod limits;
 pub mod model;

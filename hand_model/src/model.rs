@@ -6,7 +6,9 @@
 //! The model stores no parameters: they are passed to [`HandModel::forward`].
 
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
 
+use crate::blocks::{self, Blocks};
 use crate::error::ModelError;
 use crate::io::{ArrayData, RawArray, RawModel};
 
@@ -113,45 +115,11 @@ pub(crate) struct Derived {
     pub(crate) j_template: [[f64; 3]; NUM_JOINTS],
     /// ∂J/∂β = J_regressor·shapedirs `[16,3,10]`.
     pub(crate) joint_shapedirs: Vec<f64>,
-    /// Per vertex, the joints with non-zero weight and the weights (CSR).
-    pub(crate) weights_sparse: SparseRows<f64>,
-    /// Per vertex, the joints whose subtree holds some of its weight (the ancestors-or-self of
-    /// its weighted joints), in decreasing index order (children before parents).
-    pub(crate) active_joints: SparseRows<()>,
-    /// Per vertex, the non-zero 3×9 posedirs blocks, by joint k − 1 (k = 1..15) (CSR).
-    /// Dense for MANO; for sparse correctives (the built-in hand) this is the compact copy the
-    /// forward pass streams instead of the 2.5 MB dense array.
-    pub(crate) correctives: SparseRows<[[f64; 9]; 3]>,
-}
-
-/// Compressed sparse rows: row i holds `cols[offsets[i]..offsets[i+1]]` and the same range
-/// of `values`.
-#[derive(Debug, Clone, Default)]
-pub(crate) struct SparseRows<T> {
-    offsets: Vec<u32>,
-    cols: Vec<u8>,
-    values: Vec<T>,
-}
-
-impl<T> SparseRows<T> {
-    fn from_rows(rows: impl Iterator<Item = Vec<(usize, T)>>) -> Self {
-        let mut s = SparseRows { offsets: vec![0], cols: Vec::new(), values: Vec::new() };
-        for row in rows {
-            for (c, v) in row {
-                s.cols.push(c as u8);
-                s.values.push(v);
-            }
-            s.offsets.push(s.cols.len() as u32);
-        }
-        s
-    }
-
-    /// Columns and values of row i.
-    #[inline]
-    pub(crate) fn row(&self, i: usize) -> (&[u8], &[T]) {
-        let (a, b) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
-        (&self.cols[a..b], &self.values[a..b])
-    }
+    /// The vertices in blocks of four, structure-of-arrays (see [`crate::blocks`]).
+    pub(crate) blocks: Blocks,
+    /// Identifies this derivation: a [`crate::forward::HandJacobian`] filled for one pattern id
+    /// keeps its structural zeros, so later evaluations write only the non-zero entries.
+    pub(crate) pattern_id: u64,
 }
 
 fn float_array(raw: &RawModel, key: &str) -> Result<(Vec<usize>, Vec<f64>), ModelError> {
@@ -345,35 +313,9 @@ impl HandModel {
                 }
             }
         }
-        self.derived.weights_sparse = SparseRows::from_rows(
-            self.weights
-                .chunks_exact(NUM_JOINTS)
-                .map(|row| row.iter().enumerate().filter(|(_, &w)| w != 0.0).map(|(j, &w)| (j, w)).collect()),
-        );
-        let parents = self.parents;
-        self.derived.active_joints = SparseRows::from_rows(self.weights.chunks_exact(NUM_JOINTS).map(|row| {
-            let mut on = [false; NUM_JOINTS];
-            for (j, &w) in row.iter().enumerate() {
-                let mut k = (w != 0.0).then_some(j);
-                while let Some(a) = k {
-                    on[a] = true;
-                    k = parents[a];
-                }
-            }
-            (0..NUM_JOINTS).rev().filter(|&k| on[k]).map(|k| (k, ())).collect()
-        }));
-        let pd = &self.posedirs;
-        self.derived.correctives = SparseRows::from_rows((0..n).map(|v| {
-            (0..NUM_JOINTS - 1)
-                .filter_map(|k| {
-                    let mut blk = [[0.0; 9]; 3];
-                    for (r, b) in blk.iter_mut().enumerate() {
-                        b.copy_from_slice(&pd[(v * 3 + r) * NUM_POSE_FEATURES + 9 * k..][..9]);
-                    }
-                    blk.iter().flatten().any(|&x| x != 0.0).then_some((k, blk))
-                })
-                .collect()
-        }));
+        self.derived.blocks = blocks::build(&self.weights, &self.v_template, &self.shapedirs, &self.posedirs, &self.parents);
+        static NEXT_ID: AtomicU64 = AtomicU64::new(1);
+        self.derived.pattern_id = NEXT_ID.fetch_add(1, Ordering::Relaxed);
     }
 
     /// Rest joints J_regressor·v_template `[16][3]` (β = 0), metres.
