@@ -11,7 +11,9 @@
 //! - `cli` (binary): the `evhandfit` commands.
 
 pub mod camera;
+pub mod events;
 pub mod metrics;
 pub mod preview;
+pub mod repr;
 
 pub use hand_model;

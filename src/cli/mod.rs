@@ -1,6 +1,7 @@
 //! Command-line parsing and dispatch (clap). Library errors become `anyhow` errors here only.
 
 mod demo;
+mod events;
 mod model;
 
 use clap::{Parser, Subcommand};
@@ -21,6 +22,9 @@ enum Command {
     /// Hand model files: info, convert, forward, render, build-builtin.
     #[command(subcommand)]
     Model(model::ModelCommand),
+    /// Event files: info, convert.
+    #[command(subcommand)]
+    Events(events::EventsCommand),
 }
 
 pub fn main() -> std::process::ExitCode {
@@ -28,6 +32,7 @@ pub fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Demo(a) => demo::run(&a),
         Command::Model(c) => model::run(c),
+        Command::Events(c) => events::run(c),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

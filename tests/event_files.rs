@@ -1,0 +1,62 @@
+//! Event files in the formats users have: the AEDAT4 fixtures written by iniVation's
+//! dv-processing decode exactly to their expected arrays; format detection; conversions.
+
+use std::path::{Path, PathBuf};
+
+use evhandfit::events::io::{self, aedat4, Format, ReadOptions};
+use evhandfit::events::{EventStream, Windows};
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name)
+}
+
+fn expected(name: &str) -> EventStream {
+    io::npz::read_npz(&fixture(name), Some((346, 260))).unwrap()
+}
+
+#[test]
+fn dv_processing_aedat4_files_decode_exactly() {
+    for (file, n, compression) in [("davis346_random_lz4", 20_000, aedat4::Compression::Lz4), ("davis346_random_uncompressed", 3000, aedat4::Compression::None)] {
+        let path = fixture(&format!("{file}.aedat4"));
+        assert_eq!(io::detect(&path).unwrap(), Format::Aedat4);
+        let f = std::io::BufReader::new(std::fs::File::open(&path).unwrap());
+        let r = aedat4::Aedat4Reader::new(f).unwrap();
+        assert_eq!(r.compression(), compression);
+        let got = io::read(&path, &ReadOptions::default()).unwrap();
+        let want = expected(&format!("{file}.expected.npz"));
+        assert_eq!((got.width, got.height), (346, 260));
+        assert_eq!(got.len(), n);
+        assert_eq!(got, want, "{file}");
+    }
+}
+
+#[test]
+fn a_recording_is_read_window_by_window() {
+    let path = fixture("davis346_random_lz4.aedat4");
+    let whole = io::read(&path, &ReadOptions::default()).unwrap();
+    let src = io::open(&path, &ReadOptions::default()).unwrap();
+    let mut total = 0;
+    for w in Windows::new(src, 66_667, 66_667, None) {
+        let (t0, w) = w.unwrap();
+        assert_eq!(w, whole.window(t0, t0 + 66_667).to_stream());
+        total += w.len();
+    }
+    assert_eq!(total, whole.len());
+}
+
+#[test]
+fn every_writer_reads_back_through_detection() {
+    let s = io::read(&fixture("davis346_random_uncompressed.aedat4"), &ReadOptions::default()).unwrap();
+    let dir = std::env::temp_dir().join(format!("evhandfit-events-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for (name, format) in [("a.npz", Format::Npz), ("a.txt", Format::Text), ("a.aedat4", Format::Aedat4)] {
+        let p = dir.join(name);
+        io::write(&p, &s).unwrap();
+        assert_eq!(io::detect(&p).unwrap(), format);
+        let opts = ReadOptions { sensor_size: Some((346, 260)), ..Default::default() };
+        assert_eq!(io::read(&p, &opts).unwrap(), s, "{name}");
+    }
+    std::fs::write(dir.join("junk.bin"), [0xffu8, 0, 1, 2]).unwrap();
+    assert!(matches!(io::detect(&dir.join("junk.bin")), Err(io::EventIoError::UnknownFormat { .. })));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
