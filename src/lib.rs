@@ -14,6 +14,7 @@ pub mod camera;
 pub mod events;
 pub mod metrics;
 pub mod preview;
+pub mod raster;
 pub mod repr;
 
 pub use hand_model;

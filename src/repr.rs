@@ -152,7 +152,9 @@ pub fn voxel_grid(w: &Window<'_>, t0: i64, t1: i64, bins: usize, region: Region)
             if b >= bins || wt <= 0.0 {
                 continue;
             }
-            for (du, dv, ws) in [(0.0, 0.0, (1.0 - fu) * (1.0 - fv)), (1.0, 0.0, fu * (1.0 - fv)), (0.0, 1.0, (1.0 - fu) * fv), (1.0, 1.0, fu * fv)] {
+            for (du, dv, ws) in
+                [(0.0, 0.0, (1.0 - fu) * (1.0 - fv)), (1.0, 0.0, fu * (1.0 - fv)), (0.0, 1.0, (1.0 - fu) * fv), (1.0, 1.0, fu * fv)]
+            {
                 let (x, y) = (u0 + du, v0 + dv);
                 if ws > 0.0 && x >= 0.0 && y >= 0.0 && x < g.width as f64 && y < g.height as f64 {
                     f.data[b * plane + y as usize * g.width + x as usize] += (pol * wt * ws) as f32;

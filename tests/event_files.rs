@@ -1,5 +1,6 @@
 //! Event files in the formats users have: the AEDAT4 fixtures written by iniVation's
 //! dv-processing decode exactly to their expected arrays; format detection; conversions.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test scaffolding
 
 use std::path::{Path, PathBuf};
 
@@ -16,7 +17,9 @@ fn expected(name: &str) -> EventStream {
 
 #[test]
 fn dv_processing_aedat4_files_decode_exactly() {
-    for (file, n, compression) in [("davis346_random_lz4", 20_000, aedat4::Compression::Lz4), ("davis346_random_uncompressed", 3000, aedat4::Compression::None)] {
+    for (file, n, compression) in
+        [("davis346_random_lz4", 20_000, aedat4::Compression::Lz4), ("davis346_random_uncompressed", 3000, aedat4::Compression::None)]
+    {
         let path = fixture(&format!("{file}.aedat4"));
         assert_eq!(io::detect(&path).unwrap(), Format::Aedat4);
         let f = std::io::BufReader::new(std::fs::File::open(&path).unwrap());

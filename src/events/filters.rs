@@ -128,7 +128,7 @@ mod tests {
             s.push(e.0, e.1, e.2, e.3);
         }
         let f = BackgroundActivity::default().apply(&s);
-        let signal_kept = f.t.iter().zip(&f.x).zip(&f.y).filter(|((_, &x), &y)| (40..80).contains(&y) && x >= 20 && x < 120).count();
+        let signal_kept = f.t.iter().zip(&f.x).zip(&f.y).filter(|((_, &x), &y)| (40..80).contains(&y) && (20..120).contains(&x)).count();
         let noise_kept = f.len() - signal_kept;
         assert!(signal_kept as f64 > 0.95 * 4000.0, "signal kept {signal_kept} of 4000");
         assert!((noise_kept as f64) < 0.1 * 2000.0, "noise kept {noise_kept} of 2000");

@@ -313,7 +313,14 @@ impl<S: io::EventSource> Windows<S> {
     /// first event).
     pub fn new(source: S, length_us: i64, stride_us: i64, t_start: Option<i64>) -> Self {
         let (w, h) = source.sensor_size();
-        Self { source, buffer: EventStream::new(w, h), next_t0: t_start, length_us: length_us.max(1), stride_us: stride_us.max(1), exhausted: false }
+        Self {
+            source,
+            buffer: EventStream::new(w, h),
+            next_t0: t_start,
+            length_us: length_us.max(1),
+            stride_us: stride_us.max(1),
+            exhausted: false,
+        }
     }
 
     /// Reads chunks until the buffer reaches `t`, or the source ends.
@@ -368,8 +375,15 @@ mod tests {
     use super::*;
 
     fn stream() -> EventStream {
-        EventStream::from_columns(vec![0, 5, 5, 10, 20, 31], vec![1, 2, 3, 4, 5, 6], vec![0, 1, 2, 3, 4, 5], vec![true, false, true, true, false, true], 8, 8)
-            .unwrap()
+        EventStream::from_columns(
+            vec![0, 5, 5, 10, 20, 31],
+            vec![1, 2, 3, 4, 5, 6],
+            vec![0, 1, 2, 3, 4, 5],
+            vec![true, false, true, true, false, true],
+            8,
+            8,
+        )
+        .unwrap()
     }
 
     #[test]

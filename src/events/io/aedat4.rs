@@ -64,7 +64,9 @@ impl<'a> Flat<'a> {
     }
 
     fn bytes(&self, off: usize, n: usize) -> Result<&'a [u8], EventIoError> {
-        off.checked_add(n).and_then(|end| self.buf.get(off..end)).ok_or_else(|| self.bad(format!("offset {off}+{n} beyond the {}-byte flatbuffer", self.buf.len())))
+        off.checked_add(n)
+            .and_then(|end| self.buf.get(off..end))
+            .ok_or_else(|| self.bad(format!("offset {off}+{n} beyond the {}-byte flatbuffer", self.buf.len())))
     }
 
     fn u16(&self, off: usize) -> Result<u16, EventIoError> {
@@ -88,7 +90,11 @@ impl<'a> Flat<'a> {
         let root = self.u32(0)? as usize;
         let id = self.bytes(4, 4)?;
         if id != identifier {
-            return Err(self.bad(format!("file identifier {:?}, expected {:?}", String::from_utf8_lossy(id), String::from_utf8_lossy(identifier))));
+            return Err(self.bad(format!(
+                "file identifier {:?}, expected {:?}",
+                String::from_utf8_lossy(id),
+                String::from_utf8_lossy(identifier)
+            )));
         }
         Ok(root)
     }
@@ -120,9 +126,14 @@ impl<'a> Flat<'a> {
 
 /// The event stream named by the header's XML: (stream id, width, height).
 fn event_stream_of(xml: &str) -> Result<(i32, u16, u16), EventIoError> {
-    let doc = roxmltree::Document::parse(xml).map_err(|e| EventIoError::BadHeader { format: FORMAT, what: format!("info node XML: {e}") })?;
+    let doc =
+        roxmltree::Document::parse(xml).map_err(|e| EventIoError::BadHeader { format: FORMAT, what: format!("info node XML: {e}") })?;
     let attr = |n: roxmltree::Node, key: &str| {
-        n.children().find(|c| c.has_tag_name("attr") && c.attribute("key") == Some(key)).and_then(|c| c.text()).map(str::trim).map(str::to_owned)
+        n.children()
+            .find(|c| c.has_tag_name("attr") && c.attribute("key") == Some(key))
+            .and_then(|c| c.text())
+            .map(str::trim)
+            .map(str::to_owned)
     };
     for out in doc.descendants().filter(|n| n.has_tag_name("node") && n.attribute("name") == Some("outInfo")) {
         for stream in out.children().filter(|n| n.has_tag_name("node")) {
@@ -279,7 +290,8 @@ impl<R: Read> Aedat4Reader<R> {
             return Err(EventIoError::BadHeader { format: FORMAT, what: "no info node".into() });
         };
         let (s, n) = fb.vector(info)?;
-        let xml = std::str::from_utf8(fb.bytes(s, n)?).map_err(|e| EventIoError::BadHeader { format: FORMAT, what: format!("info node is not UTF-8: {e}") })?;
+        let xml = std::str::from_utf8(fb.bytes(s, n)?)
+            .map_err(|e| EventIoError::BadHeader { format: FORMAT, what: format!("info node is not UTF-8: {e}") })?;
         let (stream_id, width, height) = event_stream_of(xml)?;
         Ok(Self {
             r,
@@ -303,16 +315,26 @@ impl<R: Read> Aedat4Reader<R> {
 
     /// Decompresses `self.packet` into `self.inflated` (or swaps it there when uncompressed).
     fn inflate(&mut self, at: u64) -> Result<(), EventIoError> {
-        let err = |codec: &'static str| move |e: std::io::Error| EventIoError::Decompress { format: FORMAT, codec, offset: at, message: e.to_string() };
+        let err = |codec: &'static str| {
+            move |e: std::io::Error| EventIoError::Decompress { format: FORMAT, codec, offset: at, message: e.to_string() }
+        };
         self.inflated.clear();
         match self.compression {
             Compression::None => std::mem::swap(&mut self.packet, &mut self.inflated),
-            Compression::Lz4 => lz4_frame_decode(&self.packet, &mut self.inflated)
-                .map_err(|message| EventIoError::Decompress { format: FORMAT, codec: "LZ4", offset: at, message })?,
+            Compression::Lz4 => lz4_frame_decode(&self.packet, &mut self.inflated).map_err(|message| EventIoError::Decompress {
+                format: FORMAT,
+                codec: "LZ4",
+                offset: at,
+                message,
+            })?,
             Compression::Zstd => {
                 let mut src = &self.packet[..];
-                let mut d = ruzstd::decoding::StreamingDecoder::new(&mut src)
-                    .map_err(|e| EventIoError::Decompress { format: FORMAT, codec: "ZSTD", offset: at, message: e.to_string() })?;
+                let mut d = ruzstd::decoding::StreamingDecoder::new(&mut src).map_err(|e| EventIoError::Decompress {
+                    format: FORMAT,
+                    codec: "ZSTD",
+                    offset: at,
+                    message: e.to_string(),
+                })?;
                 (&mut d).take(MAX_BLOCK as u64 + 1).read_to_end(&mut self.inflated).map_err(err("ZSTD"))?;
             }
         }
@@ -523,7 +545,13 @@ mod tests {
                 match res {
                     Ok(back) => assert!(back.len() <= s.len() && back.t[..] == s.t[..back.len()]),
                     Err(e) => assert!(
-                        matches!(e, EventIoError::Truncated { .. } | EventIoError::BadHeader { .. } | EventIoError::Decompress { .. } | EventIoError::Malformed { .. }),
+                        matches!(
+                            e,
+                            EventIoError::Truncated { .. }
+                                | EventIoError::BadHeader { .. }
+                                | EventIoError::Decompress { .. }
+                                | EventIoError::Malformed { .. }
+                        ),
                         "cut {cut}: {e:?}"
                     ),
                 }

@@ -247,7 +247,11 @@ impl<R: BufRead> EventSource for EvtReader<R> {
             self.pos += n as u64;
             let words = std::mem::take(&mut self.bytes);
             let mut out = EventStream::new(self.width, self.height);
-            let r = if self.version == Format::Evt2 { self.decode_evt2(&words[..n], &mut out) } else { self.decode_evt3(&words[..n], &mut out) };
+            let r = if self.version == Format::Evt2 {
+                self.decode_evt2(&words[..n], &mut out)
+            } else {
+                self.decode_evt3(&words[..n], &mut out)
+            };
             self.bytes = words;
             r?;
             if !out.is_empty() {

@@ -31,16 +31,29 @@ fn bad(name: &str, what: impl Into<String>) -> EventIoError {
 fn times(name: &str, d: &ArrayData) -> Result<Vec<i64>, EventIoError> {
     match d {
         ArrayData::Int(v) => Ok(v.clone()),
-        ArrayData::Float(v) => v
-            .iter()
-            .map(|&s| (s * 1e6).round())
-            .map(|us| if us.is_finite() && us.abs() < 9.2e18 { Ok(us as i64) } else { Err(bad(name, format!("time {us} µs is not finite"))) })
-            .collect(),
+        ArrayData::Float(v) => {
+            v.iter()
+                .map(|&s| (s * 1e6).round())
+                .map(|us| {
+                    if us.is_finite() && us.abs() < 9.2e18 {
+                        Ok(us as i64)
+                    } else {
+                        Err(bad(name, format!("time {us} µs is not finite")))
+                    }
+                })
+                .collect()
+        }
     }
 }
 
 fn coords(name: &str, d: &ArrayData) -> Result<Vec<u16>, EventIoError> {
-    let conv = |v: f64| if v >= 0.0 && v < 65536.0 && v.fract() == 0.0 { Ok(v as u16) } else { Err(bad(name, format!("coordinate {v} is not a pixel index"))) };
+    let conv = |v: f64| {
+        if (0.0..65536.0).contains(&v) && v.fract() == 0.0 {
+            Ok(v as u16)
+        } else {
+            Err(bad(name, format!("coordinate {v} is not a pixel index")))
+        }
+    };
     match d {
         ArrayData::Int(v) => v.iter().map(|&x| conv(x as f64)).collect(),
         ArrayData::Float(v) => v.iter().map(|&x| conv(x)).collect(),
@@ -56,7 +69,8 @@ fn polarities(d: &ArrayData) -> Vec<bool> {
 
 /// Builds and validates a stream; the sensor is `size`, else the bounding box of the events.
 fn assemble(t: Vec<i64>, x: Vec<u16>, y: Vec<u16>, p: Vec<bool>, size: Option<(u16, u16)>) -> Result<EventStream, EventIoError> {
-    let (w, h) = size.unwrap_or_else(|| (x.iter().max().map_or(1, |&m| m.saturating_add(1)), y.iter().max().map_or(1, |&m| m.saturating_add(1))));
+    let (w, h) =
+        size.unwrap_or_else(|| (x.iter().max().map_or(1, |&m| m.saturating_add(1)), y.iter().max().map_or(1, |&m| m.saturating_add(1))));
     Ok(EventStream::from_columns(t, x, y, p, w, h)?)
 }
 
@@ -108,7 +122,9 @@ pub fn encode_npz(s: &EventStream) -> Result<Vec<u8>, EventIoError> {
     let mut cursor = Cursor::new(Vec::new());
     {
         let mut z = NpzWriter::new(&mut cursor);
-        let opts = zip::write::FileOptions::default().compression_method(zip::CompressionMethod::Deflated).last_modified_time(zip::DateTime::default());
+        let opts = zip::write::FileOptions::default()
+            .compression_method(zip::CompressionMethod::Deflated)
+            .last_modified_time(zip::DateTime::default());
         let n = [s.len() as u64];
         let mut a = z.array::<i64>("t", opts).map_err(e)?.default_dtype().shape(&n).begin_nd().map_err(e)?;
         a.extend(s.t.iter().copied()).map_err(e)?;
@@ -190,18 +206,25 @@ pub fn decode_npy(bytes: &[u8], sensor_size: Option<(u16, u16)>) -> Result<Event
         return Err(err("Fortran-ordered arrays are not supported"));
     }
     let shape_txt = header.split("'shape':").nth(1).and_then(|s| s.split(')').next()).ok_or_else(|| err("no shape"))?;
-    let shape: Vec<usize> = shape_txt.trim().trim_start_matches('(').split(',').filter(|s| !s.trim().is_empty()).map(|s| s.trim().parse().map_err(|_| err("bad shape"))).collect::<Result<_, _>>()?;
+    let shape: Vec<usize> = shape_txt
+        .trim()
+        .trim_start_matches('(')
+        .split(',')
+        .filter(|s| !s.trim().is_empty())
+        .map(|s| s.trim().parse().map_err(|_| err("bad shape")))
+        .collect::<Result<_, _>>()?;
     let descr = header.split("'descr':").nth(1).ok_or_else(|| err("no descr"))?.trim_start();
     // Records: [('t', '<i8'), ('x', '<u2'), …]; plain: '<f8'.
     let (fields, record): (Vec<Field>, usize) = if descr.starts_with('[') {
-        let body = descr[1..].split(']').next().ok_or_else(|| err("bad descr"))?;
+        let body = descr.strip_prefix('[').unwrap_or(descr).split(']').next().ok_or_else(|| err("bad descr"))?;
         let mut fields = vec![];
         let mut offset = 0;
         for item in body.split('(').skip(1) {
             let mut parts = item.split(',');
             let name = parts.next().ok_or_else(|| err("bad field"))?.trim().trim_matches(|c| c == '\'' || c == '"').to_owned();
             let ty = parts.next().ok_or_else(|| err("bad field"))?.trim().trim_end_matches(')');
-            let (kind, size) = parse_type(ty).ok_or_else(|| EventIoError::BadArray { name: name.clone(), what: format!("unsupported field type {ty}") })?;
+            let (kind, size) = parse_type(ty)
+                .ok_or_else(|| EventIoError::BadArray { name: name.clone(), what: format!("unsupported field type {ty}") })?;
             fields.push(Field { name, offset, kind, size });
             offset += size;
         }
@@ -212,11 +235,18 @@ pub fn decode_npy(bytes: &[u8], sensor_size: Option<(u16, u16)>) -> Result<Event
         if shape.len() != 2 || shape[1] != 4 {
             return Err(EventIoError::Npy(format!("plain array of shape {shape:?}; expected N×4 (t, x, y, p)")));
         }
-        (["t", "x", "y", "p"].iter().enumerate().map(|(i, n)| Field { name: (*n).into(), offset: i * size, kind, size }).collect(), 4 * size)
+        (
+            ["t", "x", "y", "p"].iter().enumerate().map(|(i, n)| Field { name: (*n).into(), offset: i * size, kind, size }).collect(),
+            4 * size,
+        )
     };
     let n = shape.first().copied().unwrap_or(0);
     if n.checked_mul(record).is_none_or(|len| len > data.len()) {
-        return Err(EventIoError::Truncated { format: "npy", offset: (start + hlen + data.len()) as u64, what: format!("{n} records of {record} bytes") });
+        return Err(EventIoError::Truncated {
+            format: "npy",
+            offset: (start + hlen + data.len()) as u64,
+            what: format!("{n} records of {record} bytes"),
+        });
     }
     let get = |name: &str| fields.iter().find(|f| f.name == name).cloned().ok_or_else(|| EventIoError::MissingArray { name: name.into() });
     let (ft, fx, fy, fp) = (get("t")?, get("x")?, get("y")?, get("p")?);
@@ -233,7 +263,8 @@ mod tests {
     use super::*;
 
     fn stream() -> EventStream {
-        EventStream::from_columns(vec![10, 20, 20, 35], vec![0, 5, 345, 7], vec![1, 259, 0, 3], vec![true, false, true, false], 346, 260).unwrap()
+        EventStream::from_columns(vec![10, 20, 20, 35], vec![0, 5, 345, 7], vec![1, 259, 0, 3], vec![true, false, true, false], 346, 260)
+            .unwrap()
     }
 
     #[test]
@@ -251,7 +282,8 @@ mod tests {
         assert!(matches!(decode_npz(b"PK\x03\x04garbage", None), Err(EventIoError::Npy(_))));
         // Missing p; mismatched lengths; unsorted.
         let arr = |v: Vec<i64>| RawArray { shape: vec![v.len()], dtype: "<i8".into(), data: ArrayData::Int(v) };
-        let enc = |items: &[(&str, RawArray)]| hand_model::io::npz::encode(&items.iter().map(|(n, a)| (*n, a)).collect::<Vec<_>>()).unwrap();
+        let enc =
+            |items: &[(&str, RawArray)]| hand_model::io::npz::encode(&items.iter().map(|(n, a)| (*n, a)).collect::<Vec<_>>()).unwrap();
         let b = enc(&[("t", arr(vec![1, 2])), ("x", arr(vec![0, 1])), ("y", arr(vec![0, 1]))]);
         assert!(matches!(decode_npz(&b, None), Err(EventIoError::MissingArray { name }) if name == "p"));
         let b = enc(&[("t", arr(vec![1, 2])), ("x", arr(vec![0])), ("y", arr(vec![0, 1])), ("p", arr(vec![1, 0]))]);
@@ -294,7 +326,10 @@ mod tests {
         assert_eq!((s.t, s.p, s.width, s.height), (vec![500_000, 750_000], vec![true, false], 4, 5));
         // Truncated data, missing field, wrong shape.
         assert!(matches!(decode_npy(&npy("'<f8'", "(3, 4)", &d), None), Err(EventIoError::Truncated { .. })));
-        assert!(matches!(decode_npy(&npy("[('t', '<i8'), ('x', '<u2'), ('y', '<u2')]", "(0,)", &[]), None), Err(EventIoError::MissingArray { .. })));
+        assert!(matches!(
+            decode_npy(&npy("[('t', '<i8'), ('x', '<u2'), ('y', '<u2')]", "(0,)", &[]), None),
+            Err(EventIoError::MissingArray { .. })
+        ));
         assert!(matches!(decode_npy(&npy("'<f8'", "(2, 3)", &d), None), Err(EventIoError::Npy(_))));
         assert!(matches!(decode_npy(b"\x93NUMPY", None), Err(EventIoError::Npy(_))));
     }

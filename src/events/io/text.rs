@@ -70,7 +70,9 @@ impl<R: BufRead> TextReader<R> {
             _ => return Err(err(format!("polarity `{ps}` (expected 1/0, 1/-1 or true/false)"))),
         };
         if x >= self.width || y >= self.height {
-            return Err(EventError::OutOfBounds { index: self.index, x: x as i64, y: y as i64, width: self.width, height: self.height }.into());
+            return Err(
+                EventError::OutOfBounds { index: self.index, x: x as i64, y: y as i64, width: self.width, height: self.height }.into()
+            );
         }
         if t < self.last_t {
             return Err(EventError::NotSorted { index: self.index, t, previous: self.last_t }.into());
