@@ -11,10 +11,12 @@
 //! - `cli` (binary): the `evhandfit` commands.
 
 pub mod camera;
+pub mod dataset;
 pub mod events;
 pub mod metrics;
 pub mod preview;
 pub mod raster;
 pub mod repr;
+pub mod sim;
 
 pub use hand_model;

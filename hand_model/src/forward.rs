@@ -220,6 +220,11 @@ impl HandModel {
         out
     }
 
+    /// [`HandModel::forward`] into a caller-owned buffer (reuse it to avoid allocation).
+    pub fn forward_into(&self, p: &HandParams, out: &mut HandOutput) {
+        self.evaluate(p, out, None);
+    }
+
     /// Vertices, joints and the full 61-column Jacobians, written into caller-owned buffers
     /// (resized as needed; reuse them to avoid allocation).
     pub fn forward_with_jacobian_into(&self, p: &HandParams, out: &mut HandOutput, jac: &mut HandJacobian) {

@@ -3,6 +3,7 @@
 mod demo;
 mod events;
 mod model;
+mod simulate;
 
 use clap::{Parser, Subcommand};
 
@@ -22,6 +23,8 @@ enum Command {
     /// Hand model files: info, convert, forward, render, build-builtin.
     #[command(subcommand)]
     Model(model::ModelCommand),
+    /// Simulates a sequence folder (events + EvRealHands-style annot.json) with the built-in hand.
+    Simulate(simulate::SimulateArgs),
     /// Event files: info, convert.
     #[command(subcommand)]
     Events(events::EventsCommand),
@@ -33,6 +36,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Demo(a) => demo::run(&a),
         Command::Model(c) => model::run(c),
         Command::Events(c) => events::run(c),
+        Command::Simulate(a) => simulate::run(&a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
