@@ -32,15 +32,40 @@ fn file(c: aedat4::Compression) -> Vec<u8> {
     b
 }
 
-#[divan::bench(args = ["none", "lz4", "zstd"])]
+/// The shipped simulated hand sequence (`data/sample_grab`) tiled in time to ≥ 1 M events: the
+/// spatial and temporal coherence of a real hand recording, which compresses far better than
+/// random pixels.
+fn hand_stream() -> EventStream {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/sample_grab/events.npz");
+    let one = evhandfit::events::io::npz::read_npz(&path, None).unwrap();
+    let mut s = EventStream::new(one.width, one.height);
+    let span = one.t.last().unwrap() + 1;
+    let mut k = 0;
+    while s.len() < N {
+        for i in 0..one.len() {
+            s.push(one.t[i] + k * span, one.x[i], one.y[i], one.p[i]);
+        }
+        k += 1;
+    }
+    s
+}
+
+#[divan::bench(args = ["none", "lz4", "zstd", "lz4-hand", "zstd-hand"])]
 fn aedat4_decode(b: Bencher, compression: &str) {
     let c = match compression {
-        "lz4" => aedat4::Compression::Lz4,
-        "zstd" => aedat4::Compression::Zstd,
+        "lz4" | "lz4-hand" => aedat4::Compression::Lz4,
+        "zstd" | "zstd-hand" => aedat4::Compression::Zstd,
         _ => aedat4::Compression::None,
     };
-    let bytes = file(c);
-    b.counter(ItemsCount::new(N)).bench(|| {
+    let bytes = if compression.ends_with("hand") {
+        let mut v = Vec::new();
+        aedat4::write(&mut v, &hand_stream(), c).unwrap();
+        v
+    } else {
+        file(c)
+    };
+    let n = aedat4::Aedat4Reader::new(&bytes[..]).map(|mut r| read_all(&mut r).unwrap().len()).unwrap();
+    b.counter(ItemsCount::new(n)).bench(|| {
         let mut r = aedat4::Aedat4Reader::new(black_box(&bytes[..])).unwrap();
         black_box(read_all(&mut r).unwrap())
     });

@@ -41,6 +41,21 @@ pub struct Raster {
     pub bary: Vec<[f64; 3]>,
     /// Depth (m) per box pixel (∞ where none).
     pub depth: Vec<f64>,
+    /// Scan scratch, kept for reuse.
+    cells: Vec<Cell>,
+}
+
+/// One pixel during the scan.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Cell {
+    /// 1/z of the nearest hit so far (0: none).
+    s: f64,
+    /// Screen-space weight of vertex a.
+    la: f64,
+    /// … of vertex b.
+    lb: f64,
+    /// Its triangle.
+    tri: u32,
 }
 
 impl Raster {
@@ -103,14 +118,12 @@ pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], o
     out.y0 = y0;
     out.width = w;
     out.height = h;
-    out.triangle.clear();
-    out.triangle.resize(w * h, NONE);
-    // During the scan: 1/z (larger = nearer) and the winner's screen weights (λ_a, λ_b); the
+    // The scan keeps one cell per pixel — 1/z (larger = nearer), the winner's screen weights
+    // (λ_a, λ_b) and its triangle — in one array (one memory stream in the inner loop); the
     // perspective-correct barycentrics and depth are computed once per covered pixel at the end.
-    out.depth.clear();
-    out.depth.resize(w * h, 0.0);
-    // Read only where `triangle` is set, which also writes it: no clearing needed.
-    out.bary.resize(w * h, [0.0; 3]);
+    let mut cells = std::mem::take(&mut out.cells);
+    cells.clear();
+    cells.resize(w * h, Cell { s: 0.0, la: 0.0, lb: 0.0, tri: NONE });
     for (t, f) in faces.iter().enumerate() {
         let [a, b, c] = f.map(|i| proj[i as usize]);
         if a[2] <= NEAR_M || b[2] <= NEAR_M || c[2] <= NEAR_M {
@@ -141,19 +154,15 @@ pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], o
             let x = tx0 as f64;
             let mut la = ka_x * x + ka_y * y + ka_0;
             let mut lb = kb_x * x + kb_y * y + kb_0;
-            let span = row + sx0..row + sx1;
-            let cells = out.depth[span.clone()].iter_mut().zip(&mut out.triangle[span.clone()]).zip(&mut out.bary[span]);
             // A row crosses a triangle in one run: stop at its end.
             let mut entered = false;
-            for ((depth, tri), bary) in cells {
+            for cell in &mut cells[row + sx0..row + sx1] {
                 let lc = 1.0 - la - lb;
                 if la >= 0.0 && lb >= 0.0 && lc >= 0.0 {
                     entered = true;
                     let s = la * iza + lb * izb + lc * izc;
-                    if s > *depth {
-                        *depth = s;
-                        *tri = t as u32;
-                        *bary = [la, lb, 0.0];
+                    if s > cell.s {
+                        *cell = Cell { s, la, lb, tri: t as u32 };
                     }
                 } else if entered {
                     break;
@@ -163,18 +172,22 @@ pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], o
             }
         }
     }
-    for k in 0..w * h {
-        let t = out.triangle[k];
-        if t == NONE {
-            out.depth[k] = f64::INFINITY;
+    out.triangle.clear();
+    out.triangle.extend(cells.iter().map(|c| c.tri));
+    out.depth.clear();
+    out.bary.clear();
+    for c in &cells {
+        if c.tri == NONE {
+            out.depth.push(f64::INFINITY);
+            out.bary.push([0.0; 3]);
             continue;
         }
-        let [ia, ib, ic] = faces[t as usize].map(|i| 1.0 / proj[i as usize][2]);
-        let [la, lb, _] = out.bary[k];
-        let z = 1.0 / out.depth[k];
-        out.depth[k] = z;
-        out.bary[k] = [la * ia * z, lb * ib * z, (1.0 - la - lb) * ic * z];
+        let [ia, ib, ic] = faces[c.tri as usize].map(|i| 1.0 / proj[i as usize][2]);
+        let z = 1.0 / c.s;
+        out.depth.push(z);
+        out.bary.push([c.la * ia * z, c.lb * ib * z, (1.0 - c.la - c.lb) * ic * z]);
     }
+    out.cells = cells;
 }
 
 /// Rasterises into a new [`Raster`].
@@ -200,6 +213,7 @@ pub fn reference(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], box_li
         triangle: vec![NONE; w * h],
         bary: vec![[0.0; 3]; w * h],
         depth: vec![f64::INFINITY; w * h],
+        cells: vec![],
     };
     for k in 0..w * h {
         let (x, y) = ((box_like.x0 + k % w) as f64, (box_like.y0 + k / w) as f64);

@@ -242,7 +242,7 @@ fn lz4_frame_decode(input: &[u8], out: &mut Vec<u8>) -> Result<(), String> {
     Ok(())
 }
 
-/// Streaming AEDAT4 reader: one event packet per chunk.
+/// Streaming AEDAT4 reader: up to [`BATCH`] event packets per chunk.
 pub struct Aedat4Reader<R> {
     r: R,
     pos: u64,
@@ -251,10 +251,9 @@ pub struct Aedat4Reader<R> {
     stream_id: i32,
     width: u16,
     height: u16,
-    packet: Vec<u8>,
-    inflated: Vec<u8>,
     last_t: Option<i64>,
     n_read: usize,
+    scratch: Scratch,
 }
 
 impl<R: Read> Aedat4Reader<R> {
@@ -301,10 +300,9 @@ impl<R: Read> Aedat4Reader<R> {
             stream_id,
             width,
             height,
-            packet: vec![],
-            inflated: vec![],
             last_t: None,
             n_read: 0,
+            scratch: Scratch::default(),
         })
     }
 
@@ -313,91 +311,8 @@ impl<R: Read> Aedat4Reader<R> {
         self.compression
     }
 
-    /// Decompresses `self.packet` into `self.inflated` (or swaps it there when uncompressed).
-    fn inflate(&mut self, at: u64) -> Result<(), EventIoError> {
-        let err = |codec: &'static str| {
-            move |e: std::io::Error| EventIoError::Decompress { format: FORMAT, codec, offset: at, message: e.to_string() }
-        };
-        self.inflated.clear();
-        match self.compression {
-            Compression::None => std::mem::swap(&mut self.packet, &mut self.inflated),
-            Compression::Lz4 => lz4_frame_decode(&self.packet, &mut self.inflated).map_err(|message| EventIoError::Decompress {
-                format: FORMAT,
-                codec: "LZ4",
-                offset: at,
-                message,
-            })?,
-            Compression::Zstd => {
-                let mut src = &self.packet[..];
-                let mut d = ruzstd::decoding::StreamingDecoder::new(&mut src).map_err(|e| EventIoError::Decompress {
-                    format: FORMAT,
-                    codec: "ZSTD",
-                    offset: at,
-                    message: e.to_string(),
-                })?;
-                (&mut d).take(MAX_BLOCK as u64 + 1).read_to_end(&mut self.inflated).map_err(err("ZSTD"))?;
-            }
-        }
-        if self.inflated.len() > MAX_BLOCK {
-            return Err(EventIoError::Malformed { format: FORMAT, offset: at, what: format!("packet inflates beyond {MAX_BLOCK} bytes") });
-        }
-        Ok(())
-    }
-
-    /// Decodes the event packet in `self.inflated`.
-    fn decode_events(&mut self, at: u64) -> Result<EventStream, EventIoError> {
-        let buf = &self.inflated;
-        let outer = Flat { buf, at };
-        let size = outer.u32(0)? as usize;
-        if size + 4 > buf.len() {
-            return Err(outer.bad(format!("size prefix {size} exceeds the {}-byte packet", buf.len())));
-        }
-        let fb = Flat { buf: &buf[4..4 + size], at };
-        let root = fb.root(b"EVTS")?;
-        let mut out = EventStream::new(self.width, self.height);
-        let Some(f) = fb.field(root, 0)? else { return Ok(out) };
-        let (start, n) = fb.vector(f)?;
-        let data = fb.bytes(start, n.checked_mul(16).ok_or_else(|| fb.bad("event count overflows"))?)?;
-        // One pass per column (each vectorises; a packet is ≤ 80 KB, so the passes stay in
-        // cache), then the checks.
-        let field = |e: &[u8], a: usize| i16::from_le_bytes([e[a], e[a + 1]]);
-        out.t = data.chunks_exact(16).map(|e| i64::from_le_bytes([e[0], e[1], e[2], e[3], e[4], e[5], e[6], e[7]])).collect();
-        let xs: Vec<i16> = data.chunks_exact(16).map(|e| field(e, 8)).collect();
-        let ys: Vec<i16> = data.chunks_exact(16).map(|e| field(e, 10)).collect();
-        out.p = data.chunks_exact(16).map(|e| e[12] != 0).collect();
-        let mut last = self.last_t.unwrap_or(i64::MIN);
-        let mut ok = true;
-        for (&t, (&x, &y)) in out.t.iter().zip(xs.iter().zip(&ys)) {
-            ok &= (t >= last) & (x >= 0) & (y >= 0) & ((x as u16) < self.width) & ((y as u16) < self.height);
-            last = t;
-        }
-        if !ok {
-            let mut last = self.last_t.unwrap_or(i64::MIN);
-            for k in 0..n {
-                let (t, x, y, index) = (out.t[k], xs[k], ys[k], self.n_read + k);
-                if t < last {
-                    return Err(EventError::NotSorted { index, t, previous: last }.into());
-                }
-                if x < 0 || y < 0 || x as u16 >= self.width || y as u16 >= self.height {
-                    return Err(EventError::OutOfBounds { index, x: x as i64, y: y as i64, width: self.width, height: self.height }.into());
-                }
-                last = t;
-            }
-        }
-        out.x = xs.into_iter().map(|v| v as u16).collect();
-        out.y = ys.into_iter().map(|v| v as u16).collect();
-        self.last_t = out.t.last().copied().or(self.last_t);
-        self.n_read += n;
-        Ok(out)
-    }
-}
-
-impl<R: Read> EventSource for Aedat4Reader<R> {
-    fn sensor_size(&self) -> (u16, u16) {
-        (self.width, self.height)
-    }
-
-    fn next_chunk(&mut self) -> Result<Option<EventStream>, EventIoError> {
+    /// The next raw packet of the event stream (others skipped), or None at the end.
+    fn read_packet(&mut self) -> Result<Option<(u64, Vec<u8>)>, EventIoError> {
         loop {
             if self.data_table.is_some_and(|d| self.pos >= d) {
                 return Ok(None);
@@ -412,18 +327,158 @@ impl<R: Read> EventSource for Aedat4Reader<R> {
             if size < 0 || size as usize > MAX_BLOCK {
                 return Err(EventIoError::Malformed { format: FORMAT, offset: at, what: format!("packet size {size}") });
             }
-            self.packet.resize(size as usize, 0);
-            if !read_block(&mut self.r, &mut self.packet, at + 8, "packet")? && size > 0 {
+            let mut packet = vec![0u8; size as usize];
+            if !read_block(&mut self.r, &mut packet, at + 8, "packet")? && size > 0 {
                 return Err(EventIoError::Truncated { format: FORMAT, offset: at + 8, what: "packet".into() });
             }
             self.pos = at + 8 + size as u64;
-            if id != self.stream_id {
-                continue; // frames, IMU, triggers
+            if id == self.stream_id {
+                return Ok(Some((at, packet)));
             }
-            self.inflate(at)?;
-            let chunk = self.decode_events(at)?;
-            if !chunk.is_empty() {
-                return Ok(Some(chunk));
+        }
+    }
+}
+
+/// Per-thread decoding state: the inflate buffer and a ZSTD context.
+#[derive(Default)]
+struct Scratch {
+    inflated: Vec<u8>,
+    zstd: Option<zstd::bulk::Decompressor<'static>>,
+}
+
+/// Decompresses one packet into `s.inflated`.
+fn inflate(compression: Compression, packet: &[u8], at: u64, s: &mut Scratch) -> Result<(), EventIoError> {
+    let err = |codec: &'static str| move |e: std::io::Error| EventIoError::Decompress { format: FORMAT, codec, offset: at, message: e.to_string() };
+    s.inflated.clear();
+    match compression {
+        Compression::None => s.inflated.extend_from_slice(packet),
+        Compression::Lz4 => lz4_frame_decode(packet, &mut s.inflated).map_err(|message| EventIoError::Decompress { format: FORMAT, codec: "LZ4", offset: at, message })?,
+        Compression::Zstd => {
+            // One decompression context per thread (creating one per packet cost more than the
+            // decompression); frames that state their size decode in one call, others through
+            // the streaming decoder.
+            match zstd::zstd_safe::get_frame_content_size(packet).ok().flatten() {
+                Some(n) if n as usize <= MAX_BLOCK => {
+                    let d = match &mut s.zstd {
+                        Some(d) => d,
+                        None => s.zstd.insert(zstd::bulk::Decompressor::new().map_err(err("ZSTD"))?),
+                    };
+                    s.inflated.reserve(n as usize);
+                    d.decompress_to_buffer(packet, &mut s.inflated).map_err(err("ZSTD"))?;
+                }
+                _ => {
+                    let mut d = zstd::stream::read::Decoder::with_buffer(packet).map_err(err("ZSTD"))?;
+                    (&mut d).take(MAX_BLOCK as u64 + 1).read_to_end(&mut s.inflated).map_err(err("ZSTD"))?;
+                }
+            }
+        }
+    }
+    if s.inflated.len() > MAX_BLOCK {
+        return Err(EventIoError::Malformed { format: FORMAT, offset: at, what: format!("packet inflates beyond {MAX_BLOCK} bytes") });
+    }
+    Ok(())
+}
+
+/// Decodes an inflated event packet; order and bounds are checked within the packet, with
+/// error indices relative to its first event.
+fn decode_events(buf: &[u8], at: u64, width: u16, height: u16) -> Result<EventStream, EventIoError> {
+    let outer = Flat { buf, at };
+    let size = outer.u32(0)? as usize;
+    if size + 4 > buf.len() {
+        return Err(outer.bad(format!("size prefix {size} exceeds the {}-byte packet", buf.len())));
+    }
+    let fb = Flat { buf: &buf[4..4 + size], at };
+    let root = fb.root(b"EVTS")?;
+    let mut out = EventStream::new(width, height);
+    let Some(f) = fb.field(root, 0)? else { return Ok(out) };
+    let (start, n) = fb.vector(f)?;
+    let data = fb.bytes(start, n.checked_mul(16).ok_or_else(|| fb.bad("event count overflows"))?)?;
+    // One pass per column (each vectorises; a packet is ≤ 80 KB, so the passes stay in cache),
+    // then the checks.
+    let field = |e: &[u8], a: usize| i16::from_le_bytes([e[a], e[a + 1]]);
+    out.t = data.chunks_exact(16).map(|e| i64::from_le_bytes([e[0], e[1], e[2], e[3], e[4], e[5], e[6], e[7]])).collect();
+    let xs: Vec<i16> = data.chunks_exact(16).map(|e| field(e, 8)).collect();
+    let ys: Vec<i16> = data.chunks_exact(16).map(|e| field(e, 10)).collect();
+    out.p = data.chunks_exact(16).map(|e| e[12] != 0).collect();
+    let mut last = i64::MIN;
+    let mut ok = true;
+    for (&t, (&x, &y)) in out.t.iter().zip(xs.iter().zip(&ys)) {
+        ok &= (t >= last) & (x >= 0) & (y >= 0) & ((x as u16) < width) & ((y as u16) < height);
+        last = t;
+    }
+    if !ok {
+        let mut last = i64::MIN;
+        for k in 0..n {
+            let (t, x, y) = (out.t[k], xs[k], ys[k]);
+            if t < last {
+                return Err(EventError::NotSorted { index: k, t, previous: last }.into());
+            }
+            if x < 0 || y < 0 || x as u16 >= width || y as u16 >= height {
+                return Err(EventError::OutOfBounds { index: k, x: x as i64, y: y as i64, width, height }.into());
+            }
+            last = t;
+        }
+    }
+    out.x = xs.into_iter().map(|v| v as u16).collect();
+    out.y = ys.into_iter().map(|v| v as u16).collect();
+    Ok(out)
+}
+
+/// Shifts the event index of a within-packet error by the events before the packet.
+fn offset_index(e: EventIoError, offset: usize) -> EventIoError {
+    match e {
+        EventIoError::Stream(EventError::NotSorted { index, t, previous }) => EventError::NotSorted { index: index + offset, t, previous }.into(),
+        EventIoError::Stream(EventError::OutOfBounds { index, x, y, width, height }) => {
+            EventError::OutOfBounds { index: index + offset, x, y, width, height }.into()
+        }
+        e => e,
+    }
+}
+
+/// Packets decompressed together per chunk (in parallel when there are several).
+const BATCH: usize = 16;
+
+impl<R: Read> EventSource for Aedat4Reader<R> {
+    fn sensor_size(&self) -> (u16, u16) {
+        (self.width, self.height)
+    }
+
+    /// Up to [`BATCH`] event packets, decompressed and decoded in parallel (rayon; the output
+    /// does not depend on the thread count), checked in order, as one chunk.
+    fn next_chunk(&mut self) -> Result<Option<EventStream>, EventIoError> {
+        use rayon::prelude::*;
+        loop {
+            let mut packets = Vec::with_capacity(BATCH);
+            while packets.len() < BATCH {
+                match self.read_packet()? {
+                    Some(p) => packets.push(p),
+                    None => break,
+                }
+            }
+            if packets.is_empty() {
+                return Ok(None);
+            }
+            let (c, w, h) = (self.compression, self.width, self.height);
+            let decode = |s: &mut Scratch, (at, bytes): &(u64, Vec<u8>)| inflate(c, bytes, *at, s).and_then(|()| decode_events(&s.inflated, *at, w, h));
+            let decoded: Vec<Result<EventStream, EventIoError>> = if packets.len() > 1 {
+                packets.par_iter().map_init(Scratch::default, decode).collect()
+            } else {
+                packets.iter().map(|p| decode(&mut self.scratch, p)).collect()
+            };
+            let mut out = EventStream::new(w, h);
+            for d in decoded {
+                let chunk = d.map_err(|e| offset_index(e, self.n_read))?;
+                if let (Some(&first), Some(last)) = (chunk.t.first(), self.last_t) {
+                    if first < last {
+                        return Err(EventError::NotSorted { index: self.n_read, t: first, previous: last }.into());
+                    }
+                }
+                self.n_read += chunk.len();
+                self.last_t = chunk.t.last().copied().or(self.last_t);
+                out.extend_from(&chunk);
+            }
+            if !out.is_empty() {
+                return Ok(Some(out));
             }
         }
     }
@@ -497,7 +552,7 @@ pub fn write(w: &mut impl Write, s: &EventStream, compression: Compression) -> R
                 e.write_all(&b)?;
                 e.finish().map_err(|e| EventIoError::Read(std::io::Error::other(e)))?
             }
-            Compression::Zstd => ruzstd::encoding::compress_to_vec(&b[..], ruzstd::encoding::CompressionLevel::Fastest),
+            Compression::Zstd => zstd::bulk::compress(&b, 1)?,
         };
         w.write_all(&0i32.to_le_bytes())?;
         w.write_all(&(payload.len() as i32).to_le_bytes())?;
