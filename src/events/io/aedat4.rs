@@ -348,11 +348,18 @@ struct Scratch {
 
 /// Decompresses one packet into `s.inflated`.
 fn inflate(compression: Compression, packet: &[u8], at: u64, s: &mut Scratch) -> Result<(), EventIoError> {
-    let err = |codec: &'static str| move |e: std::io::Error| EventIoError::Decompress { format: FORMAT, codec, offset: at, message: e.to_string() };
+    let err = |codec: &'static str| {
+        move |e: std::io::Error| EventIoError::Decompress { format: FORMAT, codec, offset: at, message: e.to_string() }
+    };
     s.inflated.clear();
     match compression {
         Compression::None => s.inflated.extend_from_slice(packet),
-        Compression::Lz4 => lz4_frame_decode(packet, &mut s.inflated).map_err(|message| EventIoError::Decompress { format: FORMAT, codec: "LZ4", offset: at, message })?,
+        Compression::Lz4 => lz4_frame_decode(packet, &mut s.inflated).map_err(|message| EventIoError::Decompress {
+            format: FORMAT,
+            codec: "LZ4",
+            offset: at,
+            message,
+        })?,
         Compression::Zstd => {
             // One decompression context per thread (creating one per packet cost more than the
             // decompression); frames that state their size decode in one call, others through
@@ -427,7 +434,9 @@ fn decode_events(buf: &[u8], at: u64, width: u16, height: u16) -> Result<EventSt
 /// Shifts the event index of a within-packet error by the events before the packet.
 fn offset_index(e: EventIoError, offset: usize) -> EventIoError {
     match e {
-        EventIoError::Stream(EventError::NotSorted { index, t, previous }) => EventError::NotSorted { index: index + offset, t, previous }.into(),
+        EventIoError::Stream(EventError::NotSorted { index, t, previous }) => {
+            EventError::NotSorted { index: index + offset, t, previous }.into()
+        }
         EventIoError::Stream(EventError::OutOfBounds { index, x, y, width, height }) => {
             EventError::OutOfBounds { index: index + offset, x, y, width, height }.into()
         }
@@ -459,7 +468,9 @@ impl<R: Read> EventSource for Aedat4Reader<R> {
                 return Ok(None);
             }
             let (c, w, h) = (self.compression, self.width, self.height);
-            let decode = |s: &mut Scratch, (at, bytes): &(u64, Vec<u8>)| inflate(c, bytes, *at, s).and_then(|()| decode_events(&s.inflated, *at, w, h));
+            let decode = |s: &mut Scratch, (at, bytes): &(u64, Vec<u8>)| {
+                inflate(c, bytes, *at, s).and_then(|()| decode_events(&s.inflated, *at, w, h))
+            };
             let decoded: Vec<Result<EventStream, EventIoError>> = if packets.len() > 1 {
                 packets.par_iter().map_init(Scratch::default, decode).collect()
             } else {
