@@ -162,9 +162,9 @@ fn parse_type(s: &str) -> Option<(char, usize)> {
     if s.starts_with('>') && !s.ends_with('1') {
         return None; // big-endian multi-byte: not produced by any tool we know
     }
-    let s = s.trim_start_matches(['<', '|', '=', '>']);
-    let kind = s.chars().next()?;
-    let size: usize = s[1..].parse().ok()?;
+    let mut chars = s.trim_start_matches(['<', '|', '=', '>']).chars();
+    let kind = chars.next()?;
+    let size: usize = chars.as_str().parse().ok()?;
     matches!((kind, size), ('i' | 'u', 1 | 2 | 4 | 8) | ('f', 4 | 8) | ('b', 1)).then_some((kind, size))
 }
 
@@ -332,5 +332,8 @@ mod tests {
         ));
         assert!(matches!(decode_npy(&npy("'<f8'", "(2, 3)", &d), None), Err(EventIoError::Npy(_))));
         assert!(matches!(decode_npy(b"\x93NUMPY", None), Err(EventIoError::Npy(_))));
+        // Found by the fuzzer: a multi-byte character where the type code belongs.
+        let e = decode_npy(&npy("[('t', '<i8'), ('x', '\u{2a3}<u2')]", "(0,)", &[]), None).unwrap_err();
+        assert!(matches!(e, EventIoError::BadArray { ref name, .. } if name == "x"), "{e:?}");
     }
 }
