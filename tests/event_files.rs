@@ -52,12 +52,20 @@ fn every_writer_reads_back_through_detection() {
     let s = io::read(&fixture("davis346_random_uncompressed.aedat4"), &ReadOptions::default()).unwrap();
     let dir = std::env::temp_dir().join(format!("evhandfit-events-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    for (name, format) in [("a.npz", Format::Npz), ("a.txt", Format::Text), ("a.aedat4", Format::Aedat4)] {
+    for (name, format) in [("a.npz", Format::Npz), ("a.txt", Format::Text), ("a.aedat4", Format::Aedat4), ("a.raw", Format::Evt3)] {
         let p = dir.join(name);
         io::write(&p, &s).unwrap();
         assert_eq!(io::detect(&p).unwrap(), format);
         let opts = ReadOptions { sensor_size: Some((346, 260)), ..Default::default() };
-        assert_eq!(io::read(&p, &opts).unwrap(), s, "{name}");
+        let mut back = io::read(&p, &opts).unwrap();
+        if format == Format::Evt3 {
+            // EVT 3.0 keeps time modulo 2²⁴ µs: the absolute DV times come back shifted by
+            // whole rollovers.
+            let shift = s.t[0] - back.t[0];
+            assert_eq!(shift % (1 << 24), 0);
+            back.t.iter_mut().for_each(|t| *t += shift);
+        }
+        assert_eq!(back, s, "{name}");
     }
     std::fs::write(dir.join("junk.bin"), [0xffu8, 0, 1, 2]).unwrap();
     assert!(matches!(io::detect(&dir.join("junk.bin")), Err(io::EventIoError::UnknownFormat { .. })));

@@ -57,7 +57,7 @@ pub struct InfoArgs {
 pub struct ConvertArgs {
     /// Input event file (any supported format).
     pub input: PathBuf,
-    /// Output: `.npz`, `.aedat4`, otherwise text (`t x y p`, µs).
+    /// Output: `.npz`, `.aedat4`, `.raw` (EVT 3.0), otherwise text (`t x y p`, µs).
     pub output: PathBuf,
     /// Remove hot pixels first.
     #[arg(long)]

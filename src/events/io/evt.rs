@@ -261,14 +261,24 @@ impl<R: BufRead> EventSource for EvtReader<R> {
     }
 }
 
+fn check_times(s: &EventStream) -> Result<(), EventIoError> {
+    match s.t.iter().position(|&t| t < 0) {
+        Some(i) => Err(EventIoError::Malformed { format: "EVT", offset: 0, what: format!("event {i}: negative time {} µs cannot be written", s.t[i]) }),
+        None => Ok(()),
+    }
+}
+
 /// Writes EVT 3.0 (header with geometry, then TIME_HIGH / TIME_LOW / ADDR_Y words only when they
-/// change, and one ADDR_X per event). Times must be ≥ 0.
+/// change, and one ADDR_X per event). Times must be ≥ 0. As in every EVT 3.0 file the time is
+/// kept modulo 2²⁴ µs and rebuilt from the rollovers, so a stream whose first event is at
+/// t ≥ 2²⁴ µs (16.8 s) reads back shifted down by a multiple of 2²⁴ µs.
 pub fn write_evt3(w: &mut impl Write, s: &EventStream) -> Result<(), EventIoError> {
+    check_times(s)?;
     write!(w, "% evt 3.0\n% format EVT3;height={};width={}\n% geometry {}x{}\n% end\n", s.height, s.width, s.width, s.height)?;
     let (mut th, mut tl, mut y) = (None, None, None);
     let put = |v: u16, w: &mut dyn Write| w.write_all(&v.to_le_bytes());
     for i in 0..s.len() {
-        let t = s.t[i].max(0);
+        let t = s.t[i];
         let (hi, lo) = (((t >> 12) & 0xfff) as u16, (t & 0xfff) as u16);
         if th != Some((t >> 12) as u64) {
             put(0x8000 | hi, w)?;
@@ -287,12 +297,13 @@ pub fn write_evt3(w: &mut impl Write, s: &EventStream) -> Result<(), EventIoErro
     Ok(())
 }
 
-/// Writes EVT 2.0. Times must be ≥ 0.
+/// Writes EVT 2.0. Times must be ≥ 0 and below 2³⁴ µs (the format's 34-bit time).
 pub fn write_evt2(w: &mut impl Write, s: &EventStream) -> Result<(), EventIoError> {
+    check_times(s)?;
     write!(w, "% evt 2.0\n% format EVT2;height={};width={}\n% end\n", s.height, s.width)?;
     let mut th = None;
     for i in 0..s.len() {
-        let t = s.t[i].max(0) as u64;
+        let t = s.t[i] as u64;
         if th != Some(t >> 6) {
             w.write_all(&((0x8u32 << 28) | ((t >> 6) as u32 & 0x0fff_ffff)).to_le_bytes())?;
             th = Some(t >> 6);

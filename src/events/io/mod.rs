@@ -258,7 +258,8 @@ pub fn read_all(src: &mut dyn EventSource) -> Result<EventStream, EventIoError> 
     Ok(out)
 }
 
-/// Writes a stream; the format follows the extension (`.npz`, `.aedat4`, otherwise text in µs).
+/// Writes a stream; the format follows the extension (`.npz`, `.aedat4` (LZ4), `.raw`
+/// (Prophesee EVT 3.0; times must be ≥ 0), otherwise text in µs).
 pub fn write(path: &Path, s: &EventStream) -> Result<(), EventIoError> {
     let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
     let f = File::create(path).map_err(io_err(path))?;
@@ -266,6 +267,7 @@ pub fn write(path: &Path, s: &EventStream) -> Result<(), EventIoError> {
     match ext.as_deref() {
         Some("npz") => npz::write_npz(&mut w, s)?,
         Some("aedat4") => aedat4::write(&mut w, s, aedat4::Compression::Lz4)?,
+        Some("raw") => evt::write_evt3(&mut w, s)?,
         _ => text::write(&mut w, s)?,
     }
     std::io::Write::flush(&mut w).map_err(io_err(path))?;
