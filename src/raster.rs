@@ -81,19 +81,43 @@ impl Raster {
     }
 }
 
-/// Projected vertex: pixel (u, v) and depth z (z ≤ NEAR_M marks it unusable).
+/// ⌈x⌉ as an integer without the library call that `f64::ceil` is on baseline x86-64 (no
+/// SSE4.1 `roundsd`). Exact for |x| < 2⁵².
+#[inline(always)]
+fn ceil_i(x: f64) -> isize {
+    let i = x as isize;
+    if (i as f64) < x {
+        i + 1
+    } else {
+        i
+    }
+}
+
+/// ⌊x⌋ as an integer (see [`ceil_i`]).
+#[inline(always)]
+fn floor_i(x: f64) -> isize {
+    let i = x as isize;
+    if (i as f64) > x {
+        i - 1
+    } else {
+        i
+    }
+}
+
+/// Projected vertex: pixel (u, v), depth z and 1/z (z ≤ NEAR_M marks it unusable).
 #[inline]
-fn project(cam: &Camera, p: &[f64; 3]) -> [f64; 3] {
+fn project(cam: &Camera, p: &[f64; 3]) -> [f64; 4] {
     let z = p[2];
     if z <= NEAR_M {
-        return [f64::NAN, f64::NAN, z];
+        return [f64::NAN, f64::NAN, z, 0.0];
     }
-    [cam.fx * p[0] / z + cam.cx, cam.fy * p[1] / z + cam.cy, z]
+    let iz = 1.0 / z;
+    [cam.fx * p[0] * iz + cam.cx, cam.fy * p[1] * iz + cam.cy, z, iz]
 }
 
 /// Rasterises `vertices` (camera frame, m) with `faces` into `out` (its buffers are reused).
 pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], out: &mut Raster) {
-    let proj: Vec<[f64; 3]> = vertices.iter().map(|p| project(cam, p)).collect();
+    let proj: Vec<[f64; 4]> = vertices.iter().map(|p| project(cam, p)).collect();
     let (iw, ih) = (cam.width as usize, cam.height as usize);
     // Bounding box of the usable projected vertices, in pixel centres, clipped to the image.
     let (mut umin, mut vmin, mut umax, mut vmax) = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
@@ -135,16 +159,16 @@ pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], o
             continue;
         }
         let inv_area = 1.0 / area;
-        let tx0 = a[0].min(b[0]).min(c[0]).ceil().max(x0 as f64) as isize;
-        let tx1 = (a[0].max(b[0]).max(c[0]).floor() as isize).min((x0 + w) as isize - 1);
-        let ty0 = a[1].min(b[1]).min(c[1]).ceil().max(y0 as f64) as isize;
-        let ty1 = (a[1].max(b[1]).max(c[1]).floor() as isize).min((y0 + h) as isize - 1);
+        let tx0 = ceil_i(a[0].min(b[0]).min(c[0])).max(x0 as isize);
+        let tx1 = floor_i(a[0].max(b[0]).max(c[0])).min((x0 + w) as isize - 1);
+        let ty0 = ceil_i(a[1].min(b[1]).min(c[1])).max(y0 as isize);
+        let ty1 = floor_i(a[1].max(b[1]).max(c[1])).min((y0 + h) as isize - 1);
         if tx0 > tx1 || ty0 > ty1 {
             continue;
         }
-        let (iza, izb, izc) = (1.0 / a[2], 1.0 / b[2], 1.0 / c[2]);
+        let (iza, izb, izc) = (a[3], b[3], c[3]);
         // λ_a(x, y) = ((b − p) × (c − p)) / area is affine in (x, y): λ_a = ka_x x + ka_y y + ka_0.
-        let edge = |p: [f64; 3], q: [f64; 3]| ((p[1] - q[1]) * inv_area, (q[0] - p[0]) * inv_area, (p[0] * q[1] - p[1] * q[0]) * inv_area);
+        let edge = |p: [f64; 4], q: [f64; 4]| ((p[1] - q[1]) * inv_area, (q[0] - p[0]) * inv_area, (p[0] * q[1] - p[1] * q[0]) * inv_area);
         let (ka_x, ka_y, ka_0) = edge(b, c);
         let (kb_x, kb_y, kb_0) = edge(c, a);
         let (sx0, sx1) = (tx0 as usize - x0, tx1 as usize - x0 + 1);
@@ -175,17 +199,16 @@ pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], o
     out.triangle.clear();
     out.triangle.extend(cells.iter().map(|c| c.tri));
     out.depth.clear();
+    out.depth.resize(w * h, f64::INFINITY);
     out.bary.clear();
-    for c in &cells {
-        if c.tri == NONE {
-            out.depth.push(f64::INFINITY);
-            out.bary.push([0.0; 3]);
-            continue;
+    out.bary.resize(w * h, [0.0; 3]);
+    for ((c, depth), bary) in cells.iter().zip(&mut out.depth).zip(&mut out.bary) {
+        if c.tri != NONE {
+            let [ia, ib, ic] = faces[c.tri as usize].map(|i| proj[i as usize][3]);
+            let z = 1.0 / c.s;
+            *depth = z;
+            *bary = [c.la * ia * z, c.lb * ib * z, (1.0 - c.la - c.lb) * ic * z];
         }
-        let [ia, ib, ic] = faces[c.tri as usize].map(|i| 1.0 / proj[i as usize][2]);
-        let z = 1.0 / c.s;
-        out.depth.push(z);
-        out.bary.push([c.la * ia * z, c.lb * ib * z, (1.0 - c.la - c.lb) * ic * z]);
     }
     out.cells = cells;
 }

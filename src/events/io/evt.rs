@@ -263,7 +263,11 @@ impl<R: BufRead> EventSource for EvtReader<R> {
 
 fn check_times(s: &EventStream) -> Result<(), EventIoError> {
     match s.t.iter().position(|&t| t < 0) {
-        Some(i) => Err(EventIoError::Malformed { format: "EVT", offset: 0, what: format!("event {i}: negative time {} µs cannot be written", s.t[i]) }),
+        Some(i) => Err(EventIoError::Malformed {
+            format: "EVT",
+            offset: 0,
+            what: format!("event {i}: negative time {} µs cannot be written", s.t[i]),
+        }),
         None => Ok(()),
     }
 }
