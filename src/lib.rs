@@ -13,6 +13,7 @@
 pub mod camera;
 pub mod dataset;
 pub mod events;
+pub mod interp;
 pub mod metrics;
 pub mod preview;
 pub mod raster;
