@@ -233,7 +233,7 @@ mod tests {
             let p0 = random_params(&mut g, 0.8);
             let mut p1 = random_params(&mut g, 0.8);
             if case == 6 {
-                p1 = p0.clone();
+                p1 = p0;
                 p1.pose[4] += 3e-5; // nlerp branch for joint 2
                 p1.global_orient[0] += 2e-5;
             }
