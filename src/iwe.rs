@@ -1,0 +1,270 @@
+//! Images of warped events (IWE) and focus measures (REFERENCE.md §5), with adjoints.
+//!
+//! Each event i at pixel x_i, normalised time t̃_i = (t_i − t0)/(t1 − t0), with flow F_i (px per
+//! window), is warped to the reference time t_ref (1 = window end: forward IWE; 0 = start:
+//! backward IWE): x′_i = x_i + (t_ref − t̃_i)·F_i, and voted bilinearly into channel 0 (ON) or
+//! 1 (OFF): I_c(p) += Π_d max(0, 1 − |x′_d − p_d|). Neighbours outside the image are dropped;
+//! counts are not normalised.
+//!
+//! Adjoint: for an image gradient G = ∂L/∂I, ∂L/∂x′_i = Σ_p G(p) ∂w_p/∂x′_i (the bilinear
+//! weights are piecewise linear: the derivative is taken inside the cell, and the cell an event
+//! falls in is frozen within one evaluation), and ∂L/∂F_i = (t_ref − t̃_i)·∂L/∂x′_i.
+//!
+//! Focus measures of a 2-channel image of N pixels per channel, with their gradients ∂f/∂I:
+//! - variance (the paper's): Var = (1/2N) Σ_c Σ_p (I_c(p) − μ_c)², ∂Var/∂I_c(p) = (I_c(p) − μ_c)/N;
+//! - normalised variance Var/μ², μ the mean over both channels;
+//! - gradient magnitude (1/2N) Σ_c Σ_p |∇I_c(p)|², forward differences inside the image.
+
+use crate::events::Window;
+
+/// A two-channel image `[channel][row][column]`, f64.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Iwe {
+    /// Width (px).
+    pub width: usize,
+    /// Height (px).
+    pub height: usize,
+    /// Values, channel 0 ON, channel 1 OFF.
+    pub data: Vec<f64>,
+}
+
+impl Iwe {
+    /// Zeros.
+    pub fn zeros(width: usize, height: usize) -> Self {
+        Self { width, height, data: vec![0.0; 2 * width * height] }
+    }
+
+    /// Value at (channel, row, column).
+    pub fn at(&self, c: usize, y: usize, x: usize) -> f64 {
+        self.data[(c * self.height + y) * self.width + x]
+    }
+}
+
+/// Normalised event times t̃ = (t − t0)/(t1 − t0).
+pub fn normalised_times(w: &Window<'_>, t0: i64, t1: i64) -> Vec<f64> {
+    let span = (t1 - t0).max(1) as f64;
+    w.t.iter().map(|&t| (t - t0) as f64 / span).collect()
+}
+
+/// Warped position of event i.
+#[inline]
+fn warped(x: u16, y: u16, tt: f64, f: [f64; 2], t_ref: f64) -> [f64; 2] {
+    [x as f64 + (t_ref - tt) * f[0], y as f64 + (t_ref - tt) * f[1]]
+}
+
+/// The IWE at `t_ref` of the events with per-event flow `flow` (px per window) and normalised
+/// times `tt`, on a `width`×`height` image.
+pub fn warp_and_vote(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64, width: usize, height: usize) -> Iwe {
+    let mut img = Iwe::zeros(width, height);
+    let plane = width * height;
+    for i in 0..w.len() {
+        let [u, v] = warped(w.x[i], w.y[i], tt[i], flow[i], t_ref);
+        let (u0, v0) = (u.floor(), v.floor());
+        let (fu, fv) = (u - u0, v - v0);
+        let base = if w.p[i] { 0 } else { plane };
+        for (du, dv, wt) in
+            [(0.0, 0.0, (1.0 - fu) * (1.0 - fv)), (1.0, 0.0, fu * (1.0 - fv)), (0.0, 1.0, (1.0 - fu) * fv), (1.0, 1.0, fu * fv)]
+        {
+            let (x, y) = (u0 + du, v0 + dv);
+            if x >= 0.0 && y >= 0.0 && x < width as f64 && y < height as f64 {
+                img.data[base + y as usize * width + x as usize] += wt;
+            }
+        }
+    }
+    img
+}
+
+/// ∂L/∂F_i for every event, given G = ∂L/∂I of the IWE made by [`warp_and_vote`] with the same
+/// inputs.
+pub fn vote_adjoint(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64, grad: &Iwe) -> Vec<[f64; 2]> {
+    let (width, height) = (grad.width, grad.height);
+    let plane = width * height;
+    (0..w.len())
+        .map(|i| {
+            let [u, v] = warped(w.x[i], w.y[i], tt[i], flow[i], t_ref);
+            let (u0, v0) = (u.floor(), v.floor());
+            let (fu, fv) = (u - u0, v - v0);
+            let base = if w.p[i] { 0 } else { plane };
+            let g = |du: f64, dv: f64| {
+                let (x, y) = (u0 + du, v0 + dv);
+                if x >= 0.0 && y >= 0.0 && x < width as f64 && y < height as f64 {
+                    grad.data[base + y as usize * width + x as usize]
+                } else {
+                    0.0
+                }
+            };
+            let (g00, g10, g01, g11) = (g(0.0, 0.0), g(1.0, 0.0), g(0.0, 1.0), g(1.0, 1.0));
+            // ∂w/∂u and ∂w/∂v of the four bilinear weights.
+            let du = -(1.0 - fv) * g00 + (1.0 - fv) * g10 - fv * g01 + fv * g11;
+            let dv = -(1.0 - fu) * g00 - fu * g10 + (1.0 - fu) * g01 + fu * g11;
+            let s = t_ref - tt[i];
+            [s * du, s * dv]
+        })
+        .collect()
+}
+
+/// Focus measures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub enum Focus {
+    /// Variance per channel, averaged (the paper's).
+    #[default]
+    Variance,
+    /// Variance over the squared mean.
+    NormalizedVariance,
+    /// Mean squared image gradient.
+    GradientMagnitude,
+}
+
+/// The focus value and its gradient ∂f/∂I.
+pub fn focus_with_gradient(img: &Iwe, kind: Focus) -> (f64, Iwe) {
+    let plane = img.width * img.height;
+    let n = plane as f64;
+    let mut g = Iwe::zeros(img.width, img.height);
+    match kind {
+        Focus::Variance | Focus::NormalizedVariance => {
+            let mut var = 0.0;
+            let mut mu = [0.0; 2];
+            for c in 0..2 {
+                mu[c] = img.data[c * plane..(c + 1) * plane].iter().sum::<f64>() / n;
+                for k in 0..plane {
+                    let d = img.data[c * plane + k] - mu[c];
+                    var += d * d / (2.0 * n);
+                    g.data[c * plane + k] = d / n;
+                }
+            }
+            if kind == Focus::Variance {
+                return (var, g);
+            }
+            // f = Var / m², m = (μ₀ + μ₁)/2: ∂f/∂I = (∂Var/∂I)/m² − 2 Var/m³ · ∂m/∂I, ∂m/∂I = 1/(2N).
+            let m = 0.5 * (mu[0] + mu[1]);
+            if m <= 0.0 {
+                return (0.0, Iwe::zeros(img.width, img.height));
+            }
+            for x in g.data.iter_mut() {
+                *x = *x / (m * m) - 2.0 * var / (m * m * m) / (2.0 * n);
+            }
+            (var / (m * m), g)
+        }
+        Focus::GradientMagnitude => {
+            let (w, h) = (img.width, img.height);
+            let mut f = 0.0;
+            for c in 0..2 {
+                let o = c * plane;
+                for y in 0..h {
+                    for x in 0..w {
+                        let k = o + y * w + x;
+                        if x + 1 < w {
+                            let d = img.data[k + 1] - img.data[k];
+                            f += d * d / (2.0 * n);
+                            g.data[k + 1] += d / n;
+                            g.data[k] -= d / n;
+                        }
+                        if y + 1 < h {
+                            let d = img.data[k + w] - img.data[k];
+                            f += d * d / (2.0 * n);
+                            g.data[k + w] += d / n;
+                            g.data[k] -= d / n;
+                        }
+                    }
+                }
+            }
+            (f, g)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::events::EventStream;
+    use hand_model::testing::XorShift;
+
+    fn events(g: &mut XorShift, n: usize) -> (EventStream, Vec<[f64; 2]>) {
+        let mut s = EventStream::new(32, 24);
+        let mut flow = vec![];
+        for i in 0..n {
+            s.push(i as i64 * 10, (2.0 + g.uniform() * 27.0) as u16, (2.0 + g.uniform() * 19.0) as u16, g.uniform() < 0.5);
+            // Flows that keep warped positions ≥ 1e-3 from integers at t_ref = 0 and 1 would be
+            // fiddly to arrange; instead the FD step is tiny and crossings are counted.
+            flow.push([3.0 * g.symmetric() + 0.123, 3.0 * g.symmetric() - 0.377]);
+        }
+        (s, flow)
+    }
+
+    #[test]
+    fn voting_conserves_mass_inside_the_image() {
+        let mut g = XorShift::new(1);
+        let (s, flow) = events(&mut g, 500);
+        let w = s.as_window();
+        let tt = normalised_times(&w, 0, 5000);
+        let img = warp_and_vote(&w, &tt, &flow, 1.0, 32, 24);
+        let total: f64 = img.data.iter().sum();
+        assert!(total <= 500.0 + 1e-9 && total > 450.0, "{total}");
+        // Zero flow: each event lands exactly on its pixel.
+        let still = warp_and_vote(&w, &tt, &vec![[0.0; 2]; 500], 1.0, 32, 24);
+        assert!((still.data.iter().sum::<f64>() - 500.0).abs() < 1e-9);
+    }
+
+    /// d/dF of each focus measure of the IWE by central differences (h = 1e-7 px per window),
+    /// for both reference times. Bilinear voting is piecewise linear in the warped position: a
+    /// perturbation that moves an event across a pixel boundary breaks the comparison, so such
+    /// events (within 1e-6 of a boundary) are skipped. Bound: 1e-6 relative to the largest entry.
+    #[test]
+    fn adjoint_gradients_match_central_differences() {
+        let mut g = XorShift::new(2);
+        let (s, flow) = events(&mut g, 300);
+        let w = s.as_window();
+        let tt = normalised_times(&w, 0, 3000);
+        const H: f64 = 1e-7;
+        for kind in [Focus::Variance, Focus::NormalizedVariance, Focus::GradientMagnitude] {
+            for t_ref in [0.0, 1.0] {
+                let img = warp_and_vote(&w, &tt, &flow, t_ref, 32, 24);
+                let (_, gi) = focus_with_gradient(&img, kind);
+                let an = vote_adjoint(&w, &tt, &flow, t_ref, &gi);
+                let scale = an.iter().flatten().fold(0.0f64, |m, x| m.max(x.abs()));
+                let mut checked = 0;
+                for i in (0..w.len()).step_by(7) {
+                    for d in 0..2 {
+                        let pos = warped(w.x[i], w.y[i], tt[i], flow[i], t_ref)[d];
+                        if (pos - pos.round()).abs() < 1e-6 {
+                            continue;
+                        }
+                        let f = |delta: f64| {
+                            let mut fl = flow.clone();
+                            fl[i][d] += delta;
+                            focus_with_gradient(&warp_and_vote(&w, &tt, &fl, t_ref, 32, 24), kind).0
+                        };
+                        let fd = (f(H) - f(-H)) / (2.0 * H);
+                        assert!(
+                            (fd - an[i][d]).abs() <= 1e-6 * scale.max(1e-12),
+                            "{kind:?} t_ref {t_ref} event {i} dim {d}: analytic {} fd {fd}",
+                            an[i][d]
+                        );
+                        checked += 1;
+                    }
+                }
+                assert!(checked > 60);
+            }
+        }
+    }
+
+    #[test]
+    fn sharper_images_have_higher_focus() {
+        // Events of an edge moving 6 px per window to the right: the right flow focuses them.
+        let mut s = EventStream::new(40, 20);
+        for k in 0..60 {
+            let t = k as i64 * 100;
+            let x = 10 + (k as f64 * 6.0 / 60.0) as u16;
+            for y in 5..15 {
+                s.push(t, x, y, true);
+            }
+        }
+        let w = s.as_window();
+        let tt = normalised_times(&w, 0, 6000);
+        let f = |v: f64| {
+            let flow = vec![[v, 0.0]; w.len()];
+            focus_with_gradient(&warp_and_vote(&w, &tt, &flow, 1.0, 40, 20), Focus::Variance).0
+        };
+        assert!(f(6.0) > f(3.0) && f(6.0) > f(0.0) && f(6.0) > f(9.0), "{} {} {} {}", f(0.0), f(3.0), f(6.0), f(9.0));
+    }
+}
