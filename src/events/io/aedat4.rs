@@ -242,7 +242,7 @@ fn lz4_frame_decode(input: &[u8], out: &mut Vec<u8>) -> Result<(), String> {
     Ok(())
 }
 
-/// Streaming AEDAT4 reader: up to [`BATCH`] event packets per chunk.
+/// Streaming AEDAT4 reader: up to 16 event packets per chunk.
 pub struct Aedat4Reader<R> {
     r: R,
     pos: u64,
