@@ -452,7 +452,7 @@ impl<R: Read> EventSource for Aedat4Reader<R> {
         (self.width, self.height)
     }
 
-    /// Up to [`BATCH`] event packets, decompressed and decoded in parallel (rayon; the output
+    /// Up to `BATCH` (16) event packets, decompressed and decoded in parallel (rayon; the output
     /// does not depend on the thread count), checked in order, as one chunk.
     fn next_chunk(&mut self) -> Result<Option<EventStream>, EventIoError> {
         use rayon::prelude::*;
