@@ -8,7 +8,7 @@
 //! side of the surface comes first (the mesh is open at the wrist). Triangles with a vertex
 //! at z ≤ [`NEAR_M`] are skipped.
 //!
-//! [`reference`] computes the same quantities by casting the ray through each pixel centre with
+//! [`reference()`] computes the same quantities by casting the ray through each pixel centre with
 //! parry3d (f64), the exact but slow path the rasteriser is tested against.
 
 use parry3d_f64::math::Vector as PVec;
