@@ -21,6 +21,7 @@
 pub mod camera;
 pub mod dataset;
 pub mod events;
+pub mod flow;
 pub mod interp;
 pub mod iwe;
 pub mod metrics;

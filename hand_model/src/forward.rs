@@ -77,6 +77,25 @@ impl HandJacobian {
     pub fn joints(&self) -> &[f64] {
         &self.joints
     }
+
+    /// Vector–Jacobian product: Σ_i Σ_a g_i,a ∂v_i,a/∂φ for g = ∂L/∂v (`[V][3]`).
+    pub fn vertex_vjp(&self, g: &[[f64; 3]]) -> [f64; NUM_PARAMS] {
+        let mut out = [0.0; NUM_PARAMS];
+        for (b, block) in self.vertices.chunks_exact(3 * NUM_PARAMS).enumerate() {
+            let n = (self.n_vertices - b * LANES).min(LANES);
+            for (col, o) in out.iter_mut().enumerate() {
+                let mut acc = 0.0;
+                for a in 0..3 {
+                    let lanes = &block[3 * col + a];
+                    for l in 0..n {
+                        acc += lanes[l] * g[b * LANES + l][a];
+                    }
+                }
+                *o += acc;
+            }
+        }
+        out
+    }
 }
 
 /// Everything that depends on φ but not on the vertex: computed once per evaluation.
@@ -413,6 +432,20 @@ mod tests {
         let rel = check(&crate::builtin::load().unwrap());
         eprintln!("built-in hand: max relative error (per column, vs its largest entry) {rel:.2e}");
         assert!(rel < 1e-6);
+    }
+
+    #[test]
+    fn vertex_vjp_equals_the_transposed_jacobian() {
+        let m = crate::builtin::load().unwrap();
+        let p = samples(&m)[1];
+        let (_, jac) = m.forward_with_jacobian(&p);
+        let mut g = crate::testing::XorShift::new(3);
+        let gv: Vec<[f64; 3]> = (0..m.n_vertices).map(|_| [g.symmetric(), g.symmetric(), g.symmetric()]).collect();
+        let vjp = jac.vertex_vjp(&gv);
+        for c in 0..NUM_PARAMS {
+            let e: f64 = (0..m.n_vertices).map(|i| (0..3).map(|a| jac.vertex_entry(i, a, c) * gv[i][a]).sum::<f64>()).sum();
+            assert!((e - vjp[c]).abs() < 1e-11 * e.abs().max(1.0), "column {c}: {e} vs {}", vjp[c]);
+        }
     }
 
     /// One buffer reused across parameter vectors and across models (with other structural
