@@ -55,11 +55,32 @@ fn warped(x: u16, y: u16, tt: f64, f: [f64; 2], t_ref: f64) -> [f64; 2] {
 /// The IWE at `t_ref` of the events with per-event flow `flow` (px per window) and normalised
 /// times `tt`, on a `width`×`height` image.
 pub fn warp_and_vote(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64, width: usize, height: usize) -> Iwe {
+    warp_and_vote_in(w, tt, flow, t_ref, width, height, None)
+}
+
+/// The voting cell (⌊x′⌋, ⌊y′⌋) of every event: what one evaluation freezes.
+pub fn voting_cells(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64) -> Vec<[f64; 2]> {
+    (0..w.len()).map(|i| warped(w.x[i], w.y[i], tt[i], flow[i], t_ref).map(f64::floor)).collect()
+}
+
+/// [`warp_and_vote`] with the voting cells given (`None`: the cells the warped positions fall
+/// in). With given cells the weights are the cells' bilinear functions extended linearly, the
+/// function whose derivative [`vote_adjoint`] is; events warped onto a cell boundary (e.g. those
+/// with t̃ = t_ref, which do not move) make the IWE's derivative one-sided there.
+pub fn warp_and_vote_in(
+    w: &Window<'_>,
+    tt: &[f64],
+    flow: &[[f64; 2]],
+    t_ref: f64,
+    width: usize,
+    height: usize,
+    cells: Option<&[[f64; 2]]>,
+) -> Iwe {
     let mut img = Iwe::zeros(width, height);
     let plane = width * height;
     for i in 0..w.len() {
         let [u, v] = warped(w.x[i], w.y[i], tt[i], flow[i], t_ref);
-        let (u0, v0) = (u.floor(), v.floor());
+        let [u0, v0] = cells.map_or([u.floor(), v.floor()], |c| c[i]);
         let (fu, fv) = (u - u0, v - v0);
         let base = if w.p[i] { 0 } else { plane };
         for (du, dv, wt) in

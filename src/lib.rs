@@ -25,6 +25,7 @@ pub mod flow;
 pub mod interp;
 pub mod iwe;
 pub mod metrics;
+pub mod objective;
 pub mod preview;
 pub mod raster;
 pub mod repr;

@@ -1,0 +1,59 @@
+//! The objectives on simulated sequences: the ground truth is where they are best.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test scaffolding
+
+use evhandfit::flow::mesh::{MeshFlow, MeshFlowConfig};
+use evhandfit::iwe::Focus;
+use evhandfit::objective::cm::cm_from_field;
+use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
+use hand_model::testing::XorShift;
+use hand_model::{builtin, HandParams};
+use rand_distr::{Distribution, StandardNormal};
+
+/// 100 perturbations at the paper's σ range (0.16–0.32 on rotations, pose and shape; σ/20 m on
+/// translation) of both frames of 66.67 ms windows of a simulated random-motion sequence: the
+/// contrast (variance of the forward + backward IWE under mesh flow) is higher at the ground
+/// truth in at least 95 % of them.
+#[test]
+fn contrast_is_highest_at_the_ground_truth() {
+    let model = builtin::load().unwrap();
+    let cfg = SimConfig::default();
+    let seconds = 1.0;
+    let motion = Motion::new(&model, Gesture::Random, 1.5, 0.4, seconds, 11);
+    let sim = simulate(&model, &motion, &cfg, seconds, 11);
+    let fcfg = MeshFlowConfig::default();
+    let mut rng = rand_pcg::Pcg64Mcg::new(0xcafe_f00d_d15e_a5e5);
+    let mut g = XorShift::new(3);
+    let window = 66_667i64;
+    let (mut better, mut total) = (0, 0);
+    let mut margins = vec![];
+    for trial in 0..100 {
+        let k = (trial % 13) as i64 + 1;
+        let (t0, t1) = (k * window, (k + 1) * window);
+        let w = sim.events.window(t0, t1);
+        let (p0, p1) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
+        let contrast = |a: &HandParams, b: &HandParams| {
+            let mf = MeshFlow::compute(&model, &cfg.camera, a, b, &fcfg);
+            -cm_from_field(&w, t0, t1, &mf.field, Focus::Variance).0.loss
+        };
+        let sigma = 0.16 + 0.16 * g.uniform();
+        let perturb = |p: &HandParams, rng: &mut rand_pcg::Pcg64Mcg| {
+            let mut v = p.to_vec();
+            for (i, x) in v.iter_mut().enumerate() {
+                let n: f64 = StandardNormal.sample(rng);
+                *x += n * if i < 3 { sigma / 20.0 } else { sigma };
+            }
+            HandParams::try_from_slice(&v).unwrap()
+        };
+        let (q0, q1) = (perturb(&p0, &mut rng), perturb(&p1, &mut rng));
+        let (at_gt, at_perturbed) = (contrast(&p0, &p1), contrast(&q0, &q1));
+        total += 1;
+        better += (at_gt > at_perturbed) as usize;
+        margins.push(at_gt / at_perturbed);
+    }
+    margins.sort_by(f64::total_cmp);
+    eprintln!(
+        "contrast higher at the ground truth in {better} of {total} perturbations; median ratio GT/perturbed {:.3}",
+        margins[margins.len() / 2]
+    );
+    assert!(better * 100 >= 95 * total, "{better} of {total}");
+}
