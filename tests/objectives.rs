@@ -3,7 +3,9 @@
 
 use evhandfit::flow::mesh::{MeshFlow, MeshFlowConfig};
 use evhandfit::iwe::Focus;
-use evhandfit::objective::cm::cm_from_field;
+use evhandfit::iwe::{normalised_times, warp_and_vote};
+use evhandfit::objective::cm::{cm_from_field, event_flow};
+use evhandfit::objective::edge::{correspondences, edge_loss_with_gradient, EdgeConfig};
 use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
 use hand_model::testing::XorShift;
 use hand_model::{builtin, HandParams};
@@ -11,10 +13,10 @@ use rand_distr::{Distribution, StandardNormal};
 
 /// 100 perturbations at the paper's σ range (0.16–0.32 on rotations, pose and shape; σ/20 m on
 /// translation) of both frames of 66.67 ms windows of a simulated random-motion sequence: the
-/// contrast (variance of the forward + backward IWE under mesh flow) is higher at the ground
-/// truth in at least 95 % of them.
+/// contrast (variance of the forward + backward IWE under mesh flow) is higher, and the
+/// IWE-to-vertex edge loss lower, at the ground truth in at least 95 % of them.
 #[test]
-fn contrast_is_highest_at_the_ground_truth() {
+fn contrast_and_edge_loss_are_best_at_the_ground_truth() {
     let model = builtin::load().unwrap();
     let cfg = SimConfig::default();
     let seconds = 1.0;
@@ -26,6 +28,7 @@ fn contrast_is_highest_at_the_ground_truth() {
     let window = 66_667i64;
     let (mut better, mut total) = (0, 0);
     let mut margins = vec![];
+    let (mut edge_better, mut edge_values) = (0, vec![]);
     for trial in 0..100 {
         let k = (trial % 13) as i64 + 1;
         let (t0, t1) = (k * window, (k + 1) * window);
@@ -34,6 +37,14 @@ fn contrast_is_highest_at_the_ground_truth() {
         let contrast = |a: &HandParams, b: &HandParams| {
             let mf = MeshFlow::compute(&model, &cfg.camera, a, b, &fcfg);
             -cm_from_field(&w, t0, t1, &mf.field, Focus::Variance).0.loss
+        };
+        // IWE-to-vertex edge loss at (a, b): key pixels from the IWE warped by (a, b)'s mesh flow.
+        let edge = |a: &HandParams, b: &HandParams| {
+            let mf = MeshFlow::compute(&model, &cfg.camera, a, b, &fcfg);
+            let iwe = warp_and_vote(&w, &normalised_times(&w, t0, t1), &event_flow(&w, &mf.field), 1.0, 346, 260);
+            let ecfg = EdgeConfig::default();
+            let corr = correspondences(&model, &cfg.camera, a, b, &iwe, &ecfg);
+            edge_loss_with_gradient(&model, &cfg.camera, b, &corr, ecfg.form).0
         };
         let sigma = 0.16 + 0.16 * g.uniform();
         let perturb = |p: &HandParams, rng: &mut rand_pcg::Pcg64Mcg| {
@@ -49,7 +60,19 @@ fn contrast_is_highest_at_the_ground_truth() {
         total += 1;
         better += (at_gt > at_perturbed) as usize;
         margins.push(at_gt / at_perturbed);
+        let (e_gt, e_perturbed) = (edge(&p0, &p1), edge(&q0, &q1));
+        edge_better += (e_gt < e_perturbed) as usize;
+        edge_values.push((e_gt, e_perturbed));
     }
+    edge_values.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let median_gt = edge_values[edge_values.len() / 2].0;
+    let mut pert: Vec<f64> = edge_values.iter().map(|e| e.1).collect();
+    pert.sort_by(f64::total_cmp);
+    eprintln!(
+        "edge loss lower at the ground truth in {edge_better} of {total}; median {median_gt:.2} px² at GT vs {:.2} px² perturbed",
+        pert[pert.len() / 2]
+    );
+    assert!(edge_better * 100 >= 95 * total, "edge: {edge_better} of {total}");
     margins.sort_by(f64::total_cmp);
     eprintln!(
         "contrast higher at the ground truth in {better} of {total} perturbations; median ratio GT/perturbed {:.3}",

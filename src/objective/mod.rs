@@ -3,3 +3,5 @@
 //! the weighted total follow.
 
 pub mod cm;
+pub mod edge;
+pub mod smooth;

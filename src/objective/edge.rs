@@ -1,0 +1,244 @@
+//! Hand-edge terms (REFERENCE.md §6): pull the projected hand silhouette onto the edges the
+//! events show, at the window's end frame φ₁.
+//!
+//! **IWE-to-vertex (the paper's):** the events warped to t₁ by the mesh flow make the forward
+//! IWE; its M brightest pixels (both polarities summed) are the key pixels e_i. Candidates for e_i
+//! are the visible vertices (front-facing, n·X < 0, and not occluded: the raster's depth at their
+//! pixel is within 5 mm of theirs) projected within the 12×12 neighbourhood of e_i. Weights:
+//! orientation w°_j = 1.2 − |cos(n_j, X_j)|, motion w^m_j = sqrt(‖π₀(v_j) − π₁(v_j)‖² + 4),
+//! metric_ij = w°_j w^m_j / (‖π₁(v_j) − e_i‖² + 4); the candidate with the highest metric is e_i's
+//! vertex v(i) and w_i = w°w^m of it. L = Σ_i w_i ‖π₁(v(i)) − e_i‖² / Σ_i w_i (the paper), or
+//! Σ_i w_i sqrt(‖·‖² + 4) / Σ_i w_i (the reference code's unsquared form).
+//!
+//! **Vertex-to-event (EventCap-style, for the comparison):** each visible vertex takes the IWE
+//! pixel u in its 12×12 window maximising IWE(u)/(‖π₁(v) − u‖² + 4);
+//! L = Σ_j IWE(u_j)‖π₁(v_j) − u_j‖² / Σ_j IWE(u_j).
+//!
+//! Frozen within one evaluation (DESIGN.md): key pixels, visibility, correspondences and weights.
+//! The gradient flows through π₁(v) only, so ∂L/∂φ₀ = 0 and ∂L/∂φ₁ = Σ (∂L/∂π₁)·(∂π₁/∂X)·(∂X/∂φ₁).
+
+use hand_model::{HandJacobian, HandModel, HandOutput, HandParams, NUM_PARAMS};
+
+use crate::camera::Camera;
+use crate::iwe::Iwe;
+use crate::raster::{rasterize, Raster};
+
+/// Which edge term.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub enum EdgeForm {
+    /// IWE-to-vertex, squared distances (the paper).
+    #[default]
+    IweToVertex,
+    /// IWE-to-vertex with the reference code's unsquared sqrt(d² + 4).
+    IweToVertexReference,
+    /// Vertex-to-event (EventCap-style).
+    VertexToEvent,
+}
+
+/// Settings.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EdgeConfig {
+    /// The variant.
+    pub form: EdgeForm,
+    /// Number of key pixels (IWE-to-vertex).
+    pub key_pixels: usize,
+    /// Half side of the candidate neighbourhood (px): 6 gives 12×12.
+    pub half_window: f64,
+}
+
+impl Default for EdgeConfig {
+    fn default() -> Self {
+        Self { form: EdgeForm::IweToVertex, key_pixels: 180, half_window: 6.0 }
+    }
+}
+
+/// One correspondence: vertex, target pixel, weight.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Correspondence {
+    /// Vertex id.
+    pub vertex: usize,
+    /// Target (key pixel or IWE pixel), px.
+    pub target: [f64; 2],
+    /// Its weight.
+    pub weight: f64,
+}
+
+/// Pinhole projection and its Jacobian.
+fn project(cam: &Camera, x: &[f64; 3]) -> ([f64; 2], [[f64; 3]; 2]) {
+    let iz = 1.0 / x[2];
+    let (u, v) = (x[0] * iz, x[1] * iz);
+    ([cam.fx * u + cam.cx, cam.fy * v + cam.cy], [[cam.fx * iz, 0.0, -cam.fx * u * iz], [0.0, cam.fy * iz, -cam.fy * v * iz]])
+}
+
+/// Visible vertices: front-facing and not occluded in `raster`.
+fn visible(cam: &Camera, out: &HandOutput, normals: &[[f64; 3]], raster: &Raster) -> Vec<bool> {
+    out.vertices
+        .iter()
+        .zip(normals)
+        .map(|(x, n)| {
+            if x[2] <= 1e-3 || n[0] * x[0] + n[1] * x[1] + n[2] * x[2] >= 0.0 {
+                return false;
+            }
+            let (p, _) = project(cam, x);
+            let (px, py) = (p[0].round(), p[1].round());
+            if px < 0.0 || py < 0.0 {
+                return false;
+            }
+            raster.at(px as usize, py as usize).is_some_and(|(_, _, z)| x[2] <= z + 0.005)
+        })
+        .collect()
+}
+
+/// The correspondences of one evaluation (all frozen choices).
+pub fn correspondences(
+    model: &HandModel,
+    cam: &Camera,
+    p0: &HandParams,
+    p1: &HandParams,
+    iwe_fw: &Iwe,
+    cfg: &EdgeConfig,
+) -> Vec<Correspondence> {
+    let out1 = model.forward(p1);
+    let out0 = model.forward(p0);
+    let normals = out1.vertex_normals(&model.faces);
+    let raster = rasterize(cam, &out1.vertices, &model.faces);
+    let vis = visible(cam, &out1, &normals, &raster);
+    let proj1: Vec<[f64; 2]> = out1.vertices.iter().map(|x| project(cam, x).0).collect();
+    let (w, h) = (iwe_fw.width, iwe_fw.height);
+    let plane = w * h;
+    let summed: Vec<f64> = (0..plane).map(|k| iwe_fw.data[k] + iwe_fw.data[plane + k]).collect();
+    let hw = cfg.half_window;
+    match cfg.form {
+        EdgeForm::IweToVertex | EdgeForm::IweToVertexReference => {
+            // Key pixels: the M largest IWE values (ties by index, deterministic).
+            let mut idx: Vec<usize> = (0..plane).filter(|&k| summed[k] > 0.0).collect();
+            idx.sort_by(|&a, &b| summed[b].total_cmp(&summed[a]).then(a.cmp(&b)));
+            idx.truncate(cfg.key_pixels);
+            let weight: Vec<f64> = (0..out1.vertices.len())
+                .map(|j| {
+                    let (x, n) = (out1.vertices[j], normals[j]);
+                    let cos = (n[0] * x[0] + n[1] * x[1] + n[2] * x[2]) / (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt().max(1e-12);
+                    let p0j = project(cam, &out0.vertices[j]).0;
+                    let m = ((p0j[0] - proj1[j][0]).powi(2) + (p0j[1] - proj1[j][1]).powi(2) + 4.0).sqrt();
+                    (1.2 - cos.abs()) * m
+                })
+                .collect();
+            idx.iter()
+                .filter_map(|&k| {
+                    let e = [(k % w) as f64, (k / w) as f64];
+                    (0..proj1.len())
+                        .filter(|&j| vis[j] && (proj1[j][0] - e[0]).abs() <= hw && (proj1[j][1] - e[1]).abs() <= hw)
+                        .map(|j| {
+                            let d2 = (proj1[j][0] - e[0]).powi(2) + (proj1[j][1] - e[1]).powi(2);
+                            (j, weight[j] / (d2 + 4.0))
+                        })
+                        .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)))
+                        .map(|(j, _)| Correspondence { vertex: j, target: e, weight: weight[j] })
+                })
+                .collect()
+        }
+        EdgeForm::VertexToEvent => (0..proj1.len())
+            .filter(|&j| vis[j])
+            .filter_map(|j| {
+                let p = proj1[j];
+                let (x0, x1) = ((p[0] - hw).ceil().max(0.0) as usize, ((p[0] + hw).floor().max(-1.0) + 1.0).min(w as f64) as usize);
+                let (y0, y1) = ((p[1] - hw).ceil().max(0.0) as usize, ((p[1] + hw).floor().max(-1.0) + 1.0).min(h as f64) as usize);
+                let mut best: Option<(f64, [f64; 2], f64)> = None;
+                for y in y0..y1 {
+                    for x in x0..x1 {
+                        let v = summed[y * w + x];
+                        if v <= 0.0 {
+                            continue;
+                        }
+                        let d2 = (p[0] - x as f64).powi(2) + (p[1] - y as f64).powi(2);
+                        let m = v / (d2 + 4.0);
+                        if best.is_none_or(|b| m > b.0) {
+                            best = Some((m, [x as f64, y as f64], v));
+                        }
+                    }
+                }
+                best.map(|(_, target, v)| Correspondence { vertex: j, target, weight: v })
+            })
+            .collect(),
+    }
+}
+
+/// L_edge for frozen correspondences at φ₁, and ∂L/∂φ₁.
+pub fn edge_loss_with_gradient(
+    model: &HandModel,
+    cam: &Camera,
+    p1: &HandParams,
+    corr: &[Correspondence],
+    form: EdgeForm,
+) -> (f64, [f64; NUM_PARAMS]) {
+    let mut out = HandOutput::default();
+    let mut jac = HandJacobian::default();
+    model.forward_with_jacobian_into(p1, &mut out, &mut jac);
+    let wsum: f64 = corr.iter().map(|c| c.weight).sum();
+    let mut gx = vec![[0.0f64; 3]; out.vertices.len()];
+    if corr.is_empty() || wsum <= 0.0 {
+        return (0.0, [0.0; NUM_PARAMS]);
+    }
+    let mut loss = 0.0;
+    for c in corr {
+        let (p, j) = project(cam, &out.vertices[c.vertex]);
+        let d = [p[0] - c.target[0], p[1] - c.target[1]];
+        let d2 = d[0] * d[0] + d[1] * d[1];
+        let (l, dl) = match form {
+            EdgeForm::IweToVertexReference => {
+                let r = (d2 + 4.0).sqrt();
+                (r, [d[0] / r, d[1] / r])
+            }
+            _ => (d2, [2.0 * d[0], 2.0 * d[1]]),
+        };
+        loss += c.weight * l / wsum;
+        for a in 0..3 {
+            gx[c.vertex][a] += c.weight / wsum * (dl[0] * j[0][a] + dl[1] * j[1][a]);
+        }
+    }
+    (loss, jac.vertex_vjp(&gx))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::flow::mesh::{MeshFlow, MeshFlowConfig};
+    use crate::iwe::{normalised_times, warp_and_vote};
+    use crate::objective::cm::event_flow;
+    use crate::sim::{simulate, Gesture, Motion, SimConfig};
+
+    #[test]
+    fn edge_gradients_match_central_differences_for_every_form() {
+        let model = hand_model::builtin::load().unwrap();
+        let motion = Motion::new(&model, Gesture::Grab, 1.0, 0.4, 0.3, 6);
+        let cfg = SimConfig::default();
+        let sim = simulate(&model, &motion, &cfg, 0.3, 6);
+        let (t0, t1) = (100_000, 166_667);
+        let (p0, p1) = (motion.params_at(0.1), motion.params_at(0.166667));
+        let w = sim.events.window(t0, t1);
+        let mf = MeshFlow::compute(&model, &cfg.camera, &p0, &p1, &MeshFlowConfig::default());
+        let iwe = warp_and_vote(&w, &normalised_times(&w, t0, t1), &event_flow(&w, &mf.field), 1.0, 346, 260);
+        // Evaluate away from the ground truth so that gradients are not ~0.
+        let mut q1 = p1;
+        q1.trans[0] += 0.004;
+        q1.pose[5] += 0.1;
+        for form in [EdgeForm::IweToVertex, EdgeForm::IweToVertexReference, EdgeForm::VertexToEvent] {
+            let ecfg = EdgeConfig { form, ..Default::default() };
+            let corr = correspondences(&model, &cfg.camera, &p0, &q1, &iwe, &ecfg);
+            assert!(corr.len() > 20, "{form:?}: {} correspondences", corr.len());
+            let (l, g) = edge_loss_with_gradient(&model, &cfg.camera, &q1, &corr, form);
+            let norm = g.iter().map(|x| x * x).sum::<f64>().sqrt();
+            assert!(l > 0.0 && norm > 0.0);
+            const H: f64 = 1e-6;
+            for i in [0usize, 1, 2, 4, 10, 30, 55] {
+                let at = |s: f64| {
+                    let mut v = q1.to_vec();
+                    v[i] += s;
+                    edge_loss_with_gradient(&model, &cfg.camera, &HandParams::try_from_slice(&v).unwrap(), &corr, form).0
+                };
+                let fd = (at(H) - at(-H)) / (2.0 * H);
+                assert!((fd - g[i]).abs() < 1e-6 * norm, "{form:?} ∂L/∂φ[{i}]: analytic {} fd {fd}", g[i]);
+            }
+        }
+    }
+}

@@ -1,0 +1,97 @@
+//! Smoothness between consecutive frames (REFERENCE.md §7), with gradients.
+//!
+//! - Paper: L = sigmoid(max(0, λ_β‖Δβ‖² + λ_θ‖Δθ‖² − b)), λ_β 0.2, λ_θ 1.0, b 0.5, Δ = φ₁ − φ₀,
+//!   θ the 45-D articulation.
+//! - Reference code: S = 1000·mse(Δtrans) + 0.1·mse(Δrot) + 1·mse(Δpose) + 0.2·mse(Δshape)
+//!   (mse = mean of squared components), L = sigmoid(max(0, S − 0.5)).
+//!
+//! Below the margin both are the constant sigmoid(0) = ½ with zero gradient. ∂L/∂φ₀ = −∂L/∂φ₁.
+
+use hand_model::params::{BETAS, GLOBAL_ORIENT, POSE, TRANS};
+use hand_model::{HandParams, NUM_PARAMS};
+
+/// Which smoothness term.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub enum SmoothForm {
+    /// The paper's (shape and articulation).
+    #[default]
+    Paper,
+    /// The reference code's (translation, rotation, articulation, shape).
+    ReferenceCode,
+}
+
+fn sigmoid(x: f64) -> f64 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// L_smooth(φ₀, φ₁) and (∂L/∂φ₀, ∂L/∂φ₁).
+pub fn smooth_with_gradient(p0: &HandParams, p1: &HandParams, form: SmoothForm) -> (f64, [f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
+    let (a, b) = (p0.to_vec(), p1.to_vec());
+    let d: Vec<f64> = b.iter().zip(&a).map(|(x, y)| x - y).collect();
+    // z = Σ_i w_i d_i² − margin, with per-component weights w_i.
+    let mut w = [0.0; NUM_PARAMS];
+    let margin = 0.5;
+    match form {
+        SmoothForm::Paper => {
+            w[POSE..POSE + 45].iter_mut().for_each(|x| *x = 1.0);
+            w[BETAS..].iter_mut().for_each(|x| *x = 0.2);
+        }
+        SmoothForm::ReferenceCode => {
+            w[TRANS..TRANS + 3].iter_mut().for_each(|x| *x = 1000.0 / 3.0);
+            w[GLOBAL_ORIENT..GLOBAL_ORIENT + 3].iter_mut().for_each(|x| *x = 0.1 / 3.0);
+            w[POSE..POSE + 45].iter_mut().for_each(|x| *x = 1.0 / 45.0);
+            w[BETAS..].iter_mut().for_each(|x| *x = 0.2 / 10.0);
+        }
+    }
+    let z: f64 = w.iter().zip(&d).map(|(wi, di)| wi * di * di).sum::<f64>() - margin;
+    let (mut g0, mut g1) = ([0.0; NUM_PARAMS], [0.0; NUM_PARAMS]);
+    if z <= 0.0 {
+        return (0.5, g0, g1);
+    }
+    let s = sigmoid(z);
+    let ds = s * (1.0 - s);
+    for i in 0..NUM_PARAMS {
+        g1[i] = ds * 2.0 * w[i] * d[i];
+        g0[i] = -g1[i];
+    }
+    (s, g0, g1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hand_model::testing::XorShift;
+
+    #[test]
+    fn gradients_match_central_differences_above_the_margin_and_vanish_below() {
+        let mut g = XorShift::new(12);
+        for form in [SmoothForm::Paper, SmoothForm::ReferenceCode] {
+            for scale in [0.02, 0.5] {
+                let p0 = HandParams::try_from_slice(&(0..NUM_PARAMS).map(|_| g.symmetric()).collect::<Vec<_>>()).unwrap();
+                let p1 = HandParams::try_from_slice(&p0.to_vec().iter().map(|x| x + scale * g.symmetric()).collect::<Vec<_>>()).unwrap();
+                let (v, g0, g1) = smooth_with_gradient(&p0, &p1, form);
+                if scale < 0.1 && form == SmoothForm::Paper {
+                    assert_eq!(v, 0.5);
+                    assert!(g1.iter().all(|&x| x == 0.0));
+                }
+                const H: f64 = 1e-6;
+                for end in 0..2 {
+                    for i in 0..NUM_PARAMS {
+                        let at = |s: f64| {
+                            let (mut a, mut b) = (p0.to_vec(), p1.to_vec());
+                            if end == 0 {
+                                a[i] += s
+                            } else {
+                                b[i] += s
+                            }
+                            smooth_with_gradient(&HandParams::try_from_slice(&a).unwrap(), &HandParams::try_from_slice(&b).unwrap(), form).0
+                        };
+                        let fd = (at(H) - at(-H)) / (2.0 * H);
+                        let an = if end == 0 { g0[i] } else { g1[i] };
+                        assert!((fd - an).abs() < 1e-7, "{form:?} scale {scale} end {end} component {i}: {an} vs {fd}");
+                    }
+                }
+            }
+        }
+    }
+}
