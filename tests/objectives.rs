@@ -80,3 +80,38 @@ fn contrast_and_edge_loss_are_best_at_the_ground_truth() {
     );
     assert!(better * 100 >= 95 * total, "{better} of {total}");
 }
+
+/// The paper's flow comparison at the ground truth: the IWE contrast under mesh flow against
+/// linear flow and vertex flow, on windows of simulated sequences (a rotation-heavy gesture,
+/// where straight-line vertex motion is worst, and random motion).
+#[test]
+fn mesh_flow_gives_higher_contrast_than_linear_and_vertex_flow() {
+    use evhandfit::flow::baselines::{linear_flow, vertex_flow};
+    let model = builtin::load().unwrap();
+    let cfg = SimConfig::default();
+    let fcfg = MeshFlowConfig::default();
+    let (mut sums, mut n) = ([0.0f64; 3], 0);
+    for (gesture, seed) in [(Gesture::Random, 21u64), (Gesture::Grab, 22), (Gesture::RotateZ, 23)] {
+        let motion = Motion::new(&model, gesture, 1.5, 0.4, 1.0, seed);
+        let sim = simulate(&model, &motion, &cfg, 1.0, seed);
+        for k in 1..14i64 {
+            let (t0, t1) = (k * 66_667, (k + 1) * 66_667);
+            let w = sim.events.window(t0, t1);
+            let (p0, p1) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
+            let contrast = |f: &evhandfit::flow::FlowField| -cm_from_field(&w, t0, t1, f, Focus::Variance).0.loss;
+            let mesh = MeshFlow::compute(&model, &cfg.camera, &p0, &p1, &fcfg).field;
+            let c = [
+                contrast(&mesh),
+                contrast(&linear_flow(&model, &cfg.camera, &p0, &p1)),
+                contrast(&vertex_flow(&model, &cfg.camera, &p0, &p1, &fcfg.samples)),
+            ];
+            for i in 0..3 {
+                sums[i] += c[i];
+            }
+            n += 1;
+        }
+    }
+    let mean = sums.map(|s| s / n as f64);
+    eprintln!("mean IWE contrast over {n} windows: mesh flow {:.5}, linear flow {:.5}, vertex flow {:.5}", mean[0], mean[1], mean[2]);
+    assert!(mean[0] > mean[1] && mean[0] > mean[2], "{mean:?}");
+}

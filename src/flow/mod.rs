@@ -1,6 +1,7 @@
-//! Optical flow of the hand over a window. [`mesh`] is the paper's mesh flow (REFERENCE.md §4);
-//! linear and vertex flow, the comparison baselines, follow in the same module tree.
+//! Optical flow of the hand over a window: [`mesh`] is the paper's mesh flow (REFERENCE.md §4)
+//! with its adjoint; [`baselines`] has linear flow and vertex flow for the comparison.
 
+pub mod baselines;
 pub mod mesh;
 
 /// A dense flow field over the image, px per window, with the pixels it covers.

@@ -1,0 +1,87 @@
+//! Objective benchmarks (divan), single thread: one 66.67 ms window of a simulated wave
+//! (10 000 events after the seeded cap), 346×260, 4 meshes (the reference code's samples).
+//! Run: `cargo bench --bench objective`.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // bench scaffolding
+
+use divan::{black_box, Bencher};
+use evhandfit::events::{filters, EventStream};
+use evhandfit::flow::mesh::{MeshFlow, MeshFlowConfig};
+use evhandfit::interp::{samples_reference, RotationSpace};
+use evhandfit::iwe::{normalised_times, warp_and_vote, Focus};
+use evhandfit::objective::cm::{cm_from_field, event_flow};
+use evhandfit::objective::edge::{correspondences, edge_loss_with_gradient, EdgeConfig};
+use evhandfit::objective::total::{objective_with_gradient, ObjectiveConfig};
+use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
+use hand_model::{builtin, HandModel, HandParams};
+
+fn main() {
+    divan::main();
+}
+
+struct Setup {
+    model: HandModel,
+    cfg: SimConfig,
+    events: EventStream,
+    p0: HandParams,
+    p1: HandParams,
+    t0: i64,
+    t1: i64,
+}
+
+fn setup(n_events: usize) -> Setup {
+    let model = builtin::load().unwrap();
+    let cfg = SimConfig::default();
+    let motion = Motion::new(&model, Gesture::Wave, 1.0, 0.35, 0.4, 1);
+    let sim = simulate(&model, &motion, &cfg, 0.4, 1);
+    let (t0, t1) = (200_000, 266_667);
+    let all = sim.events.window(t0, t1).to_stream();
+    assert!(all.len() >= n_events, "{} events in the window", all.len());
+    let events = filters::subsample(&all, n_events, 0);
+    let (p0, p1) = (motion.params_at(0.2), motion.params_at(0.266667));
+    Setup { model, cfg, events, p0, p1, t0, t1 }
+}
+
+fn flow_cfg() -> MeshFlowConfig {
+    MeshFlowConfig { samples: samples_reference(), space: RotationSpace::Full }
+}
+
+#[divan::bench]
+fn mesh_flow_and_adjoint(b: Bencher) {
+    let s = setup(10_000);
+    let grad = vec![[1e-3, -2e-3]; 346 * 260];
+    b.bench_local(|| {
+        let mf = MeshFlow::compute(&s.model, &s.cfg.camera, &s.p0, &s.p1, &flow_cfg());
+        black_box(mf.adjoint(&s.model.faces, &grad))
+    });
+}
+
+#[divan::bench]
+fn cm_value_and_gradient(b: Bencher) {
+    let s = setup(10_000);
+    let mf = MeshFlow::compute(&s.model, &s.cfg.camera, &s.p0, &s.p1, &flow_cfg());
+    let w = s.events.as_window();
+    b.bench_local(|| black_box(cm_from_field(&w, s.t0, s.t1, &mf.field, Focus::Variance)));
+}
+
+#[divan::bench]
+fn edge_value_and_gradient(b: Bencher) {
+    let s = setup(10_000);
+    let mf = MeshFlow::compute(&s.model, &s.cfg.camera, &s.p0, &s.p1, &flow_cfg());
+    let w = s.events.as_window();
+    let iwe = warp_and_vote(&w, &normalised_times(&w, s.t0, s.t1), &event_flow(&w, &mf.field), 1.0, 346, 260);
+    let ecfg = EdgeConfig::default();
+    b.bench_local(|| {
+        let corr = correspondences(&s.model, &s.cfg.camera, &s.p0, &s.p1, &iwe, &ecfg);
+        black_box(edge_loss_with_gradient(&s.model, &s.cfg.camera, &s.p1, &corr, ecfg.form))
+    });
+}
+
+#[divan::bench(args = [2_500, 10_000, 20_000])]
+fn full_objective_and_gradient(b: Bencher, n: usize) {
+    let s = setup(n);
+    let mut cfg = ObjectiveConfig::paper();
+    cfg.samples = samples_reference();
+    cfg.event_cap = n;
+    let w = s.events.as_window();
+    b.bench_local(|| black_box(objective_with_gradient(&s.model, &s.cfg.camera, &w, s.t0, s.t1, &s.p0, &s.p1, &cfg)));
+}

@@ -1,0 +1,186 @@
+//! The weighted Pose-to-IWE objective of one window (REFERENCE.md §8):
+//! L = λ_CM·L_CM + λ_edge·L_edge + λ_smooth·L_smooth, each term reported separately, any term
+//! switched off by a zero weight, with ∂L/∂φ₀ and ∂L/∂φ₁.
+//!
+//! Presets: `paper` (λ_CM 3 on −Var, λ_edge 0.2, λ_smooth 0.1, IWE-to-vertex with squared
+//! distances, paper smoothness) and `reference-code` (3 on −Var — the code's "−3 on +Var" —,
+//! 0.05, 0.2, unsquared edge distances, the code's smoothness). Events beyond `event_cap` are
+//! subsampled uniformly with a seed (the reference code caps at 10 000).
+
+use hand_model::{HandModel, HandParams, NUM_PARAMS};
+
+use super::cm::{cm_from_field, event_flow, CmValue};
+use super::edge::{correspondences, edge_loss_with_gradient, EdgeConfig, EdgeForm};
+use super::smooth::{smooth_with_gradient, SmoothForm};
+use crate::camera::Camera;
+use crate::events::{filters, EventStream, Window};
+use crate::flow::mesh::{MeshFlow, MeshFlowConfig};
+use crate::interp::{samples_paper, samples_reference, RotationSpace};
+use crate::iwe::{normalised_times, warp_and_vote, Focus};
+
+/// Objective settings (serde: the config file users edit).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct ObjectiveConfig {
+    /// λ_CM (on −focus).
+    pub lambda_cm: f64,
+    /// λ_edge.
+    pub lambda_edge: f64,
+    /// λ_smooth.
+    pub lambda_smooth: f64,
+    /// Focus measure of the CM term.
+    pub focus: Focus,
+    /// Edge term settings.
+    pub edge: EdgeConfig,
+    /// Smoothness form.
+    pub smooth: SmoothForm,
+    /// Mesh-flow samples c_k.
+    pub samples: Vec<f64>,
+    /// Slerp space.
+    pub rotation_space: RotationSpace,
+    /// At most this many events per window (seeded uniform subsample beyond).
+    pub event_cap: usize,
+    /// Seed of the subsample.
+    pub seed: u64,
+}
+
+impl Default for ObjectiveConfig {
+    fn default() -> Self {
+        Self::paper()
+    }
+}
+
+impl ObjectiveConfig {
+    /// The paper's weights and forms.
+    pub fn paper() -> Self {
+        Self {
+            lambda_cm: 3.0,
+            lambda_edge: 0.2,
+            lambda_smooth: 0.1,
+            focus: Focus::Variance,
+            edge: EdgeConfig::default(),
+            smooth: SmoothForm::Paper,
+            samples: samples_paper(4),
+            rotation_space: RotationSpace::Full,
+            event_cap: 10_000,
+            seed: 0,
+        }
+    }
+
+    /// The reference code's weights and forms.
+    pub fn reference_code() -> Self {
+        Self {
+            lambda_cm: 3.0,
+            lambda_edge: 0.05,
+            lambda_smooth: 0.2,
+            edge: EdgeConfig { form: EdgeForm::IweToVertexReference, ..EdgeConfig::default() },
+            smooth: SmoothForm::ReferenceCode,
+            samples: samples_reference(),
+            rotation_space: RotationSpace::Offsets,
+            ..Self::paper()
+        }
+    }
+
+    /// A preset by name (`paper`, `reference-code`).
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "paper" => Some(Self::paper()),
+            "reference-code" | "reference" => Some(Self::reference_code()),
+            _ => None,
+        }
+    }
+
+    fn flow_config(&self) -> MeshFlowConfig {
+        MeshFlowConfig { samples: self.samples.clone(), space: self.rotation_space }
+    }
+}
+
+/// Each term's value (unweighted) and the weighted total.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Terms {
+    /// L_CM = −(f_fw + f_bw).
+    pub cm: f64,
+    /// Focus of the forward IWE.
+    pub focus_fw: f64,
+    /// Focus of the backward IWE.
+    pub focus_bw: f64,
+    /// L_edge (px² for the squared forms).
+    pub edge: f64,
+    /// Number of edge correspondences.
+    pub edge_pairs: usize,
+    /// L_smooth.
+    pub smooth: f64,
+    /// λ_CM L_CM + λ_edge L_edge + λ_smooth L_smooth.
+    pub total: f64,
+}
+
+/// The objective of the window [t0, t1) between φ₀ and φ₁, and its gradients.
+#[allow(clippy::too_many_arguments)]
+pub fn objective_with_gradient(
+    model: &HandModel,
+    cam: &Camera,
+    events: &Window<'_>,
+    t0: i64,
+    t1: i64,
+    p0: &HandParams,
+    p1: &HandParams,
+    cfg: &ObjectiveConfig,
+) -> (Terms, [f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
+    let capped: EventStream;
+    let w = if events.len() > cfg.event_cap {
+        capped = filters::subsample(&events.to_stream(), cfg.event_cap, cfg.seed);
+        capped.as_window()
+    } else {
+        *events
+    };
+    let (mut g0, mut g1) = ([0.0; NUM_PARAMS], [0.0; NUM_PARAMS]);
+    let add = |g: &mut [f64; NUM_PARAMS], d: &[f64; NUM_PARAMS], s: f64| g.iter_mut().zip(d).for_each(|(a, b)| *a += s * b);
+    let needs_flow = cfg.lambda_cm != 0.0 || cfg.lambda_edge != 0.0;
+    let mf = needs_flow.then(|| MeshFlow::compute(model, cam, p0, p1, &cfg.flow_config()));
+    let mut cm = CmValue { loss: 0.0, focus_fw: 0.0, focus_bw: 0.0 };
+    if let (Some(mf), true) = (&mf, cfg.lambda_cm != 0.0) {
+        let (v, gf) = cm_from_field(&w, t0, t1, &mf.field, cfg.focus);
+        let (a, b) = mf.adjoint(&model.faces, &gf);
+        add(&mut g0, &a, cfg.lambda_cm);
+        add(&mut g1, &b, cfg.lambda_cm);
+        cm = v;
+    }
+    let (mut edge, mut edge_pairs) = (0.0, 0);
+    if let (Some(mf), true) = (&mf, cfg.lambda_edge != 0.0) {
+        let iwe =
+            warp_and_vote(&w, &normalised_times(&w, t0, t1), &event_flow(&w, &mf.field), 1.0, cam.width as usize, cam.height as usize);
+        let corr = correspondences(model, cam, p0, p1, &iwe, &cfg.edge);
+        let (v, b) = edge_loss_with_gradient(model, cam, p1, &corr, cfg.edge.form);
+        add(&mut g1, &b, cfg.lambda_edge);
+        edge = v;
+        edge_pairs = corr.len();
+    }
+    let mut smooth = 0.0;
+    if cfg.lambda_smooth != 0.0 {
+        let (v, a, b) = smooth_with_gradient(p0, p1, cfg.smooth);
+        add(&mut g0, &a, cfg.lambda_smooth);
+        add(&mut g1, &b, cfg.lambda_smooth);
+        smooth = v;
+    }
+    let total = cfg.lambda_cm * cm.loss + cfg.lambda_edge * edge + cfg.lambda_smooth * smooth;
+    (Terms { cm: cm.loss, focus_fw: cm.focus_fw, focus_bw: cm.focus_bw, edge, edge_pairs, smooth, total }, g0, g1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_have_the_papers_and_the_codes_weights_and_round_trip_through_json() {
+        let p = ObjectiveConfig::preset("paper").unwrap();
+        assert_eq!((p.lambda_cm, p.lambda_edge, p.lambda_smooth, p.samples.len()), (3.0, 0.2, 0.1, 5));
+        let r = ObjectiveConfig::preset("reference-code").unwrap();
+        assert_eq!((r.lambda_cm, r.lambda_edge, r.lambda_smooth, r.samples.len()), (3.0, 0.05, 0.2, 4));
+        let json = serde_json::to_string(&r).unwrap();
+        assert_eq!(serde_json::from_str::<ObjectiveConfig>(&json).unwrap(), r);
+        // Partial configs fill in the paper's defaults.
+        let partial: ObjectiveConfig = serde_json::from_str(r#"{"lambda_edge": 0.0}"#).unwrap();
+        assert_eq!((partial.lambda_edge, partial.lambda_cm), (0.0, 3.0));
+        assert!(ObjectiveConfig::preset("nope").is_none());
+    }
+}
