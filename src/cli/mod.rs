@@ -2,6 +2,7 @@
 
 mod demo;
 mod events;
+mod inspect;
 mod model;
 mod simulate;
 
@@ -25,6 +26,9 @@ enum Command {
     Model(model::ModelCommand),
     /// Simulates a sequence folder (events + EvRealHands-style annot.json) with the built-in hand.
     Simulate(simulate::SimulateArgs),
+    /// One window of a sequence: the IWEs, the mesh flow, the per-term losses.
+    #[command(subcommand)]
+    Inspect(inspect::InspectCommand),
     /// Event files: info, convert.
     #[command(subcommand)]
     Events(events::EventsCommand),
@@ -36,6 +40,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Demo(a) => demo::run(&a),
         Command::Model(c) => model::run(c),
         Command::Events(c) => events::run(c),
+        Command::Inspect(c) => inspect::run(c),
         Command::Simulate(a) => simulate::run(&a),
     };
     match result {

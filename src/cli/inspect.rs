@@ -1,0 +1,173 @@
+//! `evhandfit inspect {iwe, flow}`: the IWEs, the mesh flow and the per-term losses of one window
+//! of a sequence folder, at the ground-truth parameters or given ones.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Subcommand};
+use evhandfit::dataset::Sequence;
+use evhandfit::flow::mesh::{MeshFlow, MeshFlowConfig};
+use evhandfit::flow::FlowField;
+use evhandfit::iwe::{normalised_times, warp_and_vote, Iwe};
+use evhandfit::objective::cm::event_flow;
+use evhandfit::objective::total::{objective_with_gradient, ObjectiveConfig};
+use evhandfit::preview::RgbImage;
+use hand_model::io::{ArrayData, RawArray};
+use hand_model::{builtin, HandParams};
+
+use super::model::ParamsFile;
+
+/// Inspect subcommands.
+#[derive(Debug, Subcommand)]
+pub enum InspectCommand {
+    /// IWEs (forward and backward, PNG + npz), mesh flow, per-term losses (JSON).
+    Iwe(InspectArgs),
+    /// The mesh flow of a window (colour-wheel PNG + raw field npz).
+    Flow(InspectArgs),
+}
+
+/// Which window and parameters.
+#[derive(Debug, Args)]
+pub struct InspectArgs {
+    /// A sequence folder (EvRealHands or simulated).
+    #[arg(long)]
+    pub sequence: PathBuf,
+    /// Annotation id N: the window runs from frame N − 1 to frame N.
+    #[arg(long)]
+    pub frame: usize,
+    /// Parameters of frame N (JSON, as `model forward` takes); default: the ground truth.
+    #[arg(long)]
+    pub params: Option<PathBuf>,
+    /// Parameters of frame N − 1; default: the ground truth.
+    #[arg(long)]
+    pub params_prev: Option<PathBuf>,
+    /// Objective preset: `paper` or `reference-code`.
+    #[arg(long, default_value = "paper")]
+    pub preset: String,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+fn frame_params(seq: &Sequence, id: usize, file: &Option<PathBuf>, model: &hand_model::HandModel) -> Result<HandParams> {
+    if let Some(f) = file {
+        return ParamsFile::read(f)?.to_params(model);
+    }
+    seq.frames
+        .iter()
+        .find(|f| f.id == id)
+        .and_then(|f| f.params)
+        .with_context(|| format!("frame {id} has no MANO annotation; pass --params"))
+}
+
+fn write_npz(path: &Path, arrays: &[(&str, Vec<usize>, Vec<f64>)]) -> Result<()> {
+    let raw: Vec<(&str, RawArray)> = arrays
+        .iter()
+        .map(|(n, shape, v)| (*n, RawArray { shape: shape.clone(), dtype: "<f8".into(), data: ArrayData::Float(v.clone()) }))
+        .collect();
+    let bytes = hand_model::io::npz::encode(&raw.iter().map(|(n, a)| (*n, a)).collect::<Vec<_>>())?;
+    std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Red = positive (ON), green = negative (OFF), as in the paper's figures.
+fn iwe_png(img: &Iwe) -> RgbImage {
+    let plane = img.width * img.height;
+    let max = img.data.iter().fold(0.0f64, |m, &x| m.max(x)).max(1e-9);
+    let gain = 255.0 / (0.5 * max).max(1e-9);
+    let mut out = RgbImage::new(img.width, img.height, [0, 0, 0]);
+    for (k, p) in out.data.chunks_exact_mut(3).enumerate() {
+        p[0] = (img.data[k] * gain).min(255.0) as u8;
+        p[1] = (img.data[plane + k] * gain).min(255.0) as u8;
+    }
+    out
+}
+
+/// The usual optical-flow colour wheel: hue = direction, saturation = magnitude / max.
+fn flow_png(f: &FlowField) -> RgbImage {
+    let max = f.flow.iter().map(|v| (v[0] * v[0] + v[1] * v[1]).sqrt()).fold(0.0f64, f64::max).max(1e-9);
+    let mut out = RgbImage::new(f.width, f.height, [255, 255, 255]);
+    for (k, p) in out.data.chunks_exact_mut(3).enumerate() {
+        if !f.covered[k] {
+            continue;
+        }
+        let [u, v] = f.flow[k];
+        let hue = (v.atan2(u) / std::f64::consts::TAU).rem_euclid(1.0) * 6.0;
+        let sat = ((u * u + v * v).sqrt() / max).min(1.0);
+        let (i, fr) = (hue.floor() as i32, hue - hue.floor());
+        let (a, b, c) = (1.0 - sat, 1.0 - sat * fr, 1.0 - sat * (1.0 - fr));
+        let rgb = match i {
+            0 => [1.0, c, a],
+            1 => [b, 1.0, a],
+            2 => [a, 1.0, c],
+            3 => [a, b, 1.0],
+            4 => [c, a, 1.0],
+            _ => [1.0, a, b],
+        };
+        for d in 0..3 {
+            p[d] = (255.0 * rgb[d]) as u8;
+        }
+    }
+    out
+}
+
+pub fn run(cmd: InspectCommand) -> Result<()> {
+    let (a, iwe_too) = match cmd {
+        InspectCommand::Iwe(a) => (a, true),
+        InspectCommand::Flow(a) => (a, false),
+    };
+    let seq = Sequence::load(&a.sequence).with_context(|| format!("loading {}", a.sequence.display()))?;
+    if a.frame == 0 {
+        bail!("--frame must be ≥ 1 (the window runs from frame N − 1 to N)");
+    }
+    let model = builtin::load()?;
+    let cfg = ObjectiveConfig::preset(&a.preset).with_context(|| format!("unknown preset `{}` (paper, reference-code)", a.preset))?;
+    let t_of = |id: usize| seq.frames.iter().find(|f| f.id == id).map(|f| f.t_us).with_context(|| format!("no frame {id} in the sequence"));
+    let (t0, t1) = (t_of(a.frame - 1)?, t_of(a.frame)?);
+    let (p0, p1) = (frame_params(&seq, a.frame - 1, &a.params_prev, &model)?, frame_params(&seq, a.frame, &a.params, &model)?);
+    std::fs::create_dir_all(&a.out)?;
+    let cam = seq.camera;
+    let mf = MeshFlow::compute(&model, &cam, &p0, &p1, &MeshFlowConfig { samples: cfg.samples.clone(), space: cfg.rotation_space });
+    let (w, h) = (mf.field.width, mf.field.height);
+    flow_png(&mf.field).write_png(&a.out.join("flow.png"))?;
+    write_npz(
+        &a.out.join("flow.npz"),
+        &[
+            ("flow", vec![h, w, 2], mf.field.flow.iter().flatten().copied().collect()),
+            ("covered", vec![h, w], mf.field.covered.iter().map(|&c| c as u8 as f64).collect()),
+        ],
+    )?;
+    eprintln!(
+        "mesh flow of frames {} → {} ({} px covered) → {}",
+        a.frame - 1,
+        a.frame,
+        mf.field.covered.iter().filter(|&&c| c).count(),
+        a.out.display()
+    );
+    if !iwe_too {
+        return Ok(());
+    }
+    let all = seq.events()?;
+    let win = all.window(t0, t1);
+    let tt = normalised_times(&win, t0, t1);
+    let flow = event_flow(&win, &mf.field);
+    let (fw, bw) = (warp_and_vote(&win, &tt, &flow, 1.0, w, h), warp_and_vote(&win, &tt, &flow, 0.0, w, h));
+    iwe_png(&fw).write_png(&a.out.join("iwe_fw.png"))?;
+    iwe_png(&bw).write_png(&a.out.join("iwe_bw.png"))?;
+    let zero = vec![[0.0; 2]; win.len()];
+    let raw = warp_and_vote(&win, &tt, &zero, 1.0, w, h);
+    iwe_png(&raw).write_png(&a.out.join("events.png"))?;
+    write_npz(
+        &a.out.join("iwe.npz"),
+        &[
+            ("iwe_fw", vec![2, h, w], fw.data.clone()),
+            ("iwe_bw", vec![2, h, w], bw.data.clone()),
+            ("unwarped", vec![2, h, w], raw.data.clone()),
+        ],
+    )?;
+    let (terms, _, _) = objective_with_gradient(&model, &cam, &win, t0, t1, &p0, &p1, &cfg);
+    let unwarped_var = evhandfit::iwe::focus_with_gradient(&raw, cfg.focus).0;
+    let json = serde_json::json!({ "sequence": a.sequence, "frames": [a.frame - 1, a.frame], "t_us": [t0, t1], "events": win.len(), "preset": a.preset, "terms": terms, "focus_unwarped": unwarped_var });
+    std::fs::write(a.out.join("terms.json"), serde_json::to_string_pretty(&json)?)?;
+    println!("{}", serde_json::to_string_pretty(&json)?);
+    Ok(())
+}
