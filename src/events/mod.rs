@@ -203,7 +203,13 @@ pub struct Window<'a> {
     pub height: u16,
 }
 
-impl Window<'_> {
+impl<'a> Window<'a> {
+    /// The events from index `start` on.
+    pub fn slice_from(&self, start: usize) -> Window<'a> {
+        let s = start.min(self.len());
+        Window { t: &self.t[s..], x: &self.x[s..], y: &self.y[s..], p: &self.p[s..], width: self.width, height: self.height }
+    }
+
     /// Number of events.
     pub fn len(&self) -> usize {
         self.t.len()

@@ -8,7 +8,10 @@
 //! orientation w°_j = 1.2 − |cos(n_j, X_j)|, motion w^m_j = sqrt(‖π₀(v_j) − π₁(v_j)‖² + 4),
 //! metric_ij = w°_j w^m_j / (‖π₁(v_j) − e_i‖² + 4); the candidate with the highest metric is e_i's
 //! vertex v(i) and w_i = w°w^m of it. L = Σ_i w_i ‖π₁(v(i)) − e_i‖² / Σ_i w_i (the paper), or
-//! Σ_i w_i sqrt(‖·‖² + 4) / Σ_i w_i (the reference code's unsquared form).
+//! Σ_i w_i sqrt(‖·‖² + 4) / Σ_i w_i (the reference code's form, which also takes its key pixels
+//! per polarity above the 99.9 % quantile, from the forward IWE of the latest 30 % of the
+//! window's events — [`crate::objective::total`] does the slicing; the reference code's
+//! rendered-pixel candidates are not reproduced: candidates are vertices in both forms).
 //!
 //! **Vertex-to-event (EventCap-style, for the comparison):** each visible vertex takes the IWE
 //! pixel u in its 12×12 window maximising IWE(u)/(‖π₁(v) − u‖² + 4);
@@ -110,10 +113,25 @@ pub fn correspondences(
     let hw = cfg.half_window;
     match cfg.form {
         EdgeForm::IweToVertex | EdgeForm::IweToVertexReference => {
-            // Key pixels: the M largest IWE values (ties by index, deterministic).
-            let mut idx: Vec<usize> = (0..plane).filter(|&k| summed[k] > 0.0).collect();
-            idx.sort_by(|&a, &b| summed[b].total_cmp(&summed[a]).then(a.cmp(&b)));
-            idx.truncate(cfg.key_pixels);
+            // Key pixels. Paper: the M largest summed IWE values. Reference code: per polarity,
+            // the pixels above the channel's 99.9 % quantile (0.1 % of the pixels, ≈ 90 at
+            // 346×260). Ties by index (deterministic).
+            let top = |values: &[f64], m: usize| {
+                let mut idx: Vec<usize> = (0..plane).filter(|&k| values[k] > 0.0).collect();
+                idx.sort_by(|&a, &b| values[b].total_cmp(&values[a]).then(a.cmp(&b)));
+                idx.truncate(m);
+                idx
+            };
+            let idx: Vec<usize> = if cfg.form == EdgeForm::IweToVertexReference {
+                let m = (plane as f64 * 0.001).ceil() as usize;
+                let mut both = top(&iwe_fw.data[..plane], m);
+                both.extend(top(&iwe_fw.data[plane..], m));
+                both.sort_unstable();
+                both.dedup();
+                both
+            } else {
+                top(&summed, cfg.key_pixels)
+            };
             let weight: Vec<f64> = (0..out1.vertices.len())
                 .map(|j| {
                     let (x, n) = (out1.vertices[j], normals[j]);

@@ -147,8 +147,10 @@ pub fn objective_with_gradient(
     }
     let (mut edge, mut edge_pairs) = (0.0, 0);
     if let (Some(mf), true) = (&mf, cfg.lambda_edge != 0.0) {
+        // The reference code builds the edge IWE from the latest 30 % of the window's events.
+        let we = if cfg.edge.form == EdgeForm::IweToVertexReference { w.slice_from(w.len() - w.len() * 3 / 10) } else { w };
         let iwe =
-            warp_and_vote(&w, &normalised_times(&w, t0, t1), &event_flow(&w, &mf.field), 1.0, cam.width as usize, cam.height as usize);
+            warp_and_vote(&we, &normalised_times(&we, t0, t1), &event_flow(&we, &mf.field), 1.0, cam.width as usize, cam.height as usize);
         let corr = correspondences(model, cam, p0, p1, &iwe, &cfg.edge);
         let (v, b) = edge_loss_with_gradient(model, cam, p1, &corr, cfg.edge.form);
         add(&mut g1, &b, cfg.lambda_edge);

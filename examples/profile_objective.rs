@@ -1,0 +1,30 @@
+//! Runs the full objective + gradient (paper preset, 4 meshes, 10 000 events) N times on one
+//! simulated window, for profilers: `cargo run --release --example profile_objective [N]`.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // example scaffolding
+use evhandfit::events::filters;
+use evhandfit::interp::samples_reference;
+use evhandfit::objective::total::{objective_with_gradient, ObjectiveConfig};
+use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
+
+fn main() {
+    let n: usize = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(200);
+    let model = hand_model::builtin::load().unwrap();
+    let cfg = SimConfig::default();
+    let motion = Motion::new(&model, Gesture::Wave, 1.0, 0.35, 0.4, 1);
+    let sim = simulate(&model, &motion, &cfg, 0.4, 1);
+    let (t0, t1) = (200_000, 266_667);
+    let ev = filters::subsample(&sim.events.window(t0, t1).to_stream(), 10_000, 0);
+    let (p0, p1) = (motion.params_at(0.2), motion.params_at(0.266667));
+    let mut ocfg = ObjectiveConfig::paper();
+    ocfg.samples = samples_reference();
+    let t = std::time::Instant::now();
+    let mut total = 0.0;
+    for _ in 0..n {
+        total += objective_with_gradient(&model, &cfg.camera, &ev.as_window(), t0, t1, &p0, &p1, &ocfg).0.total;
+    }
+    println!(
+        "{:.3} ms per objective + gradient ({} events), checksum {total:.6}",
+        t.elapsed().as_secs_f64() * 1e3 / n.max(1) as f64,
+        ev.len()
+    );
+}
