@@ -50,6 +50,8 @@ pub struct Renderer<'m> {
     out: HandOutput,
     last_box: PixelBox,
     to_light: [f64; 3],
+    /// The static background's log intensity, computed once (empty for a moving background).
+    static_log: Vec<f64>,
 }
 
 impl<'m> Renderer<'m> {
@@ -75,9 +77,13 @@ impl<'m> Renderer<'m> {
             out: HandOutput::default(),
             last_box: (0, 0, 0, 0),
             to_light: l.map(|v| v / norm),
+            static_log: vec![],
         };
         let full = (0, 0, cfg.camera.width as usize, cfg.camera.height as usize);
         r.fill_background(full, 0.0);
+        if cfg.background.is_static() {
+            r.static_log = r.image.clone();
+        }
         r
     }
 
@@ -96,6 +102,12 @@ impl<'m> Renderer<'m> {
 
     fn fill_background(&mut self, b: PixelBox, t_s: f64) {
         let w = self.cfg.camera.width as usize;
+        if self.cfg.background.is_static() && !self.static_log.is_empty() {
+            for y in b.1..b.3 {
+                self.image[y * w + b.0..y * w + b.2].copy_from_slice(&self.static_log[y * w + b.0..y * w + b.2]);
+            }
+            return;
+        }
         for y in b.1..b.3 {
             for x in b.0..b.2 {
                 self.image[y * w + x] = (self.cfg.log_eps + self.background(x, y, t_s)).ln();
