@@ -78,7 +78,28 @@ fn edge_value_and_gradient(b: Bencher) {
 
 #[divan::bench(args = [2_500, 10_000, 20_000])]
 fn full_objective_and_gradient(b: Bencher, n: usize) {
-    let s = setup(n);
+    full_objective(b, n, 1.0);
+}
+
+/// The same window seen by a 2× larger sensor (692×520, f doubled: the same events at twice the
+/// coordinates), 10 000 events: how the cost grows with image size.
+#[divan::bench]
+fn full_objective_and_gradient_2x_image(b: Bencher) {
+    full_objective(b, 10_000, 2.0);
+}
+
+fn full_objective(b: Bencher, n: usize, scale: f64) {
+    let mut s = setup(n);
+    if scale != 1.0 {
+        let c = &mut s.cfg.camera;
+        (c.fx, c.fy, c.cx, c.cy) = (c.fx * scale, c.fy * scale, (c.cx + 0.5) * scale - 0.5, (c.cy + 0.5) * scale - 0.5);
+        (c.width, c.height) = ((c.width as f64 * scale) as u32, (c.height as f64 * scale) as u32);
+        let mut e = EventStream::new(c.width as u16, c.height as u16);
+        for i in 0..s.events.len() {
+            e.push(s.events.t[i], (s.events.x[i] as f64 * scale) as u16, (s.events.y[i] as f64 * scale) as u16, s.events.p[i]);
+        }
+        s.events = e;
+    }
     let mut cfg = ObjectiveConfig::paper();
     cfg.samples = samples_reference();
     cfg.event_cap = n;
