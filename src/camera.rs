@@ -234,6 +234,23 @@ impl Camera {
         }
     }
 
+    /// Pinhole pixel of a camera-frame point, ignoring distortion (the undistorted event
+    /// image), as plain arrays for the per-vertex loops: (u, v) = (fx X/Z + cx, fy Y/Z + cy). The
+    /// caller keeps Z > 0.
+    #[inline]
+    pub fn pinhole_project(&self, x: &[f64; 3]) -> [f64; 2] {
+        let iz = 1.0 / x[2];
+        [self.fx * x[0] * iz + self.cx, self.fy * x[1] * iz + self.cy]
+    }
+
+    /// [`Camera::pinhole_project`] and its Jacobian ∂(u, v)/∂(X, Y, Z) (2×3, rows u, v).
+    #[inline]
+    pub fn pinhole_project_with_jacobian(&self, x: &[f64; 3]) -> ([f64; 2], [[f64; 3]; 2]) {
+        let iz = 1.0 / x[2];
+        let (u, v) = (x[0] * iz, x[1] * iz);
+        ([self.fx * u + self.cx, self.fy * v + self.cy], [[self.fx * iz, 0.0, -self.fx * u * iz], [0.0, self.fy * iz, -self.fy * v * iz]])
+    }
+
     /// Whether a pixel lies in the image ([−½, W − ½) × [−½, H − ½), integer centres).
     pub fn contains(&self, uv: &Vector2<f64>) -> bool {
         uv.x >= -0.5 && uv.y >= -0.5 && uv.x < self.width as f64 - 0.5 && uv.y < self.height as f64 - 0.5
@@ -255,6 +272,22 @@ mod tests {
         let c = Camera::new(100.0, 200.0, 50.0, 40.0, 100, 80, Distortion::default()).unwrap();
         let uv = c.project(&Vector3::new(0.1, -0.2, 2.0)).unwrap();
         assert!((uv - Vector2::new(55.0, 20.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn pinhole_helpers_equal_the_general_projection_without_distortion() {
+        let c = cam().pinhole();
+        for p in [[0.0, 0.0, 0.5], [0.1, -0.05, 0.4], [-0.12, 0.09, 0.35]] {
+            let (uv, j) = c.project_with_jacobian(&Vector3::from(p)).unwrap();
+            let (uv2, j2) = c.pinhole_project_with_jacobian(&p);
+            assert_eq!(c.pinhole_project(&p), uv2);
+            for r in 0..2 {
+                assert!((uv[r] - uv2[r]).abs() < 1e-12);
+                for k in 0..3 {
+                    assert!((j[(r, k)] - j2[r][k]).abs() < 1e-9);
+                }
+            }
+        }
     }
 
     #[test]

@@ -317,7 +317,7 @@ pub fn write_simulated(dir: &Path, model: &HandModel, sim: &Simulation, motion: 
         let root = model.joints_for_shape(&a.params.betas)[0];
         manos.insert(a.id.to_string(), json!({ "rot": a.params.global_orient, "hand_pose": a.params.pose.to_vec(), "shape": a.params.betas, "trans": a.params.trans, "root_joint": root }));
         j3.insert(a.id.to_string(), json!(kp.iter().map(|p| p.map(|x| x * 1000.0)).collect::<Vec<_>>()));
-        let uv: Vec<[f64; 2]> = kp.iter().map(|p| [c.fx * p[0] / p[2] + c.cx, c.fy * p[1] / p[2] + c.cy]).collect();
+        let uv: Vec<[f64; 2]> = kp.iter().map(|p| c.pinhole_project(p)).collect();
         let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
         for q in &uv {
             for d in 0..2 {

@@ -13,10 +13,6 @@ use super::FlowField;
 use crate::camera::Camera;
 use crate::raster::rasterize;
 
-fn project(cam: &Camera, x: &[f64; 3]) -> [f64; 2] {
-    [cam.fx * x[0] / x[2] + cam.cx, cam.fy * x[1] / x[2] + cam.cy]
-}
-
 /// Linear flow of the window φ₀ → φ₁.
 pub fn linear_flow(model: &HandModel, cam: &Camera, p0: &HandParams, p1: &HandParams) -> FlowField {
     let (v0, v1) = (model.forward(p0).vertices, model.forward(p1).vertices);
@@ -27,7 +23,7 @@ pub fn linear_flow(model: &HandModel, cam: &Camera, p0: &HandParams, p1: &HandPa
         if a[2] <= 1e-3 || b[2] <= 1e-3 {
             continue;
         }
-        let (pa, pb) = (project(cam, a), project(cam, b));
+        let (pa, pb) = (cam.pinhole_project(a), cam.pinhole_project(b));
         let d = [pb[0] - pa[0], pb[1] - pa[1]];
         let m = [0.5 * (pa[0] + pb[0]), 0.5 * (pa[1] + pb[1])];
         let (u0, v0) = (m[0].floor(), m[1].floor());
@@ -60,7 +56,7 @@ pub fn vertex_flow(model: &HandModel, cam: &Camera, p0: &HandParams, p1: &HandPa
     let (w, h) = (cam.width as usize, cam.height as usize);
     let meshes: Vec<Vec<[f64; 3]>> =
         samples.iter().map(|&c| v0.iter().zip(&v1).map(|(a, b)| std::array::from_fn(|i| (1.0 - c) * a[i] + c * b[i])).collect()).collect();
-    let proj: Vec<Vec<[f64; 2]>> = meshes.iter().map(|m| m.iter().map(|x| project(cam, x)).collect()).collect();
+    let proj: Vec<Vec<[f64; 2]>> = meshes.iter().map(|m| m.iter().map(|x| cam.pinhole_project(x)).collect()).collect();
     let n = samples.len();
     let mut sum = vec![[0.0f64; 2]; w * h];
     let mut count = vec![0u32; w * h];

@@ -56,14 +56,6 @@ pub struct MeshFlow {
     camera: Camera,
 }
 
-/// Pinhole projection and its Jacobian (2×3).
-#[inline]
-fn project(cam: &Camera, x: &[f64; 3]) -> ([f64; 2], [[f64; 3]; 2]) {
-    let iz = 1.0 / x[2];
-    let (u, v) = (x[0] * iz, x[1] * iz);
-    ([cam.fx * u + cam.cx, cam.fy * v + cam.cy], [[cam.fx * iz, 0.0, -cam.fx * u * iz], [0.0, cam.fy * iz, -cam.fy * v * iz]])
-}
-
 impl MeshFlow {
     /// Computes the mesh flow of the window from φ₀ to φ₁.
     pub fn compute(model: &HandModel, cam: &Camera, p0: &HandParams, p1: &HandParams, cfg: &MeshFlowConfig) -> Self {
@@ -88,7 +80,7 @@ impl MeshFlow {
     fn vertex_speeds(&self) -> Vec<Vec<[f64; 2]>> {
         let n = self.samples.len();
         let proj: Vec<Vec<[f64; 2]>> =
-            self.samples.iter().map(|s| s.vertices.iter().map(|x| project(&self.camera, x).0).collect()).collect();
+            self.samples.iter().map(|s| s.vertices.iter().map(|x| self.camera.pinhole_project(x)).collect()).collect();
         let mut speeds: Vec<Vec<[f64; 2]>> = (0..n.saturating_sub(1))
             .map(|k| {
                 let inv = 1.0 / (1.0 - self.samples[k].c);
@@ -192,7 +184,7 @@ impl MeshFlow {
                 .iter()
                 .zip(&gp[k])
                 .map(|(x, g)| {
-                    let (_, j) = project(&self.camera, x);
+                    let (_, j) = self.camera.pinhole_project_with_jacobian(x);
                     std::array::from_fn(|a| j[0][a] * g[0] + j[1][a] * g[1])
                 })
                 .collect();
@@ -292,7 +284,7 @@ mod tests {
         for (x, y, t, b) in r0.covered() {
             let f = model.faces[t as usize];
             let point1: [f64; 3] = std::array::from_fn(|a| (0..3).map(|j| b[j] * v1[f[j] as usize][a]).sum());
-            let (u1, _) = project(&cam, &point1);
+            let u1 = cam.pinhole_project(&point1);
             let d = [u1[0] - x as f64, u1[1] - y as f64];
             let fl = mf.field.at(x, y);
             errs.push(((fl[0] - d[0]).powi(2) + (fl[1] - d[1]).powi(2)).sqrt());

@@ -66,13 +66,6 @@ pub struct Correspondence {
     pub weight: f64,
 }
 
-/// Pinhole projection and its Jacobian.
-fn project(cam: &Camera, x: &[f64; 3]) -> ([f64; 2], [[f64; 3]; 2]) {
-    let iz = 1.0 / x[2];
-    let (u, v) = (x[0] * iz, x[1] * iz);
-    ([cam.fx * u + cam.cx, cam.fy * v + cam.cy], [[cam.fx * iz, 0.0, -cam.fx * u * iz], [0.0, cam.fy * iz, -cam.fy * v * iz]])
-}
-
 /// Visible vertices: front-facing and not occluded in `raster`.
 fn visible(cam: &Camera, out: &HandOutput, normals: &[[f64; 3]], raster: &Raster) -> Vec<bool> {
     out.vertices
@@ -82,7 +75,7 @@ fn visible(cam: &Camera, out: &HandOutput, normals: &[[f64; 3]], raster: &Raster
             if x[2] <= 1e-3 || n[0] * x[0] + n[1] * x[1] + n[2] * x[2] >= 0.0 {
                 return false;
             }
-            let (p, _) = project(cam, x);
+            let p = cam.pinhole_project(x);
             let (px, py) = (p[0].round(), p[1].round());
             if px < 0.0 || py < 0.0 {
                 return false;
@@ -106,7 +99,7 @@ pub fn correspondences(
     let normals = out1.vertex_normals(&model.faces);
     let raster = rasterize(cam, &out1.vertices, &model.faces);
     let vis = visible(cam, &out1, &normals, &raster);
-    let proj1: Vec<[f64; 2]> = out1.vertices.iter().map(|x| project(cam, x).0).collect();
+    let proj1: Vec<[f64; 2]> = out1.vertices.iter().map(|x| cam.pinhole_project(x)).collect();
     let (w, h) = (iwe_fw.width, iwe_fw.height);
     let plane = w * h;
     let summed: Vec<f64> = (0..plane).map(|k| iwe_fw.data[k] + iwe_fw.data[plane + k]).collect();
@@ -136,7 +129,7 @@ pub fn correspondences(
                 .map(|j| {
                     let (x, n) = (out1.vertices[j], normals[j]);
                     let cos = (n[0] * x[0] + n[1] * x[1] + n[2] * x[2]) / (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt().max(1e-12);
-                    let p0j = project(cam, &out0.vertices[j]).0;
+                    let p0j = cam.pinhole_project(&out0.vertices[j]);
                     let m = ((p0j[0] - proj1[j][0]).powi(2) + (p0j[1] - proj1[j][1]).powi(2) + 4.0).sqrt();
                     (1.2 - cos.abs()) * m
                 })
@@ -199,7 +192,7 @@ pub fn edge_loss_with_gradient(
     }
     let mut loss = 0.0;
     for c in corr {
-        let (p, j) = project(cam, &out.vertices[c.vertex]);
+        let (p, j) = cam.pinhole_project_with_jacobian(&out.vertices[c.vertex]);
         let d = [p[0] - c.target[0], p[1] - c.target[1]];
         let d2 = d[0] * d[0] + d[1] * d[1];
         let (l, dl) = match form {

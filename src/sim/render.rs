@@ -159,10 +159,6 @@ impl<'m> Renderer<'m> {
     pub fn projected(&mut self, p: &HandParams) -> Vec<[f64; 2]> {
         self.model.forward_into(p, &mut self.out);
         let c = self.cfg.camera;
-        self.out
-            .vertices
-            .iter()
-            .map(|v| if v[2] > 1e-3 { [c.fx * v[0] / v[2] + c.cx, c.fy * v[1] / v[2] + c.cy] } else { [f64::NAN; 2] })
-            .collect()
+        self.out.vertices.iter().map(|v| if v[2] > 1e-3 { c.pinhole_project(v) } else { [f64::NAN; 2] }).collect()
     }
 }
