@@ -109,6 +109,8 @@ pub struct Sequence {
     pub delta_time_us: f64,
     /// Annotated frames, by id.
     pub frames: Vec<GtFrame>,
+    /// The raw → undistorted pixel map, built once (None when the two cameras coincide).
+    undistorter: Option<Undistorter>,
 }
 
 fn get<'a>(v: &'a Value, key: &str) -> Result<&'a Value, DatasetError> {
@@ -250,6 +252,14 @@ impl Sequence {
             let t_us = t_first + (delta_time_us + id as f64 * 1e6 / ANNOTATION_FPS).round() as i64;
             frames.push(GtFrame { id, t_us, params, joints });
         }
+        let undistorter = if raw_camera == camera {
+            None
+        } else {
+            Some(
+                Undistorter::new(&raw_camera, &camera)
+                    .map_err(|e| DatasetError::Bad { key: "camera_info.event".into(), what: e.to_string() })?,
+            )
+        };
         Ok(Self {
             dir: dir.into(),
             events_path,
@@ -260,6 +270,7 @@ impl Sequence {
             camera,
             delta_time_us,
             frames,
+            undistorter,
         })
     }
 
@@ -276,12 +287,9 @@ impl Sequence {
 
     /// Undistortion and mirroring of a raw chunk or window.
     pub fn prepare(&self, raw: &EventStream) -> Result<EventStream, DatasetError> {
-        let mut s = if self.raw_camera.distortion.is_zero() && self.raw_camera == self.camera {
-            raw.clone()
-        } else {
-            Undistorter::new(&self.raw_camera, &self.camera)
-                .map_err(|e| DatasetError::Bad { key: "camera_info.event".into(), what: e.to_string() })?
-                .apply(raw, &self.camera)
+        let mut s = match &self.undistorter {
+            Some(u) => u.apply(raw, &self.camera),
+            None => raw.clone(),
         };
         if self.is_left() {
             s = s.mirrored_x(self.camera.cx);
@@ -375,6 +383,40 @@ mod tests {
         write(&format!(r#"{{"hand_type": "right", {cam}, "delta_time": 10}}"#));
         let seq = Sequence::load(&dir).unwrap();
         assert!(seq.frames.is_empty() && seq.camera.fx == 300.0);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A folder whose camera has distortion: events come back through the undistortion map
+    /// (every one inside the K_new image, a few dropped at the border), and a left hand's are
+    /// mirrored about cx.
+    #[test]
+    fn distorted_and_left_hand_folders_are_undistorted_and_mirrored() {
+        let dir = std::env::temp_dir().join(format!("evhandfit-annot-dist-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut s = EventStream::new(346, 260);
+        for i in 0..2000u32 {
+            s.push(i as i64, (i * 7 % 346) as u16, (i * 13 % 260) as u16, i % 2 == 0);
+        }
+        eio::write(&dir.join("events.npz"), &s).unwrap();
+        let cam = r#""camera_info": {"event": {"K_old": [[300,0,173],[0,300,130],[0,0,1]], "K_new": [[280,0,170],[0,280,128],[0,0,1]], "dist": [[-0.3, 0.1, 0.001, -0.002, 0.0]]}}"#;
+        for hand in ["right", "left"] {
+            std::fs::write(dir.join("annot.json"), format!(r#"{{"hand_type": "{hand}", {cam}, "delta_time": 0}}"#)).unwrap();
+            let seq = Sequence::load(&dir).unwrap();
+            assert!(!seq.raw_camera.distortion.is_zero() && seq.camera.distortion.is_zero());
+            let ev = seq.events().unwrap();
+            assert!(ev.len() > 1500 && ev.len() <= 2000, "{} of 2000 kept", ev.len());
+            ev.validate().unwrap();
+            let un = Undistorter::new(&seq.raw_camera, &seq.camera).unwrap();
+            let (x, y) = un.map(s.x[0], s.y[0]).unwrap_or((0, 0));
+            if hand == "right" && un.map(s.x[0], s.y[0]).is_some() {
+                assert_eq!((ev.x[0], ev.y[0]), (x, y));
+            }
+            if hand == "left" {
+                assert!(seq.is_left());
+                let right = Sequence { hand_type: "right".into(), ..seq.clone() }.events().unwrap();
+                assert_eq!(ev, right.mirrored_x(seq.camera.cx));
+            }
+        }
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
