@@ -98,7 +98,21 @@ pub fn warp_and_vote_in(
 /// ∂L/∂F_i for every event, given G = ∂L/∂I of the IWE made by [`warp_and_vote`] with the same
 /// inputs.
 pub fn vote_adjoint(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64, grad: &Iwe) -> Vec<[f64; 2]> {
-    let (width, height) = (grad.width, grad.height);
+    vote_adjoint_with(w, tt, flow, t_ref, grad.width, grad.height, |k| grad.data[k])
+}
+
+/// [`vote_adjoint`] with G given as a function of the flat index `channel·W·H + y·W + x`, so that
+/// a gradient that is cheap to evaluate (the variance's (I − μ_c)/N) need not be stored as an
+/// image: only the ≤ 4 pixels each event voted into are ever read.
+pub fn vote_adjoint_with(
+    w: &Window<'_>,
+    tt: &[f64],
+    flow: &[[f64; 2]],
+    t_ref: f64,
+    width: usize,
+    height: usize,
+    grad: impl Fn(usize) -> f64,
+) -> Vec<[f64; 2]> {
     let plane = width * height;
     (0..w.len())
         .map(|i| {
@@ -109,7 +123,7 @@ pub fn vote_adjoint(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64, g
             let g = |du: f64, dv: f64| {
                 let (x, y) = (u0 + du, v0 + dv);
                 if x >= 0.0 && y >= 0.0 && x < width as f64 && y < height as f64 {
-                    grad.data[base + y as usize * width + x as usize]
+                    grad(base + y as usize * width + x as usize)
                 } else {
                     0.0
                 }
@@ -122,6 +136,23 @@ pub fn vote_adjoint(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64, g
             [s * du, s * dv]
         })
         .collect()
+}
+
+/// Variance focus and its channel means, without the gradient image (∂Var/∂I_c(p) =
+/// (I_c(p) − μ_c)/N, see [`focus_with_gradient`]).
+pub fn variance_and_means(img: &Iwe) -> (f64, [f64; 2]) {
+    let plane = img.width * img.height;
+    let n = plane as f64;
+    let mut var = 0.0;
+    let mut mu = [0.0; 2];
+    for c in 0..2 {
+        let ch = &img.data[c * plane..(c + 1) * plane];
+        let (s, s2) = ch.iter().fold((0.0, 0.0), |(a, b), &x| (a + x, b + x * x));
+        mu[c] = s / n;
+        // Σ (I − μ)² = Σ I² − N μ².
+        var += (s2 - n * mu[c] * mu[c]) / (2.0 * n);
+    }
+    (var, mu)
 }
 
 /// Focus measures.
@@ -210,6 +241,22 @@ mod tests {
             flow.push([3.0 * g.symmetric() + 0.123, 3.0 * g.symmetric() - 0.377]);
         }
         (s, flow)
+    }
+
+    #[test]
+    fn variance_without_the_gradient_image_equals_the_full_computation() {
+        let mut g = XorShift::new(5);
+        let (s, flow) = events(&mut g, 400);
+        let w = s.as_window();
+        let tt = normalised_times(&w, 0, 4000);
+        let img = warp_and_vote(&w, &tt, &flow, 1.0, 32, 24);
+        let (v, gi) = focus_with_gradient(&img, Focus::Variance);
+        let (v2, mu) = variance_and_means(&img);
+        assert!((v - v2).abs() < 1e-12 * v.max(1.0));
+        let plane = 32 * 24;
+        let a = vote_adjoint(&w, &tt, &flow, 1.0, &gi);
+        let b = vote_adjoint_with(&w, &tt, &flow, 1.0, 32, 24, |k| (img.data[k] - mu[k / plane]) / plane as f64);
+        assert!(a.iter().flatten().zip(b.iter().flatten()).all(|(x, y)| (x - y).abs() < 1e-15));
     }
 
     #[test]

@@ -207,6 +207,17 @@ impl MeshFlow {
     pub fn raster(&self, k: usize) -> &Raster {
         &self.samples[k].raster
     }
+
+    /// Maps ∂L/∂φ(c_k) to (∂L/∂φ₀, ∂L/∂φ₁) through sample k's interpolation.
+    pub fn sample_vjp(&self, k: usize, g: &[f64; NUM_PARAMS]) -> ([f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
+        self.samples[k].interp.vjp(g)
+    }
+
+    /// Sample k's c, vertices, vertex Jacobian (w.r.t. φ(c_k)) and raster.
+    pub fn sample(&self, k: usize) -> (f64, &[[f64; 3]], &HandJacobian, &Raster) {
+        let s = &self.samples[k];
+        (s.c, &s.vertices, &s.jacobian, &s.raster)
+    }
 }
 
 /// Whether a raster covers pixel (x, y).

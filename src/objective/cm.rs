@@ -13,7 +13,7 @@ use crate::camera::Camera;
 use crate::events::Window;
 use crate::flow::mesh::{MeshFlow, MeshFlowConfig};
 use crate::flow::FlowField;
-use crate::iwe::{focus_with_gradient, normalised_times, vote_adjoint, warp_and_vote_in, Focus};
+use crate::iwe::{focus_with_gradient, normalised_times, variance_and_means, vote_adjoint, vote_adjoint_with, warp_and_vote_in, Focus};
 
 /// The CM term's value and parts.
 #[derive(Debug, Clone, PartialEq)]
@@ -52,10 +52,19 @@ pub fn cm_from_field_in(
     let mut f = [0.0; 2];
     for (slot, t_ref) in [(0usize, 1.0), (1, 0.0)] {
         let img = warp_and_vote_in(w, &tt, &flow, t_ref, field.width, field.height, cells.map(|c| &c[slot][..]));
-        let (value, gi) = focus_with_gradient(&img, focus);
-        f[slot] = value;
+        let per_event = if focus == Focus::Variance {
+            // The variance's gradient (I − μ_c)/N is evaluated only where events voted.
+            let (value, mu) = variance_and_means(&img);
+            f[slot] = value;
+            let (plane, n) = (img.width * img.height, (img.width * img.height) as f64);
+            vote_adjoint_with(w, &tt, &flow, t_ref, img.width, img.height, |k| (img.data[k] - mu[k / plane]) / n)
+        } else {
+            let (value, gi) = focus_with_gradient(&img, focus);
+            f[slot] = value;
+            vote_adjoint(w, &tt, &flow, t_ref, &gi)
+        };
         // L = −f: ∂L/∂F_i = −∂f/∂F_i, accumulated at the event's pixel.
-        for (i, g) in vote_adjoint(w, &tt, &flow, t_ref, &gi).into_iter().enumerate() {
+        for (i, g) in per_event.into_iter().enumerate() {
             let k = w.y[i] as usize * field.width + w.x[i] as usize;
             if k < grad.len() && field.covered[k] {
                 grad[k][0] -= g[0];

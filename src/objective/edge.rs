@@ -94,11 +94,24 @@ pub fn correspondences(
     iwe_fw: &Iwe,
     cfg: &EdgeConfig,
 ) -> Vec<Correspondence> {
-    let out1 = model.forward(p1);
-    let out0 = model.forward(p0);
-    let normals = out1.vertex_normals(&model.faces);
+    let (out0, out1) = (model.forward(p0), model.forward(p1));
     let raster = rasterize(cam, &out1.vertices, &model.faces);
-    let vis = visible(cam, &out1, &normals, &raster);
+    correspondences_from(model, cam, &out0.vertices, &out1, &raster, iwe_fw, cfg)
+}
+
+/// [`correspondences`] from the meshes at φ₀ (`v0`) and φ₁ (`out1`) and φ₁'s raster, when the
+/// caller has them already (the mesh flow's first and last samples).
+pub fn correspondences_from(
+    model: &HandModel,
+    cam: &Camera,
+    v0: &[[f64; 3]],
+    out1: &HandOutput,
+    raster: &Raster,
+    iwe_fw: &Iwe,
+    cfg: &EdgeConfig,
+) -> Vec<Correspondence> {
+    let normals = out1.vertex_normals(&model.faces);
+    let vis = visible(cam, out1, &normals, raster);
     let proj1: Vec<[f64; 2]> = out1.vertices.iter().map(|x| cam.pinhole_project(x)).collect();
     let (w, h) = (iwe_fw.width, iwe_fw.height);
     let plane = w * h;
@@ -129,7 +142,7 @@ pub fn correspondences(
                 .map(|j| {
                     let (x, n) = (out1.vertices[j], normals[j]);
                     let cos = (n[0] * x[0] + n[1] * x[1] + n[2] * x[2]) / (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt().max(1e-12);
-                    let p0j = cam.pinhole_project(&out0.vertices[j]);
+                    let p0j = cam.pinhole_project(&v0[j]);
                     let m = ((p0j[0] - proj1[j][0]).powi(2) + (p0j[1] - proj1[j][1]).powi(2) + 4.0).sqrt();
                     (1.2 - cos.abs()) * m
                 })
@@ -185,14 +198,25 @@ pub fn edge_loss_with_gradient(
     let mut out = HandOutput::default();
     let mut jac = HandJacobian::default();
     model.forward_with_jacobian_into(p1, &mut out, &mut jac);
+    edge_loss_from(cam, &out.vertices, &jac, corr, form)
+}
+
+/// [`edge_loss_with_gradient`] from φ₁'s vertices and Jacobian, when the caller has them.
+pub fn edge_loss_from(
+    cam: &Camera,
+    vertices: &[[f64; 3]],
+    jac: &HandJacobian,
+    corr: &[Correspondence],
+    form: EdgeForm,
+) -> (f64, [f64; NUM_PARAMS]) {
     let wsum: f64 = corr.iter().map(|c| c.weight).sum();
-    let mut gx = vec![[0.0f64; 3]; out.vertices.len()];
+    let mut gx = vec![[0.0f64; 3]; vertices.len()];
     if corr.is_empty() || wsum <= 0.0 {
         return (0.0, [0.0; NUM_PARAMS]);
     }
     let mut loss = 0.0;
     for c in corr {
-        let (p, j) = cam.pinhole_project_with_jacobian(&out.vertices[c.vertex]);
+        let (p, j) = cam.pinhole_project_with_jacobian(&vertices[c.vertex]);
         let d = [p[0] - c.target[0], p[1] - c.target[1]];
         let d2 = d[0] * d[0] + d[1] * d[1];
         let (l, dl) = match form {

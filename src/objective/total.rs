@@ -7,10 +7,10 @@
 //! 0.05, 0.2, unsquared edge distances, the code's smoothness). Events beyond `event_cap` are
 //! subsampled uniformly with a seed (the reference code caps at 10 000).
 
-use hand_model::{HandModel, HandParams, NUM_PARAMS};
+use hand_model::{HandModel, HandOutput, HandParams, NUM_PARAMS};
 
 use super::cm::{cm_from_field, event_flow, CmValue};
-use super::edge::{correspondences, edge_loss_with_gradient, EdgeConfig, EdgeForm};
+use super::edge::{correspondences, correspondences_from, edge_loss_from, edge_loss_with_gradient, EdgeConfig, EdgeForm};
 use super::smooth::{smooth_with_gradient, SmoothForm};
 use crate::camera::Camera;
 use crate::events::{filters, EventStream, Window};
@@ -151,8 +151,23 @@ pub fn objective_with_gradient(
         let we = if cfg.edge.form == EdgeForm::IweToVertexReference { w.slice_from(w.len() - w.len() * 3 / 10) } else { w };
         let iwe =
             warp_and_vote(&we, &normalised_times(&we, t0, t1), &event_flow(&we, &mf.field), 1.0, cam.width as usize, cam.height as usize);
-        let corr = correspondences(model, cam, p0, p1, &iwe, &cfg.edge);
-        let (v, b) = edge_loss_with_gradient(model, cam, p1, &corr, cfg.edge.form);
+        // The mesh flow's first and last samples are the meshes at φ₀ and φ₁ (when the samples
+        // include both ends): reuse their vertices, Jacobian and raster.
+        let (first, last) = (mf.sample(0), mf.sample(mf.n_samples() - 1));
+        let (corr, (v, b)) = if first.0 == 0.0 && last.0 == 1.0 {
+            let out1 = HandOutput { vertices: last.1.to_vec(), ..HandOutput::default() };
+            let corr = correspondences_from(model, cam, first.1, &out1, last.3, &iwe, &cfg.edge);
+            // ∂L/∂φ(1) → ∂L/∂φ₁ through the interpolation (the identity unless a rotation
+            // vector was re-canonicalised).
+            let (l, g) = edge_loss_from(cam, last.1, last.2, &corr, cfg.edge.form);
+            let (g0_edge, g1_edge) = mf.sample_vjp(mf.n_samples() - 1, &g);
+            add(&mut g0, &g0_edge, cfg.lambda_edge);
+            (corr, (l, g1_edge))
+        } else {
+            let corr = correspondences(model, cam, p0, p1, &iwe, &cfg.edge);
+            let lg = edge_loss_with_gradient(model, cam, p1, &corr, cfg.edge.form);
+            (corr, lg)
+        };
         add(&mut g1, &b, cfg.lambda_edge);
         edge = v;
         edge_pairs = corr.len();
@@ -171,6 +186,31 @@ pub fn objective_with_gradient(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The edge term computed from the mesh flow's shared first/last samples equals the
+    /// standalone computation (own forward passes and raster).
+    #[test]
+    fn the_shared_edge_path_equals_the_standalone_one() {
+        use crate::sim::{simulate, Gesture, Motion, SimConfig};
+        let model = hand_model::builtin::load().unwrap();
+        let motion = Motion::new(&model, Gesture::Pinch, 1.0, 0.4, 0.2, 2);
+        let sc = SimConfig::default();
+        let sim = simulate(&model, &motion, &sc, 0.2, 2);
+        let (t0, t1) = (66_667, 133_333);
+        let w = sim.events.window(t0, t1);
+        let (p0, mut p1) = (motion.params_at(0.066667), motion.params_at(0.133333));
+        p1.trans[1] += 0.003;
+        let cfg = ObjectiveConfig { lambda_cm: 0.0, lambda_smooth: 0.0, lambda_edge: 1.0, ..ObjectiveConfig::paper() };
+        let (terms, g0, g1) = objective_with_gradient(&model, &sc.camera, &w, t0, t1, &p0, &p1, &cfg);
+        let mf = MeshFlow::compute(&model, &sc.camera, &p0, &p1, &cfg.flow_config());
+        let iwe = warp_and_vote(&w, &normalised_times(&w, t0, t1), &event_flow(&w, &mf.field), 1.0, 346, 260);
+        let corr = correspondences(&model, &sc.camera, &p0, &p1, &iwe, &cfg.edge);
+        let (l, g) = edge_loss_with_gradient(&model, &sc.camera, &p1, &corr, cfg.edge.form);
+        assert_eq!(terms.edge_pairs, corr.len());
+        assert!((terms.edge - l).abs() < 1e-9 * l.max(1.0), "{} vs {l}", terms.edge);
+        assert!(g.iter().zip(&g1).all(|(a, b)| (a - b).abs() < 1e-7 * (1.0 + a.abs())));
+        assert!(g0.iter().all(|x| x.abs() < 1e-9), "the edge term does not depend on φ₀");
+    }
 
     #[test]
     fn presets_have_the_papers_and_the_codes_weights_and_round_trip_through_json() {
