@@ -282,11 +282,11 @@ impl Sequence {
     /// All events, undistorted (when the camera has distortion) and mirrored for left hands.
     pub fn events(&self) -> Result<EventStream, DatasetError> {
         let raw = eio::read(&self.events_path, &ReadOptions::default())?;
-        self.prepare(&raw)
+        Ok(self.prepare(&raw))
     }
 
     /// Undistortion and mirroring of a raw chunk or window.
-    pub fn prepare(&self, raw: &EventStream) -> Result<EventStream, DatasetError> {
+    pub fn prepare(&self, raw: &EventStream) -> EventStream {
         let mut s = match &self.undistorter {
             Some(u) => u.apply(raw, &self.camera),
             None => raw.clone(),
@@ -294,7 +294,7 @@ impl Sequence {
         if self.is_left() {
             s = s.mirrored_x(self.camera.cx);
         }
-        Ok(s)
+        s
     }
 }
 

@@ -16,7 +16,7 @@ use hand_model::{HandJacobian, HandModel, HandOutput, HandParams, NUM_PARAMS};
 use super::FlowField;
 use crate::camera::Camera;
 use crate::interp::{interpolate_with_jacobian, InterpJacobian, RotationSpace};
-use crate::raster::{rasterize_into, Raster, NONE};
+use crate::raster::{rasterize_into, Raster};
 
 /// Settings.
 #[derive(Debug, Clone, PartialEq)]
@@ -218,11 +218,6 @@ impl MeshFlow {
         let s = &self.samples[k];
         (s.c, &s.vertices, &s.jacobian, &s.raster)
     }
-}
-
-/// Whether a raster covers pixel (x, y).
-pub fn covers(r: &Raster, x: usize, y: usize) -> bool {
-    r.at(x, y).is_some_and(|(t, _, _)| t != NONE)
 }
 
 #[cfg(test)]
