@@ -7,10 +7,10 @@ use divan::{black_box, Bencher};
 use evhandfit::events::{filters, EventStream};
 use evhandfit::flow::mesh::{MeshFlow, MeshFlowConfig};
 use evhandfit::interp::{samples_reference, RotationSpace};
-use evhandfit::iwe::{normalised_times, warp_and_vote, Focus};
-use evhandfit::objective::cm::{cm_from_field, event_flow};
-use evhandfit::objective::edge::{correspondences, edge_loss_with_gradient, EdgeConfig};
-use evhandfit::objective::total::{objective_with_gradient, ObjectiveConfig};
+use evhandfit::iwe::Focus;
+use evhandfit::objective::cm::{cm_in, CmScratch};
+use evhandfit::objective::edge::{correspondences_sparse, edge_loss_with_gradient, EdgeConfig};
+use evhandfit::objective::total::{objective_with_gradient_in, ObjectiveConfig, ObjectiveScratch};
 use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
 use hand_model::{builtin, HandModel, HandParams};
 
@@ -48,10 +48,15 @@ fn flow_cfg() -> MeshFlowConfig {
 #[divan::bench]
 fn mesh_flow_and_adjoint(b: Bencher) {
     let s = setup(10_000);
-    let grad = vec![[1e-3, -2e-3]; 346 * 260];
+    // ∂L/∂F at the events' pixels, as the CM term produces it.
+    let w = s.events.as_window();
+    let mut mf = MeshFlow::compute(&s.model, &s.cfg.camera, &s.p0, &s.p1, &flow_cfg());
+    let mut sc = CmScratch::default();
+    cm_in(&w, s.t0, s.t1, &mf.field, Focus::Variance, None, &mut sc);
+    let grad = sc.grad.clone();
     b.bench_local(|| {
-        let mf = MeshFlow::compute(&s.model, &s.cfg.camera, &s.p0, &s.p1, &flow_cfg());
-        black_box(mf.adjoint(&s.model.faces, &grad))
+        mf.compute_into(&s.model, &s.cfg.camera, &s.p0, &s.p1, &flow_cfg());
+        black_box(mf.adjoint_sparse(&s.model.faces, &grad))
     });
 }
 
@@ -60,7 +65,8 @@ fn cm_value_and_gradient(b: Bencher) {
     let s = setup(10_000);
     let mf = MeshFlow::compute(&s.model, &s.cfg.camera, &s.p0, &s.p1, &flow_cfg());
     let w = s.events.as_window();
-    b.bench_local(|| black_box(cm_from_field(&w, s.t0, s.t1, &mf.field, Focus::Variance)));
+    let mut sc = CmScratch::default();
+    b.bench_local(|| black_box(cm_in(&w, s.t0, s.t1, &mf.field, Focus::Variance, None, &mut sc)));
 }
 
 #[divan::bench]
@@ -68,10 +74,14 @@ fn edge_value_and_gradient(b: Bencher) {
     let s = setup(10_000);
     let mf = MeshFlow::compute(&s.model, &s.cfg.camera, &s.p0, &s.p1, &flow_cfg());
     let w = s.events.as_window();
-    let iwe = warp_and_vote(&w, &normalised_times(&w, s.t0, s.t1), &event_flow(&w, &mf.field), 1.0, 346, 260);
+    let mut sc = CmScratch::default();
+    cm_in(&w, s.t0, s.t1, &mf.field, Focus::Variance, None, &mut sc);
     let ecfg = EdgeConfig::default();
+    let (out0, out1) = (s.model.forward(&s.p0), s.model.forward(&s.p1));
+    let raster = evhandfit::raster::rasterize(&s.cfg.camera, &out1.vertices, &s.model.faces);
+    // Given the IWE, the meshes and φ₁'s raster (which the objective shares with the mesh flow).
     b.bench_local(|| {
-        let corr = correspondences(&s.model, &s.cfg.camera, &s.p0, &s.p1, &iwe, &ecfg);
+        let corr = correspondences_sparse(&s.model, &s.cfg.camera, &out0.vertices, &out1, &raster, &sc.iwe[0], &ecfg);
         black_box(edge_loss_with_gradient(&s.model, &s.cfg.camera, &s.p1, &corr, ecfg.form))
     });
 }
@@ -104,5 +114,6 @@ fn full_objective(b: Bencher, n: usize, scale: f64) {
     cfg.samples = samples_reference();
     cfg.event_cap = n;
     let w = s.events.as_window();
-    b.bench_local(|| black_box(objective_with_gradient(&s.model, &s.cfg.camera, &w, s.t0, s.t1, &s.p0, &s.p1, &cfg)));
+    let mut sc = ObjectiveScratch::default();
+    b.bench_local(|| black_box(objective_with_gradient_in(&mut sc, &s.model, &s.cfg.camera, &w, s.t0, s.t1, &s.p0, &s.p1, &cfg)));
 }

@@ -3,7 +3,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // example scaffolding
 use evhandfit::events::filters;
 use evhandfit::interp::samples_reference;
-use evhandfit::objective::total::{objective_with_gradient, ObjectiveConfig};
+use evhandfit::objective::total::{objective_with_gradient_in, ObjectiveConfig, ObjectiveScratch};
 use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
 
 fn main() {
@@ -17,10 +17,11 @@ fn main() {
     let (p0, p1) = (motion.params_at(0.2), motion.params_at(0.266667));
     let mut ocfg = ObjectiveConfig::paper();
     ocfg.samples = samples_reference();
+    let mut scratch = ObjectiveScratch::default();
     let t = std::time::Instant::now();
     let mut total = 0.0;
     for _ in 0..n {
-        total += objective_with_gradient(&model, &cfg.camera, &ev.as_window(), t0, t1, &p0, &p1, &ocfg).0.total;
+        total += objective_with_gradient_in(&mut scratch, &model, &cfg.camera, &ev.as_window(), t0, t1, &p0, &p1, &ocfg).0.total;
     }
     println!(
         "{:.3} ms per objective + gradient ({} events), checksum {total:.6}",

@@ -138,6 +138,151 @@ pub fn vote_adjoint_with(
         .collect()
 }
 
+/// ⌊x⌋ as an integer without the `floor` library call of baseline x86-64 (exact for |x| < 2³¹;
+/// saturates beyond, which lands outside any image).
+#[inline(always)]
+fn floor_i(x: f64) -> i64 {
+    let i = x as i64;
+    if (i as f64) > x {
+        i - 1
+    } else {
+        i
+    }
+}
+
+/// An IWE voted in place, for evaluations in a loop: the full image is kept across calls and
+/// only the pixels events voted into are written (and cleared at the next vote), so a vote, the
+/// variance and the voting adjoint cost O(events), not O(pixels). Each event's voting cell and
+/// fractional position are kept for the adjoint. Values equal [`warp_and_vote_in`]'s.
+#[derive(Debug, Clone)]
+pub struct SparseIwe {
+    /// The image (zero outside [`SparseIwe::support`]).
+    pub iwe: Iwe,
+    support: Vec<u32>,
+    seen: Vec<bool>,
+    /// Per event: the voting cell (⌊x′⌋, ⌊y′⌋), or `i64::MIN` for a non-finite position.
+    cell: Vec<[i64; 2]>,
+    /// Per event: x′ − cell.
+    frac: Vec<[f64; 2]>,
+}
+
+impl Default for SparseIwe {
+    fn default() -> Self {
+        Self { iwe: Iwe::zeros(0, 0), support: vec![], seen: vec![], cell: vec![], frac: vec![] }
+    }
+}
+
+impl SparseIwe {
+    /// Votes the events (as [`warp_and_vote_in`]), replacing the previous image.
+    #[allow(clippy::too_many_arguments)]
+    pub fn vote(
+        &mut self,
+        w: &Window<'_>,
+        tt: &[f64],
+        flow: &[[f64; 2]],
+        t_ref: f64,
+        width: usize,
+        height: usize,
+        cells: Option<&[[f64; 2]]>,
+    ) {
+        if self.iwe.width != width || self.iwe.height != height {
+            self.iwe = Iwe::zeros(width, height);
+            self.seen = vec![false; 2 * width * height];
+            self.support.clear();
+        }
+        for &k in &self.support {
+            self.iwe.data[k as usize] = 0.0;
+            self.seen[k as usize] = false;
+        }
+        self.support.clear();
+        self.cell.clear();
+        self.frac.clear();
+        let plane = width * height;
+        let (wi, hi) = (width as i64, height as i64);
+        for i in 0..w.len() {
+            let [u, v] = warped(w.x[i], w.y[i], tt[i], flow[i], t_ref);
+            if !(u.is_finite() && v.is_finite()) {
+                self.cell.push([i64::MIN; 2]);
+                self.frac.push([0.0; 2]);
+                continue;
+            }
+            let [u0, v0] = cells.map_or([floor_i(u), floor_i(v)], |c| [c[i][0] as i64, c[i][1] as i64]);
+            let (fu, fv) = (u - u0 as f64, v - v0 as f64);
+            self.cell.push([u0, v0]);
+            self.frac.push([fu, fv]);
+            let base = if w.p[i] { 0 } else { plane };
+            for (du, dv, wt) in [(0, 0, (1.0 - fu) * (1.0 - fv)), (1, 0, fu * (1.0 - fv)), (0, 1, (1.0 - fu) * fv), (1, 1, fu * fv)] {
+                let (x, y) = (u0 + du, v0 + dv);
+                if x >= 0 && y >= 0 && x < wi && y < hi {
+                    let k = base + y as usize * width + x as usize;
+                    self.iwe.data[k] += wt;
+                    if !self.seen[k] {
+                        self.seen[k] = true;
+                        self.support.push(k as u32);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Flat indices `channel·W·H + y·W + x` that received votes, each once.
+    pub fn support(&self) -> &[u32] {
+        &self.support
+    }
+
+    /// Pixel indices `y·W + x` that received votes in either channel, each once.
+    pub fn pixels(&self) -> impl Iterator<Item = usize> + '_ {
+        let plane = self.iwe.width * self.iwe.height;
+        self.support.iter().map(|&k| k as usize).filter(move |&k| k < plane || !self.seen[k - plane]).map(move |k| k % plane)
+    }
+
+    /// Variance focus and channel means ([`variance_and_means`]) from the support only.
+    pub fn variance_and_means(&self) -> (f64, [f64; 2]) {
+        let plane = self.iwe.width * self.iwe.height;
+        let n = plane as f64;
+        let (mut s, mut s2) = ([0.0; 2], [0.0; 2]);
+        for &k in &self.support {
+            let x = self.iwe.data[k as usize];
+            let c = (k as usize >= plane) as usize;
+            s[c] += x;
+            s2[c] += x * x;
+        }
+        let mu = [s[0] / n, s[1] / n];
+        let var = (0..2).map(|c| (s2[c] - n * mu[c] * mu[c]) / (2.0 * n)).sum();
+        (var, mu)
+    }
+
+    /// ∂L/∂F_i for every event of the last vote, for G = ∂L/∂I given as a function of the flat
+    /// index (as [`vote_adjoint_with`], with the voting cells of the vote).
+    pub fn adjoint_with(&self, w: &Window<'_>, tt: &[f64], t_ref: f64, grad: impl Fn(usize) -> f64, out: &mut Vec<[f64; 2]>) {
+        let (width, height) = (self.iwe.width, self.iwe.height);
+        let plane = width * height;
+        let (wi, hi) = (width as i64, height as i64);
+        out.clear();
+        out.extend((0..w.len()).map(|i| {
+            let [u0, v0] = self.cell[i];
+            if u0 == i64::MIN {
+                return [0.0; 2];
+            }
+            let [fu, fv] = self.frac[i];
+            let base = if w.p[i] { 0 } else { plane };
+            let g = |du: i64, dv: i64| {
+                let (x, y) = (u0 + du, v0 + dv);
+                if x >= 0 && y >= 0 && x < wi && y < hi {
+                    grad(base + y as usize * width + x as usize)
+                } else {
+                    0.0
+                }
+            };
+            let (g00, g10, g01, g11) = (g(0, 0), g(1, 0), g(0, 1), g(1, 1));
+            let du = -(1.0 - fv) * g00 + (1.0 - fv) * g10 - fv * g01 + fv * g11;
+            let dv = -(1.0 - fu) * g00 - fu * g10 + (1.0 - fu) * g01 + fu * g11;
+            let s = t_ref - tt[i];
+            [s * du, s * dv]
+        }));
+    }
+}
+
 /// Variance focus and its channel means, without the gradient image (∂Var/∂I_c(p) =
 /// (I_c(p) − μ_c)/N, see [`focus_with_gradient`]).
 pub fn variance_and_means(img: &Iwe) -> (f64, [f64; 2]) {
@@ -257,6 +402,37 @@ mod tests {
         let a = vote_adjoint(&w, &tt, &flow, 1.0, &gi);
         let b = vote_adjoint_with(&w, &tt, &flow, 1.0, 32, 24, |k| (img.data[k] - mu[k / plane]) / plane as f64);
         assert!(a.iter().flatten().zip(b.iter().flatten()).all(|(x, y)| (x - y).abs() < 1e-15));
+    }
+
+    /// The in-place IWE equals the dense one (values, variance, adjoint), also when reused for a
+    /// second, different vote (the first vote's pixels must be cleared) and with events warped
+    /// out of the image.
+    #[test]
+    fn the_sparse_iwe_equals_the_dense_one_across_reuse() {
+        let mut g = XorShift::new(11);
+        let mut sp = SparseIwe::default();
+        for round in 0..3 {
+            let (s, mut flow) = events(&mut g, 300);
+            flow.iter_mut().for_each(|f| f[0] *= 4.0 * round as f64 + 1.0);
+            let w = s.as_window();
+            let tt = normalised_times(&w, 0, 3000);
+            for t_ref in [0.0, 1.0] {
+                let img = warp_and_vote(&w, &tt, &flow, t_ref, 32, 24);
+                sp.vote(&w, &tt, &flow, t_ref, 32, 24, None);
+                assert!(img.data.iter().zip(&sp.iwe.data).all(|(a, b)| (a - b).abs() < 1e-12), "round {round}");
+                let ((v, mu), (v2, mu2)) = (variance_and_means(&img), sp.variance_and_means());
+                assert!((v - v2).abs() < 1e-12 && (mu[0] - mu2[0]).abs() < 1e-14 && (mu[1] - mu2[1]).abs() < 1e-14);
+                let plane = (32 * 24) as f64;
+                let a = vote_adjoint_with(&w, &tt, &flow, t_ref, 32, 24, |k| (img.data[k] - mu[k / 768]) / plane);
+                let mut b = vec![];
+                sp.adjoint_with(&w, &tt, t_ref, |k| (sp.iwe.data[k] - mu2[k / 768]) / plane, &mut b);
+                assert!(a.iter().flatten().zip(b.iter().flatten()).all(|(x, y)| (x - y).abs() < 1e-12));
+                // Every non-zero pixel is in the support (which may also hold pixels voted a 0 weight).
+                let mut in_support = vec![false; img.data.len()];
+                sp.support().iter().for_each(|&k| in_support[k as usize] = true);
+                assert!(img.data.iter().zip(&in_support).all(|(&x, &s)| x == 0.0 || s));
+            }
+        }
     }
 
     #[test]

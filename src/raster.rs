@@ -43,6 +43,8 @@ pub struct Raster {
     pub depth: Vec<f64>,
     /// Scan scratch, kept for reuse.
     cells: Vec<Cell>,
+    /// Projected vertices, kept for reuse.
+    proj: Vec<[f64; 4]>,
 }
 
 /// One pixel during the scan.
@@ -73,11 +75,12 @@ impl Raster {
         self.triangle.iter().filter(|&&t| t != NONE).count()
     }
 
-    /// Covered pixels as (x, y, triangle, barycentrics).
+    /// Covered pixels as (x, y, triangle, barycentrics), row by row.
     pub fn covered(&self) -> impl Iterator<Item = (usize, usize, u32, [f64; 3])> + '_ {
-        (0..self.triangle.len())
-            .filter(move |&k| self.triangle[k] != NONE)
-            .map(move |k| (self.x0 + k % self.width, self.y0 + k / self.width, self.triangle[k], self.bary[k]))
+        let w = self.width.max(1);
+        self.triangle.chunks(w).zip(self.bary.chunks(w)).enumerate().flat_map(move |(r, (tri, bary))| {
+            tri.iter().zip(bary).enumerate().filter(|(_, (&t, _))| t != NONE).map(move |(c, (&t, &b))| (self.x0 + c, self.y0 + r, t, b))
+        })
     }
 }
 
@@ -117,7 +120,9 @@ fn project(cam: &Camera, p: &[f64; 3]) -> [f64; 4] {
 
 /// Rasterises `vertices` (camera frame, m) with `faces` into `out` (its buffers are reused).
 pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], out: &mut Raster) {
-    let proj: Vec<[f64; 4]> = vertices.iter().map(|p| project(cam, p)).collect();
+    let mut proj = std::mem::take(&mut out.proj);
+    proj.clear();
+    proj.extend(vertices.iter().map(|p| project(cam, p)));
     let (iw, ih) = (cam.width as usize, cam.height as usize);
     // Bounding box of the usable projected vertices, in pixel centres, clipped to the image.
     let (mut umin, mut vmin, mut umax, mut vmax) = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
@@ -133,7 +138,8 @@ pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], o
     let y1 = vmax.floor().min(ih as f64 - 1.0);
     out.image = (iw, ih);
     if !(x0 <= x1 && y0 <= y1) {
-        *out = Raster { image: (iw, ih), ..Default::default() };
+        let (cells, proj) = (std::mem::take(&mut out.cells), proj);
+        *out = Raster { image: (iw, ih), cells, proj, ..Default::default() };
         return;
     }
     let (x0, y0) = (x0 as usize, y0 as usize);
@@ -211,6 +217,7 @@ pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], o
         }
     }
     out.cells = cells;
+    out.proj = proj;
 }
 
 /// Rasterises into a new [`Raster`].
@@ -237,6 +244,7 @@ pub fn reference(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], box_li
         bary: vec![[0.0; 3]; w * h],
         depth: vec![f64::INFINITY; w * h],
         cells: vec![],
+        proj: vec![],
     };
     for k in 0..w * h {
         let (x, y) = ((box_like.x0 + k % w) as f64, (box_like.y0 + k / w) as f64);

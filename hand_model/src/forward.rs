@@ -80,21 +80,27 @@ impl HandJacobian {
 
     /// Vector–Jacobian product: Σ_i Σ_a g_i,a ∂v_i,a/∂φ for g = ∂L/∂v (`[V][3]`).
     pub fn vertex_vjp(&self, g: &[[f64; 3]]) -> [f64; NUM_PARAMS] {
-        let mut out = [0.0; NUM_PARAMS];
+        // Lane-wise accumulators over the blocks (one vector multiply-add per block, column and
+        // axis), summed across lanes once at the end.
+        let mut acc = [[0.0f64; LANES]; NUM_PARAMS];
         for (b, block) in self.vertices.chunks_exact(3 * NUM_PARAMS).enumerate() {
             let n = (self.n_vertices - b * LANES).min(LANES);
-            for (col, o) in out.iter_mut().enumerate() {
-                let mut acc = 0.0;
+            let mut gl = [[0.0f64; LANES]; 3];
+            for l in 0..n {
+                for a in 0..3 {
+                    gl[a][l] = g[b * LANES + l][a];
+                }
+            }
+            for (col, o) in acc.iter_mut().enumerate() {
                 for a in 0..3 {
                     let lanes = &block[3 * col + a];
-                    for l in 0..n {
-                        acc += lanes[l] * g[b * LANES + l][a];
+                    for l in 0..LANES {
+                        o[l] += lanes[l] * gl[a][l];
                     }
                 }
-                *o += acc;
             }
         }
-        out
+        acc.map(|o| o.iter().sum())
     }
 }
 

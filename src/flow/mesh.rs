@@ -43,83 +43,160 @@ struct Sample {
     raster: Raster,
 }
 
-/// Mesh flow with everything its adjoint needs.
+/// Mesh flow with everything its adjoint needs. Its buffers are reused by
+/// [`MeshFlow::compute_into`]: a solver evaluating many windows allocates nothing per call, and
+/// every image pass is limited to the box the sample meshes cover.
 #[derive(Debug, Clone)]
 pub struct MeshFlow {
     /// The flow field.
     pub field: FlowField,
     samples: Vec<Sample>,
+    /// Projected vertices P_k per sample.
+    proj: Vec<Vec<[f64; 2]>>,
     /// S_k per sample and vertex.
     speeds: Vec<Vec<[f64; 2]>>,
-    /// Σ_k m_k per pixel.
+    /// Σ_k m_k per pixel (full image; zero outside `bbox`).
     count: Vec<u16>,
+    /// Splat sums over `bbox` (scratch).
+    sum: Vec<[f64; 2]>,
+    /// Union of the samples' raster boxes [x0, x1) × [y0, y1): outside it the field is zero.
+    bbox: [usize; 4],
     camera: Camera,
+    out: HandOutput,
+}
+
+impl Default for MeshFlow {
+    fn default() -> Self {
+        Self {
+            field: FlowField::zeros(0, 0),
+            samples: vec![],
+            proj: vec![],
+            speeds: vec![],
+            count: vec![],
+            sum: vec![],
+            bbox: [0; 4],
+            camera: Camera { fx: 1.0, fy: 1.0, cx: 0.0, cy: 0.0, width: 0, height: 0, distortion: Default::default() },
+            out: HandOutput::default(),
+        }
+    }
 }
 
 impl MeshFlow {
     /// Computes the mesh flow of the window from φ₀ to φ₁.
     pub fn compute(model: &HandModel, cam: &Camera, p0: &HandParams, p1: &HandParams, cfg: &MeshFlowConfig) -> Self {
-        let mut samples = Vec::with_capacity(cfg.samples.len());
-        let mut out = HandOutput::default();
-        for &c in &cfg.samples {
-            let (p, interp) = interpolate_with_jacobian(model, p0, p1, c, cfg.space);
-            let mut jacobian = HandJacobian::default();
-            model.forward_with_jacobian_into(&p, &mut out, &mut jacobian);
-            let mut raster = Raster::default();
-            rasterize_into(cam, &out.vertices, &model.faces, &mut raster);
-            samples.push(Sample { c, interp, vertices: out.vertices.clone(), jacobian, raster });
-        }
-        let mut mf =
-            Self { field: FlowField::zeros(cam.width as usize, cam.height as usize), samples, speeds: vec![], count: vec![], camera: *cam };
-        mf.speeds = mf.vertex_speeds();
-        mf.splat(&model.faces);
+        let mut mf = Self::default();
+        mf.compute_into(model, cam, p0, p1, cfg);
         mf
     }
 
-    /// S_k from the projected sample meshes.
-    fn vertex_speeds(&self) -> Vec<Vec<[f64; 2]>> {
-        let n = self.samples.len();
-        let proj: Vec<Vec<[f64; 2]>> =
-            self.samples.iter().map(|s| s.vertices.iter().map(|x| self.camera.pinhole_project(x)).collect()).collect();
-        let mut speeds: Vec<Vec<[f64; 2]>> = (0..n.saturating_sub(1))
-            .map(|k| {
-                let inv = 1.0 / (1.0 - self.samples[k].c);
-                proj[k].iter().zip(&proj[n - 1]).map(|(a, b)| [(b[0] - a[0]) * inv, (b[1] - a[1]) * inv]).collect()
-            })
-            .collect();
-        if let Some(last) = speeds.last().cloned() {
-            speeds.push(last);
+    /// [`MeshFlow::compute`] into this value's buffers.
+    pub fn compute_into(&mut self, model: &HandModel, cam: &Camera, p0: &HandParams, p1: &HandParams, cfg: &MeshFlowConfig) {
+        let (w, h) = (cam.width as usize, cam.height as usize);
+        if self.field.width != w || self.field.height != h {
+            self.field = FlowField::zeros(w, h);
+            self.count = vec![0; w * h];
+            self.bbox = [0; 4];
         }
-        speeds
+        self.camera = *cam;
+        self.samples.truncate(cfg.samples.len());
+        for (k, &c) in cfg.samples.iter().enumerate() {
+            let (p, interp) = interpolate_with_jacobian(model, p0, p1, c, cfg.space);
+            if k == self.samples.len() {
+                self.samples.push(Sample {
+                    c,
+                    interp: interp.clone(),
+                    vertices: vec![],
+                    jacobian: HandJacobian::default(),
+                    raster: Raster::default(),
+                });
+            }
+            let s = &mut self.samples[k];
+            s.c = c;
+            s.interp = interp;
+            model.forward_with_jacobian_into(&p, &mut self.out, &mut s.jacobian);
+            s.vertices.clone_from(&self.out.vertices);
+            rasterize_into(cam, &s.vertices, &model.faces, &mut s.raster);
+        }
+        self.update_speeds();
+        self.splat(&model.faces);
     }
 
-    /// F(x) from the speeds and the frozen rasters.
+    /// P_k and S_k from the sample meshes.
+    fn update_speeds(&mut self) {
+        let n = self.samples.len();
+        let cam = self.camera;
+        self.proj.resize_with(n, Vec::new);
+        self.speeds.resize_with(n, Vec::new);
+        for (s, p) in self.samples.iter().zip(&mut self.proj) {
+            p.clear();
+            p.extend(s.vertices.iter().map(|x| cam.pinhole_project(x)));
+        }
+        if n == 0 {
+            return;
+        }
+        for k in 0..n {
+            let src = if k + 1 < n { k } else { n.saturating_sub(2) };
+            let inv = 1.0 / (1.0 - self.samples[src].c);
+            let (a, b) = (&self.proj[src], &self.proj[n - 1]);
+            let sp = &mut self.speeds[k];
+            sp.clear();
+            if n >= 2 {
+                sp.extend(a.iter().zip(b).map(|(a, b)| [(b[0] - a[0]) * inv, (b[1] - a[1]) * inv]));
+            } else {
+                sp.resize(a.len(), [0.0; 2]);
+            }
+        }
+    }
+
+    /// F(x) from the speeds and the frozen rasters, written over the union of the raster boxes
+    /// (the previous call's box is cleared first).
     fn splat(&mut self, faces: &[[u32; 3]]) {
-        let (w, h) = (self.field.width, self.field.height);
-        let mut sum = vec![[0.0f64; 2]; w * h];
-        let mut count = vec![0u16; w * h];
+        let w = self.field.width;
+        let [bx0, by0, bx1, by1] = self.bbox;
+        for y in by0..by1 {
+            let r = y * w;
+            self.field.flow[r + bx0..r + bx1].fill([0.0; 2]);
+            self.field.covered[r + bx0..r + bx1].fill(false);
+            self.count[r + bx0..r + bx1].fill(0);
+        }
+        let rasters = self.samples.iter().map(|s| &s.raster).filter(|r| r.width > 0 && r.height > 0);
+        let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+        for r in rasters.clone() {
+            x0 = x0.min(r.x0);
+            y0 = y0.min(r.y0);
+            x1 = x1.max(r.x0 + r.width);
+            y1 = y1.max(r.y0 + r.height);
+        }
+        if x0 >= x1 || y0 >= y1 {
+            self.bbox = [0; 4];
+            return;
+        }
+        self.bbox = [x0, y0, x1, y1];
+        let bw = x1 - x0;
+        self.sum.clear();
+        self.sum.resize(bw * (y1 - y0), [0.0; 2]);
         for (s, speed) in self.samples.iter().zip(&self.speeds) {
             for (x, y, t, b) in s.raster.covered() {
                 let f = faces[t as usize];
-                let k = y * w + x;
-                for j in 0..3 {
-                    let sv = speed[f[j] as usize];
-                    sum[k][0] += b[j] * sv[0];
-                    sum[k][1] += b[j] * sv[1];
+                let (a, bb, c) = (speed[f[0] as usize], speed[f[1] as usize], speed[f[2] as usize]);
+                let q = &mut self.sum[(y - y0) * bw + (x - x0)];
+                q[0] += b[0] * a[0] + b[1] * bb[0] + b[2] * c[0];
+                q[1] += b[0] * a[1] + b[1] * bb[1] + b[2] * c[1];
+                self.count[y * w + x] += 1;
+            }
+        }
+        for y in y0..y1 {
+            let (r, rb) = (y * w, (y - y0) * bw);
+            for x in x0..x1 {
+                let m = self.count[r + x];
+                if m > 0 {
+                    let q = self.sum[rb + x - x0];
+                    let inv = 1.0 / m as f64;
+                    self.field.flow[r + x] = [q[0] * inv, q[1] * inv];
+                    self.field.covered[r + x] = true;
                 }
-                count[k] += 1;
             }
         }
-        for k in 0..w * h {
-            if count[k] > 0 {
-                self.field.flow[k] = [sum[k][0] / count[k] as f64, sum[k][1] / count[k] as f64];
-                self.field.covered[k] = true;
-            } else {
-                self.field.flow[k] = [0.0; 2];
-                self.field.covered[k] = false;
-            }
-        }
-        self.count = count;
     }
 
     /// The flow recomputed at new parameters with this evaluation's frozen rasters (coverage,
@@ -130,31 +207,50 @@ impl MeshFlow {
             let p = crate::interp::interpolate(model, p0, p1, s.c, cfg.space);
             s.vertices = model.forward(&p).vertices;
         }
-        copy.speeds = copy.vertex_speeds();
+        copy.update_speeds();
         copy.splat(&model.faces);
         copy.field
     }
 
     /// ∂L/∂φ₀ and ∂L/∂φ₁ for G = ∂L/∂F (px per window per pixel, row-major).
     pub fn adjoint(&self, faces: &[[u32; 3]], grad: &[[f64; 2]]) -> ([f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
+        let w = self.field.width;
+        let [x0, y0, x1, y1] = self.bbox;
+        let mut sparse = Vec::new();
+        for y in y0..y1 {
+            for x in x0..x1 {
+                let g = grad[y * w + x];
+                if g != [0.0; 2] {
+                    sparse.push(((y * w + x) as u32, g));
+                }
+            }
+        }
+        self.adjoint_sparse(faces, &sparse)
+    }
+
+    /// [`MeshFlow::adjoint`] for a G that is non-zero only at the listed pixels (flat index
+    /// y·W + x, each listed once): the events' pixels, for the CM term.
+    pub fn adjoint_sparse(&self, faces: &[[u32; 3]], grad: &[(u32, [f64; 2])]) -> ([f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
         let n = self.samples.len();
         let nv = self.samples.first().map_or(0, |s| s.vertices.len());
-        let w = self.field.width;
-        // ∂L/∂S_k.
+        let w = self.field.width.max(1);
+        // ∂L/∂S_k[v] = Σ_x (m_k b_j / M)(x) G(x).
         let mut gs = vec![vec![[0.0f64; 2]; nv]; n];
-        for (k, s) in self.samples.iter().enumerate() {
-            for (x, y, t, b) in s.raster.covered() {
-                let p = y * w + x;
-                let m = self.count[p] as f64;
-                if m == 0.0 {
-                    continue;
-                }
-                let g = grad[p];
-                let f = faces[t as usize];
-                for j in 0..3 {
-                    let wt = b[j] / m;
-                    gs[k][f[j] as usize][0] += wt * g[0];
-                    gs[k][f[j] as usize][1] += wt * g[1];
+        for &(p, g) in grad {
+            let m = self.count.get(p as usize).copied().unwrap_or(0);
+            if m == 0 {
+                continue;
+            }
+            let (x, y) = (p as usize % w, p as usize / w);
+            let inv = 1.0 / m as f64;
+            for (s, gk) in self.samples.iter().zip(gs.iter_mut()) {
+                if let Some((t, b, _)) = s.raster.at(x, y) {
+                    let f = faces[t as usize];
+                    for j in 0..3 {
+                        let wt = b[j] * inv;
+                        gk[f[j] as usize][0] += wt * g[0];
+                        gk[f[j] as usize][1] += wt * g[1];
+                    }
                 }
             }
         }
@@ -178,16 +274,12 @@ impl MeshFlow {
             }
         }
         let (mut g0, mut g1) = ([0.0; NUM_PARAMS], [0.0; NUM_PARAMS]);
+        let mut gx = vec![[0.0; 3]; nv];
         for (k, s) in self.samples.iter().enumerate() {
-            let gx: Vec<[f64; 3]> = s
-                .vertices
-                .iter()
-                .zip(&gp[k])
-                .map(|(x, g)| {
-                    let (_, j) = self.camera.pinhole_project_with_jacobian(x);
-                    std::array::from_fn(|a| j[0][a] * g[0] + j[1][a] * g[1])
-                })
-                .collect();
+            for ((o, x), g) in gx.iter_mut().zip(&s.vertices).zip(&gp[k]) {
+                let (_, j) = self.camera.pinhole_project_with_jacobian(x);
+                *o = std::array::from_fn(|a| j[0][a] * g[0] + j[1][a] * g[1]);
+            }
             let gphi = s.jacobian.vertex_vjp(&gx);
             let (a, b) = s.interp.vjp(&gphi);
             for i in 0..NUM_PARAMS {

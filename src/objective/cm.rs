@@ -13,7 +13,7 @@ use crate::camera::Camera;
 use crate::events::Window;
 use crate::flow::mesh::{MeshFlow, MeshFlowConfig};
 use crate::flow::FlowField;
-use crate::iwe::{focus_with_gradient, normalised_times, variance_and_means, vote_adjoint, vote_adjoint_with, warp_and_vote_in, Focus};
+use crate::iwe::{focus_with_gradient, Focus, SparseIwe};
 
 /// The CM term's value and parts.
 #[derive(Debug, Clone, PartialEq)]
@@ -46,33 +46,87 @@ pub fn cm_from_field_in(
     focus: Focus,
     cells: Option<&[Vec<[f64; 2]>; 2]>,
 ) -> (CmValue, Vec<[f64; 2]>) {
-    let tt = normalised_times(w, t0, t1);
-    let flow = event_flow(w, field);
+    let mut sc = CmScratch::default();
+    let v = cm_in(w, t0, t1, field, focus, cells, &mut sc);
     let mut grad = vec![[0.0f64; 2]; field.flow.len()];
+    for &(k, g) in &sc.grad {
+        grad[k as usize] = g;
+    }
+    (v, grad)
+}
+
+/// Buffers of the CM term, reused across evaluations (see [`cm_in`]).
+#[derive(Debug, Clone, Default)]
+pub struct CmScratch {
+    tt: Vec<f64>,
+    flow: Vec<[f64; 2]>,
+    /// The forward (t_ref = 1) and backward (t_ref = 0) IWE of the last evaluation.
+    pub iwe: [SparseIwe; 2],
+    per_event: Vec<[f64; 2]>,
+    grad_img: Vec<[f64; 2]>,
+    listed: Vec<bool>,
+    /// ∂L/∂F of the last evaluation at the covered pixels that hold events, each once:
+    /// (y·W + x, ∂L/∂F(x)). Zero elsewhere.
+    pub grad: Vec<(u32, [f64; 2])>,
+}
+
+/// L_CM of the events under a given flow field, with ∂L/∂F left in `sc.grad` (sparse) and the
+/// two IWEs in `sc.iwe`. O(events) for the variance; the other focus measures sweep the image.
+pub fn cm_in(
+    w: &Window<'_>,
+    t0: i64,
+    t1: i64,
+    field: &FlowField,
+    focus: Focus,
+    cells: Option<&[Vec<[f64; 2]>; 2]>,
+    sc: &mut CmScratch,
+) -> CmValue {
+    let (width, height) = (field.width, field.height);
+    let plane = width * height;
+    let span = (t1 - t0).max(1) as f64;
+    sc.tt.clear();
+    sc.tt.extend(w.t.iter().map(|&t| (t - t0) as f64 / span));
+    sc.flow.clear();
+    sc.flow.extend((0..w.len()).map(|i| field.at(w.x[i] as usize, w.y[i] as usize)));
+    if sc.grad_img.len() != plane {
+        sc.grad_img = vec![[0.0; 2]; plane];
+        sc.listed = vec![false; plane];
+    }
+    sc.grad.clear();
     let mut f = [0.0; 2];
     for (slot, t_ref) in [(0usize, 1.0), (1, 0.0)] {
-        let img = warp_and_vote_in(w, &tt, &flow, t_ref, field.width, field.height, cells.map(|c| &c[slot][..]));
-        let per_event = if focus == Focus::Variance {
-            // The variance's gradient (I − μ_c)/N is evaluated only where events voted.
-            let (value, mu) = variance_and_means(&img);
+        let CmScratch { tt, flow, iwe, per_event, grad_img, listed, grad, .. } = &mut *sc;
+        let img = &mut iwe[slot];
+        img.vote(w, tt, flow, t_ref, width, height, cells.map(|c| &c[slot][..]));
+        if focus == Focus::Variance {
+            // The variance's gradient (I − μ_c)/N, evaluated only where events voted.
+            let (value, mu) = img.variance_and_means();
             f[slot] = value;
-            let (plane, n) = (img.width * img.height, (img.width * img.height) as f64);
-            vote_adjoint_with(w, &tt, &flow, t_ref, img.width, img.height, |k| (img.data[k] - mu[k / plane]) / n)
+            let (data, n) = (&img.iwe.data, plane as f64);
+            img.adjoint_with(w, tt, t_ref, |k| (data[k] - mu[(k >= plane) as usize]) / n, per_event);
         } else {
-            let (value, gi) = focus_with_gradient(&img, focus);
+            let (value, gi) = focus_with_gradient(&img.iwe, focus);
             f[slot] = value;
-            vote_adjoint(w, &tt, &flow, t_ref, &gi)
-        };
+            img.adjoint_with(w, tt, t_ref, |k| gi.data[k], per_event);
+        }
         // L = −f: ∂L/∂F_i = −∂f/∂F_i, accumulated at the event's pixel.
-        for (i, g) in per_event.into_iter().enumerate() {
-            let k = w.y[i] as usize * field.width + w.x[i] as usize;
-            if k < grad.len() && field.covered[k] {
-                grad[k][0] -= g[0];
-                grad[k][1] -= g[1];
+        for (i, g) in per_event.iter().enumerate() {
+            let k = w.y[i] as usize * width + w.x[i] as usize;
+            if k < plane && field.covered[k] {
+                grad_img[k][0] -= g[0];
+                grad_img[k][1] -= g[1];
+                if !listed[k] {
+                    listed[k] = true;
+                    grad.push((k as u32, [0.0; 2]));
+                }
             }
         }
     }
-    (CmValue { loss: -(f[0] + f[1]), focus_fw: f[0], focus_bw: f[1] }, grad)
+    for (k, g) in sc.grad.iter_mut() {
+        *g = std::mem::take(&mut sc.grad_img[*k as usize]);
+        sc.listed[*k as usize] = false;
+    }
+    CmValue { loss: -(f[0] + f[1]), focus_fw: f[0], focus_bw: f[1] }
 }
 
 /// L_CM of a window between φ₀ and φ₁ and its gradients (∂L/∂φ₀, ∂L/∂φ₁).
@@ -97,6 +151,7 @@ pub fn cm_with_gradient(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::iwe::normalised_times;
     use crate::sim::{simulate, Gesture, Motion, SimConfig};
     use hand_model::testing::XorShift;
 

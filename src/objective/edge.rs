@@ -23,7 +23,7 @@
 use hand_model::{HandJacobian, HandModel, HandOutput, HandParams, NUM_PARAMS};
 
 use crate::camera::Camera;
-use crate::iwe::Iwe;
+use crate::iwe::{Iwe, SparseIwe};
 use crate::raster::{rasterize, Raster};
 
 /// Which edge term.
@@ -110,33 +110,75 @@ pub fn correspondences_from(
     iwe_fw: &Iwe,
     cfg: &EdgeConfig,
 ) -> Vec<Correspondence> {
+    let plane = iwe_fw.width * iwe_fw.height;
+    correspondences_impl(model, cam, v0, out1, raster, iwe_fw, &|_| (0..plane).collect(), cfg)
+}
+
+/// [`correspondences_from`] for an IWE voted in place: the key pixels are looked for among the
+/// pixels that received votes instead of over the whole image.
+pub fn correspondences_sparse(
+    model: &HandModel,
+    cam: &Camera,
+    v0: &[[f64; 3]],
+    out1: &HandOutput,
+    raster: &Raster,
+    iwe_fw: &SparseIwe,
+    cfg: &EdgeConfig,
+) -> Vec<Correspondence> {
+    let plane = iwe_fw.iwe.width * iwe_fw.iwe.height;
+    let candidates = |c: Option<usize>| -> Vec<usize> {
+        match c {
+            Some(c) => iwe_fw.support().iter().map(|&k| k as usize).filter(|&k| k / plane == c).map(|k| k % plane).collect(),
+            None => iwe_fw.pixels().collect(),
+        }
+    };
+    correspondences_impl(model, cam, v0, out1, raster, &iwe_fw.iwe, &candidates, cfg)
+}
+
+/// The correspondences, key pixels looked for among `candidates(Some(c))` (pixel indices of
+/// channel c) or `candidates(None)` (pixels, both channels summed).
+#[allow(clippy::too_many_arguments)]
+fn correspondences_impl(
+    model: &HandModel,
+    cam: &Camera,
+    v0: &[[f64; 3]],
+    out1: &HandOutput,
+    raster: &Raster,
+    iwe_fw: &Iwe,
+    candidates: &dyn Fn(Option<usize>) -> Vec<usize>,
+    cfg: &EdgeConfig,
+) -> Vec<Correspondence> {
     let normals = out1.vertex_normals(&model.faces);
     let vis = visible(cam, out1, &normals, raster);
     let proj1: Vec<[f64; 2]> = out1.vertices.iter().map(|x| cam.pinhole_project(x)).collect();
     let (w, h) = (iwe_fw.width, iwe_fw.height);
     let plane = w * h;
-    let summed: Vec<f64> = (0..plane).map(|k| iwe_fw.data[k] + iwe_fw.data[plane + k]).collect();
+    let summed = |k: usize| iwe_fw.data[k] + iwe_fw.data[plane + k];
     let hw = cfg.half_window;
     match cfg.form {
         EdgeForm::IweToVertex | EdgeForm::IweToVertexReference => {
             // Key pixels. Paper: the M largest summed IWE values. Reference code: per polarity,
             // the pixels above the channel's 99.9 % quantile (0.1 % of the pixels, ≈ 90 at
             // 346×260). Ties by index (deterministic).
-            let top = |values: &[f64], m: usize| {
-                let mut idx: Vec<usize> = (0..plane).filter(|&k| values[k] > 0.0).collect();
-                idx.sort_by(|&a, &b| values[b].total_cmp(&values[a]).then(a.cmp(&b)));
+            let top = |cand: Vec<usize>, value: &dyn Fn(usize) -> f64, m: usize| {
+                let mut idx: Vec<usize> = cand.into_iter().filter(|&k| value(k) > 0.0).collect();
+                let order = |a: &usize, b: &usize| value(*b).total_cmp(&value(*a)).then(a.cmp(b));
+                if idx.len() > m && m > 0 {
+                    idx.select_nth_unstable_by(m - 1, order);
+                }
                 idx.truncate(m);
+                idx.sort_by(order);
                 idx
             };
             let idx: Vec<usize> = if cfg.form == EdgeForm::IweToVertexReference {
                 let m = (plane as f64 * 0.001).ceil() as usize;
-                let mut both = top(&iwe_fw.data[..plane], m);
-                both.extend(top(&iwe_fw.data[plane..], m));
+                let mut both = top(candidates(Some(0)), &|k| iwe_fw.data[k], m);
+                both.extend(top(candidates(Some(1)), &|k| iwe_fw.data[plane + k], m));
                 both.sort_unstable();
                 both.dedup();
                 both
             } else {
-                top(&summed, cfg.key_pixels)
+                top(candidates(None), &summed, cfg.key_pixels)
             };
             let weight: Vec<f64> = (0..out1.vertices.len())
                 .map(|j| {
@@ -170,7 +212,7 @@ pub fn correspondences_from(
                 let mut best: Option<(f64, [f64; 2], f64)> = None;
                 for y in y0..y1 {
                     for x in x0..x1 {
-                        let v = summed[y * w + x];
+                        let v = summed(y * w + x);
                         if v <= 0.0 {
                             continue;
                         }

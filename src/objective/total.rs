@@ -9,14 +9,14 @@
 
 use hand_model::{HandModel, HandOutput, HandParams, NUM_PARAMS};
 
-use super::cm::{cm_from_field, event_flow, CmValue};
-use super::edge::{correspondences, correspondences_from, edge_loss_from, edge_loss_with_gradient, EdgeConfig, EdgeForm};
+use super::cm::{cm_in, CmScratch, CmValue};
+use super::edge::{correspondences, correspondences_sparse, edge_loss_from, edge_loss_with_gradient, EdgeConfig, EdgeForm};
 use super::smooth::{smooth_with_gradient, SmoothForm};
 use crate::camera::Camera;
 use crate::events::{filters, EventStream, Window};
 use crate::flow::mesh::{MeshFlow, MeshFlowConfig};
 use crate::interp::{samples_paper, samples_reference, RotationSpace};
-use crate::iwe::{normalised_times, warp_and_vote, Focus};
+use crate::iwe::{Focus, SparseIwe};
 
 /// Objective settings (serde: the config file users edit).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -114,9 +114,38 @@ pub struct Terms {
     pub total: f64,
 }
 
+/// Buffers of the objective, reused across evaluations: a solver evaluates the same window
+/// many times, and with a scratch kept between calls nothing is allocated and no image is swept
+/// (the mesh flow is written over the hand's box, the IWEs only where events vote).
+#[derive(Debug, Clone, Default)]
+pub struct ObjectiveScratch {
+    flow: MeshFlow,
+    cm: CmScratch,
+    edge_iwe: SparseIwe,
+    tt: Vec<f64>,
+    event_flow: Vec<[f64; 2]>,
+    out1: HandOutput,
+}
+
 /// The objective of the window [t0, t1) between φ₀ and φ₁, and its gradients.
 #[allow(clippy::too_many_arguments)]
 pub fn objective_with_gradient(
+    model: &HandModel,
+    cam: &Camera,
+    events: &Window<'_>,
+    t0: i64,
+    t1: i64,
+    p0: &HandParams,
+    p1: &HandParams,
+    cfg: &ObjectiveConfig,
+) -> (Terms, [f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
+    objective_with_gradient_in(&mut ObjectiveScratch::default(), model, cam, events, t0, t1, p0, p1, cfg)
+}
+
+/// [`objective_with_gradient`] with reused buffers.
+#[allow(clippy::too_many_arguments)]
+pub fn objective_with_gradient_in(
+    sc: &mut ObjectiveScratch,
     model: &HandModel,
     cam: &Camera,
     events: &Window<'_>,
@@ -136,27 +165,40 @@ pub fn objective_with_gradient(
     let (mut g0, mut g1) = ([0.0; NUM_PARAMS], [0.0; NUM_PARAMS]);
     let add = |g: &mut [f64; NUM_PARAMS], d: &[f64; NUM_PARAMS], s: f64| g.iter_mut().zip(d).for_each(|(a, b)| *a += s * b);
     let needs_flow = cfg.lambda_cm != 0.0 || cfg.lambda_edge != 0.0;
-    let mf = needs_flow.then(|| MeshFlow::compute(model, cam, p0, p1, &cfg.flow_config()));
+    if needs_flow {
+        sc.flow.compute_into(model, cam, p0, p1, &cfg.flow_config());
+    }
+    let mf = &sc.flow;
     let mut cm = CmValue { loss: 0.0, focus_fw: 0.0, focus_bw: 0.0 };
-    if let (Some(mf), true) = (&mf, cfg.lambda_cm != 0.0) {
-        let (v, gf) = cm_from_field(&w, t0, t1, &mf.field, cfg.focus);
-        let (a, b) = mf.adjoint(&model.faces, &gf);
+    if needs_flow && cfg.lambda_cm != 0.0 {
+        cm = cm_in(&w, t0, t1, &mf.field, cfg.focus, None, &mut sc.cm);
+        let (a, b) = mf.adjoint_sparse(&model.faces, &sc.cm.grad);
         add(&mut g0, &a, cfg.lambda_cm);
         add(&mut g1, &b, cfg.lambda_cm);
-        cm = v;
     }
     let (mut edge, mut edge_pairs) = (0.0, 0);
-    if let (Some(mf), true) = (&mf, cfg.lambda_edge != 0.0) {
-        // The reference code builds the edge IWE from the latest 30 % of the window's events.
-        let we = if cfg.edge.form == EdgeForm::IweToVertexReference { w.slice_from(w.len() - w.len() * 3 / 10) } else { w };
-        let iwe =
-            warp_and_vote(&we, &normalised_times(&we, t0, t1), &event_flow(&we, &mf.field), 1.0, cam.width as usize, cam.height as usize);
+    if needs_flow && cfg.lambda_edge != 0.0 {
+        // The edge IWE is the forward IWE of the window's events (the CM term's, when it ran);
+        // the reference code builds it from the latest 30 % of them.
+        let iwe: &SparseIwe = if cfg.edge.form != EdgeForm::IweToVertexReference && cfg.lambda_cm != 0.0 {
+            &sc.cm.iwe[0]
+        } else {
+            let we = if cfg.edge.form == EdgeForm::IweToVertexReference { w.slice_from(w.len() - w.len() * 3 / 10) } else { w };
+            let span = (t1 - t0).max(1) as f64;
+            sc.tt.clear();
+            sc.tt.extend(we.t.iter().map(|&t| (t - t0) as f64 / span));
+            sc.event_flow.clear();
+            sc.event_flow.extend((0..we.len()).map(|i| mf.field.at(we.x[i] as usize, we.y[i] as usize)));
+            sc.edge_iwe.vote(&we, &sc.tt, &sc.event_flow, 1.0, cam.width as usize, cam.height as usize, None);
+            &sc.edge_iwe
+        };
         // The mesh flow's first and last samples are the meshes at φ₀ and φ₁ (when the samples
         // include both ends): reuse their vertices, Jacobian and raster.
         let (first, last) = (mf.sample(0), mf.sample(mf.n_samples() - 1));
         let (corr, (v, b)) = if first.0 == 0.0 && last.0 == 1.0 {
-            let out1 = HandOutput { vertices: last.1.to_vec(), ..HandOutput::default() };
-            let corr = correspondences_from(model, cam, first.1, &out1, last.3, &iwe, &cfg.edge);
+            sc.out1.vertices.clear();
+            sc.out1.vertices.extend_from_slice(last.1);
+            let corr = correspondences_sparse(model, cam, first.1, &sc.out1, last.3, iwe, &cfg.edge);
             // ∂L/∂φ(1) → ∂L/∂φ₁ through the interpolation (the identity unless a rotation
             // vector was re-canonicalised).
             let (l, g) = edge_loss_from(cam, last.1, last.2, &corr, cfg.edge.form);
@@ -164,7 +206,7 @@ pub fn objective_with_gradient(
             add(&mut g0, &g0_edge, cfg.lambda_edge);
             (corr, (l, g1_edge))
         } else {
-            let corr = correspondences(model, cam, p0, p1, &iwe, &cfg.edge);
+            let corr = correspondences(model, cam, p0, p1, &iwe.iwe, &cfg.edge);
             let lg = edge_loss_with_gradient(model, cam, p1, &corr, cfg.edge.form);
             (corr, lg)
         };
@@ -186,6 +228,8 @@ pub fn objective_with_gradient(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::iwe::{normalised_times, warp_and_vote};
+    use crate::objective::cm::event_flow;
 
     /// The edge term computed from the mesh flow's shared first/last samples equals the
     /// standalone computation (own forward passes and raster).
@@ -210,6 +254,35 @@ mod tests {
         assert!((terms.edge - l).abs() < 1e-9 * l.max(1.0), "{} vs {l}", terms.edge);
         assert!(g.iter().zip(&g1).all(|(a, b)| (a - b).abs() < 1e-7 * (1.0 + a.abs())));
         assert!(g0.iter().all(|x| x.abs() < 1e-9), "the edge term does not depend on φ₀");
+    }
+
+    /// A scratch reused across different windows, poses and presets gives what fresh buffers give
+    /// (the previous mesh flow box and IWE supports are cleared).
+    #[test]
+    fn a_reused_scratch_equals_fresh_buffers() {
+        use crate::sim::{simulate, Gesture, Motion, SimConfig};
+        let model = hand_model::builtin::load().unwrap();
+        let sc = SimConfig::default();
+        let mut scratch = ObjectiveScratch::default();
+        for (k, (gesture, dist)) in [(Gesture::Wave, 0.35), (Gesture::Grab, 0.5), (Gesture::Pinch, 0.3)].into_iter().enumerate() {
+            let motion = Motion::new(&model, gesture, 1.0, dist, 0.2, k as u64);
+            let sim = simulate(&model, &motion, &sc, 0.2, k as u64);
+            let (t0, t1) = (66_667, 133_333);
+            let w = sim.events.window(t0, t1);
+            let (p0, p1) = (motion.params_at(0.066667), motion.params_at(0.133333));
+            for cfg in [ObjectiveConfig::paper(), ObjectiveConfig::reference_code()] {
+                let fresh = objective_with_gradient(&model, &sc.camera, &w, t0, t1, &p0, &p1, &cfg);
+                let reused = objective_with_gradient_in(&mut scratch, &model, &sc.camera, &w, t0, t1, &p0, &p1, &cfg);
+                assert_eq!(fresh.0.edge_pairs, reused.0.edge_pairs);
+                assert!((fresh.0.total - reused.0.total).abs() < 1e-12 * fresh.0.total.abs().max(1.0), "{gesture:?}");
+                assert!(fresh
+                    .1
+                    .iter()
+                    .chain(&fresh.2)
+                    .zip(reused.1.iter().chain(&reused.2))
+                    .all(|(a, b)| (a - b).abs() < 1e-9 * (1.0 + a.abs())));
+            }
+        }
     }
 
     #[test]
