@@ -30,5 +30,6 @@ pub mod preview;
 pub mod raster;
 pub mod repr;
 pub mod sim;
+pub mod solve;
 
 pub use hand_model;

@@ -276,6 +276,48 @@ pub fn edge_loss_from(
     (loss, jac.vertex_vjp(&gx))
 }
 
+/// L_edge as a least-squares residual vector at φ₁, with the rows ∂r/∂φ₁ (correspondences
+/// frozen): L = Σ r². Squared forms: two residuals per pair, r = sqrt(w_i/W)·(π₁(v) − e_i).
+/// The reference code's form: one residual per pair, r = sqrt(w_i/W)·(‖π₁(v) − e_i‖² + 4)^¼.
+pub fn edge_residuals(
+    cam: &Camera,
+    vertices: &[[f64; 3]],
+    jac: &HandJacobian,
+    corr: &[Correspondence],
+    form: EdgeForm,
+) -> (Vec<f64>, Vec<[f64; NUM_PARAMS]>) {
+    let wsum: f64 = corr.iter().map(|c| c.weight).sum();
+    let (mut r, mut rows) = (vec![], vec![]);
+    if corr.is_empty() || wsum <= 0.0 {
+        return (r, rows);
+    }
+    for c in corr {
+        let s = (c.weight / wsum).sqrt();
+        let (p, j) = cam.pinhole_project_with_jacobian(&vertices[c.vertex]);
+        let vr = jac.vertex_rows(c.vertex);
+        // ∂π_d/∂φ = Σ_a ∂π_d/∂X_a ∂X_a/∂φ.
+        let dp: [[f64; NUM_PARAMS]; 2] = std::array::from_fn(|d| std::array::from_fn(|k| (0..3).map(|a| j[d][a] * vr[a][k]).sum()));
+        let d = [p[0] - c.target[0], p[1] - c.target[1]];
+        match form {
+            EdgeForm::IweToVertexReference => {
+                let q = d[0] * d[0] + d[1] * d[1] + 4.0;
+                let v = q.powf(0.25);
+                r.push(s * v);
+                // ∂q^¼ = ¼ q^(−¾) · 2 d·∂π.
+                let f = s * 0.5 * q.powf(-0.75);
+                rows.push(std::array::from_fn(|k| f * (d[0] * dp[0][k] + d[1] * dp[1][k])));
+            }
+            _ => {
+                for a in 0..2 {
+                    r.push(s * d[a]);
+                    rows.push(dp[a].map(|x| s * x));
+                }
+            }
+        }
+    }
+    (r, rows)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -283,6 +325,52 @@ mod tests {
     use crate::iwe::{normalised_times, warp_and_vote};
     use crate::objective::cm::event_flow;
     use crate::sim::{simulate, Gesture, Motion, SimConfig};
+
+    /// The residual form reproduces the loss (L = Σ r²) and its gradient (2 Jᵀr), and its rows
+    /// match central differences of the residuals (h = 1e-6, bound 1e-6 relative).
+    #[test]
+    fn edge_residuals_reproduce_the_loss_and_match_central_differences() {
+        let model = hand_model::builtin::load().unwrap();
+        let motion = Motion::new(&model, Gesture::Grab, 1.0, 0.4, 0.3, 6);
+        let cfg = SimConfig::default();
+        let sim = simulate(&model, &motion, &cfg, 0.3, 6);
+        let (t0, t1) = (100_000, 166_667);
+        let (p0, p1) = (motion.params_at(0.1), motion.params_at(0.166667));
+        let w = sim.events.window(t0, t1);
+        let mf = MeshFlow::compute(&model, &cfg.camera, &p0, &p1, &MeshFlowConfig::default());
+        let iwe = warp_and_vote(&w, &normalised_times(&w, t0, t1), &event_flow(&w, &mf.field), 1.0, 346, 260);
+        let mut q1 = p1;
+        q1.trans[0] += 0.004;
+        for form in [EdgeForm::IweToVertex, EdgeForm::IweToVertexReference, EdgeForm::VertexToEvent] {
+            let ecfg = EdgeConfig { form, ..EdgeConfig::default() };
+            let corr = correspondences(&model, &cfg.camera, &p0, &q1, &iwe, &ecfg);
+            assert!(corr.len() > 20, "{form:?}");
+            let (out, jac) = model.forward_with_jacobian(&q1);
+            let (r, rows) = edge_residuals(&cfg.camera, &out.vertices, &jac, &corr, form);
+            let (l, g) = edge_loss_from(&cfg.camera, &out.vertices, &jac, &corr, form);
+            let l2: f64 = r.iter().map(|x| x * x).sum();
+            assert!((l - l2).abs() < 1e-9 * l.max(1.0), "{form:?}: {l} vs {l2}");
+            let g2: Vec<f64> = (0..NUM_PARAMS).map(|k| 2.0 * r.iter().zip(&rows).map(|(ri, row)| ri * row[k]).sum::<f64>()).collect();
+            let gn = g.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+            assert!(g.iter().zip(&g2).all(|(a, b)| (a - b).abs() < 1e-9 * gn), "{form:?}");
+            const H: f64 = 1e-6;
+            for k in [0, 4, 10, 30, 55] {
+                let at = |s: f64| {
+                    let mut v = q1.to_vec();
+                    v[k] += s;
+                    let p = HandParams::try_from_slice(&v).unwrap();
+                    let (o, j) = model.forward_with_jacobian(&p);
+                    edge_residuals(&cfg.camera, &o.vertices, &j, &corr, form).0
+                };
+                let (a, b) = (at(H), at(-H));
+                let scale = rows.iter().fold(0.0f64, |m, row| m.max(row[k].abs())).max(1e-9);
+                for i in 0..r.len() {
+                    let fd = (a[i] - b[i]) / (2.0 * H);
+                    assert!((fd - rows[i][k]).abs() < 1e-6 * scale, "{form:?} residual {i} param {k}: {} vs {fd}", rows[i][k]);
+                }
+            }
+        }
+    }
 
     #[test]
     fn edge_gradients_match_central_differences_for_every_form() {

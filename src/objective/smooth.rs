@@ -18,10 +18,55 @@ pub enum SmoothForm {
     Paper,
     /// The reference code's (translation, rotation, articulation, shape).
     ReferenceCode,
+    /// The reference code's weighted sum S itself, without the margin and the sigmoid: an
+    /// unbounded Gaussian motion prior (L = S), for fitting.
+    Quadratic,
 }
 
 fn sigmoid(x: f64) -> f64 {
     1.0 / (1.0 + (-x).exp())
+}
+
+/// Per-component weights w_i of S = Σ_i w_i (φ₁ − φ₀)_i².
+fn weights(form: SmoothForm) -> [f64; NUM_PARAMS] {
+    let mut w = [0.0; NUM_PARAMS];
+    match form {
+        SmoothForm::Paper => {
+            w[POSE..POSE + 45].iter_mut().for_each(|x| *x = 1.0);
+            w[BETAS..].iter_mut().for_each(|x| *x = 0.2);
+        }
+        SmoothForm::ReferenceCode | SmoothForm::Quadratic => {
+            w[TRANS..TRANS + 3].iter_mut().for_each(|x| *x = 1000.0 / 3.0);
+            w[GLOBAL_ORIENT..GLOBAL_ORIENT + 3].iter_mut().for_each(|x| *x = 0.1 / 3.0);
+            w[POSE..POSE + 45].iter_mut().for_each(|x| *x = 1.0 / 45.0);
+            w[BETAS..].iter_mut().for_each(|x| *x = 0.2 / 10.0);
+        }
+    }
+    w
+}
+
+/// The margin b of sigmoid(max(0, S − b)).
+const MARGIN: f64 = 0.5;
+
+/// The smoothness term in residual form: L = sigmoid(max(0, ‖r‖² − b)) with r_i = sqrt(w_i)·Δ_i
+/// (Δ = φ₁ − φ₀, ∂r_i/∂φ₁,i = sqrt(w_i) = −∂r_i/∂φ₀,i: a diagonal Jacobian, returned as its
+/// diagonal) and the outer factor σ′(z) (0 below the margin; 1 for [`SmoothForm::Quadratic`],
+/// L = ‖r‖²), so that the Gauss–Newton Hessian w.r.t. φ₁ is 2·outer·diag(w).
+pub fn smooth_residuals(p0: &HandParams, p1: &HandParams, form: SmoothForm) -> ([f64; NUM_PARAMS], [f64; NUM_PARAMS], f64) {
+    let w = weights(form);
+    let (a, b) = (p0.to_vec(), p1.to_vec());
+    let r: [f64; NUM_PARAMS] = std::array::from_fn(|i| w[i].sqrt() * (b[i] - a[i]));
+    if form == SmoothForm::Quadratic {
+        return (r, w.map(f64::sqrt), 1.0);
+    }
+    let z = r.iter().map(|x| x * x).sum::<f64>() - MARGIN;
+    let outer = if z > 0.0 {
+        let s = sigmoid(z);
+        s * (1.0 - s)
+    } else {
+        0.0
+    };
+    (r, w.map(f64::sqrt), outer)
 }
 
 /// L_smooth(φ₀, φ₁) and (∂L/∂φ₀, ∂L/∂φ₁).
@@ -29,20 +74,13 @@ pub fn smooth_with_gradient(p0: &HandParams, p1: &HandParams, form: SmoothForm) 
     let (a, b) = (p0.to_vec(), p1.to_vec());
     let d: Vec<f64> = b.iter().zip(&a).map(|(x, y)| x - y).collect();
     // z = Σ_i w_i d_i² − margin, with per-component weights w_i.
-    let mut w = [0.0; NUM_PARAMS];
-    let margin = 0.5;
-    match form {
-        SmoothForm::Paper => {
-            w[POSE..POSE + 45].iter_mut().for_each(|x| *x = 1.0);
-            w[BETAS..].iter_mut().for_each(|x| *x = 0.2);
-        }
-        SmoothForm::ReferenceCode => {
-            w[TRANS..TRANS + 3].iter_mut().for_each(|x| *x = 1000.0 / 3.0);
-            w[GLOBAL_ORIENT..GLOBAL_ORIENT + 3].iter_mut().for_each(|x| *x = 0.1 / 3.0);
-            w[POSE..POSE + 45].iter_mut().for_each(|x| *x = 1.0 / 45.0);
-            w[BETAS..].iter_mut().for_each(|x| *x = 0.2 / 10.0);
-        }
+    let w = weights(form);
+    if form == SmoothForm::Quadratic {
+        let v: f64 = w.iter().zip(&d).map(|(wi, di)| wi * di * di).sum();
+        let g1: [f64; NUM_PARAMS] = std::array::from_fn(|i| 2.0 * w[i] * d[i]);
+        return (v, g1.map(|x| -x), g1);
     }
+    let margin = MARGIN;
     let z: f64 = w.iter().zip(&d).map(|(wi, di)| wi * di * di).sum::<f64>() - margin;
     let (mut g0, mut g1) = ([0.0; NUM_PARAMS], [0.0; NUM_PARAMS]);
     if z <= 0.0 {
@@ -65,7 +103,7 @@ mod tests {
     #[test]
     fn gradients_match_central_differences_above_the_margin_and_vanish_below() {
         let mut g = XorShift::new(12);
-        for form in [SmoothForm::Paper, SmoothForm::ReferenceCode] {
+        for form in [SmoothForm::Paper, SmoothForm::ReferenceCode, SmoothForm::Quadratic] {
             for scale in [0.02, 0.5] {
                 let p0 = HandParams::try_from_slice(&(0..NUM_PARAMS).map(|_| g.symmetric()).collect::<Vec<_>>()).unwrap();
                 let p1 = HandParams::try_from_slice(&p0.to_vec().iter().map(|x| x + scale * g.symmetric()).collect::<Vec<_>>()).unwrap();
@@ -92,6 +130,23 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// The residual form reproduces the value and the gradient: L = σ(max(0, ‖r‖² − b)),
+    /// ∂L/∂φ₁ = 2σ′·diag(J)·r.
+    #[test]
+    fn residual_form_reproduces_the_value_and_gradient() {
+        let mut g = XorShift::new(13);
+        for form in [SmoothForm::Paper, SmoothForm::ReferenceCode, SmoothForm::Quadratic] {
+            let p0 = HandParams::try_from_slice(&(0..NUM_PARAMS).map(|_| g.symmetric()).collect::<Vec<_>>()).unwrap();
+            let p1 = HandParams::try_from_slice(&p0.to_vec().iter().map(|x| x + 0.5 * g.symmetric()).collect::<Vec<_>>()).unwrap();
+            let (v, _, g1) = smooth_with_gradient(&p0, &p1, form);
+            let (r, jd, outer) = smooth_residuals(&p0, &p1, form);
+            let z = r.iter().map(|x| x * x).sum::<f64>() - 0.5;
+            let value = if form == SmoothForm::Quadratic { z + 0.5 } else { sigmoid(z) };
+            assert!(z > 0.0 && (value - v).abs() < 1e-12);
+            assert!((0..NUM_PARAMS).all(|i| (2.0 * outer * jd[i] * r[i] - g1[i]).abs() < 1e-12));
         }
     }
 }

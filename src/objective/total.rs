@@ -10,8 +10,10 @@
 use hand_model::{HandModel, HandOutput, HandParams, NUM_PARAMS};
 
 use super::cm::{cm_in, CmScratch, CmValue};
-use super::edge::{correspondences, correspondences_sparse, edge_loss_from, edge_loss_with_gradient, EdgeConfig, EdgeForm};
-use super::smooth::{smooth_with_gradient, SmoothForm};
+use super::edge::{
+    correspondences, correspondences_sparse, edge_loss_from, edge_loss_with_gradient, edge_residuals, Correspondence, EdgeConfig, EdgeForm,
+};
+use super::smooth::{smooth_residuals, smooth_with_gradient, SmoothForm};
 use crate::camera::Camera;
 use crate::events::{filters, EventStream, Window};
 use crate::flow::mesh::{MeshFlow, MeshFlowConfig};
@@ -81,10 +83,22 @@ impl ObjectiveConfig {
         }
     }
 
-    /// A preset by name (`paper`, `reference-code`).
+    /// For fitting φ₁ directly (no network): λ_CM 3 on the paper's variance, no edge term, and
+    /// the quadratic motion prior ([`SmoothForm::Quadratic`], the reference code's weighted
+    /// squares without the sigmoid) with λ 10. The paper's weights are for weakly supervising a
+    /// network: fitted directly, its edge term is driven below its ground-truth value by
+    /// contorting the fingers onto bright IWE pixels, and its sigmoid-bounded smoothness lets
+    /// contrast maximisation pull translation and rotation away (event collapse).
+    /// `docs/RESULTS.md` ("Fitting presets") has the measurements.
+    pub fn fit() -> Self {
+        Self { lambda_edge: 0.0, lambda_smooth: 10.0, smooth: SmoothForm::Quadratic, ..Self::paper() }
+    }
+
+    /// A preset by name (`paper`, `reference-code`, `fit`).
     pub fn preset(name: &str) -> Option<Self> {
         match name {
             "paper" => Some(Self::paper()),
+            "fit" => Some(Self::fit()),
             "reference-code" | "reference" => Some(Self::reference_code()),
             _ => None,
         }
@@ -117,7 +131,7 @@ pub struct Terms {
 /// Buffers of the objective, reused across evaluations: a solver evaluates the same window
 /// many times, and with a scratch kept between calls nothing is allocated and no image is swept
 /// (the mesh flow is written over the hand's box, the IWEs only where events vote).
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct ObjectiveScratch {
     flow: MeshFlow,
     cm: CmScratch,
@@ -125,6 +139,90 @@ pub struct ObjectiveScratch {
     tt: Vec<f64>,
     event_flow: Vec<[f64; 2]>,
     out1: HandOutput,
+    /// The last evaluation's edge correspondences.
+    corr: Vec<Correspondence>,
+    /// The last evaluation's λ_CM ∂L_CM/∂φ₁.
+    cm_grad1: [f64; NUM_PARAMS],
+    /// Whether `corr` is held (not re-chosen) by the next evaluations.
+    frozen: bool,
+}
+
+impl Default for ObjectiveScratch {
+    fn default() -> Self {
+        Self {
+            flow: MeshFlow::default(),
+            cm: CmScratch::default(),
+            edge_iwe: SparseIwe::default(),
+            tt: vec![],
+            event_flow: vec![],
+            out1: HandOutput::default(),
+            corr: vec![],
+            cm_grad1: [0.0; NUM_PARAMS],
+            frozen: false,
+        }
+    }
+}
+
+impl ObjectiveScratch {
+    /// λ_CM ∂L_CM/∂φ₁ of the last evaluation (what a solver's curvature estimate for the CM
+    /// term is built from).
+    pub fn cm_gradient_1(&self) -> &[f64; NUM_PARAMS] {
+        &self.cm_grad1
+    }
+
+    /// The last evaluation's edge correspondences.
+    pub fn correspondences(&self) -> &[Correspondence] {
+        &self.corr
+    }
+
+    /// Holds `corr` as the edge correspondences of the following evaluations (ICP-style: the
+    /// edge term becomes a smooth least-squares function of φ₁), until [`Self::release`].
+    pub fn hold_correspondences(&mut self, corr: Vec<Correspondence>) {
+        self.corr = corr;
+        self.frozen = true;
+    }
+
+    /// Lets the following evaluations choose their correspondences again.
+    pub fn release(&mut self) {
+        self.frozen = false;
+    }
+}
+
+/// The Gauss–Newton Hessian w.r.t. φ₁ of λ_edge L_edge + λ_smooth L_smooth at φ₁ with frozen
+/// correspondences: 2 λ_edge J_eᵀJ_e + 2 λ_smooth σ′ diag(w), row-major 61×61 (see
+/// [`edge_residuals`], [`smooth_residuals`]).
+pub fn gauss_newton_1(
+    model: &HandModel,
+    cam: &Camera,
+    p0: &HandParams,
+    p1: &HandParams,
+    corr: &[Correspondence],
+    cfg: &ObjectiveConfig,
+) -> Vec<f64> {
+    let n = NUM_PARAMS;
+    let mut h = vec![0.0; n * n];
+    if cfg.lambda_edge != 0.0 && !corr.is_empty() {
+        let (out, jac) = model.forward_with_jacobian(p1);
+        let (_, rows) = edge_residuals(cam, &out.vertices, &jac, corr, cfg.edge.form);
+        for row in &rows {
+            for a in 0..n {
+                if row[a] == 0.0 {
+                    continue;
+                }
+                let f = 2.0 * cfg.lambda_edge * row[a];
+                for b in 0..n {
+                    h[a * n + b] += f * row[b];
+                }
+            }
+        }
+    }
+    if cfg.lambda_smooth != 0.0 {
+        let (_, jd, outer) = smooth_residuals(p0, p1, cfg.smooth);
+        for a in 0..n {
+            h[a * n + a] += 2.0 * cfg.lambda_smooth * outer * jd[a] * jd[a];
+        }
+    }
+    h
 }
 
 /// The objective of the window [t0, t1) between φ₀ and φ₁, and its gradients.
@@ -175,9 +273,29 @@ pub fn objective_with_gradient_in(
         let (a, b) = mf.adjoint_sparse(&model.faces, &sc.cm.grad);
         add(&mut g0, &a, cfg.lambda_cm);
         add(&mut g1, &b, cfg.lambda_cm);
+        sc.cm_grad1 = b.map(|x| cfg.lambda_cm * x);
+    }
+    if cfg.lambda_cm == 0.0 {
+        sc.cm_grad1 = [0.0; NUM_PARAMS];
     }
     let (mut edge, mut edge_pairs) = (0.0, 0);
-    if needs_flow && cfg.lambda_edge != 0.0 {
+    if cfg.lambda_edge != 0.0 && sc.frozen {
+        // Correspondences held from an earlier evaluation (ICP-style fitting): the edge term is
+        // then a smooth least-squares function of φ₁ and needs no IWE.
+        let (l, g) = if needs_flow && mf.sample(mf.n_samples() - 1).0 == 1.0 {
+            let last = mf.sample(mf.n_samples() - 1);
+            let (l, g) = edge_loss_from(cam, last.1, last.2, &sc.corr, cfg.edge.form);
+            let (g0_edge, g1_edge) = mf.sample_vjp(mf.n_samples() - 1, &g);
+            add(&mut g0, &g0_edge, cfg.lambda_edge);
+            (l, g1_edge)
+        } else {
+            edge_loss_with_gradient(model, cam, p1, &sc.corr, cfg.edge.form)
+        };
+        add(&mut g1, &g, cfg.lambda_edge);
+        edge = l;
+        edge_pairs = sc.corr.len();
+    } else if needs_flow && cfg.lambda_edge != 0.0 {
+        sc.corr.clear();
         // The edge IWE is the forward IWE of the window's events (the CM term's, when it ran);
         // the reference code builds it from the latest 30 % of them.
         let iwe: &SparseIwe = if cfg.edge.form != EdgeForm::IweToVertexReference && cfg.lambda_cm != 0.0 {
@@ -213,6 +331,7 @@ pub fn objective_with_gradient_in(
         add(&mut g1, &b, cfg.lambda_edge);
         edge = v;
         edge_pairs = corr.len();
+        sc.corr = corr;
     }
     let mut smooth = 0.0;
     if cfg.lambda_smooth != 0.0 {

@@ -1,0 +1,99 @@
+//! Fits perturbed windows of a simulated sequence with each solver and prints MPJPE before and
+//! after, iterations and time: `cargo run --release --example fit_study [sigma] [windows]`
+//! (windows alternate between a wave at 0.4 m and a grab at 0.45 m, half the default speed).
+#![allow(clippy::unwrap_used, clippy::expect_used)] // example scaffolding
+use evhandfit::metrics::{mpjpe_mm, RootInMean};
+use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
+use evhandfit::solve::{fit_window, perturb, FitConfig, SolverKind};
+use hand_model::KeypointOrder;
+
+fn main() {
+    let sigma: f64 = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(0.16);
+    let n: usize = std::env::args().nth(2).and_then(|s| s.parse().ok()).unwrap_or(6);
+    let model = hand_model::builtin::load().unwrap();
+    let sc = SimConfig::default();
+    let speed: f64 = std::env::var("SPEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0.5);
+    let scenes: Vec<(Motion, evhandfit::sim::Simulation)> = [(Gesture::Wave, 0.4), (Gesture::Grab, 0.45)]
+        .into_iter()
+        .enumerate()
+        .map(|(g, (gesture, dist))| {
+            let motion = Motion::new(&model, gesture, speed, dist, 1.0, 20 + g as u64);
+            let sim = simulate(&model, &motion, &sc, 1.0, 20 + g as u64);
+            (motion, sim)
+        })
+        .collect();
+    let kp = |p: &hand_model::HandParams| model.forward(p).keypoints(KeypointOrder::Native);
+    let solvers: Vec<SolverKind> = std::env::var("SOLVERS").map(|s| s.split(',').map(|x| x.parse().unwrap()).collect()).unwrap_or(vec![
+        SolverKind::TrustRegion,
+        SolverKind::Lbfgs,
+        SolverKind::Adam,
+    ]);
+    for solver in solvers {
+        let mut cfg = FitConfig { solver, ..FitConfig::default() };
+        let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
+        if let Some(v) = env("LAMBDA_EDGE") {
+            cfg.objective.lambda_edge = v;
+        }
+        if let Some(v) = env("LAMBDA_CM") {
+            cfg.objective.lambda_cm = v;
+        }
+        if let Some(v) = env("LAMBDA_SMOOTH") {
+            cfg.objective.lambda_smooth = v;
+        }
+        if let Some(v) = env("MAX_ITERS") {
+            cfg.max_iters = v as u64;
+        }
+        let (mut before, mut after, mut iters, mut secs, mut better, mut prev) = (0.0, 0.0, 0, 0.0, 0, 0.0);
+        let mut per_eval = vec![];
+        for k in 0..n {
+            let (motion, sim) = &scenes[k % 2];
+            let k = k / 2;
+            let (t0, t1) = (100_000 + k as i64 * 66_667, 166_667 + k as i64 * 66_667);
+            let (p0, gt) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
+            let init = perturb(&gt, sigma, 8840 + k as u64);
+            prev += mpjpe_mm(&kp(&p0), &kp(&gt), 0, RootInMean::Exclude).unwrap();
+            let w = sim.events.window(t0, t1);
+            let r = fit_window(&model, &sc.camera, &w, t0, t1, &p0, &init, &cfg).unwrap();
+            let b = mpjpe_mm(&kp(&init), &kp(&gt), 0, RootInMean::Exclude).unwrap();
+            let a = mpjpe_mm(&kp(&r.params), &kp(&gt), 0, RootInMean::Exclude).unwrap();
+            before += b;
+            after += a;
+            iters += r.iterations;
+            secs += r.seconds;
+            better += (a < b) as usize;
+            per_eval.push(r.seconds / r.evaluations as f64);
+            if std::env::var("VERBOSE").is_ok() {
+                let at_gt =
+                    evhandfit::objective::total::objective_with_gradient(&model, &sc.camera, &w, t0, t1, &p0, &gt, &cfg.objective).0;
+                println!(
+                    "  gt   cm {:.4} edge {:.3} ({} pairs) smooth {:.3} total {:.4}",
+                    at_gt.cm, at_gt.edge, at_gt.edge_pairs, at_gt.smooth, at_gt.total
+                );
+                let i = &r.initial;
+                println!("  init cm {:.4} edge {:.3} ({} pairs) smooth {:.3} total {:.4}", i.cm, i.edge, i.edge_pairs, i.smooth, i.total);
+                let i = &r.terms;
+                println!("  fit  cm {:.4} edge {:.3} ({} pairs) smooth {:.3} total {:.4}", i.cm, i.edge, i.edge_pairs, i.smooth, i.total);
+            }
+            println!(
+                "{solver:?} window {k}: MPJPE {b:.2} -> {a:.2} mm, {} it, {} evals, {:.1} ms, L {:.4} -> {:.4} ({})",
+                r.iterations,
+                r.evaluations,
+                r.seconds * 1e3,
+                r.initial.total,
+                r.terms.total,
+                r.termination
+            );
+        }
+        let nf = n as f64;
+        per_eval.sort_by(f64::total_cmp);
+        println!(
+            "== {solver:?}: MPJPE {:.2} -> {:.2} mm (previous frame {:.2}), improved {better}/{n}, {:.1} it, {:.1} ms per window, {:.2} ms per evaluation (median)",
+            before / nf,
+            after / nf,
+            prev / nf,
+            iters as f64 / nf,
+            secs * 1e3 / nf,
+            per_eval[per_eval.len() / 2] * 1e3
+        );
+    }
+}

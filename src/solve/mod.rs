@@ -1,0 +1,244 @@
+//! Fitting one window (REFERENCE.md §9): φ₁ minimising the Pose-to-IWE objective with φ₀ held
+//! (the previous frame), inside box bounds — anatomical joint limits on the articulation,
+//! optional bounds on shape and translation — with one of three argmin solvers:
+//! - [`adam::Adam`], the paper's protocol (lr 0.005, ≤ 100 iterations, |ΔL| ≤ 8e−5);
+//! - argmin's L-BFGS with a More–Thuente line search, on the projected problem
+//!   ([`problem::Projected`]), its result projected;
+//! - [`trust_region::BoxTrustRegion`], Gauss–Newton + curvature model, box-QP steps by clarabel.
+//!
+//! Every iteration is recorded by a [`TraceObserver`] (iteration, cost, best cost).
+
+pub mod adam;
+pub mod problem;
+pub mod trust_region;
+
+use std::sync::{Arc, Mutex};
+
+use argmin::core::observers::{Observe, ObserverMode};
+use argmin::core::{Executor, State, KV};
+use argmin::solver::linesearch::MoreThuenteLineSearch;
+use argmin::solver::quasinewton::LBFGS;
+use hand_model::{HandModel, HandParams, NUM_PARAMS};
+use nalgebra::DVector;
+
+use crate::camera::Camera;
+use crate::events::Window;
+use crate::objective::total::{ObjectiveConfig, Terms};
+use problem::{Bounds, FitProblem, Projected};
+
+/// Which solver.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SolverKind {
+    /// Adam, the paper's protocol.
+    Adam,
+    /// L-BFGS (More–Thuente).
+    Lbfgs,
+    /// Box trust region with clarabel steps.
+    #[default]
+    TrustRegion,
+}
+
+impl std::str::FromStr for SolverKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "adam" => Ok(Self::Adam),
+            "lbfgs" | "l-bfgs" => Ok(Self::Lbfgs),
+            "trust-region" | "tr" => Ok(Self::TrustRegion),
+            _ => Err(format!("unknown solver {s:?} (adam, lbfgs, trust-region)")),
+        }
+    }
+}
+
+/// Fitting settings (serde: part of the config file).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct FitConfig {
+    /// The objective.
+    pub objective: ObjectiveConfig,
+    /// The solver.
+    pub solver: SolverKind,
+    /// Iteration cap.
+    pub max_iters: u64,
+    /// Stop when a step changes the objective by at most this.
+    pub tol_cost: f64,
+    /// Adam's step size.
+    pub adam_lr: f64,
+    /// Hold the shape at its initial value.
+    pub fix_shape: bool,
+    /// Translation bound around the initial value (m).
+    pub trans_bound_m: f64,
+    /// Shape bound (±, per β).
+    pub shape_bound: f64,
+}
+
+impl Default for FitConfig {
+    fn default() -> Self {
+        Self {
+            objective: ObjectiveConfig::fit(),
+            solver: SolverKind::TrustRegion,
+            max_iters: 100,
+            tol_cost: 8e-5,
+            adam_lr: 0.005,
+            fix_shape: false,
+            trans_bound_m: 0.05,
+            shape_bound: 3.0,
+        }
+    }
+}
+
+/// One recorded iteration.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct TraceEntry {
+    /// Iteration.
+    pub iter: u64,
+    /// Objective at the iterate.
+    pub cost: f64,
+    /// Best objective so far.
+    pub best_cost: f64,
+}
+
+/// An argmin observer that records every iteration.
+#[derive(Debug, Clone, Default)]
+pub struct TraceObserver {
+    /// The entries (shared with the caller).
+    pub entries: Arc<Mutex<Vec<TraceEntry>>>,
+}
+
+impl<I: State<Float = f64>> Observe<I> for TraceObserver {
+    fn observe_iter(&mut self, state: &I, _kv: &KV) -> Result<(), argmin::core::Error> {
+        if let Ok(mut e) = self.entries.lock() {
+            e.push(TraceEntry { iter: state.get_iter(), cost: state.get_cost(), best_cost: state.get_best_cost() });
+        }
+        Ok(())
+    }
+}
+
+/// The result of one fit.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct FitResult {
+    /// φ₁ found (inside the bounds).
+    pub params: HandParams,
+    /// The terms at the start.
+    pub initial: Terms,
+    /// The terms at the result.
+    pub terms: Terms,
+    /// Solver iterations.
+    pub iterations: u64,
+    /// Objective evaluations.
+    pub evaluations: u64,
+    /// Wall time (s).
+    pub seconds: f64,
+    /// Why it stopped.
+    pub termination: String,
+    /// Per-iteration record.
+    pub trace: Vec<TraceEntry>,
+}
+
+/// Parameter scales D (trust region): translation 1 cm, rotations 0.1 rad, shape 0.3.
+pub fn parameter_scales() -> [f64; NUM_PARAMS] {
+    std::array::from_fn(|i| match i {
+        0..3 => 0.01,
+        3..51 => 0.1,
+        _ => 0.3,
+    })
+}
+
+/// Fits φ₁ on the window [t0, t1) of `events`, φ₀ held, from `init`.
+#[allow(clippy::too_many_arguments)]
+pub fn fit_window(
+    model: &HandModel,
+    cam: &Camera,
+    events: &Window<'_>,
+    t0: i64,
+    t1: i64,
+    p0: &HandParams,
+    init: &HandParams,
+    cfg: &FitConfig,
+) -> Result<FitResult, argmin::core::Error> {
+    let start = std::time::Instant::now();
+    let bounds = Bounds::anatomical(model, init, cfg.trans_bound_m, cfg.shape_bound, cfg.fix_shape);
+    let problem = FitProblem::new(model, cam, events, t0, t1, p0, &cfg.objective, bounds.clone());
+    let x0 = DVector::from_vec(bounds.clamp(&init.to_vec()));
+    let initial = problem.evaluate(x0.as_slice())?.terms;
+    problem.release();
+    let trace = TraceObserver::default();
+    let (best, iterations, termination) = match cfg.solver {
+        SolverKind::Adam => {
+            let mut s = adam::Adam::new(&bounds.lower, &bounds.upper);
+            s.lr = cfg.adam_lr;
+            s.tol_cost = cfg.tol_cost;
+            let res = Executor::new(&problem, s)
+                .configure(|st| st.param(x0.clone()).max_iters(cfg.max_iters))
+                .add_observer(trace.clone(), ObserverMode::Always)
+                .run()?;
+            (res.state.best_param.clone(), res.state.iter, format!("{}", res.state.termination_status))
+        }
+        SolverKind::Lbfgs => {
+            // Rounds of L-BFGS between re-anchored correspondences (argmin's line search needs
+            // one smooth function per run).
+            let rounds = 4u64;
+            let mut x = x0.clone();
+            let (mut iters, mut status) = (0, String::new());
+            for _ in 0..rounds {
+                let f_start = problem.anchor(x.as_slice())?.terms.total;
+                let proj = Projected { inner: &problem, kappa: 1e4 };
+                let s = LBFGS::new(MoreThuenteLineSearch::new(), 7).with_tolerance_cost(cfg.tol_cost)?;
+                let res = Executor::new(proj, s)
+                    .configure(|st| st.param(x.clone()).max_iters(cfg.max_iters.div_ceil(rounds)))
+                    .add_observer(trace.clone(), ObserverMode::Always)
+                    .run()?;
+                iters += res.state.iter;
+                status = format!("{}", res.state.termination_status);
+                let best = res.state.best_param.clone().unwrap_or_else(|| x.clone());
+                let improved = f_start - res.state.best_cost;
+                x = DVector::from_vec(bounds.clamp(best.as_slice()));
+                if improved <= cfg.tol_cost {
+                    break;
+                }
+            }
+            (Some(x), iters, status)
+        }
+        SolverKind::TrustRegion => {
+            let mut s = trust_region::BoxTrustRegion::new(&bounds.lower, &bounds.upper, &parameter_scales());
+            s.tol_cost = cfg.tol_cost;
+            let res = Executor::new(&problem, s)
+                .configure(|st| st.param(x0.clone()).max_iters(cfg.max_iters))
+                .add_observer(trace.clone(), ObserverMode::Always)
+                .run()?;
+            // The last iterate, not argmin's "best": costs under different anchors do not compare.
+            (res.state.param.clone(), res.state.iter, format!("{}", res.state.termination_status))
+        }
+    };
+    // The result's terms with its own correspondences.
+    problem.release();
+    let best = bounds.clamp(best.unwrap_or(x0).as_slice());
+    let terms = problem.evaluate(&best)?.terms;
+    let params = HandParams::try_from_slice(&best).map_err(|e| argmin::core::Error::msg(e.to_string()))?;
+    let trace = trace.entries.lock().map(|e| e.clone()).unwrap_or_default();
+    Ok(FitResult {
+        params,
+        initial,
+        terms,
+        iterations,
+        evaluations: problem.evaluations(),
+        seconds: start.elapsed().as_secs_f64(),
+        termination,
+        trace,
+    })
+}
+
+/// φ + N(0, σ) on global rotation, articulation and shape and N(0, σ/20) metres on translation,
+/// i.i.d. per component (the paper's noise protocol, REFERENCE.md §9), seeded.
+pub fn perturb(p: &HandParams, sigma: f64, seed: u64) -> HandParams {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, StandardNormal};
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
+    let mut v = p.to_vec();
+    for (i, x) in v.iter_mut().enumerate() {
+        let n: f64 = StandardNormal.sample(&mut rng);
+        *x += n * if i < 3 { sigma / 20.0 } else { sigma };
+    }
+    HandParams::try_from_slice(&v).unwrap_or(*p)
+}

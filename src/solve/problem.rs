@@ -1,0 +1,269 @@
+//! The fitting problem of one window as argmin sees it: φ₁ (61 values) with φ₀ held, the
+//! objective of [`crate::objective::total`] as `CostFunction` + `Gradient`, and the
+//! Gauss–Newton matrix of its least-squares terms (edge, smoothness) as `Hessian`.
+//!
+//! Evaluations are cached by parameter vector (the last few points), so a solver that asks for
+//! the cost, then the gradient, then the Gauss–Newton matrix at the same point pays for one
+//! objective evaluation.
+
+use std::cell::{Cell, RefCell};
+
+use argmin::core::{CostFunction, Error, Gradient, Hessian};
+use hand_model::{HandModel, HandParams, JointLimits, NUM_PARAMS};
+use nalgebra::{DMatrix, DVector};
+
+use crate::camera::Camera;
+use crate::events::{filters, EventStream, Window};
+use crate::objective::edge::Correspondence;
+use crate::objective::total::{gauss_newton_1, objective_with_gradient_in, ObjectiveConfig, ObjectiveScratch, Terms};
+
+/// Box bounds on φ₁ (lower ≤ φ ≤ upper, per component; equal bounds hold a component).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Bounds {
+    /// Lower bounds.
+    pub lower: [f64; NUM_PARAMS],
+    /// Upper bounds.
+    pub upper: [f64; NUM_PARAMS],
+}
+
+impl Bounds {
+    /// Anatomical joint limits on the articulation ([`JointLimits::anatomical`], in the model's
+    /// `pose` convention), translation within `trans_m` of `init`, shape within ±`shape` (or held
+    /// at `init`'s when `fix_shape`), global rotation unbounded.
+    pub fn anatomical(model: &HandModel, init: &HandParams, trans_m: f64, shape: f64, fix_shape: bool) -> Self {
+        let (lo, hi) = JointLimits::anatomical().pose_bounds(model);
+        let mut b = Self { lower: [-1e3; NUM_PARAMS], upper: [1e3; NUM_PARAMS] };
+        for a in 0..3 {
+            b.lower[a] = init.trans[a] - trans_m;
+            b.upper[a] = init.trans[a] + trans_m;
+        }
+        b.lower[6..51].copy_from_slice(&lo);
+        b.upper[6..51].copy_from_slice(&hi);
+        for k in 0..10 {
+            (b.lower[51 + k], b.upper[51 + k]) = if fix_shape { (init.betas[k], init.betas[k]) } else { (-shape, shape) };
+        }
+        b
+    }
+
+    /// The nearest point inside the bounds.
+    pub fn clamp(&self, x: &[f64]) -> Vec<f64> {
+        x.iter().zip(self.lower.iter().zip(&self.upper)).map(|(v, (l, u))| v.clamp(*l, *u)).collect()
+    }
+
+    /// Whether x lies inside (inclusive).
+    pub fn contains(&self, x: &[f64]) -> bool {
+        x.iter().zip(self.lower.iter().zip(&self.upper)).all(|(v, (l, u))| *v >= *l && *v <= *u)
+    }
+}
+
+/// One cached evaluation.
+#[derive(Debug, Clone)]
+pub struct Evaluation {
+    /// The point.
+    pub x: Vec<f64>,
+    /// Per-term values.
+    pub terms: Terms,
+    /// ∂L/∂φ₁.
+    pub grad: [f64; NUM_PARAMS],
+    /// λ_CM ∂L_CM/∂φ₁.
+    pub cm_grad: [f64; NUM_PARAMS],
+    /// The edge correspondences chosen there.
+    pub corr: Vec<Correspondence>,
+}
+
+/// The problem: fit φ₁ on one window with φ₀ held.
+#[derive(Debug)]
+pub struct FitProblem<'a> {
+    model: &'a HandModel,
+    camera: Camera,
+    events: EventStream,
+    t0: i64,
+    t1: i64,
+    p0: HandParams,
+    cfg: ObjectiveConfig,
+    /// The box.
+    pub bounds: Bounds,
+    scratch: RefCell<ObjectiveScratch>,
+    cache: RefCell<Vec<Evaluation>>,
+    evaluations: Cell<u64>,
+}
+
+impl<'a> FitProblem<'a> {
+    /// The window [t0, t1) of `events` (capped once here at `cfg.event_cap` with its seed).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        model: &'a HandModel,
+        camera: &Camera,
+        events: &Window<'_>,
+        t0: i64,
+        t1: i64,
+        p0: &HandParams,
+        cfg: &ObjectiveConfig,
+        bounds: Bounds,
+    ) -> Self {
+        let stream = events.to_stream();
+        let events = if stream.len() > cfg.event_cap { filters::subsample(&stream, cfg.event_cap, cfg.seed) } else { stream };
+        Self {
+            model,
+            camera: *camera,
+            events,
+            t0,
+            t1,
+            p0: *p0,
+            cfg: cfg.clone(),
+            bounds,
+            scratch: RefCell::new(ObjectiveScratch::default()),
+            cache: RefCell::new(Vec::new()),
+            evaluations: Cell::new(0),
+        }
+    }
+
+    /// Number of objective evaluations so far.
+    pub fn evaluations(&self) -> u64 {
+        self.evaluations.get()
+    }
+
+    /// Number of events the objective sees.
+    pub fn n_events(&self) -> usize {
+        self.events.len()
+    }
+
+    /// The objective settings.
+    pub fn config(&self) -> &ObjectiveConfig {
+        &self.cfg
+    }
+
+    /// φ₀.
+    pub fn p0(&self) -> &HandParams {
+        &self.p0
+    }
+
+    /// The objective, gradient and correspondences at x (cached).
+    pub fn evaluate(&self, x: &[f64]) -> Result<Evaluation, Error> {
+        if let Some(e) = self.cache.borrow().iter().find(|e| e.x == x) {
+            return Ok(e.clone());
+        }
+        let p1 = HandParams::try_from_slice(x).map_err(|e| Error::msg(e.to_string()))?;
+        let mut sc = self.scratch.borrow_mut();
+        let (terms, _, grad) = objective_with_gradient_in(
+            &mut sc,
+            self.model,
+            &self.camera,
+            &self.events.as_window(),
+            self.t0,
+            self.t1,
+            &self.p0,
+            &p1,
+            &self.cfg,
+        );
+        self.evaluations.set(self.evaluations.get() + 1);
+        let e = Evaluation { x: x.to_vec(), terms, grad, cm_grad: *sc.cm_gradient_1(), corr: sc.correspondences().to_vec() };
+        let mut cache = self.cache.borrow_mut();
+        if cache.len() >= 3 {
+            cache.remove(0);
+        }
+        cache.push(e.clone());
+        Ok(e)
+    }
+
+    /// Re-chooses the edge correspondences at x and holds them for the evaluations that follow
+    /// (ICP-style: between anchors the objective is smooth in φ₁); returns x's evaluation.
+    pub fn anchor(&self, x: &[f64]) -> Result<Evaluation, Error> {
+        if self.cfg.lambda_edge == 0.0 {
+            // No correspondences to re-choose.
+            return self.evaluate(x);
+        }
+        self.scratch.borrow_mut().release();
+        self.cache.borrow_mut().clear();
+        let e = self.evaluate(x)?;
+        self.scratch.borrow_mut().hold_correspondences(e.corr.clone());
+        Ok(e)
+    }
+
+    /// Lets every evaluation choose its own correspondences (the paper's protocol).
+    pub fn release(&self) {
+        self.scratch.borrow_mut().release();
+        self.cache.borrow_mut().clear();
+    }
+
+    /// The Gauss–Newton matrix (edge + smoothness) at x, with x's correspondences.
+    pub fn gauss_newton(&self, x: &[f64]) -> Result<DMatrix<f64>, Error> {
+        let e = self.evaluate(x)?;
+        let p1 = HandParams::try_from_slice(x).map_err(|e| Error::msg(e.to_string()))?;
+        let h = gauss_newton_1(self.model, &self.camera, &self.p0, &p1, &e.corr, &self.cfg);
+        Ok(DMatrix::from_row_slice(NUM_PARAMS, NUM_PARAMS, &h))
+    }
+}
+
+impl CostFunction for &FitProblem<'_> {
+    type Param = DVector<f64>;
+    type Output = f64;
+
+    fn cost(&self, x: &Self::Param) -> Result<f64, Error> {
+        Ok(self.evaluate(x.as_slice())?.terms.total)
+    }
+}
+
+impl Gradient for &FitProblem<'_> {
+    type Param = DVector<f64>;
+    type Gradient = DVector<f64>;
+
+    fn gradient(&self, x: &Self::Param) -> Result<Self::Gradient, Error> {
+        Ok(DVector::from_row_slice(&self.evaluate(x.as_slice())?.grad))
+    }
+}
+
+impl Hessian for &FitProblem<'_> {
+    type Param = DVector<f64>;
+    type Hessian = DMatrix<f64>;
+
+    fn hessian(&self, x: &Self::Param) -> Result<Self::Hessian, Error> {
+        self.gauss_newton(x.as_slice())
+    }
+}
+
+/// Problems whose edge correspondences a solver can re-anchor (see [`FitProblem::anchor`]).
+pub trait Anchor {
+    /// Re-anchors at x and returns the objective there.
+    fn anchor(&self, x: &DVector<f64>) -> Result<f64, Error>;
+}
+
+impl Anchor for &FitProblem<'_> {
+    fn anchor(&self, x: &DVector<f64>) -> Result<f64, Error> {
+        Ok(FitProblem::anchor(self, x.as_slice())?.terms.total)
+    }
+}
+
+/// The problem for an unconstrained solver (L-BFGS): f(P(x)) + ½κ‖x − P(x)‖² with P the
+/// projection onto the box — continuous with a continuous gradient
+/// (∇f(P(x)) on the free components, plus κ(x − P(x))), equal to f inside the box. The
+/// solver's result is projected.
+#[derive(Debug)]
+pub struct Projected<'p, 'a> {
+    /// The bounded problem.
+    pub inner: &'p FitProblem<'a>,
+    /// κ.
+    pub kappa: f64,
+}
+
+impl CostFunction for Projected<'_, '_> {
+    type Param = DVector<f64>;
+    type Output = f64;
+
+    fn cost(&self, x: &Self::Param) -> Result<f64, Error> {
+        let p = self.inner.bounds.clamp(x.as_slice());
+        let out: f64 = x.iter().zip(&p).map(|(a, b)| (a - b) * (a - b)).sum();
+        Ok(self.inner.evaluate(&p)?.terms.total + 0.5 * self.kappa * out)
+    }
+}
+
+impl Gradient for Projected<'_, '_> {
+    type Param = DVector<f64>;
+    type Gradient = DVector<f64>;
+
+    fn gradient(&self, x: &Self::Param) -> Result<Self::Gradient, Error> {
+        let p = self.inner.bounds.clamp(x.as_slice());
+        let g = self.inner.evaluate(&p)?.grad;
+        Ok(DVector::from_iterator(NUM_PARAMS, (0..NUM_PARAMS).map(|i| if x[i] == p[i] { g[i] } else { self.kappa * (x[i] - p[i]) })))
+    }
+}

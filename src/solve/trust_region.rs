@@ -1,0 +1,217 @@
+//! A box-constrained trust-region solver (argmin `Solver`) whose step is a box QP solved by
+//! clarabel.
+//!
+//! At x with gradient g the model is m(s) = gᵀs + ½ sᵀBs, B = G + C: G the Gauss–Newton matrix
+//! of the least-squares terms (edge, smoothness; [`super::problem::FitProblem`]'s `Hessian`),
+//! C a curvature estimate for the rest (the CM term), built by damped BFGS updates (Powell) from
+//! the steps s and the part of the gradient change G does not explain, y = Δg − G s, started at
+//! c₀·D⁻² (D the parameter scales, c₀ = ‖D g₀‖∞ so that a first step is about one scale unit).
+//! The step solves min m(s) s.t. max(lower − x, −Δ·D) ≤ s ≤ min(upper − x, Δ·D) — the box of
+//! the bounds intersected with a scaled ∞-norm trust region — and is clamped into those bounds
+//! (clarabel's interior point can sit a hair outside). ρ = (f(x) − f(x + s))/(−m(s)): accept if
+//! ρ > 10⁻⁴; Δ ← Δ/4 if ρ < ¼, Δ ← min(2Δ, Δ_max) if ρ > ¾ and the step reached the region's
+//! edge. Iterates never leave the bounds. Stops when the model predicts a decrease below the
+//! tolerance (−m(s) ≤ tol) or the radius falls below its minimum.
+
+use argmin::core::{CostFunction, Error, Gradient, Hessian, IterState, Problem, Solver, TerminationReason, TerminationStatus, KV};
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus};
+use nalgebra::{DMatrix, DVector};
+
+use super::problem::Anchor;
+
+/// The state argmin keeps for this solver.
+pub type State = IterState<DVector<f64>, DVector<f64>, (), DMatrix<f64>, (), f64>;
+
+/// The trust-region solver.
+#[derive(Debug, Clone)]
+pub struct BoxTrustRegion {
+    /// Initial radius (scale units).
+    pub radius: f64,
+    /// Largest radius.
+    pub max_radius: f64,
+    /// Stop on an accepted step with |Δf| ≤ this, or when the radius falls below `min_radius`.
+    pub tol_cost: f64,
+    /// Smallest radius.
+    pub min_radius: f64,
+    scale: Vec<f64>,
+    lower: Vec<f64>,
+    upper: Vec<f64>,
+    /// C (the curvature estimate beyond Gauss–Newton).
+    curvature: Option<DMatrix<f64>>,
+    converged: bool,
+}
+
+impl BoxTrustRegion {
+    /// A solver inside `lower..upper` with parameter scales `scale`.
+    pub fn new(lower: &[f64], upper: &[f64], scale: &[f64]) -> Self {
+        Self {
+            radius: 1.0,
+            max_radius: 8.0,
+            tol_cost: 8e-5,
+            min_radius: 1e-3,
+            scale: scale.to_vec(),
+            lower: lower.to_vec(),
+            upper: upper.to_vec(),
+            curvature: None,
+            converged: false,
+        }
+    }
+
+    fn clamp(&self, x: &DVector<f64>) -> DVector<f64> {
+        DVector::from_iterator(x.len(), x.iter().zip(self.lower.iter().zip(&self.upper)).map(|(v, (l, u))| v.clamp(*l, *u)))
+    }
+}
+
+/// min ½ sᵀBs + gᵀs subject to lo ≤ s ≤ hi (clarabel; B symmetric positive semi-definite).
+pub fn box_qp(b: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f64]) -> Result<DVector<f64>, Error> {
+    let n = g.len();
+    // Upper triangle of B in CSC; components with lo = hi are held by the constraints.
+    let (mut colptr, mut rowval, mut nzval) = (vec![0usize], vec![], vec![]);
+    for c in 0..n {
+        for r in 0..=c {
+            let v = 0.5 * (b[(r, c)] + b[(c, r)]);
+            if v != 0.0 {
+                rowval.push(r);
+                nzval.push(v);
+            }
+        }
+        colptr.push(rowval.len());
+    }
+    let p = CscMatrix::new(n, n, colptr, rowval, nzval);
+    // A = [I; −I], b = [hi; −lo]: s ≤ hi and −s ≤ −lo.
+    let (mut colptr, mut rowval, mut nzval) = (vec![0usize], vec![], vec![]);
+    for c in 0..n {
+        rowval.extend([c, n + c]);
+        nzval.extend([1.0, -1.0]);
+        colptr.push(rowval.len());
+    }
+    let a = CscMatrix::new(2 * n, n, colptr, rowval, nzval);
+    let mut rhs = hi.to_vec();
+    rhs.extend(lo.iter().map(|v| -v));
+    let settings = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .max_iter(100)
+        .build()
+        .map_err(|e| Error::msg(format!("clarabel settings: {e:?}")))?;
+    let q: Vec<f64> = g.iter().copied().collect();
+    let mut solver =
+        DefaultSolver::new(&p, &q, &a, &rhs, &[NonnegativeConeT(2 * n)], settings).map_err(|e| Error::msg(format!("clarabel: {e:?}")))?;
+    solver.solve();
+    match solver.solution.status {
+        SolverStatus::Solved | SolverStatus::AlmostSolved | SolverStatus::MaxIterations | SolverStatus::InsufficientProgress => {
+            Ok(DVector::from_iterator(n, solver.solution.x.iter().zip(lo.iter().zip(hi)).map(|(s, (l, h))| s.clamp(*l, *h))))
+        }
+        s => Err(Error::msg(format!("clarabel: step QP {s:?}"))),
+    }
+}
+
+impl<O> Solver<O, State> for BoxTrustRegion
+where
+    O: CostFunction<Param = DVector<f64>, Output = f64>
+        + Gradient<Param = DVector<f64>, Gradient = DVector<f64>>
+        + Hessian<Param = DVector<f64>, Hessian = DMatrix<f64>>
+        + Anchor,
+{
+    fn name(&self) -> &str {
+        "BoxTrustRegion"
+    }
+
+    fn init(&mut self, problem: &mut Problem<O>, mut state: State) -> Result<(State, Option<KV>), Error> {
+        let x = state.take_param().ok_or_else(|| Error::msg("trust region: no initial parameters"))?;
+        let x = self.clamp(&x);
+        let cost = problem.problem("anchor", |p| p.anchor(&x))?;
+        Ok((state.param(x).cost(cost), None))
+    }
+
+    fn next_iter(&mut self, problem: &mut Problem<O>, mut state: State) -> Result<(State, Option<KV>), Error> {
+        let x = state.take_param().ok_or_else(|| Error::msg("trust region: no parameters"))?;
+        let n = x.len();
+        let f = state.get_cost();
+        let g = problem.gradient(&x)?;
+        let gn = problem.hessian(&x)?;
+        let mut c = self.curvature.take().unwrap_or_else(|| {
+            let c0 = g.iter().zip(&self.scale).fold(0.0f64, |m, (gi, d)| m.max((gi * d).abs())).max(1e-9);
+            DMatrix::from_diagonal(&DVector::from_iterator(n, self.scale.iter().map(|d| c0 / (d * d))))
+        });
+        let bm = &gn + &c;
+        let lo: Vec<f64> = (0..n).map(|i| (self.lower[i] - x[i]).max(-self.radius * self.scale[i]).min(0.0)).collect();
+        let hi: Vec<f64> = (0..n).map(|i| (self.upper[i] - x[i]).min(self.radius * self.scale[i]).max(0.0)).collect();
+        let s = box_qp(&bm, &g, &lo, &hi)?;
+        let pred = -(g.dot(&s) + 0.5 * s.dot(&(&bm * &s)));
+        let trial = self.clamp(&(&x + &s));
+        let f_trial = problem.cost(&trial)?;
+        let rho = if pred > 0.0 { (f - f_trial) / pred } else { -1.0 };
+        let at_edge = (0..n).any(|i| (s[i].abs() - self.radius * self.scale[i]).abs() < 1e-9 * self.scale[i]);
+        if rho < 0.25 {
+            self.radius *= 0.25;
+        } else if rho > 0.75 && at_edge {
+            self.radius = (2.0 * self.radius).min(self.max_radius);
+        }
+        let accepted = rho > 1e-4 && f_trial < f;
+        // Curvature update from the step taken (damped BFGS on y = Δg − G s).
+        let g_trial = problem.gradient(&trial)?;
+        let step = &trial - &x;
+        let y = &g_trial - &g - &gn * &step;
+        let cs = &c * &step;
+        let scs = step.dot(&cs);
+        if scs > 1e-300 {
+            let sy = step.dot(&y);
+            let theta = if sy >= 0.2 * scs { 1.0 } else { 0.8 * scs / (scs - sy) };
+            let r = &y * theta + &cs * (1.0 - theta);
+            let sr = step.dot(&r);
+            if sr > 1e-300 {
+                c = &c - (&cs * cs.transpose()) / scs + (&r * r.transpose()) / sr;
+            }
+        }
+        self.curvature = Some(c);
+        // Converged when the model expects less than the tolerance from a full step, or the
+        // region has shrunk away.
+        self.converged = (pred >= 0.0 && pred <= self.tol_cost) || self.radius < self.min_radius;
+        if std::env::var_os("EVHANDFIT_DEBUG_TR").is_some() {
+            eprintln!(
+                "tr: f {f:.5} trial {f_trial:.5} pred {pred:.5} rho {rho:.3} radius {:.4} |s|∞/D {:.3}",
+                self.radius,
+                (0..n).map(|i| s[i].abs() / self.scale[i]).fold(0.0, f64::max)
+            );
+        }
+        let mut kv = KV::new();
+        kv.insert("radius", argmin::core::KvValue::Float(self.radius));
+        kv.insert("rho", argmin::core::KvValue::Float(rho));
+        if accepted {
+            // New correspondences at the accepted point: its cost under them is the next
+            // iteration's reference.
+            let f_new = problem.problem("anchor", |p| p.anchor(&trial))?;
+            Ok((state.param(trial).cost(f_new).gradient(g_trial).hessian(gn), Some(kv)))
+        } else {
+            Ok((state.param(x).cost(f).gradient(g), Some(kv)))
+        }
+    }
+
+    fn terminate(&mut self, _state: &State) -> TerminationStatus {
+        if self.converged {
+            TerminationStatus::Terminated(TerminationReason::SolverConverged)
+        } else {
+            TerminationStatus::NotTerminated
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The box QP against the closed form for a diagonal B: s_i = clamp(−g_i/B_ii, lo_i, hi_i).
+    #[test]
+    fn box_qp_matches_the_closed_form_for_a_diagonal_model() {
+        let b = DMatrix::from_diagonal(&DVector::from_vec(vec![2.0, 1.0, 4.0, 0.5]));
+        let g = DVector::from_vec(vec![-4.0, 1.0, 0.4, 0.0]);
+        let (lo, hi) = ([-1.0, -0.5, -1.0, -1.0], [1.0, 0.5, 0.0, 1.0]);
+        let s = box_qp(&b, &g, &lo, &hi).unwrap();
+        let expect = [1.0, -0.5, -0.1, 0.0];
+        for i in 0..4 {
+            assert!((s[i] - expect[i]).abs() < 1e-6, "{i}: {} vs {}", s[i], expect[i]);
+            assert!(s[i] >= lo[i] && s[i] <= hi[i]);
+        }
+    }
+}

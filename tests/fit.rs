@@ -1,0 +1,86 @@
+//! Fitting on simulated sequences (issue 5): from perturbed starts at the paper's smallest σ,
+//! the trust-region solver lowers the root-aligned MPJPE on ≥ 90 % of windows and never leaves
+//! the joint limits; Adam follows the paper's stopping rule.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test scaffolding
+
+use evhandfit::metrics::{mpjpe_mm, RootInMean};
+use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
+use evhandfit::solve::problem::Bounds;
+use evhandfit::solve::{fit_window, perturb, FitConfig, SolverKind};
+use hand_model::{HandModel, HandParams, JointLimits, KeypointOrder};
+
+fn mpjpe(model: &HandModel, a: &HandParams, b: &HandParams) -> f64 {
+    let k = |p: &HandParams| model.forward(p).keypoints(KeypointOrder::Native);
+    mpjpe_mm(&k(a), &k(b), 0, RootInMean::Exclude).unwrap()
+}
+
+/// Windows of two gestures at two distances, half the simulator's default speed (the mesh flow
+/// interpolates φ₀ → φ₁ linearly; at full speed the wave turns ≈ 0.45 rad within a window and
+/// the flow is no longer straight), σ = 0.16 (REFERENCE.md §9), φ₀ = the previous frame's
+/// ground truth, the `fit` objective preset.
+#[test]
+fn trust_region_lowers_mpjpe_on_at_least_90_percent_of_windows_inside_the_limits() {
+    let model = hand_model::builtin::load().unwrap();
+    let sc = SimConfig::default();
+    let limits = JointLimits::anatomical();
+    let cfg = FitConfig { solver: SolverKind::TrustRegion, max_iters: 40, ..FitConfig::default() };
+    let (mut better, mut total, mut before, mut after, mut prev_total) = (0, 0, 0.0, 0.0, 0.0);
+    for (g, (gesture, dist)) in [(Gesture::Wave, 0.4), (Gesture::Grab, 0.45)].into_iter().enumerate() {
+        let motion = Motion::new(&model, gesture, 0.5, dist, 0.5, 20 + g as u64);
+        let sim = simulate(&model, &motion, &sc, 0.5, 20 + g as u64);
+        for k in 0..5 {
+            let (t0, t1) = (66_667 + k * 66_667, 133_334 + k * 66_667);
+            let (p0, gt) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
+            let init = perturb(&gt, 0.16, 8840 + 10 * g as u64 + k as u64);
+            let r = fit_window(&model, &sc.camera, &sim.events.window(t0, t1), t0, t1, &p0, &init, &cfg).unwrap();
+            let bounds = Bounds::anatomical(&model, &init, cfg.trans_bound_m, cfg.shape_bound, cfg.fix_shape);
+            assert!(bounds.contains(&r.params.to_vec()), "the result left the bounds");
+            let mut full = r.params.pose;
+            if !model.flat_hand_mean {
+                full.iter_mut().zip(&model.hands_mean).for_each(|(p, m)| *p += m);
+            }
+            assert!(limits.contains(&full), "joint limits violated");
+            let (b, a) = (mpjpe(&model, &init, &gt), mpjpe(&model, &r.params, &gt));
+            let prev = mpjpe(&model, &p0, &gt);
+            eprintln!("{gesture:?} window {k}: MPJPE {b:.2} -> {a:.2} mm in {} iterations (previous frame: {prev:.2})", r.iterations);
+            prev_total += prev;
+            better += (a < b) as usize;
+            total += 1;
+            before += b;
+            after += a;
+        }
+    }
+    eprintln!(
+        "improved {better}/{total}, mean MPJPE {:.2} -> {:.2} mm (previous frame {:.2})",
+        before / total as f64,
+        after / total as f64,
+        prev_total / total as f64
+    );
+    assert!(better * 10 >= total * 9, "improved {better}/{total}");
+    // The events carry information beyond the motion prior: the fits also beat holding the
+    // previous frame (what the prior alone would give).
+    assert!(after < prev_total, "fits {after:.1} vs previous frame {prev_total:.1} (sums, mm)");
+}
+
+/// Adam with the paper's protocol stops at the first iteration whose |ΔL| ≤ 8e−5 (or at 100):
+/// every earlier iteration changed the objective by more than that.
+#[test]
+fn adam_follows_the_papers_stopping_rule() {
+    let model = hand_model::builtin::load().unwrap();
+    let sc = SimConfig::default();
+    let motion = Motion::new(&model, Gesture::Pinch, 1.0, 0.4, 0.3, 31);
+    let sim = simulate(&model, &motion, &sc, 0.3, 31);
+    let (t0, t1) = (100_000, 166_667);
+    let (p0, gt) = (motion.params_at(0.1), motion.params_at(0.166667));
+    let init = perturb(&gt, 0.16, 1);
+    let cfg = FitConfig { solver: SolverKind::Adam, ..FitConfig::default() };
+    assert_eq!((cfg.adam_lr, cfg.max_iters, cfg.tol_cost), (0.005, 100, 8e-5));
+    let r = fit_window(&model, &sc.camera, &sim.events.window(t0, t1), t0, t1, &p0, &init, &cfg).unwrap();
+    let costs: Vec<f64> = std::iter::once(r.initial.total).chain(r.trace.iter().map(|e| e.cost)).collect();
+    assert_eq!(r.trace.len() as u64, r.iterations);
+    let changes: Vec<f64> = costs.windows(2).map(|w| (w[1] - w[0]).abs()).collect();
+    let n = changes.len();
+    assert!(changes[..n - 1].iter().all(|&c| c > 8e-5), "stopped late: {changes:?}");
+    assert!(n == 100 || changes[n - 1] <= 8e-5, "stopped early: last change {}", changes[n - 1]);
+    assert!(r.terms.total < r.initial.total);
+}
