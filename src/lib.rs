@@ -26,10 +26,14 @@ pub mod interp;
 pub mod iwe;
 pub mod metrics;
 pub mod objective;
+pub mod predictions;
 pub mod preview;
 pub mod raster;
 pub mod repr;
 pub mod sim;
 pub mod solve;
+pub mod track;
+#[cfg(feature = "viz")]
+pub mod viz;
 
 pub use hand_model;

@@ -6,6 +6,9 @@ use std::path::Path;
 
 use nalgebra::{Matrix3, Vector3};
 
+use crate::flow::FlowField;
+use crate::iwe::Iwe;
+
 /// Errors of the preview renderer.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -150,6 +153,47 @@ pub fn render_mesh(vertices: &[[f64; 3]], faces: &[[u32; 3]], view: &View, width
         return Err(PreviewError::Empty("no triangle in view".into()));
     }
     Ok(img)
+}
+
+/// Red = positive (ON), green = negative (OFF), as in the paper's figures.
+pub fn iwe_image(img: &Iwe) -> RgbImage {
+    let plane = img.width * img.height;
+    let max = img.data.iter().fold(0.0f64, |m, &x| m.max(x)).max(1e-9);
+    let gain = 255.0 / (0.5 * max).max(1e-9);
+    let mut out = RgbImage::new(img.width, img.height, [0, 0, 0]);
+    for (k, p) in out.data.chunks_exact_mut(3).enumerate() {
+        p[0] = (img.data[k] * gain).min(255.0) as u8;
+        p[1] = (img.data[plane + k] * gain).min(255.0) as u8;
+    }
+    out
+}
+
+/// The usual optical-flow colour wheel: hue = direction, saturation = magnitude / max.
+pub fn flow_image(f: &FlowField) -> RgbImage {
+    let max = f.flow.iter().map(|v| (v[0] * v[0] + v[1] * v[1]).sqrt()).fold(0.0f64, f64::max).max(1e-9);
+    let mut out = RgbImage::new(f.width, f.height, [255, 255, 255]);
+    for (k, p) in out.data.chunks_exact_mut(3).enumerate() {
+        if !f.covered[k] {
+            continue;
+        }
+        let [u, v] = f.flow[k];
+        let hue = (v.atan2(u) / std::f64::consts::TAU).rem_euclid(1.0) * 6.0;
+        let sat = ((u * u + v * v).sqrt() / max).min(1.0);
+        let (i, fr) = (hue.floor() as i32, hue - hue.floor());
+        let (a, b, c) = (1.0 - sat, 1.0 - sat * fr, 1.0 - sat * (1.0 - fr));
+        let rgb = match i {
+            0 => [1.0, c, a],
+            1 => [b, 1.0, a],
+            2 => [a, 1.0, c],
+            3 => [a, b, 1.0],
+            4 => [c, a, 1.0],
+            _ => [1.0, a, b],
+        };
+        for d in 0..3 {
+            p[d] = (255.0 * rgb[d]) as u8;
+        }
+    }
+    out
 }
 
 #[cfg(test)]

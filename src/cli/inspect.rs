@@ -7,11 +7,10 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use evhandfit::dataset::Sequence;
 use evhandfit::flow::mesh::{MeshFlow, MeshFlowConfig};
-use evhandfit::flow::FlowField;
-use evhandfit::iwe::{normalised_times, warp_and_vote, Iwe};
+use evhandfit::iwe::{normalised_times, warp_and_vote};
 use evhandfit::objective::cm::event_flow;
 use evhandfit::objective::total::{objective_with_gradient, ObjectiveConfig};
-use evhandfit::preview::RgbImage;
+use evhandfit::preview::{flow_image, iwe_image};
 use hand_model::io::{ArrayData, RawArray};
 use hand_model::{builtin, HandParams};
 
@@ -69,47 +68,6 @@ fn write_npz(path: &Path, arrays: &[(&str, Vec<usize>, Vec<f64>)]) -> Result<()>
     std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
 }
 
-/// Red = positive (ON), green = negative (OFF), as in the paper's figures.
-fn iwe_png(img: &Iwe) -> RgbImage {
-    let plane = img.width * img.height;
-    let max = img.data.iter().fold(0.0f64, |m, &x| m.max(x)).max(1e-9);
-    let gain = 255.0 / (0.5 * max).max(1e-9);
-    let mut out = RgbImage::new(img.width, img.height, [0, 0, 0]);
-    for (k, p) in out.data.chunks_exact_mut(3).enumerate() {
-        p[0] = (img.data[k] * gain).min(255.0) as u8;
-        p[1] = (img.data[plane + k] * gain).min(255.0) as u8;
-    }
-    out
-}
-
-/// The usual optical-flow colour wheel: hue = direction, saturation = magnitude / max.
-fn flow_png(f: &FlowField) -> RgbImage {
-    let max = f.flow.iter().map(|v| (v[0] * v[0] + v[1] * v[1]).sqrt()).fold(0.0f64, f64::max).max(1e-9);
-    let mut out = RgbImage::new(f.width, f.height, [255, 255, 255]);
-    for (k, p) in out.data.chunks_exact_mut(3).enumerate() {
-        if !f.covered[k] {
-            continue;
-        }
-        let [u, v] = f.flow[k];
-        let hue = (v.atan2(u) / std::f64::consts::TAU).rem_euclid(1.0) * 6.0;
-        let sat = ((u * u + v * v).sqrt() / max).min(1.0);
-        let (i, fr) = (hue.floor() as i32, hue - hue.floor());
-        let (a, b, c) = (1.0 - sat, 1.0 - sat * fr, 1.0 - sat * (1.0 - fr));
-        let rgb = match i {
-            0 => [1.0, c, a],
-            1 => [b, 1.0, a],
-            2 => [a, 1.0, c],
-            3 => [a, b, 1.0],
-            4 => [c, a, 1.0],
-            _ => [1.0, a, b],
-        };
-        for d in 0..3 {
-            p[d] = (255.0 * rgb[d]) as u8;
-        }
-    }
-    out
-}
-
 pub fn run(cmd: InspectCommand) -> Result<()> {
     let (a, iwe_too) = match cmd {
         InspectCommand::Iwe(a) => (a, true),
@@ -128,7 +86,7 @@ pub fn run(cmd: InspectCommand) -> Result<()> {
     let cam = seq.camera;
     let mf = MeshFlow::compute(&model, &cam, &p0, &p1, &MeshFlowConfig { samples: cfg.samples.clone(), space: cfg.rotation_space });
     let (w, h) = (mf.field.width, mf.field.height);
-    flow_png(&mf.field).write_png(&a.out.join("flow.png"))?;
+    flow_image(&mf.field).write_png(&a.out.join("flow.png"))?;
     write_npz(
         &a.out.join("flow.npz"),
         &[
@@ -151,11 +109,11 @@ pub fn run(cmd: InspectCommand) -> Result<()> {
     let tt = normalised_times(&win, t0, t1);
     let flow = event_flow(&win, &mf.field);
     let (fw, bw) = (warp_and_vote(&win, &tt, &flow, 1.0, w, h), warp_and_vote(&win, &tt, &flow, 0.0, w, h));
-    iwe_png(&fw).write_png(&a.out.join("iwe_fw.png"))?;
-    iwe_png(&bw).write_png(&a.out.join("iwe_bw.png"))?;
+    iwe_image(&fw).write_png(&a.out.join("iwe_fw.png"))?;
+    iwe_image(&bw).write_png(&a.out.join("iwe_bw.png"))?;
     let zero = vec![[0.0; 2]; win.len()];
     let raw = warp_and_vote(&win, &tt, &zero, 1.0, w, h);
-    iwe_png(&raw).write_png(&a.out.join("events.png"))?;
+    iwe_image(&raw).write_png(&a.out.join("events.png"))?;
     write_npz(
         &a.out.join("iwe.npz"),
         &[

@@ -1,10 +1,16 @@
 //! Command-line parsing and dispatch (clap). Library errors become `anyhow` errors here only.
 
+mod common;
 mod demo;
 mod events;
+mod fit;
 mod inspect;
+mod logging;
+mod merge;
 mod model;
+mod refine;
 mod simulate;
+mod track;
 
 use clap::{Parser, Subcommand};
 
@@ -18,9 +24,17 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Runs the built-in hand through forward kinematics and Jacobians at a few poses and
-    /// renders them (no downloads needed).
+    /// Simulates a short sequence with the built-in hand, fits perturbed starts, prints the
+    /// MPJPE before and after and writes demo.rrd (no downloads needed).
     Demo(demo::DemoArgs),
+    /// Fits one window of a sequence.
+    Fit(fit::FitArgs),
+    /// Tracks whole sequences window by window.
+    Track(track::TrackArgs),
+    /// Refines a network's predictions (JSON/CSV/npz, EvHandPose layout).
+    Refine(refine::RefineArgs),
+    /// Merges sharded `track` outputs.
+    Merge(merge::MergeArgs),
     /// Hand model files: info, convert, forward, render, build-builtin.
     #[command(subcommand)]
     Model(model::ModelCommand),
@@ -38,6 +52,10 @@ pub fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo(a) => demo::run(&a),
+        Command::Fit(a) => fit::run(&a),
+        Command::Track(a) => track::run(&a),
+        Command::Refine(a) => refine::run(&a),
+        Command::Merge(a) => merge::run(&a),
         Command::Model(c) => model::run(c),
         Command::Events(c) => events::run(c),
         Command::Inspect(c) => inspect::run(c),

@@ -40,6 +40,7 @@ pub enum EdgeForm {
 
 /// Settings.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct EdgeConfig {
     /// The variant.
     pub form: EdgeForm,

@@ -22,7 +22,7 @@ use crate::iwe::{Focus, SparseIwe};
 
 /// Objective settings (serde: the config file users edit).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct ObjectiveConfig {
     /// λ_CM (on −focus).
     pub lambda_cm: f64,
@@ -110,7 +110,7 @@ impl ObjectiveConfig {
 }
 
 /// Each term's value (unweighted) and the weighted total.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Terms {
     /// L_CM = −(f_fw + f_bw).
     pub cm: f64,

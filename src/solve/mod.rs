@@ -11,6 +11,7 @@
 pub mod adam;
 pub mod problem;
 pub mod trust_region;
+pub mod uncertainty;
 
 use std::sync::{Arc, Mutex};
 
@@ -53,7 +54,7 @@ impl std::str::FromStr for SolverKind {
 
 /// Fitting settings (serde: part of the config file).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct FitConfig {
     /// The objective.
     pub objective: ObjectiveConfig,
@@ -71,6 +72,8 @@ pub struct FitConfig {
     pub trans_bound_m: f64,
     /// Shape bound (±, per β).
     pub shape_bound: f64,
+    /// Compute the uncertainty at the result ([`uncertainty::uncertainty`]).
+    pub uncertainty: bool,
 }
 
 impl Default for FitConfig {
@@ -84,6 +87,7 @@ impl Default for FitConfig {
             fix_shape: false,
             trans_bound_m: 0.05,
             shape_bound: 3.0,
+            uncertainty: false,
         }
     }
 }
@@ -97,20 +101,35 @@ pub struct TraceEntry {
     pub cost: f64,
     /// Best objective so far.
     pub best_cost: f64,
+    /// The iterate φ₁ (61 values, the `HandParams` layout).
+    pub params: Vec<f64>,
 }
 
-/// An argmin observer that records every iteration.
+/// An argmin observer that records every iteration (for the JSON trace and Rerun).
 #[derive(Debug, Clone, Default)]
 pub struct TraceObserver {
     /// The entries (shared with the caller).
     pub entries: Arc<Mutex<Vec<TraceEntry>>>,
 }
 
-impl<I: State<Float = f64>> Observe<I> for TraceObserver {
-    fn observe_iter(&mut self, state: &I, _kv: &KV) -> Result<(), argmin::core::Error> {
+impl TraceObserver {
+    fn record(&self, iter: u64, cost: f64, best_cost: f64, params: Option<&DVector<f64>>) {
         if let Ok(mut e) = self.entries.lock() {
-            e.push(TraceEntry { iter: state.get_iter(), cost: state.get_cost(), best_cost: state.get_best_cost() });
+            e.push(TraceEntry { iter, cost, best_cost, params: params.map(|p| p.iter().copied().collect()).unwrap_or_default() });
         }
+    }
+}
+
+impl Observe<adam::State> for TraceObserver {
+    fn observe_iter(&mut self, state: &adam::State, _kv: &KV) -> Result<(), argmin::core::Error> {
+        self.record(state.get_iter(), state.get_cost(), state.get_best_cost(), state.get_param());
+        Ok(())
+    }
+}
+
+impl Observe<trust_region::State> for TraceObserver {
+    fn observe_iter(&mut self, state: &trust_region::State, _kv: &KV) -> Result<(), argmin::core::Error> {
+        self.record(state.get_iter(), state.get_cost(), state.get_best_cost(), state.get_param());
         Ok(())
     }
 }
@@ -134,6 +153,8 @@ pub struct FitResult {
     pub termination: String,
     /// Per-iteration record.
     pub trace: Vec<TraceEntry>,
+    /// Standard deviations at the result, when asked for.
+    pub uncertainty: Option<uncertainty::Uncertainty>,
 }
 
 /// Parameter scales D (trust region): translation 1 cm, rotations 0.1 rad, shape 0.3.
@@ -215,6 +236,7 @@ pub fn fit_window(
     problem.release();
     let best = bounds.clamp(best.unwrap_or(x0).as_slice());
     let terms = problem.evaluate(&best)?.terms;
+    let unc = if cfg.uncertainty { Some(uncertainty::uncertainty(model, &problem, &best)?) } else { None };
     let params = HandParams::try_from_slice(&best).map_err(|e| argmin::core::Error::msg(e.to_string()))?;
     let trace = trace.entries.lock().map(|e| e.clone()).unwrap_or_default();
     Ok(FitResult {
@@ -226,6 +248,7 @@ pub fn fit_window(
         seconds: start.elapsed().as_secs_f64(),
         termination,
         trace,
+        uncertainty: unc,
     })
 }
 

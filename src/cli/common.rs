@@ -1,0 +1,170 @@
+//! What `fit`, `track`, `refine` and `demo` share: the solver settings (a TOML config file,
+//! every setting also a flag), the Rerun target, and safe output writing.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use evhandfit::objective::total::ObjectiveConfig;
+use evhandfit::solve::SolverKind;
+use evhandfit::track::{InitKind, TrackConfig};
+
+/// Solver and tracking settings. Precedence: flags, then `--config`, then the defaults.
+#[derive(Debug, Clone, Args, Default)]
+pub struct SolveArgs {
+    /// A TOML config file: the fields of `TrackConfig` (`window_us`, `init`, …), with `[fit]`
+    /// and `[fit.objective]` tables (docs/CONFIG.md).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Objective preset: `fit` (default), `paper`, `reference-code`.
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// Solver: `trust-region` (default), `adam`, `lbfgs`.
+    #[arg(long)]
+    pub solver: Option<SolverKind>,
+    /// Iteration cap per window.
+    #[arg(long)]
+    pub max_iters: Option<u64>,
+    /// Stop when an iteration changes the objective by at most this.
+    #[arg(long)]
+    pub tol: Option<f64>,
+    /// λ_CM.
+    #[arg(long)]
+    pub lambda_cm: Option<f64>,
+    /// λ_edge.
+    #[arg(long)]
+    pub lambda_edge: Option<f64>,
+    /// λ_smooth.
+    #[arg(long)]
+    pub lambda_smooth: Option<f64>,
+    /// Events per window at most (seeded subsample beyond).
+    #[arg(long)]
+    pub event_cap: Option<usize>,
+    /// Hold the shape at its initial value.
+    #[arg(long)]
+    pub fix_shape: bool,
+    /// Window length (ms).
+    #[arg(long)]
+    pub window_ms: Option<f64>,
+    /// Distance between window ends (ms); default: the window length.
+    #[arg(long)]
+    pub stride_ms: Option<f64>,
+    /// Initialiser: `previous`, `constant-velocity`, `external` (needs --predictions).
+    #[arg(long)]
+    pub init: Option<InitKind>,
+    /// Per-frame uncertainty (keypoint standard deviations, mm).
+    #[arg(long)]
+    pub uncertainty: bool,
+    /// At most this many windows.
+    #[arg(long)]
+    pub max_frames: Option<usize>,
+}
+
+impl SolveArgs {
+    /// The settings.
+    pub fn track_config(&self) -> Result<TrackConfig> {
+        let mut c = match &self.config {
+            Some(p) => {
+                let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+                toml::from_str::<TrackConfig>(&text).with_context(|| format!("{}: bad config", p.display()))?
+            }
+            None => TrackConfig::default(),
+        };
+        if let Some(name) = &self.preset {
+            c.fit.objective =
+                ObjectiveConfig::preset(name).with_context(|| format!("unknown preset `{name}` (fit, paper, reference-code)"))?;
+        }
+        let o = &mut c.fit.objective;
+        for (v, slot) in
+            [(self.lambda_cm, &mut o.lambda_cm), (self.lambda_edge, &mut o.lambda_edge), (self.lambda_smooth, &mut o.lambda_smooth)]
+        {
+            if let Some(v) = v {
+                if !v.is_finite() || v < 0.0 {
+                    bail!("weights must be finite and ≥ 0 (got {v})");
+                }
+                *slot = v;
+            }
+        }
+        if let Some(n) = self.event_cap {
+            o.event_cap = n.max(1);
+        }
+        if let Some(s) = self.solver {
+            c.fit.solver = s;
+        }
+        if let Some(n) = self.max_iters {
+            c.fit.max_iters = n;
+        }
+        if let Some(t) = self.tol {
+            c.fit.tol_cost = t;
+        }
+        c.fit.fix_shape |= self.fix_shape;
+        c.uncertainty |= self.uncertainty;
+        if let Some(w) = self.window_ms {
+            c.window_us = (w * 1e3).round() as i64;
+            c.stride_us = c.window_us;
+        }
+        if let Some(s) = self.stride_ms {
+            c.stride_us = (s * 1e3).round() as i64;
+        }
+        if c.window_us <= 0 || c.stride_us <= 0 {
+            bail!("window and stride must be positive ({} µs, {} µs)", c.window_us, c.stride_us);
+        }
+        if let Some(i) = self.init {
+            c.init = i;
+        }
+        if let Some(n) = self.max_frames {
+            c.max_frames = n;
+        }
+        Ok(c)
+    }
+}
+
+/// Where Rerun logs go (at most one).
+#[derive(Debug, Clone, Args, Default)]
+pub struct VizArgs {
+    /// Save the log to an `.rrd` file.
+    #[arg(long)]
+    pub rerun_save: Option<PathBuf>,
+    /// Start a Rerun viewer (`rerun` on PATH) and log to it.
+    #[arg(long)]
+    pub rerun_spawn: bool,
+    /// Log to a running viewer, e.g. `rerun+http://127.0.0.1:9876/proxy`.
+    #[arg(long)]
+    pub rerun_connect: Option<String>,
+}
+
+impl VizArgs {
+    /// Whether any target is set.
+    pub fn any(&self) -> bool {
+        self.rerun_save.is_some() || self.rerun_spawn || self.rerun_connect.is_some()
+    }
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same folder and a rename, so that
+/// an interrupted run never leaves a half-written output. Refuses to replace an existing file
+/// unless `force`.
+pub fn write_atomic(path: &Path, bytes: &[u8], force: bool) -> Result<()> {
+    if path.exists() && !force {
+        bail!("{} exists (pass --force to overwrite)", path.display());
+    }
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+}
+
+/// Refuses an output that is one of the inputs (inputs are never written).
+pub fn check_not_input(out: &Path, inputs: &[&Path]) -> Result<()> {
+    let canon = |p: &Path| p.canonicalize().ok();
+    if let Some(o) = canon(out) {
+        for i in inputs {
+            if canon(i).as_ref() == Some(&o) {
+                bail!("{} is an input; choose another output", out.display());
+            }
+        }
+    }
+    Ok(())
+}

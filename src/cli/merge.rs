@@ -1,0 +1,86 @@
+//! `evhandfit merge`: the outputs of sharded `track` runs (`<name>.json` files) in one file,
+//! with the summary over all sequences (frame-weighted: the pooled PCK is the frame-weighted
+//! mean of the per-sequence curves, so the pooled AUC is too).
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use evhandfit::track::Summary;
+
+use super::common::{check_not_input, write_atomic};
+use super::track::SequenceOutput;
+
+#[derive(Debug, Args)]
+pub struct MergeArgs {
+    /// Track outputs (`<name>.json`), or folders holding them.
+    #[arg(required = true)]
+    pub inputs: Vec<PathBuf>,
+    /// The merged file.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Overwrite an existing output.
+    #[arg(long)]
+    pub force: bool,
+}
+
+#[derive(Debug, serde::Serialize)]
+struct Merged {
+    sequences: Vec<SequenceOutput>,
+    summary: Option<Summary>,
+}
+
+pub fn run(a: &MergeArgs) -> Result<()> {
+    let mut files = vec![];
+    for p in &a.inputs {
+        if p.is_dir() {
+            let mut inner: Vec<PathBuf> = std::fs::read_dir(p)?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|f| f.extension().is_some_and(|e| e == "json"))
+                .collect();
+            inner.sort();
+            files.extend(inner);
+        } else {
+            files.push(p.clone());
+        }
+    }
+    check_not_input(&a.out, &files.iter().map(PathBuf::as_path).collect::<Vec<_>>())?;
+    let mut seqs: Vec<SequenceOutput> = vec![];
+    for f in &files {
+        let text = std::fs::read_to_string(f).with_context(|| format!("reading {}", f.display()))?;
+        let s: SequenceOutput = serde_json::from_str(&text).with_context(|| format!("{}: not a track output", f.display()))?;
+        if seqs.iter().any(|o| o.sequence == s.sequence) {
+            bail!("sequence {} appears twice (in {})", s.sequence, f.display());
+        }
+        seqs.push(s);
+    }
+    seqs.sort_by(|a, b| a.sequence.cmp(&b.sequence));
+    let with: Vec<&Summary> = seqs.iter().filter_map(|s| s.summary.as_ref()).collect();
+    let n: usize = with.iter().map(|s| s.frames).sum();
+    let summary = (n > 0).then(|| {
+        let w = |g: &dyn Fn(&Summary) -> f64| with.iter().map(|s| g(s) * s.frames as f64).sum::<f64>() / n as f64;
+        Summary {
+            frames: n,
+            mpjpe_mm: w(&|s| s.mpjpe_mm),
+            pa_mpjpe_mm: w(&|s| s.pa_mpjpe_mm),
+            auc: w(&|s| s.auc),
+            mpjpe_2d_px: w(&|s| s.mpjpe_2d_px),
+            init_mpjpe_mm: w(&|s| s.init_mpjpe_mm),
+            median_ms: w(&|s| s.median_ms),
+            mean_iterations: w(&|s| s.mean_iterations),
+        }
+    });
+    if let Some(s) = &summary {
+        println!(
+            "{} sequences, {} frames with ground truth: MPJPE {:.2} mm, PA-MPJPE {:.2} mm, AUC {:.3}",
+            seqs.len(),
+            s.frames,
+            s.mpjpe_mm,
+            s.pa_mpjpe_mm,
+            s.auc
+        );
+    }
+    write_atomic(&a.out, &serde_json::to_vec_pretty(&Merged { sequences: seqs, summary })?, a.force)?;
+    println!("wrote {}", a.out.display());
+    Ok(())
+}

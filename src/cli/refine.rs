@@ -1,0 +1,165 @@
+//! `evhandfit refine`: offline refinement of a network's predictions. Each predicted frame is
+//! fitted on the window ending at its time, from the prediction, with φ₀ = the previous frame's
+//! refined result; the output has the input's format and layout (EvHandPose 61 values, camera
+//! frame), and a before/after report where the folder has ground truth.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use evhandfit::dataset::Sequence;
+use evhandfit::metrics::{mpjpe_mm, pa_mpjpe_mm, RootInMean};
+use evhandfit::predictions::{self, Format, Prediction};
+use evhandfit::solve::fit_window;
+use evhandfit::track::gt_keypoints;
+use hand_model::{builtin, KeypointOrder};
+use indicatif::ProgressBar;
+
+use super::common::{check_not_input, write_atomic, SolveArgs, VizArgs};
+use super::logging::{FitLog, Logger};
+
+#[derive(Debug, Args)]
+pub struct RefineArgs {
+    /// The sequence folder (events and camera; ground truth optional).
+    #[arg(long)]
+    pub sequence: PathBuf,
+    /// Predictions: `.json`, `.csv` or `.npz` (EvHandPose layout, docs/CLI.md).
+    #[arg(long)]
+    pub predictions: PathBuf,
+    /// Refined predictions, same format as the input.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The before/after report (JSON).
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Overwrite existing outputs.
+    #[arg(long)]
+    pub force: bool,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub solve: SolveArgs,
+    #[command(flatten)]
+    pub viz: VizArgs,
+}
+
+#[derive(Debug, serde::Serialize)]
+struct Row {
+    frame: Option<usize>,
+    t_us: i64,
+    events: usize,
+    iterations: u64,
+    ms: f64,
+    before_mpjpe_mm: Option<f64>,
+    after_mpjpe_mm: Option<f64>,
+    before_pa_mpjpe_mm: Option<f64>,
+    after_pa_mpjpe_mm: Option<f64>,
+}
+
+pub fn run(a: &RefineArgs) -> Result<()> {
+    let cfg = a.solve.track_config()?;
+    if Format::of(&a.out)? != Format::of(&a.predictions)? {
+        bail!("--out must have the input's format ({})", a.predictions.display());
+    }
+    check_not_input(&a.out, &[&a.predictions, &a.sequence])?;
+    if a.out.exists() && !a.force {
+        bail!("{} exists (pass --force to overwrite)", a.out.display());
+    }
+    let model = builtin::load()?;
+    let seq = Sequence::load(&a.sequence).with_context(|| format!("loading {}", a.sequence.display()))?;
+    let events = seq.events()?;
+    let preds = predictions::read(&a.predictions)?;
+    let time_of = |p: &Prediction| -> Result<i64> {
+        p.t_us
+            .or_else(|| p.frame.and_then(|id| seq.frames.iter().find(|f| f.id == id).map(|f| f.t_us)))
+            .with_context(|| format!("prediction for frame {:?}: no time (give t_us, or a frame the sequence annotates)", p.frame))
+    };
+    let mut order: Vec<(usize, i64)> = preds.iter().enumerate().map(|(i, p)| Ok((i, time_of(p)?))).collect::<Result<_>>()?;
+    order.sort_by_key(|&(_, t)| t);
+    let logger = Logger::open(&a.viz, &model, &seq.camera)?;
+    let bar = if a.json { ProgressBar::hidden() } else { ProgressBar::new(preds.len() as u64) };
+    let mut refined = preds.clone();
+    let mut rows = vec![];
+    let mut prev = None;
+    for (k, &(i, t1)) in order.iter().enumerate() {
+        let p = &preds[i];
+        let t0 = t1 - cfg.window_us;
+        let w = events.window(t0, t1);
+        let p0 = prev.unwrap_or(p.params);
+        let (out, iterations, ms) = if w.len() < cfg.min_events || cfg.fit.max_iters == 0 {
+            (p.params, 0, 0.0)
+        } else {
+            let r = fit_window(&model, &seq.camera, &w, t0, t1, &p0, &p.params, &cfg.fit)
+                .map_err(|e| anyhow::anyhow!("frame {:?}: {e}", p.frame))?;
+            if logger.active() {
+                let gt = p.frame.and_then(|id| seq.frames.iter().find(|f| f.id == id).and_then(|f| f.params));
+                logger.log_fit(&FitLog {
+                    model: &model,
+                    camera: &seq.camera,
+                    events: w,
+                    t0,
+                    t1,
+                    p0: &p0,
+                    gt: gt.as_ref(),
+                    objective: &cfg.fit.objective,
+                    frame: k as i64,
+                    init: &p.params,
+                    fit: &r,
+                })?;
+            }
+            (r.params, r.iterations, r.seconds * 1e3)
+        };
+        refined[i].params = out;
+        prev = Some(out);
+        let gt = p.frame.and_then(|id| gt_keypoints(&model, &seq, id));
+        let kp = |q: &hand_model::HandParams| model.forward(q).keypoints(KeypointOrder::OpenPose);
+        let m = |q: &hand_model::HandParams| gt.and_then(|g| mpjpe_mm(&kp(q), &g, 0, RootInMean::Exclude).ok());
+        let pa = |q: &hand_model::HandParams| gt.and_then(|g| pa_mpjpe_mm(&kp(q), &g).ok());
+        rows.push(Row {
+            frame: p.frame,
+            t_us: t1,
+            events: w.len(),
+            iterations,
+            ms,
+            before_mpjpe_mm: m(&p.params),
+            after_mpjpe_mm: m(&out),
+            before_pa_mpjpe_mm: pa(&p.params),
+            after_pa_mpjpe_mm: pa(&out),
+        });
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    logger.flush()?;
+    write_atomic(&a.out, &predictions::encode(&refined, Format::of(&a.out)?)?, a.force)?;
+    let with: Vec<&Row> = rows.iter().filter(|r| r.before_mpjpe_mm.is_some()).collect();
+    let mean = |g: &dyn Fn(&Row) -> Option<f64>| with.iter().filter_map(|r| g(r)).sum::<f64>() / with.len().max(1) as f64;
+    let summary = serde_json::json!({
+        "frames": rows.len(),
+        "frames_with_ground_truth": with.len(),
+        "before_mpjpe_mm": mean(&|r| r.before_mpjpe_mm),
+        "after_mpjpe_mm": mean(&|r| r.after_mpjpe_mm),
+        "before_pa_mpjpe_mm": mean(&|r| r.before_pa_mpjpe_mm),
+        "after_pa_mpjpe_mm": mean(&|r| r.after_pa_mpjpe_mm),
+    });
+    let report = serde_json::json!({ "summary": summary, "frames": rows });
+    if let Some(r) = &a.report {
+        write_atomic(r, &serde_json::to_vec_pretty(&report)?, a.force)?;
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!("refined {} frames → {}", rows.len(), a.out.display());
+        if !with.is_empty() {
+            println!(
+                "{} with ground truth: MPJPE {:.2} → {:.2} mm, PA-MPJPE {:.2} → {:.2} mm",
+                with.len(),
+                summary["before_mpjpe_mm"].as_f64().unwrap_or(0.0),
+                summary["after_mpjpe_mm"].as_f64().unwrap_or(0.0),
+                summary["before_pa_mpjpe_mm"].as_f64().unwrap_or(0.0),
+                summary["after_pa_mpjpe_mm"].as_f64().unwrap_or(0.0)
+            );
+        }
+    }
+    Ok(())
+}

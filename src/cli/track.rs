@@ -1,0 +1,296 @@
+//! `evhandfit track`: fit whole sequences window by window, sequences in parallel (rayon),
+//! results per sequence as JSON and CSV, metrics against ground truth where the folder has it.
+//! Interrupted runs keep every finished frame (`<name>.partial.jsonl`, one line per frame,
+//! flushed as it is finished) and resume after the last one.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use evhandfit::dataset::Sequence;
+use evhandfit::predictions;
+use evhandfit::track::{gt_keypoints, summarise, track, FrameResult, InitKind, Summary, TrackConfig};
+use hand_model::{builtin, HandParams};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+
+use super::common::{check_not_input, write_atomic, SolveArgs, VizArgs};
+use super::logging::{FitLog, Logger};
+
+#[derive(Debug, Args)]
+pub struct TrackArgs {
+    /// Sequence folders (EvRealHands or simulated); repeatable.
+    #[arg(long = "sequence")]
+    pub sequences: Vec<PathBuf>,
+    /// A folder whose sub-folders with an `annot.json` are the sequences.
+    #[arg(long)]
+    pub sequences_in: Option<PathBuf>,
+    /// Output folder: `<name>.json`, `<name>.csv` per sequence.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Predictions (JSON/CSV/npz, EvHandPose layout) for `--init external` and the start pose.
+    #[arg(long)]
+    pub predictions: Option<PathBuf>,
+    /// Only this shard of the sequences, `i/N` (0-based), e.g. a Slurm array index.
+    #[arg(long)]
+    pub shard: Option<String>,
+    /// Overwrite finished outputs and ignore partial ones.
+    #[arg(long)]
+    pub force: bool,
+    /// Print the summaries as JSON.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub solve: SolveArgs,
+    #[command(flatten)]
+    pub viz: VizArgs,
+}
+
+/// A sequence's output file.
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+pub struct SequenceOutput {
+    pub sequence: String,
+    pub config: TrackConfig,
+    pub frames: Vec<FrameResult>,
+    pub summary: Option<Summary>,
+}
+
+/// `i/N` → (i, N).
+pub fn parse_shard(s: &str) -> Result<(usize, usize)> {
+    let (i, n) = s.split_once('/').with_context(|| format!("--shard {s:?}: expected i/N"))?;
+    let (i, n): (usize, usize) =
+        (i.trim().parse().with_context(|| format!("--shard {s:?}"))?, n.trim().parse().with_context(|| format!("--shard {s:?}"))?);
+    if n == 0 || i >= n {
+        bail!("--shard {s:?}: need 0 ≤ i < N");
+    }
+    Ok((i, n))
+}
+
+fn sequence_list(a: &TrackArgs) -> Result<Vec<PathBuf>> {
+    let mut seqs = a.sequences.clone();
+    if let Some(root) = &a.sequences_in {
+        let mut sub: Vec<PathBuf> = std::fs::read_dir(root)
+            .with_context(|| format!("reading {}", root.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.join("annot.json").is_file())
+            .collect();
+        sub.sort();
+        seqs.extend(sub);
+    }
+    if seqs.is_empty() {
+        bail!("no sequences: pass --sequence DIR or --sequences-in ROOT");
+    }
+    for s in &seqs {
+        if !s.join("annot.json").is_file() {
+            bail!("{}: not a sequence folder (no annot.json)", s.display());
+        }
+    }
+    if let Some(sh) = &a.shard {
+        let (i, n) = parse_shard(sh)?;
+        seqs = seqs.into_iter().enumerate().filter(|(k, _)| k % n == i).map(|(_, s)| s).collect();
+    }
+    Ok(seqs)
+}
+
+fn name_of(dir: &Path) -> String {
+    dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "sequence".into())
+}
+
+/// The CSV table of a sequence's frames.
+fn csv(frames: &[FrameResult]) -> String {
+    let mut s = String::from(
+        "frame,t0_us,t1_us,annotation,events,iterations,ms,total,cm,edge,smooth,mpjpe_mm,pa_mpjpe_mm,mpjpe_2d_px,init_mpjpe_mm,status",
+    );
+    for k in 0..61 {
+        s.push_str(&format!(",phi{k}"));
+    }
+    for k in 0..21 {
+        s.push_str(&format!(",kp{k}_x,kp{k}_y,kp{k}_z"));
+    }
+    s.push('\n');
+    for f in frames {
+        let t = f.terms.as_ref();
+        let m = f.metrics.as_ref();
+        let opt = |v: Option<f64>| v.map(|x| format!("{x:?}")).unwrap_or_default();
+        s.push_str(&format!(
+            "{},{},{},{},{},{},{:.3},{},{},{},{},{},{},{},{},\"{}\"",
+            f.frame,
+            f.t0,
+            f.t1,
+            f.annotation.map(|a| a.to_string()).unwrap_or_default(),
+            f.events,
+            f.iterations,
+            f.seconds * 1e3,
+            opt(t.map(|t| t.total)),
+            opt(t.map(|t| t.cm)),
+            opt(t.map(|t| t.edge)),
+            opt(t.map(|t| t.smooth)),
+            opt(m.map(|m| m.mpjpe_mm)),
+            opt(m.map(|m| m.pa_mpjpe_mm)),
+            opt(m.map(|m| m.mpjpe_2d_px)),
+            opt(m.map(|m| m.init_mpjpe_mm)),
+            f.status.replace('"', "'")
+        ));
+        for x in &f.params {
+            s.push_str(&format!(",{x:?}"));
+        }
+        for k in &f.keypoints {
+            s.push_str(&format!(",{:?},{:?},{:?}", k[0], k[1], k[2]));
+        }
+        s.push('\n');
+    }
+    s
+}
+
+fn run_one(dir: &Path, a: &TrackArgs, cfg: &TrackConfig, logger: Option<&Logger>, bars: &MultiProgress) -> Result<Option<Summary>> {
+    let model = builtin::load()?;
+    let name = name_of(dir);
+    let (json_out, csv_out, partial) =
+        (a.out.join(format!("{name}.json")), a.out.join(format!("{name}.csv")), a.out.join(format!("{name}.partial.jsonl")));
+    if json_out.exists() && !a.force {
+        eprintln!("{name}: {} exists, skipped (--force to redo)", json_out.display());
+        return Ok(None);
+    }
+    let seq = Sequence::load(dir).with_context(|| format!("loading {}", dir.display()))?;
+    let events = seq.events().with_context(|| format!("reading the events of {}", dir.display()))?;
+    let preds = match &a.predictions {
+        Some(p) => predictions::read(p)?,
+        None => vec![],
+    };
+    let pred_time =
+        |p: &predictions::Prediction| p.t_us.or_else(|| p.frame.and_then(|id| seq.frames.iter().find(|f| f.id == id).map(|f| f.t_us)));
+    let external = |t: i64| preds.iter().find(|p| pred_time(p).is_some_and(|pt| (pt - t).abs() <= 500)).map(|p| p.params);
+    if cfg.init == InitKind::External && preds.is_empty() {
+        bail!("--init external needs --predictions");
+    }
+    // Start: the first annotated frame with MANO parameters, else the first prediction.
+    let (start, start_us) = match seq.frames.iter().find(|f| f.params.is_some()) {
+        Some(f) => (f.params.unwrap_or_else(HandParams::zeros), f.t_us),
+        None => {
+            preds.iter().find_map(|p| Some((p.params, pred_time(p)?))).context("no start pose: no MANO annotation and no prediction")?
+        }
+    };
+    // Resume.
+    let done: Vec<FrameResult> = if partial.exists() && !a.force {
+        let text = std::fs::read_to_string(&partial)?;
+        text.lines().filter(|l| !l.trim().is_empty()).map_while(|l| serde_json::from_str(l).ok()).collect()
+    } else {
+        vec![]
+    };
+    std::fs::create_dir_all(&a.out)?;
+    let mut log_file =
+        std::fs::OpenOptions::new().create(true).write(true).append(!done.is_empty()).truncate(done.is_empty()).open(&partial)?;
+    if !done.is_empty() {
+        // Rewrite the readable prefix (drops a torn last line).
+        log_file = std::fs::File::create(&partial)?;
+        for f in &done {
+            writeln!(log_file, "{}", serde_json::to_string(f)?)?;
+        }
+        eprintln!("{name}: resuming after {} finished frames", done.len());
+    }
+    let last = events.t.last().copied().unwrap_or(start_us);
+    let total = evhandfit::track::window_ends(start_us, last, cfg).len() as u64;
+    let bar = bars.add(ProgressBar::new(total));
+    bar.set_style(
+        ProgressStyle::with_template("{prefix:>12} {bar:30} {pos}/{len} frames {msg} [{elapsed}<{eta}]")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar.set_prefix(name.clone());
+    bar.set_position(done.len() as u64);
+    let mut write_err = None;
+    let frames = track(&model, &seq, &events, cfg, &start, start_us, &external, &done, &mut |f, fit, p0, init| {
+        if let Err(e) = serde_json::to_string(f)
+            .map_err(anyhow::Error::from)
+            .and_then(|l| Ok(writeln!(log_file, "{l}")?))
+            .and_then(|_| Ok(log_file.flush()?))
+        {
+            write_err.get_or_insert(e);
+        }
+        if let (Some(lg), Some(fit)) = (logger, fit) {
+            let gt = f.annotation.and_then(|id| seq.frames.iter().find(|g| g.id == id).and_then(|g| g.params));
+            let w = events.window(f.t0, f.t1);
+            let entry = FitLog {
+                model: &model,
+                camera: &seq.camera,
+                events: w,
+                t0: f.t0,
+                t1: f.t1,
+                p0,
+                gt: gt.as_ref(),
+                objective: &cfg.fit.objective,
+                frame: f.frame as i64,
+                init,
+                fit,
+            };
+            if let Err(e) = lg.log_fit(&entry) {
+                write_err.get_or_insert(e);
+            }
+        }
+        bar.inc(1);
+        if let Some(m) = &f.metrics {
+            bar.set_message(format!("MPJPE {:.1} mm", m.mpjpe_mm));
+        }
+    })?;
+    if let Some(e) = write_err {
+        return Err(e.context(format!("{name}: writing results")));
+    }
+    bar.finish();
+    let summary = summarise(&frames, &|f| f.annotation.and_then(|id| gt_keypoints(&model, &seq, id)));
+    let out = SequenceOutput { sequence: name.clone(), config: cfg.clone(), frames, summary: summary.clone() };
+    write_atomic(&csv_out, csv(&out.frames).as_bytes(), true)?;
+    write_atomic(&json_out, &serde_json::to_vec_pretty(&out)?, true)?;
+    std::fs::remove_file(&partial).ok();
+    Ok(summary)
+}
+
+pub fn run(a: &TrackArgs) -> Result<()> {
+    let cfg = a.solve.track_config()?;
+    let seqs = sequence_list(a)?;
+    let inputs: Vec<&Path> = seqs.iter().map(PathBuf::as_path).chain(a.predictions.as_deref()).collect();
+    check_not_input(&a.out, &inputs)?;
+    let bars = MultiProgress::new();
+    if a.json {
+        bars.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let results: Vec<(String, Result<Option<Summary>>)> = if a.viz.any() {
+        if seqs.len() != 1 {
+            bail!("Rerun logging follows one sequence: pass one --sequence with --rerun-*");
+        }
+        let seq = Sequence::load(&seqs[0]).with_context(|| format!("loading {}", seqs[0].display()))?;
+        let model = builtin::load()?;
+        let logger = Logger::open(&a.viz, &model, &seq.camera)?;
+        let r = run_one(&seqs[0], a, &cfg, Some(&logger), &bars);
+        logger.flush()?;
+        vec![(name_of(&seqs[0]), r)]
+    } else {
+        seqs.par_iter().map(|s| (name_of(s), run_one(s, a, &cfg, None, &bars))).collect()
+    };
+    let mut failed = 0;
+    let mut all = vec![];
+    for (name, r) in results {
+        match r {
+            Ok(Some(s)) => {
+                if !a.json {
+                    println!(
+                        "{name}: {} frames with ground truth, MPJPE {:.2} mm (start {:.2}), PA-MPJPE {:.2} mm, AUC {:.3}, 2D {:.2} px, {:.1} ms per frame (median), {:.1} iterations",
+                        s.frames, s.mpjpe_mm, s.init_mpjpe_mm, s.pa_mpjpe_mm, s.auc, s.mpjpe_2d_px, s.median_ms, s.mean_iterations
+                    );
+                }
+                all.push((name, Some(s)));
+            }
+            Ok(None) => all.push((name, None)),
+            Err(e) => {
+                eprintln!("error: {name}: {e:#}");
+                failed += 1;
+            }
+        }
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&all)?);
+    }
+    if failed > 0 {
+        bail!("{failed} sequence(s) failed");
+    }
+    Ok(())
+}

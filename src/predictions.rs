@@ -1,0 +1,344 @@
+//! Prediction files for `refine` (and `--init external`): per frame, the 61 MANO values in the
+//! EvHandPose network layout `[pose 45, trans 3, betas 10, rot 3]`, camera frame, read and
+//! written in the same format — JSON (named fields), CSV, or `.npz`.
+//!
+//! - JSON: `[{"frame": 12, "t_us": 800000, "pose": [45], "trans": [3], "betas": [10],
+//!   "rot": [3]}, …]` (`shape` is accepted for `betas`; `frame` and `t_us` are each optional,
+//!   one of them is needed), or the same objects with `"params": [61]` in the layout.
+//! - CSV: a header `frame,t_us,p0,…,p60`, then one row per frame (empty `frame` or `t_us`
+//!   allowed), values in the layout.
+//! - NPZ: `params` `[N, 61]` in the layout, with `frame` `[N]` (integers) and/or `t_us` `[N]`.
+//!
+//! Values round-trip exactly: JSON and CSV print the shortest representation that reads back
+//! to the same f64, NPZ stores `<f8`.
+
+use std::path::Path;
+
+use hand_model::io::{ArrayData, RawArray};
+use hand_model::{HandParams, NUM_PARAMS};
+use serde_json::{json, Value};
+
+/// One predicted frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Prediction {
+    /// Annotation id, when given.
+    pub frame: Option<usize>,
+    /// Event time of the frame (µs), when given.
+    pub t_us: Option<i64>,
+    /// The parameters (camera frame).
+    pub params: HandParams,
+}
+
+/// The file formats.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    /// `.json`
+    Json,
+    /// `.csv`
+    Csv,
+    /// `.npz`
+    Npz,
+}
+
+/// What went wrong reading or writing a predictions file.
+#[derive(Debug, thiserror::Error)]
+pub enum PredictionsError {
+    /// File system.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// Unknown extension.
+    #[error("{0}: unknown predictions format (expected .json, .csv or .npz)")]
+    Format(std::path::PathBuf),
+    /// A malformed entry.
+    #[error("{path}: entry {entry}: {what}")]
+    Bad {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Entry (row, object) index.
+        entry: usize,
+        /// What is wrong.
+        what: String,
+    },
+    /// A malformed file.
+    #[error("{path}: {what}")]
+    File {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What is wrong.
+        what: String,
+    },
+}
+
+impl Format {
+    /// The format of a path, by extension.
+    pub fn of(path: &Path) -> Result<Self, PredictionsError> {
+        match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+            Some("json") => Ok(Self::Json),
+            Some("csv") => Ok(Self::Csv),
+            Some("npz") => Ok(Self::Npz),
+            _ => Err(PredictionsError::Format(path.into())),
+        }
+    }
+}
+
+fn numbers(v: &Value, n: usize) -> Option<Vec<f64>> {
+    let a = v.as_array()?;
+    let x: Vec<f64> = a.iter().filter_map(Value::as_f64).collect();
+    (x.len() == n && a.len() == n).then_some(x)
+}
+
+/// Reads a predictions file.
+pub fn read(path: &Path) -> Result<Vec<Prediction>, PredictionsError> {
+    let format = Format::of(path)?;
+    let bytes = std::fs::read(path).map_err(|source| PredictionsError::Io { path: path.into(), source })?;
+    let bad = |entry: usize, what: String| PredictionsError::Bad { path: path.into(), entry, what };
+    let file = |what: String| PredictionsError::File { path: path.into(), what };
+    let layout = |entry: usize, v: &[f64]| HandParams::try_from_evhandpose_layout(v).map_err(|e| bad(entry, e.to_string()));
+    let out = match format {
+        Format::Json => {
+            let v: Value = serde_json::from_slice(&bytes).map_err(|e| file(format!("not JSON: {e}")))?;
+            let items = v.as_array().ok_or_else(|| file("expected a JSON array of frames".into()))?;
+            items
+                .iter()
+                .enumerate()
+                .map(|(i, o)| {
+                    let frame = match o.get("frame") {
+                        None | Some(Value::Null) => None,
+                        Some(f) => Some(f.as_u64().ok_or_else(|| bad(i, "`frame` is not a non-negative integer".into()))? as usize),
+                    };
+                    let t_us = match o.get("t_us") {
+                        None | Some(Value::Null) => None,
+                        Some(t) => Some(t.as_i64().ok_or_else(|| bad(i, "`t_us` is not an integer".into()))?),
+                    };
+                    if frame.is_none() && t_us.is_none() {
+                        return Err(bad(i, "needs `frame` or `t_us`".into()));
+                    }
+                    let v = if let Some(p) = o.get("params") {
+                        numbers(p, NUM_PARAMS).ok_or_else(|| bad(i, "`params` must hold 61 numbers".into()))?
+                    } else {
+                        let field = |k: &str, alt: &str, n: usize| {
+                            o.get(k)
+                                .or_else(|| o.get(alt))
+                                .and_then(|x| numbers(x, n))
+                                .ok_or_else(|| bad(i, format!("`{k}` must hold {n} numbers")))
+                        };
+                        let mut v = field("pose", "hand_pose", 45)?;
+                        v.extend(field("trans", "trans", 3)?);
+                        v.extend(field("betas", "shape", 10)?);
+                        v.extend(field("rot", "global_orient", 3)?);
+                        v
+                    };
+                    Ok(Prediction { frame, t_us, params: layout(i, &v)? })
+                })
+                .collect::<Result<Vec<_>, _>>()?
+        }
+        Format::Csv => {
+            let text = String::from_utf8(bytes).map_err(|_| file("not UTF-8 text".into()))?;
+            let mut lines = text.lines().filter(|l| !l.trim().is_empty());
+            let header = lines.next().ok_or_else(|| file("empty file".into()))?;
+            let cols: Vec<&str> = header.split(',').map(str::trim).collect();
+            if cols.len() != 2 + NUM_PARAMS || cols[0] != "frame" || cols[1] != "t_us" {
+                return Err(file(format!("header must be `frame,t_us,p0,…,p60` ({} columns found)", cols.len())));
+            }
+            lines
+                .enumerate()
+                .map(|(i, l)| {
+                    let f: Vec<&str> = l.split(',').map(str::trim).collect();
+                    if f.len() != 2 + NUM_PARAMS {
+                        return Err(bad(i, format!("{} columns, expected {}", f.len(), 2 + NUM_PARAMS)));
+                    }
+                    let frame =
+                        if f[0].is_empty() { None } else { Some(f[0].parse::<usize>().map_err(|_| bad(i, format!("frame {:?}", f[0])))?) };
+                    let t_us =
+                        if f[1].is_empty() { None } else { Some(f[1].parse::<i64>().map_err(|_| bad(i, format!("t_us {:?}", f[1])))?) };
+                    if frame.is_none() && t_us.is_none() {
+                        return Err(bad(i, "needs `frame` or `t_us`".into()));
+                    }
+                    let v = f[2..]
+                        .iter()
+                        .map(|x| x.parse::<f64>().map_err(|_| bad(i, format!("value {x:?}"))))
+                        .collect::<Result<Vec<_>, _>>()?;
+                    Ok(Prediction { frame, t_us, params: layout(i, &v)? })
+                })
+                .collect::<Result<Vec<_>, _>>()?
+        }
+        Format::Npz => {
+            let raw = hand_model::io::npz::decode(&bytes).map_err(|e| file(e.to_string()))?;
+            let params = raw.arrays.get("params").ok_or_else(|| file("no `params` array".into()))?;
+            let ArrayData::Float(values) = &params.data else { return Err(file("`params` is not a float array".into())) };
+            if params.shape.len() != 2 || params.shape[1] != NUM_PARAMS {
+                return Err(file(format!("`params` has shape {:?}, expected [N, 61]", params.shape)));
+            }
+            let n = params.shape[0];
+            let ints = |name: &str| -> Result<Option<Vec<i64>>, PredictionsError> {
+                match raw.arrays.get(name) {
+                    None => Ok(None),
+                    Some(a) if a.shape != [n] => Err(file(format!("`{name}` has shape {:?}, expected [{n}]", a.shape))),
+                    Some(RawArray { data: ArrayData::Int(v), .. }) => Ok(Some(v.clone())),
+                    Some(RawArray { data: ArrayData::Float(v), .. }) if v.iter().all(|x| x.fract() == 0.0) => {
+                        Ok(Some(v.iter().map(|&x| x as i64).collect()))
+                    }
+                    Some(_) => Err(file(format!("`{name}` is not an integer array"))),
+                }
+            };
+            let (frames, times) = (ints("frame")?, ints("t_us")?);
+            if frames.is_none() && times.is_none() {
+                return Err(file("needs a `frame` or a `t_us` array".into()));
+            }
+            (0..n)
+                .map(|i| {
+                    let frame = match &frames {
+                        Some(f) if f[i] < 0 => return Err(bad(i, format!("frame {}", f[i]))),
+                        Some(f) => Some(f[i] as usize),
+                        None => None,
+                    };
+                    Ok(Prediction {
+                        frame,
+                        t_us: times.as_ref().map(|t| t[i]),
+                        params: layout(i, &values[i * NUM_PARAMS..(i + 1) * NUM_PARAMS])?,
+                    })
+                })
+                .collect::<Result<Vec<_>, _>>()?
+        }
+    };
+    Ok(out)
+}
+
+/// The file's bytes for `preds` in `format`.
+pub fn encode(preds: &[Prediction], format: Format) -> Result<Vec<u8>, PredictionsError> {
+    match format {
+        Format::Json => {
+            let items: Vec<Value> = preds
+                .iter()
+                .map(|p| {
+                    let v = p.params.to_evhandpose_layout();
+                    json!({"frame": p.frame, "t_us": p.t_us, "pose": &v[0..45], "trans": &v[45..48], "betas": &v[48..58], "rot": &v[58..61]})
+                })
+                .collect();
+            serde_json::to_vec_pretty(&items).map_err(|e| PredictionsError::File { path: "<json>".into(), what: e.to_string() })
+        }
+        Format::Csv => {
+            let mut s = String::from("frame,t_us");
+            for k in 0..NUM_PARAMS {
+                s.push_str(&format!(",p{k}"));
+            }
+            s.push('\n');
+            for p in preds {
+                s.push_str(&p.frame.map(|f| f.to_string()).unwrap_or_default());
+                s.push(',');
+                s.push_str(&p.t_us.map(|t| t.to_string()).unwrap_or_default());
+                for x in p.params.to_evhandpose_layout() {
+                    s.push_str(&format!(",{x:?}"));
+                }
+                s.push('\n');
+            }
+            Ok(s.into_bytes())
+        }
+        Format::Npz => {
+            let n = preds.len();
+            let params = RawArray {
+                shape: vec![n, NUM_PARAMS],
+                dtype: "<f8".into(),
+                data: ArrayData::Float(preds.iter().flat_map(|p| p.params.to_evhandpose_layout()).collect()),
+            };
+            let mut arrays: Vec<(&str, RawArray)> = vec![("params", params)];
+            if preds.iter().all(|p| p.frame.is_some()) {
+                arrays.push((
+                    "frame",
+                    RawArray {
+                        shape: vec![n],
+                        dtype: "<i8".into(),
+                        data: ArrayData::Int(preds.iter().map(|p| p.frame.unwrap_or(0) as i64).collect()),
+                    },
+                ));
+            }
+            if preds.iter().all(|p| p.t_us.is_some()) {
+                arrays.push((
+                    "t_us",
+                    RawArray {
+                        shape: vec![n],
+                        dtype: "<i8".into(),
+                        data: ArrayData::Int(preds.iter().map(|p| p.t_us.unwrap_or(0)).collect()),
+                    },
+                ));
+            }
+            hand_model::io::npz::encode(&arrays.iter().map(|(k, a)| (*k, a)).collect::<Vec<_>>())
+                .map_err(|e| PredictionsError::File { path: "<npz>".into(), what: e.to_string() })
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hand_model::testing::XorShift;
+
+    fn sample(n: usize) -> Vec<Prediction> {
+        let mut g = XorShift::new(3);
+        (0..n)
+            .map(|i| Prediction {
+                frame: Some(i + 4),
+                t_us: Some(1_000_000 + 66_667 * i as i64),
+                params: HandParams::try_from_slice(&(0..NUM_PARAMS).map(|_| g.symmetric() * 0.7 + 1e-17).collect::<Vec<_>>()).unwrap(),
+            })
+            .collect()
+    }
+
+    /// Every format writes and reads back the 61 values bit for bit.
+    #[test]
+    fn every_format_round_trips_exactly() {
+        let dir = std::env::temp_dir().join(format!("evhandfit_pred_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let preds = sample(5);
+        for (name, format) in [("p.json", Format::Json), ("p.csv", Format::Csv), ("p.npz", Format::Npz)] {
+            let path = dir.join(name);
+            std::fs::write(&path, encode(&preds, format).unwrap()).unwrap();
+            let back = read(&path).unwrap();
+            assert_eq!(back.len(), preds.len());
+            for (a, b) in back.iter().zip(&preds) {
+                assert_eq!((a.frame, a.t_us), (b.frame, b.t_us), "{name}");
+                let (x, y) = (a.params.to_evhandpose_layout(), b.params.to_evhandpose_layout());
+                assert!(x.iter().zip(&y).all(|(p, q)| p.to_bits() == q.to_bits()), "{name}");
+            }
+        }
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// Malformed files answer with an error naming the problem.
+    #[test]
+    fn malformed_files_are_typed_errors() {
+        let dir = std::env::temp_dir().join(format!("evhandfit_badpred_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let cases: Vec<(&str, Vec<u8>, &str)> = vec![
+            ("a.json", b"{\"frame\": 1}".to_vec(), "JSON array"),
+            ("b.json", b"[{\"frame\": 1, \"pose\": [1, 2]}]".to_vec(), "`pose` must hold 45"),
+            ("c.json", b"[{\"params\": []}]".to_vec(), "needs `frame` or `t_us`"),
+            ("d.json", b"not json".to_vec(), "not JSON"),
+            ("e.csv", b"frame,t_us,p0\n1,2,3\n".to_vec(), "header"),
+            ("f.csv", encode(&sample(1), Format::Csv).unwrap().into_iter().chain(b"1,2,3\n".iter().copied()).collect(), "columns"),
+            ("g.npz", b"PK\x03\x04junk".to_vec(), ""),
+            ("h.txt", b"".to_vec(), "unknown predictions format"),
+        ];
+        for (name, bytes, expect) in cases {
+            let path = dir.join(name);
+            std::fs::write(&path, bytes).unwrap();
+            let e = read(&path).expect_err(name).to_string();
+            assert!(e.contains(expect), "{name}: {e}");
+        }
+        // NaN values are refused (EvHandPose layout needs finite values).
+        let mut csv = String::from_utf8(encode(&sample(1), Format::Csv).unwrap()).unwrap();
+        csv = csv.replacen(",0.", ",NaN,0.", 0);
+        let line: Vec<String> = csv.lines().map(String::from).collect();
+        let mut fields: Vec<&str> = line[1].split(',').collect();
+        fields[5] = "NaN";
+        let path = dir.join("nan.csv");
+        std::fs::write(&path, format!("{}\n{}\n", line[0], fields.join(","))).unwrap();
+        assert!(read(&path).unwrap_err().to_string().contains("entry 0"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

@@ -1,0 +1,306 @@
+//! Tracking a sequence window by window (REFERENCE.md §9–10): windows of a given length ending
+//! every `stride` after the first annotated frame, each fitted with φ₀ = the previous window's
+//! result, from an initialiser (the previous result, a constant-velocity extrapolation, or an
+//! external prediction), with per-frame metrics where the folder has ground truth.
+
+use hand_model::{HandModel, HandParams, KeypointOrder, NUM_PARAMS};
+
+use crate::dataset::Sequence;
+use crate::events::EventStream;
+use crate::metrics::{auc, default_thresholds_mm, joint_errors_mm, mpjpe_2d_px, mpjpe_mm, pa_mpjpe_mm, pck_curve, RootInMean};
+use crate::objective::total::Terms;
+use crate::solve::uncertainty::Uncertainty;
+use crate::solve::{fit_window, FitConfig, FitResult};
+
+/// How each window's fit starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum InitKind {
+    /// The previous window's result.
+    #[default]
+    Previous,
+    /// φ_{n−1} + (φ_{n−1} − φ_{n−2}) (translation, rotations and articulation; shape held).
+    ConstantVelocity,
+    /// An external prediction for the window's end (e.g. a network's), see [`track`].
+    External,
+}
+
+impl std::str::FromStr for InitKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "previous" | "previous-frame" => Ok(Self::Previous),
+            "constant-velocity" | "cv" => Ok(Self::ConstantVelocity),
+            "external" | "predictions" => Ok(Self::External),
+            _ => Err(format!("unknown initialiser {s:?} (previous, constant-velocity, external)")),
+        }
+    }
+}
+
+/// Tracking settings (serde: the `[track]` part of a config file).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrackConfig {
+    /// The per-window fit.
+    pub fit: FitConfig,
+    /// Window length (µs).
+    pub window_us: i64,
+    /// Distance between window ends (µs).
+    pub stride_us: i64,
+    /// Initialiser.
+    pub init: InitKind,
+    /// Windows with fewer events are not fitted (the initialiser is kept, and the frame says so).
+    pub min_events: usize,
+    /// Compute the per-frame uncertainty (2 × 61 extra evaluations per frame).
+    pub uncertainty: bool,
+    /// At most this many windows (0: all).
+    pub max_frames: usize,
+}
+
+impl Default for TrackConfig {
+    fn default() -> Self {
+        Self {
+            fit: FitConfig::default(),
+            window_us: 66_667,
+            stride_us: 66_667,
+            init: InitKind::Previous,
+            min_events: 200,
+            uncertainty: false,
+            max_frames: 0,
+        }
+    }
+}
+
+/// Metrics of one frame against ground truth (root-aligned, mm / px).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct FrameMetrics {
+    /// MPJPE over the 20 non-root joints.
+    pub mpjpe_mm: f64,
+    /// After similarity Procrustes.
+    pub pa_mpjpe_mm: f64,
+    /// Wrist-aligned 2-D error.
+    pub mpjpe_2d_px: f64,
+    /// MPJPE of the initialiser.
+    pub init_mpjpe_mm: f64,
+}
+
+/// One tracked window.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct FrameResult {
+    /// Window index.
+    pub frame: usize,
+    /// Window start (µs).
+    pub t0: i64,
+    /// Window end (µs).
+    pub t1: i64,
+    /// Annotation id at the window's end, when there is one.
+    pub annotation: Option<usize>,
+    /// Events in the window.
+    pub events: usize,
+    /// The fitted parameters (camera frame, `HandParams` layout of 61).
+    pub params: Vec<f64>,
+    /// The 21 keypoints (m, camera frame, OpenPose order).
+    pub keypoints: Vec<[f64; 3]>,
+    /// The terms at the result.
+    pub terms: Option<Terms>,
+    /// Solver iterations.
+    pub iterations: u64,
+    /// Wall time of the fit (s).
+    pub seconds: f64,
+    /// Why the solver stopped, or why the window was not fitted.
+    pub status: String,
+    /// Per-keypoint standard deviation (mm), when asked for.
+    pub keypoint_std_mm: Option<Vec<f64>>,
+    /// Against ground truth, when the folder has it at this time.
+    pub metrics: Option<FrameMetrics>,
+}
+
+/// Why tracking could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum TrackError {
+    /// No start pose.
+    #[error("no start pose: the sequence has no MANO annotation and no external prediction covers its start")]
+    NoStart,
+    /// The solver failed.
+    #[error("frame {frame}: {message}")]
+    Solver {
+        /// The window.
+        frame: usize,
+        /// argmin's message.
+        message: String,
+    },
+    /// Bad settings.
+    #[error("bad tracking settings: {0}")]
+    Settings(String),
+    /// The hand left the image.
+    #[error("frame {frame}: the hand left the image (no vertex projects inside it)")]
+    HandLeftImage {
+        /// The window.
+        frame: usize,
+    },
+}
+
+/// Summary over frames with metrics.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Summary {
+    /// Frames with ground truth.
+    pub frames: usize,
+    /// Mean MPJPE (mm).
+    pub mpjpe_mm: f64,
+    /// Mean PA-MPJPE (mm).
+    pub pa_mpjpe_mm: f64,
+    /// AUC of the PCK curve 0–100 mm (root excluded).
+    pub auc: f64,
+    /// Mean 2-D MPJPE (px).
+    pub mpjpe_2d_px: f64,
+    /// Mean MPJPE of the initialisers (mm).
+    pub init_mpjpe_mm: f64,
+    /// Median fit time per frame (ms).
+    pub median_ms: f64,
+    /// Mean iterations.
+    pub mean_iterations: f64,
+}
+
+/// Summary of `frames` (None when none has ground truth).
+pub fn summarise(frames: &[FrameResult], gt_keypoints: &dyn Fn(&FrameResult) -> Option<[[f64; 3]; 21]>) -> Option<Summary> {
+    let with: Vec<&FrameResult> = frames.iter().filter(|f| f.metrics.is_some()).collect();
+    if with.is_empty() {
+        return None;
+    }
+    let n = with.len() as f64;
+    let mean = |g: &dyn Fn(&FrameMetrics) -> f64| with.iter().map(|f| f.metrics.as_ref().map_or(0.0, g)).sum::<f64>() / n;
+    let mut errors = vec![];
+    for f in &with {
+        if let (Some(gt), Ok(kp)) = (gt_keypoints(f), <[[f64; 3]; 21]>::try_from(f.keypoints.as_slice())) {
+            if let Ok(e) = joint_errors_mm(&kp, &gt, 0) {
+                errors.extend(e.into_iter().skip(1));
+            }
+        }
+    }
+    let mut ms: Vec<f64> = frames.iter().filter(|f| f.terms.is_some()).map(|f| f.seconds * 1e3).collect();
+    ms.sort_by(f64::total_cmp);
+    Some(Summary {
+        frames: with.len(),
+        mpjpe_mm: mean(&|m| m.mpjpe_mm),
+        pa_mpjpe_mm: mean(&|m| m.pa_mpjpe_mm),
+        auc: auc(&pck_curve(&errors, &default_thresholds_mm())),
+        mpjpe_2d_px: mean(&|m| m.mpjpe_2d_px),
+        init_mpjpe_mm: mean(&|m| m.init_mpjpe_mm),
+        median_ms: ms.get(ms.len() / 2).copied().unwrap_or(0.0),
+        mean_iterations: frames.iter().map(|f| f.iterations as f64).sum::<f64>() / frames.len().max(1) as f64,
+    })
+}
+
+/// The ground-truth keypoints of annotation `id` (OpenPose order), from its joints or its MANO
+/// parameters.
+pub fn gt_keypoints(model: &HandModel, seq: &Sequence, id: usize) -> Option<[[f64; 3]; 21]> {
+    let f = seq.frames.iter().find(|f| f.id == id)?;
+    f.joints.or_else(|| f.params.map(|p| model.forward(&p).keypoints(KeypointOrder::OpenPose)))
+}
+
+/// The windows' end times: every `stride` after `start` until the last event.
+pub fn window_ends(start_us: i64, last_us: i64, cfg: &TrackConfig) -> Vec<i64> {
+    let mut ends = vec![];
+    let mut t = start_us + cfg.stride_us;
+    while t <= last_us && (cfg.max_frames == 0 || ends.len() < cfg.max_frames) {
+        ends.push(t);
+        t += cfg.stride_us;
+    }
+    ends
+}
+
+fn constant_velocity(a: &HandParams, b: &HandParams) -> HandParams {
+    let (va, vb) = (a.to_vec(), b.to_vec());
+    let v: Vec<f64> = (0..NUM_PARAMS).map(|i| if i >= 51 { vb[i] } else { 2.0 * vb[i] - va[i] }).collect();
+    HandParams::try_from_slice(&v).unwrap_or(*b)
+}
+
+/// What [`track`] calls with each finished frame: the frame, its fit (None when the window was
+/// not fitted), φ₀ and the initialiser.
+pub type OnFrame<'a> = dyn FnMut(&FrameResult, Option<&FitResult>, &HandParams, &HandParams) + 'a;
+
+/// Tracks `seq` (its prepared events) from `start` at `start_us`. `external(t)` gives a
+/// prediction for a window ending at t (used by [`InitKind::External`]; falls back to the
+/// previous result where it has none). `done` holds frames finished by an earlier, interrupted
+/// run: tracking resumes after the last of them. `on_frame` sees every new frame as it is
+/// finished, with its fit (to save it, log it, show progress).
+#[allow(clippy::too_many_arguments)]
+pub fn track(
+    model: &HandModel,
+    seq: &Sequence,
+    events: &EventStream,
+    cfg: &TrackConfig,
+    start: &HandParams,
+    start_us: i64,
+    external: &dyn Fn(i64) -> Option<HandParams>,
+    done: &[FrameResult],
+    on_frame: &mut OnFrame<'_>,
+) -> Result<Vec<FrameResult>, TrackError> {
+    if cfg.window_us <= 0 || cfg.stride_us <= 0 {
+        return Err(TrackError::Settings(format!("window {} µs and stride {} µs must be positive", cfg.window_us, cfg.stride_us)));
+    }
+    let cam = seq.camera;
+    let last = events.t.last().copied().unwrap_or(start_us);
+    let ends = window_ends(start_us, last, cfg);
+    let mut out: Vec<FrameResult> = done.to_vec();
+    let param_of = |f: &FrameResult| HandParams::try_from_slice(&f.params).unwrap_or(*start);
+    let mut prev = out.last().map(param_of).unwrap_or(*start);
+    let mut prev2 = if out.len() >= 2 { param_of(&out[out.len() - 2]) } else { prev };
+    for (frame, &t1) in ends.iter().enumerate().skip(out.len()) {
+        let t0 = t1 - cfg.window_us;
+        let w = events.window(t0, t1);
+        let init = match cfg.init {
+            InitKind::Previous => prev,
+            InitKind::ConstantVelocity => constant_velocity(&prev2, &prev),
+            InitKind::External => external(t1).unwrap_or(prev),
+        };
+        let annotation = seq.frames.iter().find(|f| (f.t_us - t1).abs() <= 500).map(|f| f.id);
+        let (params, fit, status) = if w.len() < cfg.min_events {
+            (init, None, format!("not fitted: {} events (< {})", w.len(), cfg.min_events))
+        } else {
+            let out1 = model.forward(&init);
+            if !out1.vertices.iter().any(|v| {
+                let p = cam.pinhole_project(v);
+                v[2] > 0.0 && p[0] >= 0.0 && p[1] >= 0.0 && p[0] < cam.width as f64 && p[1] < cam.height as f64
+            }) {
+                return Err(TrackError::HandLeftImage { frame });
+            }
+            let mut fcfg = cfg.fit.clone();
+            fcfg.uncertainty = cfg.uncertainty;
+            let r = fit_window(model, &cam, &w, t0, t1, &prev, &init, &fcfg)
+                .map_err(|e| TrackError::Solver { frame, message: e.to_string() })?;
+            (r.params, Some(r.clone()), r.termination.clone())
+        };
+        let keypoints = model.forward(&params).keypoints(KeypointOrder::OpenPose);
+        let metrics = annotation.and_then(|id| gt_keypoints(model, seq, id)).and_then(|gt| {
+            let init_kp = model.forward(&init).keypoints(KeypointOrder::OpenPose);
+            let px = |k: &[[f64; 3]; 21]| -> Vec<[f64; 2]> { k.iter().map(|x| cam.pinhole_project(x)).collect() };
+            Some(FrameMetrics {
+                mpjpe_mm: mpjpe_mm(&keypoints, &gt, 0, RootInMean::Exclude).ok()?,
+                pa_mpjpe_mm: pa_mpjpe_mm(&keypoints, &gt).ok()?,
+                mpjpe_2d_px: mpjpe_2d_px(&px(&keypoints), &px(&gt), 0).ok()?,
+                init_mpjpe_mm: mpjpe_mm(&init_kp, &gt, 0, RootInMean::Exclude).ok()?,
+            })
+        });
+        let result = FrameResult {
+            frame,
+            t0,
+            t1,
+            annotation,
+            events: w.len(),
+            params: params.to_vec(),
+            keypoints: keypoints.to_vec(),
+            terms: fit.as_ref().map(|r| r.terms.clone()),
+            iterations: fit.as_ref().map_or(0, |r| r.iterations),
+            seconds: fit.as_ref().map_or(0.0, |r| r.seconds),
+            status,
+            keypoint_std_mm: fit.as_ref().and_then(|r| r.uncertainty.as_ref().map(|u: &Uncertainty| u.keypoint_std_mm.clone())),
+            metrics,
+        };
+        on_frame(&result, fit.as_ref(), &prev, &init);
+        out.push(result);
+        prev2 = prev;
+        prev = params;
+    }
+    Ok(out)
+}

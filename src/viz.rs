@@ -1,0 +1,234 @@
+//! Rerun logging of fits (feature `viz`): every solver iteration of every frame, with the entity
+//! layout documented in `docs/RERUN.md`.
+//!
+//! Timelines: `frame` (window index), `iteration` (solver iteration; −1 = the start),
+//! `time_us` (the window's end, µs). The camera frame is the world frame (x right, y down,
+//! z forward: `ViewCoordinates::RDF`); 2-D entities under `world/camera` are in its pixels.
+
+use std::path::Path;
+
+use hand_model::{HandModel, HandParams, KeypointOrder};
+
+use crate::camera::Camera;
+use crate::events::Window;
+use crate::flow::mesh::{MeshFlow, MeshFlowConfig};
+use crate::iwe::{normalised_times, warp_and_vote};
+use crate::objective::cm::event_flow;
+use crate::objective::total::{ObjectiveConfig, Terms};
+use crate::preview::{flow_image, iwe_image};
+
+/// Where the log goes.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Target {
+    /// An `.rrd` file.
+    Save(std::path::PathBuf),
+    /// A viewer started from `rerun` on PATH.
+    Spawn,
+    /// A running viewer (`rerun+http://127.0.0.1:9876/proxy`).
+    Connect(String),
+}
+
+/// A logging failure (Rerun's message).
+#[derive(Debug, thiserror::Error)]
+#[error("rerun: {0}")]
+pub struct VizError(String);
+
+fn err(e: impl std::fmt::Display) -> VizError {
+    VizError(e.to_string())
+}
+
+/// Entity paths (docs/RERUN.md).
+pub mod paths {
+    /// Camera-frame 3-D space.
+    pub const WORLD: &str = "world";
+    /// The pinhole; its children are 2-D, in pixels.
+    pub const CAMERA: &str = "world/camera";
+    /// The window's events (red ON, green OFF).
+    pub const EVENTS: &str = "world/camera/events";
+    /// The projected mesh vertices of the iterate.
+    pub const MESH_2D: &str = "world/camera/mesh";
+    /// The iterate's 21 keypoints and bones in the image.
+    pub const KEYPOINTS_2D: &str = "world/camera/keypoints";
+    /// The ground truth's, when known.
+    pub const KEYPOINTS_2D_GT: &str = "world/camera/keypoints_gt";
+    /// Edge correspondences (vertex → key pixel) as line strips.
+    pub const CORRESPONDENCES: &str = "world/camera/correspondences";
+    /// The iterate's mesh in 3-D.
+    pub const MESH: &str = "world/hand/mesh";
+    /// The iterate's keypoints in 3-D.
+    pub const KEYPOINTS: &str = "world/hand/keypoints";
+    /// The ground truth's keypoints in 3-D.
+    pub const KEYPOINTS_GT: &str = "world/hand_gt/keypoints";
+    /// Forward IWE (t_ref = 1).
+    pub const IWE_FW: &str = "images/iwe_fw";
+    /// Backward IWE (t_ref = 0).
+    pub const IWE_BW: &str = "images/iwe_bw";
+    /// Mesh flow (colour wheel).
+    pub const FLOW: &str = "images/flow";
+    /// Loss scalars: `loss/{total,cm,edge,smooth}`.
+    pub const LOSS: &str = "loss";
+    /// MPJPE of the iterate against the ground truth (mm).
+    pub const MPJPE: &str = "metrics/mpjpe_mm";
+}
+
+/// Parent keypoint of each native keypoint (bones), None for the wrist.
+fn bone_parent(model: &HandModel, k: usize) -> Option<usize> {
+    match k {
+        0..16 => model.parents[k],
+        // Tips thumb, index, middle, ring, pinky hang from joints 15, 3, 6, 12, 9.
+        16 => Some(15),
+        17 => Some(3),
+        18 => Some(6),
+        19 => Some(12),
+        _ => Some(9),
+    }
+}
+
+/// One window being fitted: what every iteration's log needs.
+#[derive(Debug, Clone, Copy)]
+pub struct FrameContext<'a> {
+    /// The hand model.
+    pub model: &'a HandModel,
+    /// The (undistorted) camera.
+    pub camera: &'a Camera,
+    /// The window's events.
+    pub events: Window<'a>,
+    /// Window start (µs).
+    pub t0: i64,
+    /// Window end (µs).
+    pub t1: i64,
+    /// φ₀.
+    pub p0: &'a HandParams,
+    /// Ground truth φ₁, when known.
+    pub gt: Option<&'a HandParams>,
+    /// The objective settings (flow samples).
+    pub objective: &'a ObjectiveConfig,
+    /// Window index.
+    pub frame: i64,
+}
+
+/// A Rerun recording.
+#[derive(Debug)]
+pub struct Recorder {
+    rec: rerun::RecordingStream,
+}
+
+impl Recorder {
+    /// Opens the recording and logs what never changes (view coordinates, pinhole, mesh
+    /// topology, series names).
+    pub fn new(target: &Target, model: &HandModel, cam: &Camera) -> Result<Self, VizError> {
+        let b = rerun::RecordingStreamBuilder::new("evhandfit");
+        let rec = match target {
+            Target::Save(p) => b.save(p.clone()).map_err(err)?,
+            Target::Spawn => b.spawn().map_err(err)?,
+            Target::Connect(url) => b.connect_grpc_opts(url.clone()).map_err(err)?,
+        };
+        rec.log_static(paths::WORLD, &rerun::ViewCoordinates::RDF()).map_err(err)?;
+        rec.log_static(
+            paths::CAMERA,
+            &rerun::Pinhole::from_focal_length_and_resolution([cam.fx as f32, cam.fy as f32], [cam.width as f32, cam.height as f32])
+                .with_principal_point([cam.cx as f32, cam.cy as f32]),
+        )
+        .map_err(err)?;
+        let tris: Vec<[u32; 3]> = model.faces.clone();
+        rec.log_static(paths::MESH, &rerun::Mesh3D::new(vec![[0.0f32; 3]; model.v_template.len() / 3]).with_triangle_indices(tris))
+            .map_err(err)?;
+        for name in ["total", "cm", "edge", "smooth"] {
+            rec.log_static(format!("{}/{name}", paths::LOSS), &rerun::SeriesLines::new().with_names([name])).map_err(err)?;
+        }
+        Ok(Self { rec })
+    }
+
+    /// Opens an `.rrd` file.
+    pub fn save(path: &Path, model: &HandModel, cam: &Camera) -> Result<Self, VizError> {
+        Self::new(&Target::Save(path.to_path_buf()), model, cam)
+    }
+
+    fn set_time(&self, ctx: &FrameContext<'_>, iteration: i64) {
+        self.rec.set_time_sequence("frame", ctx.frame);
+        self.rec.set_time_sequence("iteration", iteration);
+        self.rec.set_time_sequence("time_us", ctx.t1);
+    }
+
+    /// The window's events (at iteration −1 of the frame).
+    pub fn log_events(&self, ctx: &FrameContext<'_>) -> Result<(), VizError> {
+        self.set_time(ctx, -1);
+        let w = &ctx.events;
+        let step = (w.len() / 20_000).max(1);
+        let idx: Vec<usize> = (0..w.len()).step_by(step).collect();
+        let pts: Vec<[f32; 2]> = idx.iter().map(|&i| [w.x[i] as f32, w.y[i] as f32]).collect();
+        let colors: Vec<rerun::Color> =
+            idx.iter().map(|&i| if w.p[i] { rerun::Color::from_rgb(230, 40, 40) } else { rerun::Color::from_rgb(40, 200, 40) }).collect();
+        self.rec.log(paths::EVENTS, &rerun::Points2D::new(pts).with_colors(colors).with_radii([0.5f32])).map_err(err)?;
+        if let Some(gt) = ctx.gt {
+            let out = ctx.model.forward(gt);
+            self.log_keypoints(ctx, &out.keypoints(KeypointOrder::Native), paths::KEYPOINTS_2D_GT, paths::KEYPOINTS_GT, [255, 255, 255])?;
+        }
+        Ok(())
+    }
+
+    fn log_keypoints(&self, ctx: &FrameContext<'_>, kp: &[[f64; 3]; 21], p2: &str, p3: &str, rgb: [u8; 3]) -> Result<(), VizError> {
+        let color = rerun::Color::from_rgb(rgb[0], rgb[1], rgb[2]);
+        let px: Vec<[f32; 2]> = kp.iter().map(|x| ctx.camera.pinhole_project(x).map(|v| v as f32)).collect();
+        let bones: Vec<Vec<[f32; 2]>> = (0..21).filter_map(|k| bone_parent(ctx.model, k).map(|p| vec![px[p], px[k]])).collect();
+        self.rec.log(p2, &rerun::Points2D::new(px.clone()).with_colors([color]).with_radii([2.0f32])).map_err(err)?;
+        self.rec.log(format!("{p2}/bones"), &rerun::LineStrips2D::new(bones).with_colors([color])).map_err(err)?;
+        let p3d: Vec<[f32; 3]> = kp.iter().map(|x| x.map(|v| v as f32)).collect();
+        self.rec.log(p3, &rerun::Points3D::new(p3d).with_colors([color]).with_radii([0.003f32])).map_err(err)?;
+        Ok(())
+    }
+
+    /// One iterate φ₁ with its terms (and the correspondences, when the edge term has them).
+    pub fn log_iterate(
+        &self,
+        ctx: &FrameContext<'_>,
+        iteration: i64,
+        p1: &HandParams,
+        terms: &Terms,
+        corr: &[(usize, [f64; 2])],
+    ) -> Result<(), VizError> {
+        self.set_time(ctx, iteration);
+        let out = ctx.model.forward(p1);
+        let verts: Vec<[f32; 3]> = out.vertices.iter().map(|v| v.map(|x| x as f32)).collect();
+        self.rec.log(paths::MESH, &rerun::Mesh3D::update_fields().with_vertex_positions(verts)).map_err(err)?;
+        let proj: Vec<[f32; 2]> = out.vertices.iter().map(|v| ctx.camera.pinhole_project(v).map(|x| x as f32)).collect();
+        self.rec
+            .log(
+                paths::MESH_2D,
+                &rerun::Points2D::new(proj.clone()).with_radii([0.4f32]).with_colors([rerun::Color::from_rgb(120, 160, 255)]),
+            )
+            .map_err(err)?;
+        self.log_keypoints(ctx, &out.keypoints(KeypointOrder::Native), paths::KEYPOINTS_2D, paths::KEYPOINTS, [60, 120, 255])?;
+        let strips: Vec<Vec<[f32; 2]>> = corr.iter().map(|(v, e)| vec![proj[*v], [e[0] as f32, e[1] as f32]]).collect();
+        self.rec
+            .log(paths::CORRESPONDENCES, &rerun::LineStrips2D::new(strips).with_colors([rerun::Color::from_rgb(255, 200, 0)]))
+            .map_err(err)?;
+        for (name, v) in [("total", terms.total), ("cm", terms.cm), ("edge", terms.edge), ("smooth", terms.smooth)] {
+            self.rec.log(format!("{}/{name}", paths::LOSS), &rerun::Scalars::single(v)).map_err(err)?;
+        }
+        if let Some(gt) = ctx.gt {
+            let (a, b) = (out.keypoints(KeypointOrder::Native), ctx.model.forward(gt).keypoints(KeypointOrder::Native));
+            if let Ok(m) = crate::metrics::mpjpe_mm(&a, &b, 0, crate::metrics::RootInMean::Exclude) {
+                self.rec.log(paths::MPJPE, &rerun::Scalars::single(m)).map_err(err)?;
+            }
+        }
+        // IWEs and mesh flow at this iterate.
+        let cfg = MeshFlowConfig { samples: ctx.objective.samples.clone(), space: ctx.objective.rotation_space };
+        let mf = MeshFlow::compute(ctx.model, ctx.camera, ctx.p0, p1, &cfg);
+        let w = &ctx.events;
+        let (tt, flow) = (normalised_times(w, ctx.t0, ctx.t1), event_flow(w, &mf.field));
+        let (wd, ht) = (mf.field.width, mf.field.height);
+        for (path, t_ref) in [(paths::IWE_FW, 1.0), (paths::IWE_BW, 0.0)] {
+            let img = iwe_image(&warp_and_vote(w, &tt, &flow, t_ref, wd, ht));
+            self.rec.log(path, &rerun::Image::from_rgb24(img.data, [img.width as u32, img.height as u32])).map_err(err)?;
+        }
+        let fimg = flow_image(&mf.field);
+        self.rec.log(paths::FLOW, &rerun::Image::from_rgb24(fimg.data, [fimg.width as u32, fimg.height as u32])).map_err(err)?;
+        Ok(())
+    }
+
+    /// Writes everything out (call before exiting).
+    pub fn flush(&self) -> Result<(), VizError> {
+        self.rec.flush_blocking().map_err(err)
+    }
+}

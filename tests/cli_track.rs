@@ -1,0 +1,169 @@
+//! The fitting commands end to end on a simulated folder: `fit`, `track` (outputs, refusing to
+//! overwrite, resuming an interrupted run, `--shard`), `merge`, `refine` (the 61-value layout
+//! round-trips exactly in every format), and one-line errors for bad inputs.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test scaffolding
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use evhandfit::predictions::{self, Format, Prediction};
+use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_evhandfit"))
+}
+
+fn run(args: &[&str]) -> (bool, String, String) {
+    let o = bin().args(args).output().unwrap();
+    (o.status.success(), String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned())
+}
+
+fn sequence(root: &Path, name: &str, seed: u64) -> PathBuf {
+    let model = hand_model::builtin::load().unwrap();
+    let motion = Motion::new(&model, Gesture::Grab, 0.5, 0.45, 0.35, seed);
+    let sim = simulate(&model, &motion, &SimConfig::default(), 0.35, seed);
+    let dir = root.join(name);
+    evhandfit::dataset::write_simulated(&dir, &model, &sim, &motion, false).unwrap();
+    dir
+}
+
+#[test]
+fn fit_track_merge_and_refine_on_a_simulated_folder() {
+    let root = std::env::temp_dir().join(format!("evhandfit-cli-track-{}", std::process::id()));
+    std::fs::create_dir_all(&root).unwrap();
+    let (a, b) = (sequence(&root, "seq_a", 1), sequence(&root, "seq_b", 2));
+    let (sa, sb) = (a.to_str().unwrap(), b.to_str().unwrap());
+    let fast = ["--max-iters", "4"];
+
+    // fit: one window, JSON result with MPJPE before and after.
+    let res = root.join("fit.json");
+    let (ok, out, err) = run(&[&["fit", "--sequence", sa, "--frame", "2", "--out", res.to_str().unwrap()][..], &fast].concat());
+    assert!(ok, "{err}");
+    assert!(out.contains("MPJPE"), "{out}");
+    let doc: serde_json::Value = serde_json::from_slice(&std::fs::read(&res).unwrap()).unwrap();
+    assert_eq!(doc["params"].as_array().unwrap().len(), 61);
+    assert!(doc["mpjpe_after_mm"].as_f64().is_some());
+    // An existing output is not overwritten without --force.
+    let (ok, _, err) = run(&[&["fit", "--sequence", sa, "--frame", "2", "--out", res.to_str().unwrap()][..], &fast].concat());
+    assert!(!ok && err.contains("--force"), "{err}");
+
+    // track, two sequences split over two shards, then merged.
+    let out_dir = root.join("track");
+    let od = out_dir.to_str().unwrap();
+    for shard in ["0/2", "1/2"] {
+        let (ok, out, err) =
+            run(&[&["track", "--sequence", sa, "--sequence", sb, "--out", od, "--shard", shard, "--max-frames", "3"][..], &fast].concat());
+        assert!(ok, "{err}");
+        assert!(out.contains("MPJPE"), "{out}");
+    }
+    for n in ["seq_a", "seq_b"] {
+        assert!(out_dir.join(format!("{n}.json")).is_file() && out_dir.join(format!("{n}.csv")).is_file());
+        assert!(!out_dir.join(format!("{n}.partial.jsonl")).exists());
+    }
+    let track_a: serde_json::Value = serde_json::from_slice(&std::fs::read(out_dir.join("seq_a.json")).unwrap()).unwrap();
+    assert_eq!(track_a["frames"].as_array().unwrap().len(), 3);
+    let merged = root.join("merged.json");
+    let (ok, out, err) = run(&["merge", od, "--out", merged.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    assert!(out.contains("2 sequences"), "{out}");
+
+    // An interrupted run resumes: keep the first frame as a partial file, drop the output.
+    let frames = track_a["frames"].as_array().unwrap();
+    std::fs::remove_file(out_dir.join("seq_a.json")).unwrap();
+    std::fs::write(out_dir.join("seq_a.partial.jsonl"), format!("{}\n{{\"torn", serde_json::to_string(&frames[0]).unwrap())).unwrap();
+    let (ok, _, err) = run(&[&["track", "--sequence", sa, "--out", od, "--max-frames", "3"][..], &fast].concat());
+    assert!(ok, "{err}");
+    assert!(err.contains("resuming after 1 finished frames"), "{err}");
+    let resumed: serde_json::Value = serde_json::from_slice(&std::fs::read(out_dir.join("seq_a.json")).unwrap()).unwrap();
+    assert_eq!(resumed["frames"].as_array().unwrap().len(), 3);
+    assert_eq!(resumed["frames"][0], frames[0], "the finished frame is kept as it was");
+    // A finished sequence is skipped without --force.
+    let (ok, _, err) = run(&[&["track", "--sequence", sa, "--out", od, "--max-frames", "3"][..], &fast].concat());
+    assert!(ok && err.contains("skipped"), "{err}");
+
+    // refine with no iterations writes the predictions back exactly, in every format.
+    let model = hand_model::builtin::load().unwrap();
+    let seq = evhandfit::dataset::Sequence::load(&a).unwrap();
+    let preds: Vec<Prediction> = seq
+        .frames
+        .iter()
+        .skip(1)
+        .map(|f| Prediction { frame: Some(f.id), t_us: None, params: evhandfit::solve::perturb(&f.params.unwrap(), 0.1, f.id as u64) })
+        .collect();
+    let _ = &model;
+    for ext in ["json", "csv", "npz"] {
+        let (input, output) = (root.join(format!("pred.{ext}")), root.join(format!("refined.{ext}")));
+        std::fs::write(&input, predictions::encode(&preds, Format::of(&input).unwrap()).unwrap()).unwrap();
+        let (ok, _, err) = run(&[
+            "refine",
+            "--sequence",
+            sa,
+            "--predictions",
+            input.to_str().unwrap(),
+            "--out",
+            output.to_str().unwrap(),
+            "--max-iters",
+            "0",
+        ]);
+        assert!(ok, "{ext}: {err}");
+        let back = predictions::read(&output).unwrap();
+        for (p, q) in preds.iter().zip(&back) {
+            assert_eq!(p.frame, q.frame);
+            assert!(
+                p.params.to_evhandpose_layout().iter().zip(q.params.to_evhandpose_layout()).all(|(x, y)| x.to_bits() == y.to_bits()),
+                "{ext}"
+            );
+        }
+    }
+    // … and with iterations, the report has before/after MPJPE.
+    let (input, output, report) = (root.join("pred.json"), root.join("refined2.json"), root.join("report.json"));
+    let (ok, out, err) = run(&[
+        &[
+            "refine",
+            "--sequence",
+            sa,
+            "--predictions",
+            input.to_str().unwrap(),
+            "--out",
+            output.to_str().unwrap(),
+            "--report",
+            report.to_str().unwrap(),
+        ][..],
+        &fast,
+    ]
+    .concat());
+    assert!(ok, "{err}");
+    assert!(out.contains("MPJPE"), "{out}");
+    let rep: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    assert!(rep["summary"]["after_mpjpe_mm"].as_f64().is_some());
+    // The input is never the output.
+    let (ok, _, err) =
+        run(&["refine", "--sequence", sa, "--predictions", input.to_str().unwrap(), "--out", input.to_str().unwrap(), "--force"]);
+    assert!(!ok && err.contains("is an input"), "{err}");
+    std::fs::remove_dir_all(&root).ok();
+}
+
+#[test]
+fn bad_inputs_answer_with_one_line_errors() {
+    let root = std::env::temp_dir().join(format!("evhandfit-cli-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&root).unwrap();
+    let a = sequence(&root, "seq", 3);
+    let sa = a.to_str().unwrap();
+    let cfg = root.join("bad.toml");
+    std::fs::write(&cfg, "windw_us = 5000\n").unwrap();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["track", "--sequence", "/nonexistent/seq", "--out", "/tmp/x"], "not a sequence folder"),
+        (vec!["fit", "--sequence", sa, "--frame", "0"], "--frame must be"),
+        (vec!["fit", "--sequence", sa, "--frame", "99"], "no annotation 98"),
+        (vec!["fit", "--sequence", sa, "--frame", "2", "--config", cfg.to_str().unwrap()], "bad config"),
+        (vec!["fit", "--sequence", sa, "--frame", "2", "--preset", "nope"], "unknown preset"),
+        (vec!["track", "--sequence", sa, "--out", "/tmp/x", "--shard", "3/2"], "--shard"),
+        (vec!["fit", "--sequence", sa, "--frame", "2", "--solver", "newton"], "unknown solver"),
+    ];
+    for (args, expect) in cases {
+        let (ok, _, err) = run(&args);
+        assert!(!ok, "{args:?} should fail");
+        assert!(err.contains(expect), "{args:?}: {err}");
+    }
+    std::fs::remove_dir_all(&root).ok();
+}

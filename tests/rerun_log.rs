@@ -1,0 +1,85 @@
+//! The `.rrd` a fit writes decodes with Rerun's own decoder and holds the entities and
+//! timelines `docs/RERUN.md` documents (issue 5).
+#![cfg(feature = "viz")]
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test scaffolding
+
+use std::collections::BTreeSet;
+
+use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
+use evhandfit::solve::{fit_window, perturb, FitConfig};
+use evhandfit::viz::{paths, FrameContext, Recorder};
+use re_log_encoding::rrd::DecoderApp;
+use re_log_types::LogMsg;
+
+#[test]
+fn a_fit_log_decodes_with_the_documented_entities_and_timelines() {
+    let model = hand_model::builtin::load().unwrap();
+    let sc = SimConfig::default();
+    let motion = Motion::new(&model, Gesture::Grab, 0.5, 0.45, 0.2, 5);
+    let sim = simulate(&model, &motion, &sc, 0.2, 5);
+    let (t0, t1) = (66_667, 133_333);
+    let (p0, gt) = (motion.params_at(0.066667), motion.params_at(0.133333));
+    let init = perturb(&gt, 0.16, 3);
+    let w = sim.events.window(t0, t1);
+    let cfg = FitConfig { max_iters: 3, ..FitConfig::default() };
+    let r = fit_window(&model, &sc.camera, &w, t0, t1, &p0, &init, &cfg).unwrap();
+    let path = std::env::temp_dir().join(format!("evhandfit_{}.rrd", std::process::id()));
+    {
+        let rec = Recorder::save(&path, &model, &sc.camera).unwrap();
+        let ctx = FrameContext {
+            model: &model,
+            camera: &sc.camera,
+            events: w,
+            t0,
+            t1,
+            p0: &p0,
+            gt: Some(&gt),
+            objective: &cfg.objective,
+            frame: 1,
+        };
+        rec.log_events(&ctx).unwrap();
+        rec.log_iterate(&ctx, 0, &init, &r.initial, &[(10, [100.0, 100.0])]).unwrap();
+        for e in &r.trace {
+            let p = hand_model::HandParams::try_from_slice(&e.params).unwrap();
+            rec.log_iterate(&ctx, e.iter as i64, &p, &r.terms, &[]).unwrap();
+        }
+        rec.flush().unwrap();
+    }
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::remove_file(&path).ok();
+    let (mut entities, mut timelines) = (BTreeSet::new(), BTreeSet::new());
+    let mut chunks = 0;
+    for msg in DecoderApp::decode_lazy(bytes.as_slice()) {
+        if let LogMsg::ArrowMsg(_, arrow) = msg.expect("the .rrd decodes") {
+            let chunk = re_chunk::Chunk::from_arrow_msg(&arrow).unwrap();
+            entities.insert(chunk.entity_path().to_string().trim_start_matches('/').to_owned());
+            timelines.extend(chunk.timelines().keys().map(|t| t.as_str().to_owned()));
+            chunks += 1;
+        }
+    }
+    assert!(chunks > 10, "{chunks} chunks");
+    for e in [
+        paths::CAMERA,
+        paths::EVENTS,
+        paths::MESH,
+        paths::MESH_2D,
+        paths::KEYPOINTS,
+        paths::KEYPOINTS_GT,
+        paths::KEYPOINTS_2D,
+        paths::KEYPOINTS_2D_GT,
+        paths::CORRESPONDENCES,
+        paths::IWE_FW,
+        paths::IWE_BW,
+        paths::FLOW,
+        "loss/total",
+        "loss/cm",
+        "loss/edge",
+        "loss/smooth",
+        paths::MPJPE,
+    ] {
+        assert!(entities.contains(e), "missing entity {e}; found {entities:?}");
+    }
+    for t in ["frame", "iteration", "time_us"] {
+        assert!(timelines.contains(t), "missing timeline {t}; found {timelines:?}");
+    }
+}
