@@ -31,6 +31,9 @@ fn main() {
     for solver in solvers {
         let mut cfg = FitConfig { solver, ..FitConfig::default() };
         let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
+        if let Ok(name) = std::env::var("PRESET") {
+            cfg.objective = evhandfit::objective::total::ObjectiveConfig::preset(&name).expect("preset");
+        }
         if let Some(v) = env("LAMBDA_EDGE") {
             cfg.objective.lambda_edge = v;
         }

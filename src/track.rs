@@ -10,7 +10,7 @@ use crate::events::EventStream;
 use crate::metrics::{auc, default_thresholds_mm, joint_errors_mm, mpjpe_2d_px, mpjpe_mm, pa_mpjpe_mm, pck_curve, RootInMean};
 use crate::objective::total::Terms;
 use crate::solve::uncertainty::Uncertainty;
-use crate::solve::{fit_window, FitConfig, FitResult};
+use crate::solve::{fit_window_with, FitConfig, FitResult, IterationHook};
 
 /// How each window's fit starts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -215,6 +215,26 @@ fn constant_velocity(a: &HandParams, b: &HandParams) -> HandParams {
     HandParams::try_from_slice(&v).unwrap_or(*b)
 }
 
+/// A window about to be fitted (what a live view needs to set itself up).
+#[derive(Debug, Clone, Copy)]
+pub struct FrameStart<'a> {
+    /// Window index.
+    pub frame: usize,
+    /// Window start (µs).
+    pub t0: i64,
+    /// Window end (µs).
+    pub t1: i64,
+    /// Annotation id at the window's end.
+    pub annotation: Option<usize>,
+    /// φ₀.
+    pub p0: &'a HandParams,
+    /// The start of the fit.
+    pub init: &'a HandParams,
+}
+
+/// What [`track`] asks before each fit for a per-iteration hook (None: no live view).
+pub type HookFor<'a> = dyn FnMut(&FrameStart<'_>) -> Option<IterationHook> + 'a;
+
 /// What [`track`] calls with each finished frame: the frame, its fit (None when the window was
 /// not fitted), φ₀ and the initialiser.
 pub type OnFrame<'a> = dyn FnMut(&FrameResult, Option<&FitResult>, &HandParams, &HandParams) + 'a;
@@ -222,7 +242,8 @@ pub type OnFrame<'a> = dyn FnMut(&FrameResult, Option<&FitResult>, &HandParams, 
 /// Tracks `seq` (its prepared events) from `start` at `start_us`. `external(t)` gives a
 /// prediction for a window ending at t (used by [`InitKind::External`]; falls back to the
 /// previous result where it has none). `done` holds frames finished by an earlier, interrupted
-/// run: tracking resumes after the last of them. `on_frame` sees every new frame as it is
+/// run: tracking resumes after the last of them. `hook_for` may give each fit a per-iteration
+/// hook (a live view). `on_frame` sees every new frame as it is
 /// finished, with its fit (to save it, log it, show progress).
 #[allow(clippy::too_many_arguments)]
 pub fn track(
@@ -234,6 +255,7 @@ pub fn track(
     start_us: i64,
     external: &dyn Fn(i64) -> Option<HandParams>,
     done: &[FrameResult],
+    hook_for: &mut HookFor<'_>,
     on_frame: &mut OnFrame<'_>,
 ) -> Result<Vec<FrameResult>, TrackError> {
     if cfg.window_us <= 0 || cfg.stride_us <= 0 {
@@ -267,7 +289,8 @@ pub fn track(
             }
             let mut fcfg = cfg.fit.clone();
             fcfg.uncertainty = cfg.uncertainty;
-            let r = fit_window(model, &cam, &w, t0, t1, &prev, &init, &fcfg)
+            let hook = hook_for(&FrameStart { frame, t0, t1, annotation, p0: &prev, init: &init });
+            let r = fit_window_with(model, &cam, &w, t0, t1, &prev, &init, &fcfg, hook)
                 .map_err(|e| TrackError::Solver { frame, message: e.to_string() })?;
             (r.params, Some(r.clone()), r.termination.clone())
         };

@@ -108,7 +108,7 @@ pub struct FrameContext<'a> {
 }
 
 /// A Rerun recording.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct Recorder {
     rec: rerun::RecordingStream,
 }

@@ -84,3 +84,28 @@ fn adam_follows_the_papers_stopping_rule() {
     assert!(n == 100 || changes[n - 1] <= 8e-5, "stopped early: last change {}", changes[n - 1]);
     assert!(r.terms.total < r.initial.total);
 }
+
+/// The uncertainty at an optimum: finite, positive keypoint standard deviations; zero for
+/// held parameters; and tighter with more events (a window subsampled to a tenth is looser).
+#[test]
+fn uncertainty_is_finite_zero_for_held_parameters_and_shrinks_with_events() {
+    let model = hand_model::builtin::load().unwrap();
+    let sc = SimConfig::default();
+    let motion = Motion::new(&model, Gesture::Grab, 0.5, 0.45, 0.35, 40);
+    let sim = simulate(&model, &motion, &sc, 0.35, 40);
+    let (t0, t1) = (200_000, 266_667);
+    let (p0, gt) = (motion.params_at(0.2), motion.params_at(0.266667));
+    let cfg = FitConfig { max_iters: 10, fix_shape: true, uncertainty: true, ..FitConfig::default() };
+    let all = sim.events.window(t0, t1).to_stream();
+    let few = evhandfit::events::filters::subsample(&all, all.len() / 10, 1);
+    let std_of = |ev: &evhandfit::events::EventStream| {
+        let r = fit_window(&model, &sc.camera, &ev.as_window(), t0, t1, &p0, &gt, &cfg).unwrap();
+        r.uncertainty.unwrap()
+    };
+    let (u_all, u_few) = (std_of(&all), std_of(&few));
+    assert!(u_all.keypoint_std_mm.iter().all(|s| s.is_finite() && *s > 0.0), "{:?}", u_all.keypoint_std_mm);
+    assert!(u_all.param_std[51..].iter().all(|&s| s == 0.0), "held shape has no spread");
+    let (m_all, m_few) = (u_all.keypoint_std_mm.iter().sum::<f64>(), u_few.keypoint_std_mm.iter().sum::<f64>());
+    eprintln!("keypoint σ: {:.2} mm mean with {} events, {:.2} mm with {}", m_all / 21.0, all.len(), m_few / 21.0, few.len());
+    assert!(m_few > m_all, "fewer events should pin the joints less");
+}

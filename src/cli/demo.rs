@@ -15,12 +15,12 @@ use evhandfit::metrics::{mpjpe_mm, RootInMean};
 use evhandfit::objective::cm::event_flow;
 use evhandfit::preview::{iwe_image, render_mesh, RgbImage, View};
 use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
-use evhandfit::solve::{fit_window, perturb, FitConfig};
+use evhandfit::solve::{fit_window_with, perturb, FitConfig};
 use hand_model::{builtin, HandJacobian, HandModel, HandOutput, HandParams, KeypointOrder, NUM_POSE};
 use nalgebra::Vector3;
 
 use super::common::VizArgs;
-use super::logging::{FitLog, Logger};
+use super::logging::{FrameLog, Logger};
 
 #[derive(Debug, Args)]
 pub struct DemoArgs {
@@ -152,15 +152,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         let (p0, gt) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
         let init = perturb(&gt, a.sigma, 8840 + a.seed * 100 + k as u64);
         let w = sim.events.window(t0, t1);
-        let r = fit_window(&model, &sc.camera, &w, t0, t1, &p0, &init, &cfg).map_err(|e| anyhow::anyhow!("window {k}: {e}"))?;
-        let (b, af) =
-            (mpjpe_mm(&kp(&init), &kp(&gt), 0, RootInMean::Exclude)?, mpjpe_mm(&kp(&r.params), &kp(&gt), 0, RootInMean::Exclude)?);
-        println!("{k:>6} {:>7} {b:>9.2} mm {af:>9.2} mm {:>6} {:>6.0} ms", w.len(), r.iterations, r.seconds * 1e3);
-        before += b;
-        after += af;
-        better += (af < b) as usize;
-        ms.push(r.seconds * 1e3);
-        logger.log_fit(&FitLog {
+        let hook = logger.begin_frame(&FrameLog {
             model: &model,
             camera: &sc.camera,
             events: w,
@@ -171,8 +163,15 @@ pub fn run(a: &DemoArgs) -> Result<()> {
             objective: &cfg.objective,
             frame: k as i64,
             init: &init,
-            fit: &r,
         })?;
+        let r = fit_window_with(&model, &sc.camera, &w, t0, t1, &p0, &init, &cfg, hook).map_err(|e| anyhow::anyhow!("window {k}: {e}"))?;
+        let (b, af) =
+            (mpjpe_mm(&kp(&init), &kp(&gt), 0, RootInMean::Exclude)?, mpjpe_mm(&kp(&r.params), &kp(&gt), 0, RootInMean::Exclude)?);
+        println!("{k:>6} {:>7} {b:>9.2} mm {af:>9.2} mm {:>6} {:>6.0} ms", w.len(), r.iterations, r.seconds * 1e3);
+        before += b;
+        after += af;
+        better += (af < b) as usize;
+        ms.push(r.seconds * 1e3);
         // The picture: the window with ≥ 2 000 events whose MPJPE improved most.
         let gain = b - af;
         if w.len() >= 2000 && picture.as_ref().is_none_or(|(g, _): &(f64, RgbImage)| gain > *g) {

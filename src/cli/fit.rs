@@ -1,5 +1,5 @@
 //! `evhandfit fit`: one window of a sequence (annotation N − 1 → N), φ₀ = frame N − 1's
-//! ground truth (or `--params-prev`), from a start (`--init`): the ground truth perturbed by the
+//! ground truth (or `--params-prev`), from a start (`--start`): the ground truth perturbed by the
 //! paper's noise protocol, or a parameters file. Prints the terms and, with ground truth, the
 //! MPJPE before and after; writes the result (parameters, terms, trace, uncertainty) as JSON.
 
@@ -9,11 +9,11 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use evhandfit::dataset::Sequence;
 use evhandfit::metrics::{mpjpe_mm, RootInMean};
-use evhandfit::solve::{fit_window, perturb};
-use hand_model::{builtin, HandParams, KeypointOrder};
+use evhandfit::solve::{fit_window_with, perturb};
+use hand_model::{HandParams, KeypointOrder};
 
 use super::common::{check_not_input, write_atomic, SolveArgs, VizArgs};
-use super::logging::{FitLog, Logger};
+use super::logging::{FrameLog, Logger};
 use super::model::ParamsFile;
 
 #[derive(Debug, Args)]
@@ -27,7 +27,7 @@ pub struct FitArgs {
     /// Start: `perturb:SIGMA` (ground truth + the paper's noise, default `perturb:0.16`), `gt`,
     /// or a parameters JSON file.
     #[arg(long, default_value = "perturb:0.16")]
-    pub init: String,
+    pub start: String,
     /// Seed of the perturbation.
     #[arg(long, default_value_t = 8840)]
     pub seed: u64,
@@ -43,6 +43,8 @@ pub struct FitArgs {
     /// Print the result as JSON.
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub model: super::model::ModelArgs,
     #[command(flatten)]
     pub solve: SolveArgs,
     #[command(flatten)]
@@ -60,7 +62,7 @@ pub fn run(a: &FitArgs) -> Result<()> {
             bail!("{} exists (pass --force to overwrite)", o.display());
         }
     }
-    let model = builtin::load()?;
+    let model = a.model.load()?;
     let seq = Sequence::load(&a.sequence).with_context(|| format!("loading {}", a.sequence.display()))?;
     let frame =
         |id: usize| seq.frames.iter().find(|f| f.id == id).with_context(|| format!("no annotation {id} in {}", a.sequence.display()));
@@ -70,13 +72,13 @@ pub fn run(a: &FitArgs) -> Result<()> {
         None => f0.params.with_context(|| format!("frame {} has no MANO annotation; pass --params-prev", f0.id))?,
     };
     let gt = f1.params;
-    let init: HandParams = if let Some(s) = a.init.strip_prefix("perturb:") {
-        let sigma: f64 = s.parse().with_context(|| format!("--init {}: bad σ", a.init))?;
-        perturb(&gt.with_context(|| format!("--init perturb needs frame {}'s ground truth", f1.id))?, sigma, a.seed)
-    } else if a.init == "gt" {
+    let init: HandParams = if let Some(s) = a.start.strip_prefix("perturb:") {
+        let sigma: f64 = s.parse().with_context(|| format!("--start {}: bad σ", a.start))?;
+        perturb(&gt.with_context(|| format!("--start perturb needs frame {}'s ground truth", f1.id))?, sigma, a.seed)
+    } else if a.start == "gt" {
         gt.with_context(|| format!("frame {} has no ground truth", f1.id))?
     } else {
-        ParamsFile::read(&PathBuf::from(&a.init))?.to_params(&model)?
+        ParamsFile::read(&PathBuf::from(&a.start))?.to_params(&model)?
     };
     let events = seq.events()?;
     let w = events.window(f0.t_us, f1.t_us);
@@ -85,9 +87,8 @@ pub fn run(a: &FitArgs) -> Result<()> {
     }
     let mut fcfg = cfg.fit.clone();
     fcfg.uncertainty = cfg.uncertainty;
-    let r = fit_window(&model, &seq.camera, &w, f0.t_us, f1.t_us, &p0, &init, &fcfg).map_err(|e| anyhow::anyhow!("{e}"))?;
     let logger = Logger::open(&a.viz, &model, &seq.camera)?;
-    logger.log_fit(&FitLog {
+    let hook = logger.begin_frame(&FrameLog {
         model: &model,
         camera: &seq.camera,
         events: w,
@@ -98,8 +99,8 @@ pub fn run(a: &FitArgs) -> Result<()> {
         objective: &fcfg.objective,
         frame: a.frame as i64,
         init: &init,
-        fit: &r,
     })?;
+    let r = fit_window_with(&model, &seq.camera, &w, f0.t_us, f1.t_us, &p0, &init, &fcfg, hook).map_err(|e| anyhow::anyhow!("{e}"))?;
     logger.flush()?;
     let gt_kp = f1.joints.or_else(|| gt.map(|g| model.forward(&g).keypoints(KeypointOrder::OpenPose)));
     let m = |p: &HandParams| {

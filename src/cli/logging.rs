@@ -5,13 +5,13 @@ use anyhow::Result;
 use evhandfit::camera::Camera;
 use evhandfit::events::Window;
 use evhandfit::objective::total::ObjectiveConfig;
-use evhandfit::solve::FitResult;
+use evhandfit::solve::IterationHook;
 use hand_model::{HandModel, HandParams};
 
 use super::common::VizArgs;
 
-/// One window's fit, as the log needs it.
-pub struct FitLog<'a> {
+/// One window being fitted, as the log needs it.
+pub struct FrameLog<'a> {
     pub model: &'a HandModel,
     pub camera: &'a Camera,
     pub events: Window<'a>,
@@ -22,7 +22,6 @@ pub struct FitLog<'a> {
     pub objective: &'a ObjectiveConfig,
     pub frame: i64,
     pub init: &'a HandParams,
-    pub fit: &'a FitResult,
 }
 
 /// The log.
@@ -68,36 +67,51 @@ impl Logger {
         false
     }
 
-    /// Logs the window's events and every iterate of its fit (iteration 0 = the start).
-    pub fn log_fit(&self, f: &FitLog<'_>) -> Result<()> {
+    /// Logs the window's events and the start (iteration 0), and returns the hook that logs
+    /// each iterate live as the solver makes it (None when nothing is logged).
+    pub fn begin_frame(&self, f: &FrameLog<'_>) -> Result<Option<IterationHook>> {
         #[cfg(feature = "viz")]
         if let Some(rec) = &self.rec {
             use evhandfit::objective::total::{objective_with_gradient_in, ObjectiveScratch};
             use evhandfit::viz::FrameContext;
-            let ctx = FrameContext {
-                model: f.model,
-                camera: f.camera,
-                events: f.events,
-                t0: f.t0,
-                t1: f.t1,
-                p0: f.p0,
-                gt: f.gt,
-                objective: f.objective,
-                frame: f.frame,
-            };
-            rec.log_events(&ctx)?;
+            // The hook outlives this call: it owns copies of what it logs.
+            let (model, camera, events, objective) = (f.model.clone(), *f.camera, f.events.to_stream(), f.objective.clone());
+            let (t0, t1, p0, gt, frame, init) = (f.t0, f.t1, *f.p0, f.gt.copied(), f.frame, *f.init);
+            let rec = rec.clone();
             let mut sc = ObjectiveScratch::default();
-            let iterates = std::iter::once((0, *f.init))
-                .chain(f.fit.trace.iter().filter_map(|e| Some((e.iter as i64, HandParams::try_from_slice(&e.params).ok()?))));
-            for (it, p) in iterates {
-                let terms = objective_with_gradient_in(&mut sc, f.model, f.camera, &f.events, f.t0, f.t1, f.p0, &p, f.objective).0;
+            let mut log = move |it: i64, p: &HandParams| -> Result<()> {
+                let w = events.as_window();
+                let ctx = FrameContext {
+                    model: &model,
+                    camera: &camera,
+                    events: w,
+                    t0,
+                    t1,
+                    p0: &p0,
+                    gt: gt.as_ref(),
+                    objective: &objective,
+                    frame,
+                };
+                if it == 0 {
+                    rec.log_events(&ctx)?;
+                }
+                let terms = objective_with_gradient_in(&mut sc, &model, &camera, &w, t0, t1, &p0, p, &objective).0;
                 let corr: Vec<(usize, [f64; 2])> = sc.correspondences().iter().map(|c| (c.vertex, c.target)).collect();
-                rec.log_iterate(&ctx, it, &p, &terms, &corr)?;
-            }
+                rec.log_iterate(&ctx, it, p, &terms, &corr)?;
+                Ok(())
+            };
+            log(0, &init)?;
+            let hook: IterationHook = Box::new(move |it, x, _| {
+                if let Ok(p) = HandParams::try_from_slice(x) {
+                    // A failed log must not stop the fit; the flush at the end reports sink errors.
+                    let _ = log(it as i64, &p);
+                }
+            });
+            return Ok(Some(hook));
         }
         #[cfg(not(feature = "viz"))]
         let _ = f;
-        Ok(())
+        Ok(None)
     }
 
     /// Writes the log out.

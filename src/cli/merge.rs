@@ -27,7 +27,28 @@ pub struct MergeArgs {
 #[derive(Debug, serde::Serialize)]
 struct Merged {
     sequences: Vec<SequenceOutput>,
+    /// Over all sequences.
     summary: Option<Summary>,
+    /// Per EvRealHands scene (and motion type), as the paper's tables split them.
+    per_scene: std::collections::BTreeMap<String, Summary>,
+}
+
+/// The frame-weighted summary of several sequences' summaries.
+fn pooled(with: &[&Summary]) -> Option<Summary> {
+    let n: usize = with.iter().map(|s| s.frames).sum();
+    (n > 0).then(|| {
+        let w = |g: &dyn Fn(&Summary) -> f64| with.iter().map(|s| g(s) * s.frames as f64).sum::<f64>() / n as f64;
+        Summary {
+            frames: n,
+            mpjpe_mm: w(&|s| s.mpjpe_mm),
+            pa_mpjpe_mm: w(&|s| s.pa_mpjpe_mm),
+            auc: w(&|s| s.auc),
+            mpjpe_2d_px: w(&|s| s.mpjpe_2d_px),
+            init_mpjpe_mm: w(&|s| s.init_mpjpe_mm),
+            median_ms: w(&|s| s.median_ms),
+            mean_iterations: w(&|s| s.mean_iterations),
+        }
+    })
 }
 
 pub fn run(a: &MergeArgs) -> Result<()> {
@@ -56,20 +77,18 @@ pub fn run(a: &MergeArgs) -> Result<()> {
     }
     seqs.sort_by(|a, b| a.sequence.cmp(&b.sequence));
     let with: Vec<&Summary> = seqs.iter().filter_map(|s| s.summary.as_ref()).collect();
-    let n: usize = with.iter().map(|s| s.frames).sum();
-    let summary = (n > 0).then(|| {
-        let w = |g: &dyn Fn(&Summary) -> f64| with.iter().map(|s| g(s) * s.frames as f64).sum::<f64>() / n as f64;
-        Summary {
-            frames: n,
-            mpjpe_mm: w(&|s| s.mpjpe_mm),
-            pa_mpjpe_mm: w(&|s| s.pa_mpjpe_mm),
-            auc: w(&|s| s.auc),
-            mpjpe_2d_px: w(&|s| s.mpjpe_2d_px),
-            init_mpjpe_mm: w(&|s| s.init_mpjpe_mm),
-            median_ms: w(&|s| s.median_ms),
-            mean_iterations: w(&|s| s.mean_iterations),
+    let summary = pooled(&with);
+    let mut per_scene = std::collections::BTreeMap::new();
+    let mut keys: Vec<String> = seqs.iter().map(|s| format!("{}/{}", s.scene, s.motion_type)).collect();
+    keys.sort();
+    keys.dedup();
+    for k in keys {
+        let members: Vec<&Summary> =
+            seqs.iter().filter(|s| format!("{}/{}", s.scene, s.motion_type) == k).filter_map(|s| s.summary.as_ref()).collect();
+        if let Some(p) = pooled(&members) {
+            per_scene.insert(k, p);
         }
-    });
+    }
     if let Some(s) = &summary {
         println!(
             "{} sequences, {} frames with ground truth: MPJPE {:.2} mm, PA-MPJPE {:.2} mm, AUC {:.3}",
@@ -80,7 +99,10 @@ pub fn run(a: &MergeArgs) -> Result<()> {
             s.auc
         );
     }
-    write_atomic(&a.out, &serde_json::to_vec_pretty(&Merged { sequences: seqs, summary })?, a.force)?;
+    for (k, p) in &per_scene {
+        println!("  {k}: {} frames, MPJPE {:.2} mm, PA-MPJPE {:.2} mm, AUC {:.3}", p.frames, p.mpjpe_mm, p.pa_mpjpe_mm, p.auc);
+    }
+    write_atomic(&a.out, &serde_json::to_vec_pretty(&Merged { sequences: seqs, summary, per_scene })?, a.force)?;
     println!("wrote {}", a.out.display());
     Ok(())
 }

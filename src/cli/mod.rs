@@ -69,3 +69,15 @@ pub fn main() -> std::process::ExitCode {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    /// clap's own consistency checks of every subcommand (unique names, valid defaults), which
+    /// otherwise run only when a debug build parses that subcommand. (clap compiles them only
+    /// with debug assertions: this checks in `cargo test`'s profile, not with `--release`.)
+    #[test]
+    fn the_command_line_is_consistent() {
+        use clap::CommandFactory;
+        super::Cli::command().debug_assert();
+    }
+}

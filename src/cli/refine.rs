@@ -10,13 +10,13 @@ use clap::Args;
 use evhandfit::dataset::Sequence;
 use evhandfit::metrics::{mpjpe_mm, pa_mpjpe_mm, RootInMean};
 use evhandfit::predictions::{self, Format, Prediction};
-use evhandfit::solve::fit_window;
+use evhandfit::solve::fit_window_with;
 use evhandfit::track::gt_keypoints;
-use hand_model::{builtin, KeypointOrder};
+use hand_model::KeypointOrder;
 use indicatif::ProgressBar;
 
 use super::common::{check_not_input, write_atomic, SolveArgs, VizArgs};
-use super::logging::{FitLog, Logger};
+use super::logging::{FrameLog, Logger};
 
 #[derive(Debug, Args)]
 pub struct RefineArgs {
@@ -38,6 +38,8 @@ pub struct RefineArgs {
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub model: super::model::ModelArgs,
     #[command(flatten)]
     pub solve: SolveArgs,
     #[command(flatten)]
@@ -66,7 +68,7 @@ pub fn run(a: &RefineArgs) -> Result<()> {
     if a.out.exists() && !a.force {
         bail!("{} exists (pass --force to overwrite)", a.out.display());
     }
-    let model = builtin::load()?;
+    let model = a.model.load()?;
     let seq = Sequence::load(&a.sequence).with_context(|| format!("loading {}", a.sequence.display()))?;
     let events = seq.events()?;
     let preds = predictions::read(&a.predictions)?;
@@ -90,24 +92,21 @@ pub fn run(a: &RefineArgs) -> Result<()> {
         let (out, iterations, ms) = if w.len() < cfg.min_events || cfg.fit.max_iters == 0 {
             (p.params, 0, 0.0)
         } else {
-            let r = fit_window(&model, &seq.camera, &w, t0, t1, &p0, &p.params, &cfg.fit)
+            let gt = p.frame.and_then(|id| seq.frames.iter().find(|f| f.id == id).and_then(|f| f.params));
+            let hook = logger.begin_frame(&FrameLog {
+                model: &model,
+                camera: &seq.camera,
+                events: w,
+                t0,
+                t1,
+                p0: &p0,
+                gt: gt.as_ref(),
+                objective: &cfg.fit.objective,
+                frame: k as i64,
+                init: &p.params,
+            })?;
+            let r = fit_window_with(&model, &seq.camera, &w, t0, t1, &p0, &p.params, &cfg.fit, hook)
                 .map_err(|e| anyhow::anyhow!("frame {:?}: {e}", p.frame))?;
-            if logger.active() {
-                let gt = p.frame.and_then(|id| seq.frames.iter().find(|f| f.id == id).and_then(|f| f.params));
-                logger.log_fit(&FitLog {
-                    model: &model,
-                    camera: &seq.camera,
-                    events: w,
-                    t0,
-                    t1,
-                    p0: &p0,
-                    gt: gt.as_ref(),
-                    objective: &cfg.fit.objective,
-                    frame: k as i64,
-                    init: &p.params,
-                    fit: &r,
-                })?;
-            }
             (r.params, r.iterations, r.seconds * 1e3)
         };
         refined[i].params = out;

@@ -10,13 +10,13 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use evhandfit::dataset::Sequence;
 use evhandfit::predictions;
-use evhandfit::track::{gt_keypoints, summarise, track, FrameResult, InitKind, Summary, TrackConfig};
-use hand_model::{builtin, HandParams};
+use evhandfit::track::{gt_keypoints, summarise, track, FrameResult, FrameStart, InitKind, Summary, TrackConfig};
+use hand_model::HandParams;
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
 use super::common::{check_not_input, write_atomic, SolveArgs, VizArgs};
-use super::logging::{FitLog, Logger};
+use super::logging::{FrameLog, Logger};
 
 #[derive(Debug, Args)]
 pub struct TrackArgs {
@@ -42,6 +42,8 @@ pub struct TrackArgs {
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
+    pub model: super::model::ModelArgs,
+    #[command(flatten)]
     pub solve: SolveArgs,
     #[command(flatten)]
     pub viz: VizArgs,
@@ -51,6 +53,11 @@ pub struct TrackArgs {
 #[derive(Debug, serde::Serialize, serde::Deserialize)]
 pub struct SequenceOutput {
     pub sequence: String,
+    /// EvRealHands' `scene` and `motion_type` (empty when the folder has none).
+    #[serde(default)]
+    pub scene: String,
+    #[serde(default)]
+    pub motion_type: String,
     pub config: TrackConfig,
     pub frames: Vec<FrameResult>,
     pub summary: Option<Summary>,
@@ -144,7 +151,7 @@ fn csv(frames: &[FrameResult]) -> String {
 }
 
 fn run_one(dir: &Path, a: &TrackArgs, cfg: &TrackConfig, logger: Option<&Logger>, bars: &MultiProgress) -> Result<Option<Summary>> {
-    let model = builtin::load()?;
+    let model = a.model.load()?;
     let name = name_of(dir);
     let (json_out, csv_out, partial) =
         (a.out.join(format!("{name}.json")), a.out.join(format!("{name}.csv")), a.out.join(format!("{name}.partial.jsonl")));
@@ -199,33 +206,31 @@ fn run_one(dir: &Path, a: &TrackArgs, cfg: &TrackConfig, logger: Option<&Logger>
     bar.set_prefix(name.clone());
     bar.set_position(done.len() as u64);
     let mut write_err = None;
-    let frames = track(&model, &seq, &events, cfg, &start, start_us, &external, &done, &mut |f, fit, p0, init| {
+    let mut log_err = None;
+    let mut hook_for = |s: &FrameStart<'_>| -> Option<evhandfit::solve::IterationHook> {
+        let lg = logger?;
+        let gt = s.annotation.and_then(|id| seq.frames.iter().find(|g| g.id == id).and_then(|g| g.params));
+        let entry = FrameLog {
+            model: &model,
+            camera: &seq.camera,
+            events: events.window(s.t0, s.t1),
+            t0: s.t0,
+            t1: s.t1,
+            p0: s.p0,
+            gt: gt.as_ref(),
+            objective: &cfg.fit.objective,
+            frame: s.frame as i64,
+            init: s.init,
+        };
+        lg.begin_frame(&entry).map_err(|e| log_err.get_or_insert(e)).ok().flatten()
+    };
+    let frames = track(&model, &seq, &events, cfg, &start, start_us, &external, &done, &mut hook_for, &mut |f, _fit, _p0, _init| {
         if let Err(e) = serde_json::to_string(f)
             .map_err(anyhow::Error::from)
             .and_then(|l| Ok(writeln!(log_file, "{l}")?))
             .and_then(|_| Ok(log_file.flush()?))
         {
             write_err.get_or_insert(e);
-        }
-        if let (Some(lg), Some(fit)) = (logger, fit) {
-            let gt = f.annotation.and_then(|id| seq.frames.iter().find(|g| g.id == id).and_then(|g| g.params));
-            let w = events.window(f.t0, f.t1);
-            let entry = FitLog {
-                model: &model,
-                camera: &seq.camera,
-                events: w,
-                t0: f.t0,
-                t1: f.t1,
-                p0,
-                gt: gt.as_ref(),
-                objective: &cfg.fit.objective,
-                frame: f.frame as i64,
-                init,
-                fit,
-            };
-            if let Err(e) = lg.log_fit(&entry) {
-                write_err.get_or_insert(e);
-            }
         }
         bar.inc(1);
         if let Some(m) = &f.metrics {
@@ -235,9 +240,19 @@ fn run_one(dir: &Path, a: &TrackArgs, cfg: &TrackConfig, logger: Option<&Logger>
     if let Some(e) = write_err {
         return Err(e.context(format!("{name}: writing results")));
     }
+    if let Some(e) = log_err {
+        return Err(e.context(format!("{name}: Rerun log")));
+    }
     bar.finish();
     let summary = summarise(&frames, &|f| f.annotation.and_then(|id| gt_keypoints(&model, &seq, id)));
-    let out = SequenceOutput { sequence: name.clone(), config: cfg.clone(), frames, summary: summary.clone() };
+    let out = SequenceOutput {
+        sequence: name.clone(),
+        scene: seq.scene.clone(),
+        motion_type: seq.motion_type.clone(),
+        config: cfg.clone(),
+        frames,
+        summary: summary.clone(),
+    };
     write_atomic(&csv_out, csv(&out.frames).as_bytes(), true)?;
     write_atomic(&json_out, &serde_json::to_vec_pretty(&out)?, true)?;
     std::fs::remove_file(&partial).ok();
@@ -258,7 +273,7 @@ pub fn run(a: &TrackArgs) -> Result<()> {
             bail!("Rerun logging follows one sequence: pass one --sequence with --rerun-*");
         }
         let seq = Sequence::load(&seqs[0]).with_context(|| format!("loading {}", seqs[0].display()))?;
-        let model = builtin::load()?;
+        let model = a.model.load()?;
         let logger = Logger::open(&a.viz, &model, &seq.camera)?;
         let r = run_one(&seqs[0], a, &cfg, Some(&logger), &bars);
         logger.flush()?;

@@ -147,7 +147,7 @@ pub struct FitResult {
     pub iterations: u64,
     /// Objective evaluations.
     pub evaluations: u64,
-    /// Wall time (s).
+    /// Wall time (s), without the time spent in an [`IterationHook`].
     pub seconds: f64,
     /// Why it stopped.
     pub termination: String,
@@ -166,6 +166,47 @@ pub fn parameter_scales() -> [f64; NUM_PARAMS] {
     })
 }
 
+/// Called by the solver after every iteration with (iteration, φ₁, objective): a live view
+/// (e.g. a Rerun stream) of a fit in progress.
+pub type IterationHook = Box<dyn FnMut(u64, &[f64], f64) + Send>;
+
+/// An argmin observer calling an [`IterationHook`], timing it (so that a fit's reported time
+/// leaves out the hook's own work).
+#[derive(Clone)]
+struct HookObserver(Arc<Mutex<(IterationHook, f64)>>);
+
+impl HookObserver {
+    fn new(h: IterationHook) -> Self {
+        Self(Arc::new(Mutex::new((h, 0.0))))
+    }
+
+    fn call(&self, iter: u64, p: Option<&DVector<f64>>, cost: f64) {
+        if let (Ok(mut h), Some(p)) = (self.0.lock(), p) {
+            let t = std::time::Instant::now();
+            (h.0)(iter, p.as_slice(), cost);
+            h.1 += t.elapsed().as_secs_f64();
+        }
+    }
+
+    fn seconds(&self) -> f64 {
+        self.0.lock().map(|h| h.1).unwrap_or(0.0)
+    }
+}
+
+impl Observe<adam::State> for HookObserver {
+    fn observe_iter(&mut self, state: &adam::State, _kv: &KV) -> Result<(), argmin::core::Error> {
+        self.call(state.get_iter(), state.get_param(), state.get_cost());
+        Ok(())
+    }
+}
+
+impl Observe<trust_region::State> for HookObserver {
+    fn observe_iter(&mut self, state: &trust_region::State, _kv: &KV) -> Result<(), argmin::core::Error> {
+        self.call(state.get_iter(), state.get_param(), state.get_cost());
+        Ok(())
+    }
+}
+
 /// Fits φ₁ on the window [t0, t1) of `events`, φ₀ held, from `init`.
 #[allow(clippy::too_many_arguments)]
 pub fn fit_window(
@@ -178,6 +219,23 @@ pub fn fit_window(
     init: &HandParams,
     cfg: &FitConfig,
 ) -> Result<FitResult, argmin::core::Error> {
+    fit_window_with(model, cam, events, t0, t1, p0, init, cfg, None)
+}
+
+/// [`fit_window`] with a hook called after every iteration.
+#[allow(clippy::too_many_arguments)]
+pub fn fit_window_with(
+    model: &HandModel,
+    cam: &Camera,
+    events: &Window<'_>,
+    t0: i64,
+    t1: i64,
+    p0: &HandParams,
+    init: &HandParams,
+    cfg: &FitConfig,
+    hook: Option<IterationHook>,
+) -> Result<FitResult, argmin::core::Error> {
+    let hook = hook.map(HookObserver::new);
     let start = std::time::Instant::now();
     let bounds = Bounds::anatomical(model, init, cfg.trans_bound_m, cfg.shape_bound, cfg.fix_shape);
     let problem = FitProblem::new(model, cam, events, t0, t1, p0, &cfg.objective, bounds.clone());
@@ -193,6 +251,7 @@ pub fn fit_window(
             let res = Executor::new(&problem, s)
                 .configure(|st| st.param(x0.clone()).max_iters(cfg.max_iters))
                 .add_observer(trace.clone(), ObserverMode::Always)
+                .add_observer(hook.clone().unwrap_or_else(|| HookObserver::new(Box::new(|_, _, _| {}))), ObserverMode::Always)
                 .run()?;
             (res.state.best_param.clone(), res.state.iter, format!("{}", res.state.termination_status))
         }
@@ -209,6 +268,7 @@ pub fn fit_window(
                 let res = Executor::new(proj, s)
                     .configure(|st| st.param(x.clone()).max_iters(cfg.max_iters.div_ceil(rounds)))
                     .add_observer(trace.clone(), ObserverMode::Always)
+                    .add_observer(hook.clone().unwrap_or_else(|| HookObserver::new(Box::new(|_, _, _| {}))), ObserverMode::Always)
                     .run()?;
                 iters += res.state.iter;
                 status = format!("{}", res.state.termination_status);
@@ -227,6 +287,7 @@ pub fn fit_window(
             let res = Executor::new(&problem, s)
                 .configure(|st| st.param(x0.clone()).max_iters(cfg.max_iters))
                 .add_observer(trace.clone(), ObserverMode::Always)
+                .add_observer(hook.clone().unwrap_or_else(|| HookObserver::new(Box::new(|_, _, _| {}))), ObserverMode::Always)
                 .run()?;
             // The last iterate, not argmin's "best": costs under different anchors do not compare.
             (res.state.param.clone(), res.state.iter, format!("{}", res.state.termination_status))
@@ -245,7 +306,7 @@ pub fn fit_window(
         terms,
         iterations,
         evaluations: problem.evaluations(),
-        seconds: start.elapsed().as_secs_f64(),
+        seconds: start.elapsed().as_secs_f64() - hook.as_ref().map_or(0.0, HookObserver::seconds),
         termination,
         trace,
         uncertainty: unc,
