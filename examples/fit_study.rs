@@ -48,6 +48,7 @@ fn main() {
         }
         let (mut before, mut after, mut iters, mut secs, mut better, mut prev) = (0.0, 0.0, 0, 0.0, 0, 0.0);
         let mut per_eval = vec![];
+        let mut per_window = vec![];
         for k in 0..n {
             let (motion, sim) = &scenes[k % 2];
             let k = k / 2;
@@ -65,6 +66,7 @@ fn main() {
             secs += r.seconds;
             better += (a < b) as usize;
             per_eval.push(r.seconds / r.evaluations as f64);
+            per_window.push(r.seconds);
             if std::env::var("VERBOSE").is_ok() {
                 let at_gt =
                     evhandfit::objective::total::objective_with_gradient(&model, &sc.camera, &w, t0, t1, &p0, &gt, &cfg.objective).0;
@@ -89,13 +91,15 @@ fn main() {
         }
         let nf = n as f64;
         per_eval.sort_by(f64::total_cmp);
+        per_window.sort_by(f64::total_cmp);
         println!(
-            "== {solver:?}: MPJPE {:.2} -> {:.2} mm (previous frame {:.2}), improved {better}/{n}, {:.1} it, {:.1} ms per window, {:.2} ms per evaluation (median)",
+            "== {solver:?}: MPJPE {:.2} -> {:.2} mm (previous frame {:.2}), improved {better}/{n}, {:.1} it, {:.1} ms per window (median {:.1}), {:.2} ms per evaluation (median)",
             before / nf,
             after / nf,
             prev / nf,
             iters as f64 / nf,
             secs * 1e3 / nf,
+            per_window[per_window.len() / 2] * 1e3,
             per_eval[per_eval.len() / 2] * 1e3
         );
     }
