@@ -43,6 +43,12 @@ fn main() {
         if let Some(v) = env("LAMBDA_SMOOTH") {
             cfg.objective.lambda_smooth = v;
         }
+        if let Some(v) = env("TOL") {
+            cfg.tol_cost = v;
+        }
+        if std::env::var("REF_SAMPLES").is_ok() {
+            cfg.objective.samples = evhandfit::interp::samples_reference();
+        }
         if let Some(v) = env("MAX_ITERS") {
             cfg.max_iters = v as u64;
         }

@@ -83,15 +83,16 @@ impl ObjectiveConfig {
         }
     }
 
-    /// For fitting φ₁ directly (no network): λ_CM 3 on the paper's variance, no edge term, and
-    /// the quadratic motion prior ([`SmoothForm::Quadratic`], the reference code's weighted
-    /// squares without the sigmoid) with λ 10. The paper's weights are for weakly supervising a
+    /// For fitting φ₁ directly (no network): λ_CM 3 on the paper's variance, no edge term, the
+    /// quadratic motion prior ([`SmoothForm::Quadratic`], the reference code's weighted squares
+    /// without the sigmoid) with λ 10, and the reference code's 4 mesh-flow samples (cheaper
+    /// than the paper's 5 and as accurate here). The paper's weights are for weakly supervising a
     /// network: fitted directly, its edge term is driven below its ground-truth value by
     /// contorting the fingers onto bright IWE pixels, and its sigmoid-bounded smoothness lets
     /// contrast maximisation pull translation and rotation away (event collapse).
     /// `docs/RESULTS.md` ("Fitting presets") has the measurements.
     pub fn fit() -> Self {
-        Self { lambda_edge: 0.0, lambda_smooth: 10.0, smooth: SmoothForm::Quadratic, ..Self::paper() }
+        Self { lambda_edge: 0.0, lambda_smooth: 10.0, smooth: SmoothForm::Quadratic, samples: samples_reference(), ..Self::paper() }
     }
 
     /// A preset by name (`paper`, `reference-code`, `fit`).
