@@ -327,3 +327,52 @@ pub fn track(
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn window_ends_step_by_the_stride_and_stop_at_the_data() {
+        let cfg = TrackConfig { stride_us: 10, max_frames: 0, ..TrackConfig::default() };
+        assert_eq!(window_ends(100, 135, &cfg), vec![110, 120, 130]);
+        assert_eq!(window_ends(100, 105, &cfg), Vec::<i64>::new());
+        let capped = TrackConfig { max_frames: 2, ..cfg };
+        assert_eq!(window_ends(100, 1000, &capped), vec![110, 120]);
+    }
+
+    /// Constant velocity extrapolates translation, rotations and articulation linearly and holds
+    /// the shape.
+    #[test]
+    fn constant_velocity_extrapolates_all_but_the_shape() {
+        let mut a = HandParams::zeros();
+        let mut b = HandParams::zeros();
+        a.trans = [0.0, 0.0, 0.4];
+        b.trans = [0.01, 0.0, 0.41];
+        b.pose[5] = 0.2;
+        a.betas[0] = 1.0;
+        b.betas[0] = 0.5;
+        let c = constant_velocity(&a, &b);
+        assert!((c.trans[0] - 0.02).abs() < 1e-15 && (c.trans[2] - 0.42).abs() < 1e-15);
+        assert!((c.pose[5] - 0.4).abs() < 1e-15);
+        assert_eq!(c.betas[0], 0.5);
+    }
+
+    #[test]
+    fn initialisers_parse_by_name_and_refuse_others() {
+        assert_eq!("previous".parse::<InitKind>(), Ok(InitKind::Previous));
+        assert_eq!("constant-velocity".parse::<InitKind>(), Ok(InitKind::ConstantVelocity));
+        assert_eq!("external".parse::<InitKind>(), Ok(InitKind::External));
+        assert!("flownet".parse::<InitKind>().unwrap_err().contains("unknown initialiser"));
+    }
+
+    /// A TOML config fills in what it leaves out and refuses unknown keys.
+    #[test]
+    fn configs_are_partial_and_strict() {
+        let c: TrackConfig = toml::from_str("window_us = 5000\n[fit]\nsolver = \"adam\"\n[fit.objective]\nlambda_cm = 1.5\n").unwrap();
+        assert_eq!((c.window_us, c.fit.solver, c.fit.objective.lambda_cm), (5000, crate::solve::SolverKind::Adam, 1.5));
+        assert_eq!(c.fit.objective.lambda_smooth, crate::objective::total::ObjectiveConfig::fit().lambda_smooth);
+        assert!(toml::from_str::<TrackConfig>("windw_us = 5000\n").is_err());
+        assert!(toml::from_str::<TrackConfig>("[fit.objective]\nlamda_cm = 1.0\n").is_err());
+    }
+}

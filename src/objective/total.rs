@@ -46,9 +46,11 @@ pub struct ObjectiveConfig {
     pub seed: u64,
 }
 
+/// The default is the `fit` preset (what `fit`, `track` and `refine` use); a config file's
+/// `[fit.objective]` table fills what it leaves out from it.
 impl Default for ObjectiveConfig {
     fn default() -> Self {
-        Self::paper()
+        Self::fit()
     }
 }
 
@@ -413,9 +415,10 @@ mod tests {
         assert_eq!((r.lambda_cm, r.lambda_edge, r.lambda_smooth, r.samples.len()), (3.0, 0.05, 0.2, 4));
         let json = serde_json::to_string(&r).unwrap();
         assert_eq!(serde_json::from_str::<ObjectiveConfig>(&json).unwrap(), r);
-        // Partial configs fill in the paper's defaults.
-        let partial: ObjectiveConfig = serde_json::from_str(r#"{"lambda_edge": 0.0}"#).unwrap();
-        assert_eq!((partial.lambda_edge, partial.lambda_cm), (0.0, 3.0));
+        // Partial configs fill in the defaults (the `fit` preset).
+        let partial: ObjectiveConfig = serde_json::from_str(r#"{"lambda_edge": 0.5}"#).unwrap();
+        assert_eq!((partial.lambda_edge, partial.lambda_cm, partial.lambda_smooth), (0.5, 3.0, 10.0));
+        assert_eq!(partial.smooth, SmoothForm::Quadratic);
         assert!(ObjectiveConfig::preset("nope").is_none());
     }
 }
