@@ -16,6 +16,7 @@
 //! - gradient magnitude (1/2N) Σ_c Σ_p |∇I_c(p)|², forward differences inside the image.
 
 use crate::events::Window;
+use crate::raster::floor_i;
 
 /// A two-channel image `[channel][row][column]`, f64.
 #[derive(Debug, Clone, PartialEq)]
@@ -95,6 +96,16 @@ pub fn warp_and_vote_in(
     img
 }
 
+/// ∂L/∂F of one event from G at its four voting pixels (00, 10, 01, 11), its fractional
+/// position (fu, fv) in the cell and s = t_ref − t̃: s·(∂w/∂u·G, ∂w/∂v·G) over the bilinear
+/// weights w.
+#[inline]
+fn bilinear_adjoint([g00, g10, g01, g11]: [f64; 4], fu: f64, fv: f64, s: f64) -> [f64; 2] {
+    let du = -(1.0 - fv) * g00 + (1.0 - fv) * g10 - fv * g01 + fv * g11;
+    let dv = -(1.0 - fu) * g00 - fu * g10 + (1.0 - fu) * g01 + fu * g11;
+    [s * du, s * dv]
+}
+
 /// ∂L/∂F_i for every event, given G = ∂L/∂I of the IWE made by [`warp_and_vote`] with the same
 /// inputs.
 pub fn vote_adjoint(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64, grad: &Iwe) -> Vec<[f64; 2]> {
@@ -128,26 +139,9 @@ pub fn vote_adjoint_with(
                     0.0
                 }
             };
-            let (g00, g10, g01, g11) = (g(0.0, 0.0), g(1.0, 0.0), g(0.0, 1.0), g(1.0, 1.0));
-            // ∂w/∂u and ∂w/∂v of the four bilinear weights.
-            let du = -(1.0 - fv) * g00 + (1.0 - fv) * g10 - fv * g01 + fv * g11;
-            let dv = -(1.0 - fu) * g00 - fu * g10 + (1.0 - fu) * g01 + fu * g11;
-            let s = t_ref - tt[i];
-            [s * du, s * dv]
+            bilinear_adjoint([g(0.0, 0.0), g(1.0, 0.0), g(0.0, 1.0), g(1.0, 1.0)], fu, fv, t_ref - tt[i])
         })
         .collect()
-}
-
-/// ⌊x⌋ as an integer without the `floor` library call of baseline x86-64 (exact for |x| < 2³¹;
-/// saturates beyond, which lands outside any image).
-#[inline(always)]
-fn floor_i(x: f64) -> i64 {
-    let i = x as i64;
-    if (i as f64) > x {
-        i - 1
-    } else {
-        i
-    }
 }
 
 /// An IWE voted in place, for evaluations in a loop: the full image is kept across calls and
@@ -206,7 +200,7 @@ impl SparseIwe {
                 self.frac.push([0.0; 2]);
                 continue;
             }
-            let [u0, v0] = cells.map_or([floor_i(u), floor_i(v)], |c| [c[i][0] as i64, c[i][1] as i64]);
+            let [u0, v0] = cells.map_or([floor_i(u) as i64, floor_i(v) as i64], |c| [c[i][0] as i64, c[i][1] as i64]);
             let (fu, fv) = (u - u0 as f64, v - v0 as f64);
             self.cell.push([u0, v0]);
             self.frac.push([fu, fv]);
@@ -274,11 +268,7 @@ impl SparseIwe {
                     0.0
                 }
             };
-            let (g00, g10, g01, g11) = (g(0, 0), g(1, 0), g(0, 1), g(1, 1));
-            let du = -(1.0 - fv) * g00 + (1.0 - fv) * g10 - fv * g01 + fv * g11;
-            let dv = -(1.0 - fu) * g00 - fu * g10 + (1.0 - fu) * g01 + fu * g11;
-            let s = t_ref - tt[i];
-            [s * du, s * dv]
+            bilinear_adjoint([g(0, 0), g(1, 0), g(0, 1), g(1, 1)], fu, fv, t_ref - tt[i])
         }));
     }
 }

@@ -96,9 +96,10 @@ fn ceil_i(x: f64) -> isize {
     }
 }
 
-/// ⌊x⌋ as an integer (see [`ceil_i`]).
+/// ⌊x⌋ as an integer (see [`ceil_i`]); saturates for |x| beyond isize, which lands outside any
+/// image.
 #[inline(always)]
-fn floor_i(x: f64) -> isize {
+pub(crate) fn floor_i(x: f64) -> isize {
     let i = x as isize;
     if (i as f64) > x {
         i - 1
