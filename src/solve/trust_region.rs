@@ -168,13 +168,6 @@ where
         // Converged when the model expects less than the tolerance from a full step, or the
         // region has shrunk away.
         self.converged = (pred >= 0.0 && pred <= self.tol_cost) || self.radius < self.min_radius;
-        if std::env::var_os("EVHANDFIT_DEBUG_TR").is_some() {
-            eprintln!(
-                "tr: f {f:.5} trial {f_trial:.5} pred {pred:.5} rho {rho:.3} radius {:.4} |s|∞/D {:.3}",
-                self.radius,
-                (0..n).map(|i| s[i].abs() / self.scale[i]).fold(0.0, f64::max)
-            );
-        }
         let mut kv = KV::new();
         kv.insert("radius", argmin::core::KvValue::Float(self.radius));
         kv.insert("rho", argmin::core::KvValue::Float(rho));
