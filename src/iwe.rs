@@ -56,7 +56,9 @@ fn warped(x: u16, y: u16, tt: f64, f: [f64; 2], t_ref: f64) -> [f64; 2] {
 /// The IWE at `t_ref` of the events with per-event flow `flow` (px per window) and normalised
 /// times `tt`, on a `width`×`height` image.
 pub fn warp_and_vote(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64, width: usize, height: usize) -> Iwe {
-    warp_and_vote_in(w, tt, flow, t_ref, width, height, None)
+    let mut s = SparseIwe::default();
+    s.vote(w, tt, flow, t_ref, width, height, None);
+    s.iwe
 }
 
 /// The voting cell (⌊x′⌋, ⌊y′⌋) of every event: what one evaluation freezes.
@@ -64,90 +66,10 @@ pub fn voting_cells(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64) -
     (0..w.len()).map(|i| warped(w.x[i], w.y[i], tt[i], flow[i], t_ref).map(f64::floor)).collect()
 }
 
-/// [`warp_and_vote`] with the voting cells given (`None`: the cells the warped positions fall
-/// in). With given cells the weights are the cells' bilinear functions extended linearly, the
-/// function whose derivative [`vote_adjoint`] is; events warped onto a cell boundary (e.g. those
-/// with t̃ = t_ref, which do not move) make the IWE's derivative one-sided there.
-pub fn warp_and_vote_in(
-    w: &Window<'_>,
-    tt: &[f64],
-    flow: &[[f64; 2]],
-    t_ref: f64,
-    width: usize,
-    height: usize,
-    cells: Option<&[[f64; 2]]>,
-) -> Iwe {
-    let mut img = Iwe::zeros(width, height);
-    let plane = width * height;
-    for i in 0..w.len() {
-        let [u, v] = warped(w.x[i], w.y[i], tt[i], flow[i], t_ref);
-        let [u0, v0] = cells.map_or([u.floor(), v.floor()], |c| c[i]);
-        let (fu, fv) = (u - u0, v - v0);
-        let base = if w.p[i] { 0 } else { plane };
-        for (du, dv, wt) in
-            [(0.0, 0.0, (1.0 - fu) * (1.0 - fv)), (1.0, 0.0, fu * (1.0 - fv)), (0.0, 1.0, (1.0 - fu) * fv), (1.0, 1.0, fu * fv)]
-        {
-            let (x, y) = (u0 + du, v0 + dv);
-            if x >= 0.0 && y >= 0.0 && x < width as f64 && y < height as f64 {
-                img.data[base + y as usize * width + x as usize] += wt;
-            }
-        }
-    }
-    img
-}
-
-/// ∂L/∂F of one event from G at its four voting pixels (00, 10, 01, 11), its fractional
-/// position (fu, fv) in the cell and s = t_ref − t̃: s·(∂w/∂u·G, ∂w/∂v·G) over the bilinear
-/// weights w.
-#[inline]
-fn bilinear_adjoint([g00, g10, g01, g11]: [f64; 4], fu: f64, fv: f64, s: f64) -> [f64; 2] {
-    let du = -(1.0 - fv) * g00 + (1.0 - fv) * g10 - fv * g01 + fv * g11;
-    let dv = -(1.0 - fu) * g00 - fu * g10 + (1.0 - fu) * g01 + fu * g11;
-    [s * du, s * dv]
-}
-
-/// ∂L/∂F_i for every event, given G = ∂L/∂I of the IWE made by [`warp_and_vote`] with the same
-/// inputs.
-pub fn vote_adjoint(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64, grad: &Iwe) -> Vec<[f64; 2]> {
-    vote_adjoint_with(w, tt, flow, t_ref, grad.width, grad.height, |k| grad.data[k])
-}
-
-/// [`vote_adjoint`] with G given as a function of the flat index `channel·W·H + y·W + x`, so that
-/// a gradient that is cheap to evaluate (the variance's (I − μ_c)/N) need not be stored as an
-/// image: only the ≤ 4 pixels each event voted into are ever read.
-pub fn vote_adjoint_with(
-    w: &Window<'_>,
-    tt: &[f64],
-    flow: &[[f64; 2]],
-    t_ref: f64,
-    width: usize,
-    height: usize,
-    grad: impl Fn(usize) -> f64,
-) -> Vec<[f64; 2]> {
-    let plane = width * height;
-    (0..w.len())
-        .map(|i| {
-            let [u, v] = warped(w.x[i], w.y[i], tt[i], flow[i], t_ref);
-            let (u0, v0) = (u.floor(), v.floor());
-            let (fu, fv) = (u - u0, v - v0);
-            let base = if w.p[i] { 0 } else { plane };
-            let g = |du: f64, dv: f64| {
-                let (x, y) = (u0 + du, v0 + dv);
-                if x >= 0.0 && y >= 0.0 && x < width as f64 && y < height as f64 {
-                    grad(base + y as usize * width + x as usize)
-                } else {
-                    0.0
-                }
-            };
-            bilinear_adjoint([g(0.0, 0.0), g(1.0, 0.0), g(0.0, 1.0), g(1.0, 1.0)], fu, fv, t_ref - tt[i])
-        })
-        .collect()
-}
-
 /// An IWE voted in place, for evaluations in a loop: the full image is kept across calls and
 /// only the pixels events voted into are written (and cleared at the next vote), so a vote, the
 /// variance and the voting adjoint cost O(events), not O(pixels). Each event's voting cell and
-/// fractional position are kept for the adjoint. Values equal [`warp_and_vote_in`]'s.
+/// fractional position are kept for the adjoint. [`warp_and_vote`] is a fresh one.
 #[derive(Debug, Clone)]
 pub struct SparseIwe {
     /// The image (zero outside [`SparseIwe::support`]).
@@ -167,7 +89,11 @@ impl Default for SparseIwe {
 }
 
 impl SparseIwe {
-    /// Votes the events (as [`warp_and_vote_in`]), replacing the previous image.
+    /// Votes the events, replacing the previous image. `cells` gives each event's voting cell
+    /// (`None`: the cell its warped position falls in). With given cells the weights are the
+    /// cells' bilinear functions extended linearly, the function whose derivative
+    /// [`SparseIwe::adjoint_with`] is; events warped onto a cell boundary (e.g. those with
+    /// t̃ = t_ref, which do not move) make the IWE's derivative one-sided there.
     #[allow(clippy::too_many_arguments)]
     pub fn vote(
         &mut self,
@@ -247,7 +173,9 @@ impl SparseIwe {
     }
 
     /// ∂L/∂F_i for every event of the last vote, for G = ∂L/∂I given as a function of the flat
-    /// index (as [`vote_adjoint_with`], with the voting cells of the vote).
+    /// index `channel·W·H + y·W + x` (a gradient that is cheap to evaluate, like the variance's
+    /// (I − μ_c)/N, need not be stored as an image: only the ≤ 4 pixels each event voted into
+    /// are read), with the voting cells of the vote.
     pub fn adjoint_with(&self, w: &Window<'_>, tt: &[f64], t_ref: f64, grad: impl Fn(usize) -> f64, out: &mut Vec<[f64; 2]>) {
         let (width, height) = (self.iwe.width, self.iwe.height);
         let plane = width * height;
@@ -268,7 +196,12 @@ impl SparseIwe {
                     0.0
                 }
             };
-            bilinear_adjoint([g(0, 0), g(1, 0), g(0, 1), g(1, 1)], fu, fv, t_ref - tt[i])
+            let (g00, g10, g01, g11) = (g(0, 0), g(1, 0), g(0, 1), g(1, 1));
+            // ∂w/∂u and ∂w/∂v of the four bilinear weights.
+            let du = -(1.0 - fv) * g00 + (1.0 - fv) * g10 - fv * g01 + fv * g11;
+            let dv = -(1.0 - fu) * g00 - fu * g10 + (1.0 - fu) * g01 + fu * g11;
+            let s = t_ref - tt[i];
+            [s * du, s * dv]
         }));
     }
 }
@@ -384,21 +317,24 @@ mod tests {
         let (s, flow) = events(&mut g, 400);
         let w = s.as_window();
         let tt = normalised_times(&w, 0, 4000);
-        let img = warp_and_vote(&w, &tt, &flow, 1.0, 32, 24);
-        let (v, gi) = focus_with_gradient(&img, Focus::Variance);
-        let (v2, mu) = variance_and_means(&img);
-        assert!((v - v2).abs() < 1e-12 * v.max(1.0));
+        let mut sp = SparseIwe::default();
+        sp.vote(&w, &tt, &flow, 1.0, 32, 24, None);
+        let (v, gi) = focus_with_gradient(&sp.iwe, Focus::Variance);
+        let (v2, mu) = variance_and_means(&sp.iwe);
+        let (v3, mu3) = sp.variance_and_means();
+        assert!((v - v2).abs() < 1e-12 * v.max(1.0) && (v - v3).abs() < 1e-12 * v.max(1.0));
+        assert!((mu[0] - mu3[0]).abs() < 1e-14 && (mu[1] - mu3[1]).abs() < 1e-14);
         let plane = 32 * 24;
-        let a = vote_adjoint(&w, &tt, &flow, 1.0, &gi);
-        let b = vote_adjoint_with(&w, &tt, &flow, 1.0, 32, 24, |k| (img.data[k] - mu[k / plane]) / plane as f64);
+        let (mut a, mut b) = (vec![], vec![]);
+        sp.adjoint_with(&w, &tt, 1.0, |k| gi.data[k], &mut a);
+        sp.adjoint_with(&w, &tt, 1.0, |k| (sp.iwe.data[k] - mu[k / plane]) / plane as f64, &mut b);
         assert!(a.iter().flatten().zip(b.iter().flatten()).all(|(x, y)| (x - y).abs() < 1e-15));
     }
 
-    /// The in-place IWE equals the dense one (values, variance, adjoint), also when reused for a
-    /// second, different vote (the first vote's pixels must be cleared) and with events warped
-    /// out of the image.
+    /// An in-place IWE reused for different votes equals a fresh one (values, support and
+    /// adjoint): the previous vote's pixels are cleared.
     #[test]
-    fn the_sparse_iwe_equals_the_dense_one_across_reuse() {
+    fn a_reused_sparse_iwe_equals_a_fresh_one() {
         let mut g = XorShift::new(11);
         let mut sp = SparseIwe::default();
         for round in 0..3 {
@@ -407,20 +343,19 @@ mod tests {
             let w = s.as_window();
             let tt = normalised_times(&w, 0, 3000);
             for t_ref in [0.0, 1.0] {
-                let img = warp_and_vote(&w, &tt, &flow, t_ref, 32, 24);
+                let mut fresh = SparseIwe::default();
+                fresh.vote(&w, &tt, &flow, t_ref, 32, 24, None);
                 sp.vote(&w, &tt, &flow, t_ref, 32, 24, None);
-                assert!(img.data.iter().zip(&sp.iwe.data).all(|(a, b)| (a - b).abs() < 1e-12), "round {round}");
-                let ((v, mu), (v2, mu2)) = (variance_and_means(&img), sp.variance_and_means());
-                assert!((v - v2).abs() < 1e-12 && (mu[0] - mu2[0]).abs() < 1e-14 && (mu[1] - mu2[1]).abs() < 1e-14);
-                let plane = (32 * 24) as f64;
-                let a = vote_adjoint_with(&w, &tt, &flow, t_ref, 32, 24, |k| (img.data[k] - mu[k / 768]) / plane);
-                let mut b = vec![];
-                sp.adjoint_with(&w, &tt, t_ref, |k| (sp.iwe.data[k] - mu2[k / 768]) / plane, &mut b);
-                assert!(a.iter().flatten().zip(b.iter().flatten()).all(|(x, y)| (x - y).abs() < 1e-12));
+                assert_eq!(fresh.iwe, sp.iwe, "round {round}");
+                assert_eq!(fresh.support(), sp.support());
+                let (mut a, mut b) = (vec![], vec![]);
+                fresh.adjoint_with(&w, &tt, t_ref, |k| fresh.iwe.data[k], &mut a);
+                sp.adjoint_with(&w, &tt, t_ref, |k| sp.iwe.data[k], &mut b);
+                assert_eq!(a, b);
                 // Every non-zero pixel is in the support (which may also hold pixels voted a 0 weight).
-                let mut in_support = vec![false; img.data.len()];
+                let mut in_support = vec![false; sp.iwe.data.len()];
                 sp.support().iter().for_each(|&k| in_support[k as usize] = true);
-                assert!(img.data.iter().zip(&in_support).all(|(&x, &s)| x == 0.0 || s));
+                assert!(sp.iwe.data.iter().zip(&in_support).all(|(&x, &s)| x == 0.0 || s));
             }
         }
     }
@@ -452,9 +387,11 @@ mod tests {
         const H: f64 = 1e-7;
         for kind in [Focus::Variance, Focus::NormalizedVariance, Focus::GradientMagnitude] {
             for t_ref in [0.0, 1.0] {
-                let img = warp_and_vote(&w, &tt, &flow, t_ref, 32, 24);
-                let (_, gi) = focus_with_gradient(&img, kind);
-                let an = vote_adjoint(&w, &tt, &flow, t_ref, &gi);
+                let mut sp = SparseIwe::default();
+                sp.vote(&w, &tt, &flow, t_ref, 32, 24, None);
+                let (_, gi) = focus_with_gradient(&sp.iwe, kind);
+                let mut an = vec![];
+                sp.adjoint_with(&w, &tt, t_ref, |k| gi.data[k], &mut an);
                 let scale = an.iter().flatten().fold(0.0f64, |m, x| m.max(x.abs()));
                 let mut checked = 0;
                 for i in (0..w.len()).step_by(7) {

@@ -37,7 +37,7 @@ pub fn event_flow(w: &Window<'_>, field: &FlowField) -> Vec<[f64; 2]> {
 }
 
 /// [`cm_from_field`] with the voting cells of the forward and backward IWE given (see
-/// [`crate::iwe::warp_and_vote_in`]).
+/// [`crate::iwe::SparseIwe::vote`]).
 pub fn cm_from_field_in(
     w: &Window<'_>,
     t0: i64,

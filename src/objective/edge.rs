@@ -327,10 +327,9 @@ mod tests {
     use crate::objective::cm::event_flow;
     use crate::sim::{simulate, Gesture, Motion, SimConfig};
 
-    /// The residual form reproduces the loss (L = Σ r²) and its gradient (2 Jᵀr), and its rows
-    /// match central differences of the residuals (h = 1e-6, bound 1e-6 relative).
-    #[test]
-    fn edge_residuals_reproduce_the_loss_and_match_central_differences() {
+    /// A simulated grab window: the model, the camera settings, φ₀, φ₁ and the forward IWE
+    /// under the ground truth's mesh flow.
+    fn grab_window() -> (HandModel, SimConfig, HandParams, HandParams, Iwe) {
         let model = hand_model::builtin::load().unwrap();
         let motion = Motion::new(&model, Gesture::Grab, 1.0, 0.4, 0.3, 6);
         let cfg = SimConfig::default();
@@ -340,6 +339,14 @@ mod tests {
         let w = sim.events.window(t0, t1);
         let mf = MeshFlow::compute(&model, &cfg.camera, &p0, &p1, &MeshFlowConfig::default());
         let iwe = warp_and_vote(&w, &normalised_times(&w, t0, t1), &event_flow(&w, &mf.field), 1.0, 346, 260);
+        (model, cfg, p0, p1, iwe)
+    }
+
+    /// The residual form reproduces the loss (L = Σ r²) and its gradient (2 Jᵀr), and its rows
+    /// match central differences of the residuals (h = 1e-6, bound 1e-6 relative).
+    #[test]
+    fn edge_residuals_reproduce_the_loss_and_match_central_differences() {
+        let (model, cfg, p0, p1, iwe) = grab_window();
         let mut q1 = p1;
         q1.trans[0] += 0.004;
         for form in [EdgeForm::IweToVertex, EdgeForm::IweToVertexReference, EdgeForm::VertexToEvent] {
@@ -375,15 +382,7 @@ mod tests {
 
     #[test]
     fn edge_gradients_match_central_differences_for_every_form() {
-        let model = hand_model::builtin::load().unwrap();
-        let motion = Motion::new(&model, Gesture::Grab, 1.0, 0.4, 0.3, 6);
-        let cfg = SimConfig::default();
-        let sim = simulate(&model, &motion, &cfg, 0.3, 6);
-        let (t0, t1) = (100_000, 166_667);
-        let (p0, p1) = (motion.params_at(0.1), motion.params_at(0.166667));
-        let w = sim.events.window(t0, t1);
-        let mf = MeshFlow::compute(&model, &cfg.camera, &p0, &p1, &MeshFlowConfig::default());
-        let iwe = warp_and_vote(&w, &normalised_times(&w, t0, t1), &event_flow(&w, &mf.field), 1.0, 346, 260);
+        let (model, cfg, p0, p1, iwe) = grab_window();
         // Evaluate away from the ground truth so that gradients are not ~0.
         let mut q1 = p1;
         q1.trans[0] += 0.004;
