@@ -12,7 +12,8 @@ fn main() {
     let model = hand_model::builtin::load().unwrap();
     let sc = SimConfig::default();
     let (gesture, dist) = [(Gesture::Wave, 0.4), (Gesture::Grab, 0.45)][g];
-    let motion = Motion::new(&model, gesture, 1.0, dist, 0.5, 20 + g as u64);
+    let speed: f64 = std::env::var("SPEED").ok().and_then(|v| v.parse().ok()).unwrap_or(1.0);
+    let motion = Motion::new(&model, gesture, speed, dist, 0.5, 20 + g as u64);
     let sim = simulate(&model, &motion, &sc, 0.5, 20 + g as u64);
     let (t0, t1) = (66_667 + k * 66_667, 133_334 + k * 66_667);
     let (p0, gt) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));

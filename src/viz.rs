@@ -12,7 +12,8 @@ use hand_model::{HandModel, HandParams, KeypointOrder};
 use crate::camera::Camera;
 use crate::events::Window;
 use crate::flow::mesh::{MeshFlow, MeshFlowConfig};
-use crate::iwe::{normalised_times, warp_and_vote};
+use crate::flow::FlowField;
+use crate::iwe::{normalised_times, warp_and_vote, Iwe};
 use crate::objective::cm::event_flow;
 use crate::objective::total::{ObjectiveConfig, Terms};
 use crate::preview::{flow_image, iwe_image};
@@ -179,6 +180,8 @@ impl Recorder {
     }
 
     /// One iterate φ₁ with its terms (and the correspondences, when the edge term has them).
+    /// `images` are the iterate's forward and backward IWEs and mesh flow when the caller has
+    /// them (an objective evaluation at φ₁ made them); `None` computes them here.
     pub fn log_iterate(
         &self,
         ctx: &FrameContext<'_>,
@@ -186,6 +189,7 @@ impl Recorder {
         p1: &HandParams,
         terms: &Terms,
         corr: &[(usize, [f64; 2])],
+        images: Option<(&Iwe, &Iwe, &FlowField)>,
     ) -> Result<(), VizError> {
         self.set_time(ctx, iteration);
         let out = ctx.model.forward(p1);
@@ -213,16 +217,24 @@ impl Recorder {
             }
         }
         // IWEs and mesh flow at this iterate.
-        let cfg = MeshFlowConfig { samples: ctx.objective.samples.clone(), space: ctx.objective.rotation_space };
-        let mf = MeshFlow::compute(ctx.model, ctx.camera, ctx.p0, p1, &cfg);
-        let w = &ctx.events;
-        let (tt, flow) = (normalised_times(w, ctx.t0, ctx.t1), event_flow(w, &mf.field));
-        let (wd, ht) = (mf.field.width, mf.field.height);
-        for (path, t_ref) in [(paths::IWE_FW, 1.0), (paths::IWE_BW, 0.0)] {
-            let img = iwe_image(&warp_and_vote(w, &tt, &flow, t_ref, wd, ht));
+        let computed;
+        let (fw, bw, field) = match images {
+            Some(i) => i,
+            None => {
+                let cfg = MeshFlowConfig { samples: ctx.objective.samples.clone(), space: ctx.objective.rotation_space };
+                let mf = MeshFlow::compute(ctx.model, ctx.camera, ctx.p0, p1, &cfg);
+                let w = &ctx.events;
+                let (tt, flow) = (normalised_times(w, ctx.t0, ctx.t1), event_flow(w, &mf.field));
+                let (wd, ht) = (mf.field.width, mf.field.height);
+                computed = (warp_and_vote(w, &tt, &flow, 1.0, wd, ht), warp_and_vote(w, &tt, &flow, 0.0, wd, ht), mf.field);
+                (&computed.0, &computed.1, &computed.2)
+            }
+        };
+        for (path, iwe) in [(paths::IWE_FW, fw), (paths::IWE_BW, bw)] {
+            let img = iwe_image(iwe);
             self.rec.log(path, &rerun::Image::from_rgb24(img.data, [img.width as u32, img.height as u32])).map_err(err)?;
         }
-        let fimg = flow_image(&mf.field);
+        let fimg = flow_image(field);
         self.rec.log(paths::FLOW, &rerun::Image::from_rgb24(fimg.data, [fimg.width as u32, fimg.height as u32])).map_err(err)?;
         Ok(())
     }

@@ -5,6 +5,7 @@
 
 use std::collections::BTreeSet;
 
+use evhandfit::objective::total::{objective_with_gradient_in, ObjectiveScratch};
 use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
 use evhandfit::solve::{fit_window, perturb, FitConfig};
 use evhandfit::viz::{paths, FrameContext, Recorder};
@@ -38,10 +39,14 @@ fn a_fit_log_decodes_with_the_documented_entities_and_timelines() {
             frame: 1,
         };
         rec.log_events(&ctx).unwrap();
-        rec.log_iterate(&ctx, 0, &init, &r.initial, &[(10, [100.0, 100.0])]).unwrap();
+        let mut scratch = ObjectiveScratch::default();
+        rec.log_iterate(&ctx, 0, &init, &r.initial, &[(10, [100.0, 100.0])], None).unwrap();
         for e in &r.trace {
             let p = hand_model::HandParams::try_from_slice(&e.params).unwrap();
-            rec.log_iterate(&ctx, e.iter as i64, &p, &r.terms, &[]).unwrap();
+            // Images from an objective evaluation at the iterate (as the CLI logs them).
+            let terms = objective_with_gradient_in(&mut scratch, &model, &sc.camera, &w, t0, t1, &p0, &p, &cfg.objective).0;
+            assert!(scratch.images().is_some());
+            rec.log_iterate(&ctx, e.iter as i64, &p, &terms, &[], scratch.images()).unwrap();
         }
         rec.flush().unwrap();
     }

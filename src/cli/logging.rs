@@ -97,7 +97,7 @@ impl Logger {
                 }
                 let terms = objective_with_gradient_in(&mut sc, &model, &camera, &w, t0, t1, &p0, p, &objective).0;
                 let corr: Vec<(usize, [f64; 2])> = sc.correspondences().iter().map(|c| (c.vertex, c.target)).collect();
-                rec.log_iterate(&ctx, it, p, &terms, &corr)?;
+                rec.log_iterate(&ctx, it, p, &terms, &corr, sc.images())?;
                 Ok(())
             };
             log(0, &init)?;

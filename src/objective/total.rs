@@ -17,8 +17,9 @@ use super::smooth::{smooth_residuals, smooth_with_gradient, SmoothForm};
 use crate::camera::Camera;
 use crate::events::{filters, EventStream, Window};
 use crate::flow::mesh::{MeshFlow, MeshFlowConfig};
+use crate::flow::FlowField;
 use crate::interp::{samples_paper, samples_reference, RotationSpace};
-use crate::iwe::{Focus, SparseIwe};
+use crate::iwe::{Focus, Iwe, SparseIwe};
 
 /// Objective settings (serde: the config file users edit).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -148,6 +149,8 @@ pub struct ObjectiveScratch {
     cm_grad1: [f64; NUM_PARAMS],
     /// Whether `corr` is held (not re-chosen) by the next evaluations.
     frozen: bool,
+    /// Whether the last evaluation ran the CM term (its IWEs are current).
+    cm_evaluated: bool,
 }
 
 impl Default for ObjectiveScratch {
@@ -162,6 +165,7 @@ impl Default for ObjectiveScratch {
             corr: vec![],
             cm_grad1: [0.0; NUM_PARAMS],
             frozen: false,
+            cm_evaluated: false,
         }
     }
 }
@@ -171,6 +175,13 @@ impl ObjectiveScratch {
     /// term is built from).
     pub fn cm_gradient_1(&self) -> &[f64; NUM_PARAMS] {
         &self.cm_grad1
+    }
+
+    /// The last evaluation's forward and backward IWEs (t_ref = 1, 0) and mesh flow, when it
+    /// ran the CM term (the flow is valid inside the hand's box, the images everywhere).
+    pub fn images(&self) -> Option<(&Iwe, &Iwe, &FlowField)> {
+        let [fw, bw] = &self.cm.iwe;
+        (fw.iwe.width > 0 && self.cm_evaluated).then_some((&fw.iwe, &bw.iwe, &self.flow.field))
     }
 
     /// The last evaluation's edge correspondences.
@@ -278,7 +289,8 @@ pub fn objective_with_gradient_in(
         add(&mut g1, &b, cfg.lambda_cm);
         sc.cm_grad1 = b.map(|x| cfg.lambda_cm * x);
     }
-    if cfg.lambda_cm == 0.0 {
+    sc.cm_evaluated = needs_flow && cfg.lambda_cm != 0.0;
+    if !sc.cm_evaluated {
         sc.cm_grad1 = [0.0; NUM_PARAMS];
     }
     let (mut edge, mut edge_pairs) = (0.0, 0);
