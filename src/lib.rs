@@ -22,6 +22,7 @@ pub mod camera;
 pub mod dataset;
 pub mod events;
 pub mod flow;
+pub mod flownet;
 pub mod interp;
 pub mod iwe;
 pub mod metrics;

@@ -23,6 +23,10 @@ pub enum InitKind {
     ConstantVelocity,
     /// An external prediction for the window's end (e.g. a network's), see [`track`].
     External,
+    /// The FlowNet's predicted flow turned into φ₁ from the previous result
+    /// ([`crate::flownet`]), see [`track`].
+    #[serde(rename = "flownet")]
+    FlowNet,
 }
 
 impl std::str::FromStr for InitKind {
@@ -32,7 +36,8 @@ impl std::str::FromStr for InitKind {
             "previous" | "previous-frame" => Ok(Self::Previous),
             "constant-velocity" | "cv" => Ok(Self::ConstantVelocity),
             "external" | "predictions" => Ok(Self::External),
-            _ => Err(format!("unknown initialiser {s:?} (previous, constant-velocity, external)")),
+            "flownet" => Ok(Self::FlowNet),
+            _ => Err(format!("unknown initialiser {s:?} (previous, constant-velocity, external, flownet)")),
         }
     }
 }
@@ -55,6 +60,8 @@ pub struct TrackConfig {
     pub uncertainty: bool,
     /// At most this many windows (0: all).
     pub max_frames: usize,
+    /// The flow → pose step of the FlowNet initialiser.
+    pub flownet: crate::flownet::init::FlowInitConfig,
 }
 
 impl Default for TrackConfig {
@@ -67,6 +74,7 @@ impl Default for TrackConfig {
             min_events: 200,
             uncertainty: false,
             max_frames: 0,
+            flownet: Default::default(),
         }
     }
 }
@@ -107,6 +115,9 @@ pub struct FrameResult {
     pub iterations: u64,
     /// Wall time of the fit (s).
     pub seconds: f64,
+    /// Wall time of the initialiser (s; the FlowNet's inference and flow → pose).
+    #[serde(default)]
+    pub init_seconds: f64,
     /// Why the solver stopped, or why the window was not fitted.
     pub status: String,
     /// Per-keypoint standard deviation (mm), when asked for.
@@ -232,6 +243,9 @@ pub struct FrameStart<'a> {
     pub init: &'a HandParams,
 }
 
+/// A learned initialiser: (window, t0, t1, φ₀) → the start of the fit, or a message why not.
+pub type LearnedInit<'a> = dyn Fn(&crate::events::Window<'_>, i64, i64, &HandParams) -> Result<HandParams, String> + 'a;
+
 /// What [`track`] asks before each fit for a per-iteration hook (None: no live view).
 pub type HookFor<'a> = dyn FnMut(&FrameStart<'_>) -> Option<IterationHook> + 'a;
 
@@ -241,7 +255,9 @@ pub type OnFrame<'a> = dyn FnMut(&FrameResult, Option<&FitResult>, &HandParams, 
 
 /// Tracks `seq` (its prepared events) from `start` at `start_us`. `external(t)` gives a
 /// prediction for a window ending at t (used by [`InitKind::External`]; falls back to the
-/// previous result where it has none). `done` holds frames finished by an earlier, interrupted
+/// previous result where it has none); `learned` is the initialiser of [`InitKind::FlowNet`]
+/// (where it fails, or is None, the previous result is used and the frame's status says so).
+/// `done` holds frames finished by an earlier, interrupted
 /// run: tracking resumes after the last of them. `hook_for` may give each fit a per-iteration
 /// hook (a live view). `on_frame` sees every new frame as it is
 /// finished, with its fit (to save it, log it, show progress).
@@ -254,6 +270,7 @@ pub fn track(
     start: &HandParams,
     start_us: i64,
     external: &dyn Fn(i64) -> Option<HandParams>,
+    learned: Option<&LearnedInit<'_>>,
     done: &[FrameResult],
     hook_for: &mut HookFor<'_>,
     on_frame: &mut OnFrame<'_>,
@@ -271,11 +288,26 @@ pub fn track(
     for (frame, &t1) in ends.iter().enumerate().skip(out.len()) {
         let t0 = t1 - cfg.window_us;
         let w = events.window(t0, t1);
+        let t_init = std::time::Instant::now();
+        let mut init_note = None;
         let init = match cfg.init {
             InitKind::Previous => prev,
             InitKind::ConstantVelocity => constant_velocity(&prev2, &prev),
             InitKind::External => external(t1).unwrap_or(prev),
+            InitKind::FlowNet if w.len() < cfg.min_events => prev,
+            InitKind::FlowNet => match learned.map(|f| f(&w, t0, t1, &prev)) {
+                Some(Ok(p)) => p,
+                Some(Err(e)) => {
+                    init_note = Some(format!("flownet initialiser failed ({e}); previous frame used"));
+                    prev
+                }
+                None => {
+                    init_note = Some("no flownet initialiser given; previous frame used".into());
+                    prev
+                }
+            },
         };
+        let init_seconds = t_init.elapsed().as_secs_f64();
         let annotation = seq.frames.iter().find(|f| (f.t_us - t1).abs() <= 500).map(|f| f.id);
         let (params, fit, status) = if w.len() < cfg.min_events {
             (init, None, format!("not fitted: {} events (< {})", w.len(), cfg.min_events))
@@ -293,6 +325,10 @@ pub fn track(
             let r = fit_window_with(model, &cam, &w, t0, t1, &prev, &init, &fcfg, hook)
                 .map_err(|e| TrackError::Solver { frame, message: e.to_string() })?;
             (r.params, Some(r.clone()), r.termination.clone())
+        };
+        let status = match init_note {
+            Some(n) => format!("{status}; {n}"),
+            None => status,
         };
         let keypoints = model.forward(&params).keypoints(KeypointOrder::OpenPose);
         let metrics = annotation.and_then(|id| gt_keypoints(model, seq, id)).and_then(|gt| {
@@ -316,6 +352,7 @@ pub fn track(
             terms: fit.as_ref().map(|r| r.terms.clone()),
             iterations: fit.as_ref().map_or(0, |r| r.iterations),
             seconds: fit.as_ref().map_or(0.0, |r| r.seconds),
+            init_seconds,
             status,
             keypoint_std_mm: fit.as_ref().and_then(|r| r.uncertainty.as_ref().map(|u: &Uncertainty| u.keypoint_std_mm.clone())),
             metrics,
@@ -363,7 +400,11 @@ mod tests {
         assert_eq!("previous".parse::<InitKind>(), Ok(InitKind::Previous));
         assert_eq!("constant-velocity".parse::<InitKind>(), Ok(InitKind::ConstantVelocity));
         assert_eq!("external".parse::<InitKind>(), Ok(InitKind::External));
-        assert!("flownet".parse::<InitKind>().unwrap_err().contains("unknown initialiser"));
+        assert_eq!("flownet".parse::<InitKind>(), Ok(InitKind::FlowNet));
+        assert!("flow-net".parse::<InitKind>().unwrap_err().contains("unknown initialiser"));
+        // The config-file spelling is the flag's.
+        let c: TrackConfig = toml::from_str("init = \"flownet\"\n").unwrap();
+        assert_eq!(c.init, InitKind::FlowNet);
     }
 
     /// A TOML config fills in what it leaves out and refuses unknown keys.

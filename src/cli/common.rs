@@ -49,9 +49,14 @@ pub struct SolveArgs {
     /// Distance between window ends (ms); default: the window length.
     #[arg(long)]
     pub stride_ms: Option<f64>,
-    /// Initialiser: `previous`, `constant-velocity`, `external` (needs --predictions).
+    /// Initialiser: `previous`, `constant-velocity`, `external` (needs --predictions),
+    /// `flownet` (the learned FlowNet: its predicted flow turned into a pose).
     #[arg(long)]
     pub init: Option<InitKind>,
+    /// FlowNet weights for `--init flownet` (safetensors, its .json beside it); default: the
+    /// shipped `data/flownet.safetensors`.
+    #[arg(long)]
+    pub flownet_weights: Option<PathBuf>,
     /// Per-frame uncertainty (keypoint standard deviations, mm).
     #[arg(long)]
     pub uncertainty: bool,
@@ -117,6 +122,36 @@ impl SolveArgs {
         }
         Ok(c)
     }
+}
+
+/// The learned initialiser of `--init flownet`: the FlowNet's prediction on the window, then
+/// flow → pose from φ₀, with the objective's mesh-flow samples.
+#[cfg(feature = "flownet")]
+pub fn learned_init<'a>(
+    weights: Option<&Path>,
+    model: &'a hand_model::HandModel,
+    cam: &'a evhandfit::camera::Camera,
+    cfg: &TrackConfig,
+) -> Result<Box<evhandfit::track::LearnedInit<'a>>> {
+    use evhandfit::flownet::infer::{FlowNet, SHIPPED_WEIGHTS};
+    let path = weights.map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(SHIPPED_WEIGHTS));
+    let net = FlowNet::load(&path).with_context(|| format!("loading the FlowNet from {}", path.display()))?;
+    let flow_cfg = cfg.fit.objective.flow_config();
+    let init_cfg = cfg.flownet.clone();
+    Ok(Box::new(move |w, t0, t1, p0| {
+        net.initialise(model, cam, w, t0, t1, p0, &flow_cfg, &init_cfg).map(|r| r.params).map_err(|e| e.to_string())
+    }))
+}
+
+/// Without the `flownet` feature there is no learned initialiser.
+#[cfg(not(feature = "flownet"))]
+pub fn learned_init<'a>(
+    _weights: Option<&Path>,
+    _model: &'a hand_model::HandModel,
+    _cam: &'a evhandfit::camera::Camera,
+    _cfg: &TrackConfig,
+) -> Result<Box<evhandfit::track::LearnedInit<'a>>> {
+    bail!("--init flownet needs a build with the `flownet` feature")
 }
 
 /// Where Rerun logs go (at most one).

@@ -25,7 +25,7 @@ pub struct FitArgs {
     #[arg(long)]
     pub frame: usize,
     /// Start: `perturb:SIGMA` (ground truth + the paper's noise, default `perturb:0.16`), `gt`,
-    /// or a parameters JSON file.
+    /// `flownet` (the FlowNet initialiser from φ₀), or a parameters JSON file.
     #[arg(long, default_value = "perturb:0.16")]
     pub start: String,
     /// Seed of the perturbation.
@@ -72,7 +72,12 @@ pub fn run(a: &FitArgs) -> Result<()> {
         None => f0.params.with_context(|| format!("frame {} has no MANO annotation; pass --params-prev", f0.id))?,
     };
     let gt = f1.params;
-    let init: HandParams = if let Some(s) = a.start.strip_prefix("perturb:") {
+    let events = seq.events()?;
+    let w = events.window(f0.t_us, f1.t_us);
+    let init: HandParams = if a.start == "flownet" || cfg.init == evhandfit::track::InitKind::FlowNet {
+        let f = super::common::learned_init(a.solve.flownet_weights.as_deref(), &model, &seq.camera, &cfg)?;
+        f(&w, f0.t_us, f1.t_us, &p0).map_err(|e| anyhow::anyhow!("--start flownet: {e}"))?
+    } else if let Some(s) = a.start.strip_prefix("perturb:") {
         let sigma: f64 = s.parse().with_context(|| format!("--start {}: bad σ", a.start))?;
         perturb(&gt.with_context(|| format!("--start perturb needs frame {}'s ground truth", f1.id))?, sigma, a.seed)
     } else if a.start == "gt" {
@@ -80,8 +85,6 @@ pub fn run(a: &FitArgs) -> Result<()> {
     } else {
         ParamsFile::read(&PathBuf::from(&a.start))?.to_params(&model)?
     };
-    let events = seq.events()?;
-    let w = events.window(f0.t_us, f1.t_us);
     if w.len() < cfg.min_events {
         bail!("the window {}–{} µs has {} events (< {}): nothing to fit", f0.t_us, f1.t_us, w.len(), cfg.min_events);
     }

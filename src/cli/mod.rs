@@ -4,6 +4,8 @@ mod common;
 mod demo;
 mod events;
 mod fit;
+#[cfg(feature = "flownet")]
+mod flownet;
 mod inspect;
 mod logging;
 mod merge;
@@ -46,6 +48,10 @@ enum Command {
     /// Event files: info, convert.
     #[command(subcommand)]
     Events(events::EventsCommand),
+    /// The learned FlowNet: train on simulated windows, evaluate on a held-out set.
+    #[cfg(feature = "flownet")]
+    #[command(subcommand)]
+    Flownet(flownet::FlownetCommand),
 }
 
 pub fn main() -> std::process::ExitCode {
@@ -60,6 +66,8 @@ pub fn main() -> std::process::ExitCode {
         Command::Events(c) => events::run(c),
         Command::Inspect(c) => inspect::run(c),
         Command::Simulate(a) => simulate::run(&a),
+        #[cfg(feature = "flownet")]
+        Command::Flownet(c) => flownet::run(c),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

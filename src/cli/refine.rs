@@ -84,11 +84,25 @@ pub fn run(a: &RefineArgs) -> Result<()> {
     let mut refined = preds.clone();
     let mut rows = vec![];
     let mut prev = None;
+    // `--init flownet`: each fit starts from the FlowNet initialiser from φ₀ (the previous
+    // refined frame) instead of the prediction (the first frame still starts from its prediction).
+    let learned = match cfg.init {
+        evhandfit::track::InitKind::FlowNet => {
+            Some(super::common::learned_init(a.solve.flownet_weights.as_deref(), &model, &seq.camera, &cfg)?)
+        }
+        evhandfit::track::InitKind::Previous | evhandfit::track::InitKind::ConstantVelocity | evhandfit::track::InitKind::External => None,
+    };
     for (k, &(i, t1)) in order.iter().enumerate() {
         let p = &preds[i];
         let t0 = t1 - cfg.window_us;
         let w = events.window(t0, t1);
         let p0 = prev.unwrap_or(p.params);
+        let start = match (&learned, prev) {
+            (Some(f), Some(p0)) if w.len() >= cfg.min_events => {
+                f(&w, t0, t1, &p0).map_err(|e| anyhow::anyhow!("frame {:?}: {e}", p.frame))?
+            }
+            _ => p.params,
+        };
         let (out, iterations, ms) = if w.len() < cfg.min_events || cfg.fit.max_iters == 0 {
             (p.params, 0, 0.0)
         } else {
@@ -103,9 +117,9 @@ pub fn run(a: &RefineArgs) -> Result<()> {
                 gt: gt.as_ref(),
                 objective: &cfg.fit.objective,
                 frame: k as i64,
-                init: &p.params,
+                init: &start,
             })?;
-            let r = fit_window_with(&model, &seq.camera, &w, t0, t1, &p0, &p.params, &cfg.fit, hook)
+            let r = fit_window_with(&model, &seq.camera, &w, t0, t1, &p0, &start, &cfg.fit, hook)
                 .map_err(|e| anyhow::anyhow!("frame {:?}: {e}", p.frame))?;
             (r.params, r.iterations, r.seconds * 1e3)
         };

@@ -171,6 +171,10 @@ fn run_one(dir: &Path, a: &TrackArgs, cfg: &TrackConfig, logger: Option<&Logger>
     if cfg.init == InitKind::External && preds.is_empty() {
         bail!("--init external needs --predictions");
     }
+    let learned = match cfg.init {
+        InitKind::FlowNet => Some(super::common::learned_init(a.solve.flownet_weights.as_deref(), &model, &seq.camera, cfg)?),
+        _ => None,
+    };
     // Start: the first annotated frame with MANO parameters, else the first prediction.
     let (start, start_us) = match seq.frames.iter().find(|f| f.params.is_some()) {
         Some(f) => (f.params.unwrap_or_else(HandParams::zeros), f.t_us),
@@ -224,19 +228,31 @@ fn run_one(dir: &Path, a: &TrackArgs, cfg: &TrackConfig, logger: Option<&Logger>
         };
         lg.begin_frame(&entry).map_err(|e| log_err.get_or_insert(e)).ok().flatten()
     };
-    let frames = track(&model, &seq, &events, cfg, &start, start_us, &external, &done, &mut hook_for, &mut |f, _fit, _p0, _init| {
-        if let Err(e) = serde_json::to_string(f)
-            .map_err(anyhow::Error::from)
-            .and_then(|l| Ok(writeln!(log_file, "{l}")?))
-            .and_then(|_| Ok(log_file.flush()?))
-        {
-            write_err.get_or_insert(e);
-        }
-        bar.inc(1);
-        if let Some(m) = &f.metrics {
-            bar.set_message(format!("MPJPE {:.1} mm", m.mpjpe_mm));
-        }
-    })?;
+    let frames = track(
+        &model,
+        &seq,
+        &events,
+        cfg,
+        &start,
+        start_us,
+        &external,
+        learned.as_deref(),
+        &done,
+        &mut hook_for,
+        &mut |f, _fit, _p0, _init| {
+            if let Err(e) = serde_json::to_string(f)
+                .map_err(anyhow::Error::from)
+                .and_then(|l| Ok(writeln!(log_file, "{l}")?))
+                .and_then(|_| Ok(log_file.flush()?))
+            {
+                write_err.get_or_insert(e);
+            }
+            bar.inc(1);
+            if let Some(m) = &f.metrics {
+                bar.set_message(format!("MPJPE {:.1} mm", m.mpjpe_mm));
+            }
+        },
+    )?;
     if let Some(e) = write_err {
         return Err(e.context(format!("{name}: writing results")));
     }

@@ -33,6 +33,9 @@ impl Default for MeshFlowConfig {
     }
 }
 
+/// Two rows of 61 (∂(u, v)/∂φ).
+type Rows2 = [[f64; NUM_PARAMS]; 2];
+
 /// One sample's state, kept for the adjoint.
 #[derive(Debug, Clone)]
 struct Sample {
@@ -290,6 +293,59 @@ impl MeshFlow {
         (g0, g1)
     }
 
+    /// ∂F(x)/∂φ₁ with φ₀ held (rows u, v), at the listed pixels (flat index y·W + x), with this
+    /// evaluation's frozen rasters; zero where F covers nothing. From F(x) = Σ_k (m_k/M) Σ_j b_j
+    /// S_k[v_j], S_k = (P_L − P_k)/(1 − c_k) and ∂P_k[v]/∂φ₁ = (∂π/∂X · ∂X_k[v]/∂φ(c_k)) ·
+    /// ∂φ(c_k)/∂φ₁ (the interpolation's block-diagonal Jacobian, applied as its VJP).
+    pub fn jacobian_phi1(&self, faces: &[[u32; 3]], pixels: &[u32]) -> Vec<[[f64; NUM_PARAMS]; 2]> {
+        let n = self.samples.len();
+        let nv = self.samples.first().map_or(0, |s| s.vertices.len());
+        let w = self.field.width.max(1);
+        // ∂P_k[v]/∂φ₁, computed on first use.
+        let mut dp: Vec<Vec<Option<Box<Rows2>>>> = vec![vec![None; nv]; n];
+        let mut dproj = |k: usize, v: usize| -> Rows2 {
+            if let Some(d) = &dp[k][v] {
+                return **d;
+            }
+            let s = &self.samples[k];
+            let (_, j) = self.camera.pinhole_project_with_jacobian(&s.vertices[v]);
+            let rows = s.jacobian.vertex_rows(v);
+            let d: Rows2 = std::array::from_fn(|a| {
+                let g: [f64; NUM_PARAMS] = std::array::from_fn(|c| j[a][0] * rows[0][c] + j[a][1] * rows[1][c] + j[a][2] * rows[2][c]);
+                s.interp.vjp(&g).1
+            });
+            dp[k][v] = Some(Box::new(d));
+            d
+        };
+        let mut out = vec![[[0.0; NUM_PARAMS]; 2]; pixels.len()];
+        if n < 2 {
+            return out;
+        }
+        for (o, &p) in out.iter_mut().zip(pixels) {
+            let m = self.count.get(p as usize).copied().unwrap_or(0);
+            if m == 0 {
+                continue;
+            }
+            let (x, y) = (p as usize % w, p as usize / w);
+            let inv = 1.0 / m as f64;
+            for k in 0..n {
+                let Some((t, b, _)) = self.samples[k].raster.at(x, y) else { continue };
+                let src = if k + 1 < n { k } else { n - 2 };
+                let scale = inv / (1.0 - self.samples[src].c);
+                for (jj, &v) in faces[t as usize].iter().enumerate() {
+                    let (dl, ds) = (dproj(n - 1, v as usize), dproj(src, v as usize));
+                    let wt = b[jj] * scale;
+                    for a in 0..2 {
+                        for c in 0..NUM_PARAMS {
+                            o[a][c] += wt * (dl[a][c] - ds[a][c]);
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+
     /// Number of sample meshes.
     pub fn n_samples(&self) -> usize {
         self.samples.len()
@@ -371,6 +427,41 @@ mod tests {
     /// For a small motion, the mesh flow at a pixel is the image motion of the surface point the
     /// camera sees there: track the point under each pixel (its triangle and barycentrics at c = 0)
     /// to c = 1 and compare displacements.
+    /// ∂F(x)/∂φ₁ against central differences of the frozen flow (h = 1e-6) at 200 covered
+    /// pixels, in 6 random directions of φ₁. Bound: 1e-6 relative to the largest entry.
+    #[test]
+    fn phi1_jacobian_matches_central_differences_of_the_frozen_flow() {
+        let (model, cam, p0, p1) = setup(0.0667);
+        let cfg = MeshFlowConfig::default();
+        let mf = MeshFlow::compute(&model, &cam, &p0, &p1, &cfg);
+        let pixels: Vec<u32> =
+            mf.field.covered.iter().enumerate().filter(|(_, &c)| c).map(|(k, _)| k as u32).step_by(7).take(200).collect();
+        assert_eq!(pixels.len(), 200);
+        let jac = mf.jacobian_phi1(&model.faces, &pixels);
+        let scale = jac.iter().flatten().flatten().fold(0.0f64, |m, x| m.max(x.abs()));
+        assert!(scale > 0.0);
+        let mut g = XorShift::new(11);
+        const H: f64 = 1e-6;
+        let mut worst = 0.0f64;
+        for _ in 0..6 {
+            let dir: Vec<f64> = (0..NUM_PARAMS).map(|_| g.symmetric()).collect();
+            let shifted = |s: f64| {
+                let mut v = p1.to_vec();
+                v.iter_mut().zip(&dir).for_each(|(x, d)| *x += s * d);
+                mf.frozen(&model, &p0, &HandParams::try_from_slice(&v).unwrap(), &cfg)
+            };
+            let (fp, fm) = (shifted(H), shifted(-H));
+            for (j, &p) in jac.iter().zip(&pixels) {
+                for a in 0..2 {
+                    let fd = (fp.flow[p as usize][a] - fm.flow[p as usize][a]) / (2.0 * H);
+                    let an: f64 = (0..NUM_PARAMS).map(|c| j[a][c] * dir[c]).sum();
+                    worst = worst.max((fd - an).abs() / scale);
+                }
+            }
+        }
+        assert!(worst < 1e-6, "worst relative error {worst:e}");
+    }
+
     #[test]
     fn mesh_flow_follows_the_surface_point_under_each_pixel() {
         let (model, cam, p0, p1) = setup(0.01);

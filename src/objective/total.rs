@@ -108,7 +108,8 @@ impl ObjectiveConfig {
         }
     }
 
-    fn flow_config(&self) -> MeshFlowConfig {
+    /// The mesh-flow settings of this objective.
+    pub fn flow_config(&self) -> MeshFlowConfig {
         MeshFlowConfig { samples: self.samples.clone(), space: self.rotation_space }
     }
 }
