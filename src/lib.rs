@@ -33,6 +33,7 @@ pub mod raster;
 pub mod repr;
 pub mod sim;
 pub mod solve;
+pub mod study;
 pub mod track;
 #[cfg(feature = "viz")]
 pub mod viz;

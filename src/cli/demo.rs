@@ -128,6 +128,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         sim.events.len(),
         t.elapsed().as_secs_f64()
     );
+    #[cfg(feature = "viz")]
     let viz = VizArgs { rerun_save: (!a.no_rrd).then(|| a.rrd.clone()), ..VizArgs::default() };
     #[cfg(not(feature = "viz"))]
     let viz = {

@@ -11,6 +11,7 @@ use hand_model::{HandModel, HandParams};
 use super::common::VizArgs;
 
 /// One window being fitted, as the log needs it.
+#[cfg_attr(not(feature = "viz"), allow(dead_code))] // read only by the Rerun logger
 pub struct FrameLog<'a> {
     pub model: &'a HandModel,
     pub camera: &'a Camera,

@@ -12,6 +12,7 @@ mod merge;
 mod model;
 mod refine;
 mod simulate;
+mod study;
 mod track;
 
 use clap::{Parser, Subcommand};
@@ -48,6 +49,9 @@ enum Command {
     /// Event files: info, convert.
     #[command(subcommand)]
     Events(events::EventsCommand),
+    /// The paper's fitting studies (in progress: `noise`).
+    #[command(subcommand)]
+    Study(study::StudyCommand),
     /// The learned FlowNet: train on simulated windows, evaluate on a held-out set.
     #[cfg(feature = "flownet")]
     #[command(subcommand)]
@@ -66,6 +70,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Events(c) => events::run(c),
         Command::Inspect(c) => inspect::run(c),
         Command::Simulate(a) => simulate::run(&a),
+        Command::Study(c) => study::run(c),
         #[cfg(feature = "flownet")]
         Command::Flownet(c) => flownet::run(c),
     };
