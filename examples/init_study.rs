@@ -13,7 +13,7 @@ use evhandfit::flownet::infer::FlowNet;
 use evhandfit::metrics::{mpjpe_mm, RootInMean};
 use evhandfit::sim::{simulate, Motion, SimConfig};
 use evhandfit::solve::{fit_window, FitConfig};
-use hand_model::{HandParams, KeypointOrder, NUM_PARAMS};
+use hand_model::{HandParams, KeypointOrder};
 
 fn main() {
     let n: usize = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(6);
@@ -63,11 +63,7 @@ fn main() {
                 let start = Instant::now();
                 let init = match i {
                     0 => p0,
-                    1 => {
-                        let (a, b) = (pm.to_vec(), p0.to_vec());
-                        let v: Vec<f64> = (0..NUM_PARAMS).map(|j| if j >= 51 { b[j] } else { 2.0 * b[j] - a[j] }).collect();
-                        HandParams::try_from_slice(&v).unwrap()
-                    }
+                    1 => evhandfit::track::constant_velocity(&pm, &p0),
                     _ => net.initialise(&model, &sc.camera, &w, t0, t1, &p0, &flow_cfg, &init_cfg).unwrap().params,
                 };
                 let init_s = start.elapsed().as_secs_f64();

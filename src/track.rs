@@ -220,7 +220,8 @@ pub fn window_ends(start_us: i64, last_us: i64, cfg: &TrackConfig) -> Vec<i64> {
     ends
 }
 
-fn constant_velocity(a: &HandParams, b: &HandParams) -> HandParams {
+/// φ_b + (φ_b − φ_a) on translation, rotations and articulation; the shape of φ_b.
+pub fn constant_velocity(a: &HandParams, b: &HandParams) -> HandParams {
     let (va, vb) = (a.to_vec(), b.to_vec());
     let v: Vec<f64> = (0..NUM_PARAMS).map(|i| if i >= 51 { vb[i] } else { 2.0 * vb[i] - va[i] }).collect();
     HandParams::try_from_slice(&v).unwrap_or(*b)

@@ -11,7 +11,7 @@
 //! the prior falls; λ is divided by 3 after a kept step and multiplied by 4 otherwise.
 
 use hand_model::params::BETAS;
-use hand_model::{HandModel, HandParams, NUM_PARAMS};
+use hand_model::{HandModel, HandParams};
 use nalgebra::{DMatrix, DVector};
 
 use crate::camera::Camera;
@@ -163,7 +163,6 @@ pub fn pose_from_flow(
         }
     }
     let params = HandParams::try_from_slice(&phi).unwrap_or(*p0);
-    debug_assert_eq!(phi.len(), NUM_PARAMS);
     FlowInit { params, iterations, rms: [rms0, c.sqrt()] }
 }
 
