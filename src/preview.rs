@@ -54,15 +54,22 @@ impl RgbImage {
         }
     }
 
+    /// The image encoded as an 8-bit RGB PNG.
+    pub fn to_png(&self) -> Result<Vec<u8>, String> {
+        let mut out = vec![];
+        let mut enc = png::Encoder::new(&mut out, self.width as u32, self.height as u32);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut w = enc.write_header().map_err(|e| e.to_string())?;
+        w.write_image_data(&self.data).map_err(|e| e.to_string())?;
+        w.finish().map_err(|e| e.to_string())?;
+        Ok(out)
+    }
+
     /// Writes the image as an 8-bit RGB PNG.
     pub fn write_png(&self, path: &Path) -> Result<(), PreviewError> {
         let err = |m: String| PreviewError::Write { path: path.to_owned(), message: m };
-        let file = std::fs::File::create(path).map_err(|e| err(e.to_string()))?;
-        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), self.width as u32, self.height as u32);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        let mut w = enc.write_header().map_err(|e| err(e.to_string()))?;
-        w.write_image_data(&self.data).map_err(|e| err(e.to_string()))
+        std::fs::write(path, self.to_png().map_err(err)?).map_err(|e| err(e.to_string()))
     }
 }
 

@@ -1,37 +1,47 @@
-//! `evhandfit study noise`: the paper's σ-noise fitting experiment on simulated random-motion
-//! triples (REFERENCE.md §9), writing the table as Markdown, CSV and JSON.
+//! `evhandfit study noise | losses | flow | merge`: the paper's fitting studies. Each run keeps
+//! its finished samples in `DIR/<study>.jsonl` (resumed by rerunning the same command),
+//! `--shard i/N` runs every N-th sample, `study merge` joins shards, and the tables are written
+//! as Markdown, CSV, JSON and (σ studies) a PNG plot.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use evhandfit::study::noise::{self, NoiseConfig};
+use evhandfit::study::flow::{self as flow_study, FlowStudyConfig, Scene};
+use evhandfit::study::journal::{check_complete, Journal, Key, Shard};
+use evhandfit::study::noise::{self, NoiseConfig, Source};
+use evhandfit::study::plot::{line_plot, Series};
+use evhandfit::study::{pending, Unit};
 use indicatif::{ProgressBar, ProgressStyle};
+use std::collections::BTreeMap;
 
 use super::common::write_atomic;
+use super::model::ModelArgs;
 
 #[derive(Debug, Subcommand)]
 pub enum StudyCommand {
     /// The σ-noise ablation: perturbed outer frames of triples, fitted by each row's objective.
     Noise(NoiseArgs),
+    /// The loss ablation on the noise protocol: all terms, without CM, without edge, without
+    /// smooth (the paper's weights with Adam, ours with the trust region).
+    Losses(NoiseArgs),
+    /// Mesh vs linear vs vertex flow: contrast at the ground truth and the CM fit, per scene type.
+    Flow(FlowArgs),
+    /// Joins the folders of sharded runs of one study into one table.
+    Merge(MergeArgs),
 }
 
+/// What every study run takes.
 #[derive(Debug, Args)]
-pub struct NoiseArgs {
-    /// Output folder: noise.md, noise.csv, noise.json.
+pub struct RunArgs {
+    /// Output folder: the tables and the run's records (rerun the same command to resume).
     #[arg(long)]
     pub out: PathBuf,
-    /// Noise levels, comma-separated.
-    #[arg(long, value_delimiter = ',', default_values_t = [0.16, 0.20, 0.24, 0.28, 0.32])]
-    pub sigmas: Vec<f64>,
-    /// Triples per σ.
-    #[arg(long, default_value_t = 65)]
-    pub samples: usize,
-    /// Seed of the sequences and the noise.
-    #[arg(long, default_value_t = 8840)]
-    pub seed: u64,
-    /// Overwrite existing outputs.
+    /// Only samples i, i + N, … (0-based `i/N`, e.g. a Slurm array index); `study merge` joins.
+    #[arg(long)]
+    pub shard: Option<String>,
+    /// Discard earlier records in the folder and overwrite its tables.
     #[arg(long)]
     pub force: bool,
     /// Print the table as JSON.
@@ -39,53 +49,356 @@ pub struct NoiseArgs {
     pub json: bool,
 }
 
+#[derive(Debug, Args)]
+pub struct NoiseArgs {
+    #[command(flatten)]
+    pub run: RunArgs,
+    /// Noise levels, comma-separated (default: the paper's five; `losses`: 0.16,0.24,0.32).
+    #[arg(long, value_delimiter = ',')]
+    pub sigmas: Option<Vec<f64>>,
+    /// Triples per σ (default 65; `losses`: 32).
+    #[arg(long)]
+    pub samples: Option<usize>,
+    /// Seed of the sequences and the noise.
+    #[arg(long, default_value_t = 8840)]
+    pub seed: u64,
+    /// EvRealHands-style folders to take the triples from (consecutive annotated frames)
+    /// instead of simulating.
+    #[arg(long, num_args = 1..)]
+    pub sequences: Vec<PathBuf>,
+    /// Leave out the FlowNet row (`noise`; it is in by default in builds with `flownet`).
+    #[arg(long)]
+    pub no_flownet: bool,
+    /// Add the diagnostic row: the paper's IWE-to-vertex objective minimised by the trust region
+    /// (`noise`; about 4 extra minutes at the defaults).
+    #[arg(long)]
+    pub extra_rows: bool,
+    /// FlowNet weights for that row (default: the shipped ones).
+    #[arg(long)]
+    pub flownet_weights: Option<PathBuf>,
+    #[command(flatten)]
+    pub model: ModelArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct FlowArgs {
+    #[command(flatten)]
+    pub run: RunArgs,
+    /// Scene types, comma-separated (fixed, rotation, translation, random, fast).
+    #[arg(long, value_delimiter = ',', default_values_t = ["fixed".to_string(), "rotation".into(), "translation".into(), "random".into(), "fast".into()])]
+    pub scenes: Vec<String>,
+    /// Windows per scene type.
+    #[arg(long, default_value_t = 24)]
+    pub samples: usize,
+    /// Noise of the fits' starts.
+    #[arg(long, default_value_t = 0.16)]
+    pub sigma: f64,
+    /// Seed of the simulations and the noise.
+    #[arg(long, default_value_t = 8841)]
+    pub seed: u64,
+}
+
+#[derive(Debug, Args)]
+pub struct MergeArgs {
+    /// The shards' output folders.
+    #[arg(required = true)]
+    pub inputs: Vec<PathBuf>,
+    /// Folder of the merged tables.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Overwrite its tables.
+    #[arg(long)]
+    pub force: bool,
+}
+
 pub fn run(c: StudyCommand) -> Result<()> {
     match c {
-        StudyCommand::Noise(a) => run_noise(&a),
+        StudyCommand::Noise(a) => run_noise(&a, "noise"),
+        StudyCommand::Losses(a) => run_noise(&a, "losses"),
+        StudyCommand::Flow(a) => run_flow(&a),
+        StudyCommand::Merge(a) => run_merge(&a),
     }
 }
 
-fn run_noise(a: &NoiseArgs) -> Result<()> {
-    if a.samples == 0 || a.sigmas.is_empty() {
-        bail!("need at least one sample and one σ");
+fn shard_of(r: &RunArgs) -> Result<Shard> {
+    match &r.shard {
+        None => Ok(Shard::ALL),
+        Some(s) => {
+            let (i, n) = super::track::parse_shard(s)?;
+            Ok(Shard::new(i, n)?)
+        }
     }
-    if let Some(s) = a.sigmas.iter().find(|s| !(s.is_finite() && **s >= 0.0)) {
-        bail!("σ must be finite and ≥ 0 (got {s})");
-    }
-    let md_path = a.out.join("noise.md");
-    if md_path.exists() && !a.force {
-        bail!("{} exists (pass --force to overwrite)", md_path.display());
-    }
-    let model = hand_model::builtin::load()?;
-    let cfg = NoiseConfig { sigmas: a.sigmas.clone(), samples: a.samples, seed: a.seed, ..NoiseConfig::default() };
-    let bar = if a.json { ProgressBar::hidden() } else { ProgressBar::new((cfg.sigmas.len() * cfg.rows.len() * cfg.samples) as u64) };
-    bar.set_style(
+}
+
+fn bar(len: usize, hidden: bool) -> ProgressBar {
+    let b = if hidden { ProgressBar::hidden() } else { ProgressBar::new(len as u64) };
+    b.set_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} fits [{elapsed}<{eta}]").unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let t = Instant::now();
-    let cells = noise::run(&model, &cfg, &|| bar.inc(1)).map_err(|e| anyhow::anyhow!("{e}"))?;
-    bar.finish_and_clear();
-    let wall = t.elapsed().as_secs_f64();
-    let md = format!(
-        "{}\n{} simulated random-motion triples per σ, seed {}, {:.2} ms windows; wall time {wall:.0} s on {} threads.\n",
-        noise::markdown(&cells, &cfg.rows),
-        cfg.samples,
-        cfg.seed,
-        cfg.window_us as f64 * 1e-3,
-        rayon::current_num_threads()
-    );
-    let mut csv = String::from("row,sigma,samples,initial_mpjpe_mm,delta_mpjpe_mm,pa_mpjpe_after_mm,seconds_per_sample\n");
-    for c in &cells {
-        csv += &format!("\"{}\",{},{},{},{},{},{}\n", c.row, c.sigma, c.samples, c.initial_mm, c.delta_mm, c.pa_after_mm, c.seconds);
+    b
+}
+
+/// A run's wall-time summary line.
+fn timing(wall: f64, kept: usize, ran: usize, shard: Shard) -> String {
+    let sh = if shard == Shard::ALL { String::new() } else { format!(" (shard {}/{})", shard.index, shard.count) };
+    let kept = if kept > 0 { format!(", {kept} finished samples kept from an earlier run") } else { String::new() };
+    format!("wall time {wall:.0} s for {ran} samples on {} threads{sh}{kept}", rayon::current_num_threads())
+}
+
+fn noise_config(a: &NoiseArgs, study: &str) -> Result<NoiseConfig> {
+    let losses = study == "losses";
+    let mut cfg = NoiseConfig {
+        sigmas: a.sigmas.clone().unwrap_or_else(|| if losses { vec![0.16, 0.24, 0.32] } else { NoiseConfig::default().sigmas }),
+        samples: a.samples.unwrap_or(if losses { 32 } else { 65 }),
+        seed: a.seed,
+        rows: if losses { noise::loss_rows() } else { noise::default_rows() },
+        source: if a.sequences.is_empty() { Source::Simulated } else { Source::Sequences(a.sequences.clone()) },
+        ..NoiseConfig::default()
+    };
+    if !losses && !a.no_flownet && cfg!(feature = "flownet") {
+        cfg.rows.push(noise::flownet_row());
     }
-    let doc = serde_json::json!({"config": cfg, "cells": cells, "wall_seconds": wall});
-    write_atomic(&a.out.join("noise.json"), &serde_json::to_vec_pretty(&doc)?, a.force)?;
-    write_atomic(&a.out.join("noise.csv"), csv.as_bytes(), a.force)?;
-    write_atomic(&md_path, md.as_bytes(), a.force)?;
-    if a.json {
+    if !losses && a.extra_rows {
+        cfg.rows.insert(2, noise::paper_objective_trust_region_row());
+    }
+    if cfg.samples == 0 || cfg.sigmas.is_empty() {
+        bail!("need at least one sample and one σ");
+    }
+    if let Some(s) = cfg.sigmas.iter().find(|s| !(s.is_finite() && **s >= 0.0)) {
+        bail!("σ must be finite and ≥ 0 (got {s})");
+    }
+    Ok(cfg)
+}
+
+#[cfg(feature = "flownet")]
+fn flownet<'a>(weights: Option<&Path>, model: &'a hand_model::HandModel) -> Result<Box<noise::Initialiser<'a>>> {
+    use evhandfit::flownet::infer::{FlowNet, SHIPPED_WEIGHTS};
+    let path = weights.map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(SHIPPED_WEIGHTS));
+    let net = std::sync::Mutex::new(FlowNet::load(&path).with_context(|| format!("loading the FlowNet from {}", path.display()))?);
+    let track = evhandfit::track::TrackConfig::default();
+    let (flow_cfg, init_cfg) = (track.fit.objective.flow_config(), track.flownet);
+    Ok(Box::new(move |cam, w, t0, t1, p0| {
+        let net = net.lock().unwrap_or_else(|e| e.into_inner());
+        net.initialise(model, cam, w, t0, t1, p0, &flow_cfg, &init_cfg).map(|r| r.params).map_err(|e| e.to_string())
+    }))
+}
+
+#[cfg(not(feature = "flownet"))]
+fn flownet<'a>(_weights: Option<&Path>, _model: &'a hand_model::HandModel) -> Result<Box<noise::Initialiser<'a>>> {
+    bail!("the FlowNet row needs a build with the `flownet` feature (or pass --no-flownet)")
+}
+
+fn run_noise(a: &NoiseArgs, study: &str) -> Result<()> {
+    let cfg = noise_config(a, study)?;
+    let shard = shard_of(&a.run)?;
+    let model = a.model.load()?;
+    let learned =
+        if cfg.rows.iter().any(|r| r.start == noise::Start::FlowNet) { Some(flownet(a.flownet_weights.as_deref(), &model)?) } else { None };
+    let journal = Journal::open(&a.run.out, study, &cfg, a.run.force)?;
+    let (keys, units) = (cfg.keys(), noise::units(&cfg));
+    let kept = journal.done().len();
+    let todo = pending(&journal, &keys, &units, shard);
+    let jobs: usize = todo.iter().map(|u| u.keys.len()).sum();
+    let b = bar(jobs, a.run.json);
+    let t = Instant::now();
+    let new = noise::run(&model, &cfg, &journal, todo, learned.as_deref(), &|| b.inc(1))?;
+    b.finish_and_clear();
+    let wall = t.elapsed().as_secs_f64();
+    let records = journal.finish(new);
+    write_noise(&a.run.out, study, &cfg, &records, &timing(wall, kept, jobs, shard), wall, shard == Shard::ALL, a.run.json)
+}
+
+/// The noise (or losses) tables of `records`: `<study>.md`, `.csv`, `.json`, `.png`.
+#[allow(clippy::too_many_arguments)]
+fn write_noise(
+    out: &Path,
+    study: &str,
+    cfg: &NoiseConfig,
+    records: &BTreeMap<Key, noise::SampleResult>,
+    timing: &str,
+    wall: f64,
+    complete_expected: bool,
+    json: bool,
+) -> Result<()> {
+    let complete = check_complete(records, &cfg.groups(), &cfg.rows.iter().map(|r| r.name.clone()).collect::<Vec<_>>(), cfg.samples);
+    if complete_expected {
+        complete.as_ref().map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    let cells = noise::cells(cfg, records);
+    let source = match &cfg.source {
+        Source::Simulated => format!("simulated random-motion triples, seed {}, {:.2} ms windows", cfg.seed, cfg.window_us as f64 * 1e-3),
+        Source::Sequences(d) => format!("triples of consecutive annotated frames from {} folder(s), noise seed {}", d.len(), cfg.seed),
+    };
+    let partial = if complete.is_err() { " — partial (a shard's samples only; `evhandfit study merge` joins the shards)" } else { "" };
+    let md = format!("{}\n{} {source} per σ; {timing}{partial}.\n", noise::markdown(&cells, &cfg.rows), cfg.samples);
+    let mut csv =
+        String::from("row,sigma,samples,initial_mpjpe_mm,start_mpjpe_mm,delta_mpjpe_mm,pa_mpjpe_after_mm,iterations,seconds_per_sample\n");
+    for c in &cells {
+        csv += &format!(
+            "\"{}\",{},{},{},{},{},{},{},{}\n",
+            c.row, c.sigma, c.samples, c.initial_mm, c.start_mm, c.delta_mm, c.pa_after_mm, c.iterations, c.seconds
+        );
+    }
+    let doc = serde_json::json!({"config": cfg, "cells": cells, "wall_seconds": wall, "complete": complete.is_ok()});
+    let mut series: Vec<Series> = cfg
+        .rows
+        .iter()
+        .map(|r| Series { name: r.name.clone(), points: cells.iter().filter(|c| c.row == r.name).map(|c| (c.sigma, c.delta_mm)).collect() })
+        .collect();
+    if study == "noise" {
+        // The paper's published rows, at the σ this run has.
+        let at = |k: usize| noise::PAPER_TABLE.iter().filter(|r| cfg.sigmas.contains(&r[0])).map(|r| (r[0], r[k])).collect::<Vec<_>>();
+        for (name, k) in [("published (EvRealHands): IWE-to-vertex", 2), ("published (EvRealHands): vertex-to-event", 3)] {
+            if !at(k).is_empty() {
+                series.push(Series { name: name.into(), points: at(k) });
+            }
+        }
+    }
+    let title = if study == "losses" { "Loss ablation: ΔMPJPE against σ" } else { "ΔMPJPE against σ (after − before fitting)" };
+    let png = line_plot(&series, title, "σ", "ΔMPJPE (mm)", 900, 560).map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    write_atomic(&out.join(format!("{study}.png")), &png.to_png().map_err(|e| anyhow::anyhow!("plot: {e}"))?, true)?;
+    write_atomic(&out.join(format!("{study}.json")), &serde_json::to_vec_pretty(&doc)?, true)?;
+    write_atomic(&out.join(format!("{study}.csv")), csv.as_bytes(), true)?;
+    write_atomic(&out.join(format!("{study}.md")), md.as_bytes(), true)?;
+    if json {
         println!("{}", serde_json::to_string_pretty(&doc)?);
     } else {
         print!("{md}");
     }
     Ok(())
+}
+
+fn run_flow(a: &FlowArgs) -> Result<()> {
+    let scenes = a
+        .scenes
+        .iter()
+        .map(|s| match s.trim() {
+            "fixed" => Ok(Scene::Fixed),
+            "rotation" => Ok(Scene::Rotation),
+            "translation" => Ok(Scene::Translation),
+            "random" => Ok(Scene::Random),
+            "fast" | "fast-random" => Ok(Scene::Fast),
+            other => bail!("unknown scene type {other:?} (fixed, rotation, translation, random, fast)"),
+        })
+        .collect::<Result<Vec<_>>>()?;
+    if a.samples == 0 || scenes.is_empty() {
+        bail!("need at least one window and one scene type");
+    }
+    if !(a.sigma.is_finite() && a.sigma >= 0.0) {
+        bail!("σ must be finite and ≥ 0 (got {})", a.sigma);
+    }
+    let cfg = FlowStudyConfig { scenes, samples: a.samples, sigma: a.sigma, seed: a.seed, ..FlowStudyConfig::default() };
+    let shard = shard_of(&a.run)?;
+    let model = hand_model::builtin::load()?;
+    let journal = Journal::open(&a.run.out, "flow", &cfg, a.run.force)?;
+    let kept = journal.done().len();
+    let todo: Vec<Unit> = pending(&journal, &cfg.keys(), &flow_study::units(&cfg), shard);
+    let jobs: usize = todo.iter().map(|u| u.keys.len()).sum();
+    let b = bar(jobs, a.run.json);
+    let t = Instant::now();
+    let new = flow_study::run(&model, &cfg, &journal, todo, &|| b.inc(1))?;
+    b.finish_and_clear();
+    let wall = t.elapsed().as_secs_f64();
+    let records = journal.finish(new);
+    write_flow(&a.run.out, &cfg, &records, &timing(wall, kept, jobs, shard), wall, shard == Shard::ALL, a.run.json)
+}
+
+fn write_flow(
+    out: &Path,
+    cfg: &FlowStudyConfig,
+    records: &BTreeMap<Key, flow_study::FlowResult>,
+    timing: &str,
+    wall: f64,
+    complete_expected: bool,
+    json: bool,
+) -> Result<()> {
+    let groups: Vec<String> = cfg.scenes.iter().map(|s| s.name().to_string()).collect();
+    let rows: Vec<String> = cfg.flows.iter().map(|f| f.name().to_string()).collect();
+    let complete = check_complete(records, &groups, &rows, cfg.samples);
+    if complete_expected {
+        complete.as_ref().map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    let cells = flow_study::cells(cfg, records);
+    let partial = if complete.is_err() { " — partial (a shard's samples only; `evhandfit study merge` joins the shards)" } else { "" };
+    let md = format!(
+        "{}\n{} simulated {:.2} ms windows per scene type, seed {}, fits from σ = {} starts; {timing}{partial}.\n",
+        flow_study::markdown(&cells, &cfg.flows),
+        cfg.samples,
+        cfg.window_us as f64 * 1e-3,
+        cfg.seed,
+        cfg.sigma
+    );
+    let mut csv = String::from(
+        "scene,flow,windows,contrast_gt,contrast_zero_flow,start_mpjpe_mm,after_mpjpe_mm,pa_mpjpe_after_mm,iterations,seconds\n",
+    );
+    for c in &cells {
+        csv += &format!(
+            "{},{},{},{},{},{},{},{},{},{}\n",
+            c.scene, c.flow, c.samples, c.contrast_gt, c.contrast_zero, c.start_mm, c.after_mm, c.pa_after_mm, c.iterations, c.seconds
+        );
+    }
+    let doc = serde_json::json!({"config": cfg, "cells": cells, "wall_seconds": wall, "complete": complete.is_ok()});
+    write_atomic(&out.join("flow.json"), &serde_json::to_vec_pretty(&doc)?, true)?;
+    write_atomic(&out.join("flow.csv"), csv.as_bytes(), true)?;
+    write_atomic(&out.join("flow.md"), md.as_bytes(), true)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&doc)?);
+    } else {
+        print!("{md}");
+    }
+    Ok(())
+}
+
+/// The wall times recorded in the inputs' `<study>.json`, summed.
+fn wall_of(dirs: &[PathBuf], study: &str) -> f64 {
+    dirs.iter()
+        .filter_map(|d| std::fs::read_to_string(d.join(format!("{study}.json"))).ok())
+        .filter_map(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .filter_map(|v| v.get("wall_seconds").and_then(serde_json::Value::as_f64))
+        .sum()
+}
+
+fn run_merge(a: &MergeArgs) -> Result<()> {
+    let study = ["noise", "losses", "flow"]
+        .into_iter()
+        .find(|s| a.inputs[0].join(format!("{s}.settings.json")).exists())
+        .with_context(|| format!("{}: no study records (noise/losses/flow.settings.json)", a.inputs[0].display()))?;
+    for d in &a.inputs {
+        if d.canonicalize().ok() == a.out.canonicalize().ok() {
+            bail!("{} is an input; choose another output", a.out.display());
+        }
+    }
+    if a.out.join(format!("{study}.md")).exists() && !a.force {
+        bail!("{} exists (pass --force to overwrite)", a.out.join(format!("{study}.md")).display());
+    }
+    let wall = wall_of(&a.inputs, study);
+    let line = format!("merged from {} shard folders; their wall times sum to {wall:.0} s", a.inputs.len());
+    if study == "flow" {
+        let (settings, records) = Journal::<flow_study::FlowResult>::merge(&a.inputs, study)?;
+        let cfg: FlowStudyConfig = serde_json::from_value(settings.clone()).context("the settings of a flow study")?;
+        save_merged(&a.out, study, &settings, &records)?;
+        write_flow(&a.out, &cfg, &records, &line, wall, true, false)
+    } else {
+        let (settings, records) = Journal::<noise::SampleResult>::merge(&a.inputs, study)?;
+        let cfg: NoiseConfig = serde_json::from_value(settings.clone()).context("the settings of a noise study")?;
+        save_merged(&a.out, study, &settings, &records)?;
+        write_noise(&a.out, study, &cfg, &records, &line, wall, true, false)
+    }
+}
+
+/// The merged records as a journal of their own (the merged folder can be merged again).
+fn save_merged<R: serde::Serialize + Clone>(
+    out: &Path,
+    study: &str,
+    settings: &serde_json::Value,
+    records: &BTreeMap<Key, R>,
+) -> Result<()> {
+    let mut lines = String::new();
+    for ((group, row, sample), result) in records {
+        let rec = evhandfit::study::journal::Record { group: group.clone(), row: row.clone(), sample: *sample, result: result.clone() };
+        lines += &serde_json::to_string(&rec)?;
+        lines.push('\n');
+    }
+    write_atomic(&out.join(format!("{study}.settings.json")), &serde_json::to_vec_pretty(settings)?, true)?;
+    write_atomic(&out.join(format!("{study}.jsonl")), lines.as_bytes(), true)
 }

@@ -4,6 +4,33 @@
 pub mod baselines;
 pub mod mesh;
 
+/// Which flow the CM term warps the events by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FlowRepr {
+    /// Mesh flow (the paper's).
+    #[default]
+    Mesh,
+    /// Linear flow (EventHPE).
+    Linear,
+    /// Vertex flow (Hasson et al.).
+    Vertex,
+}
+
+impl FlowRepr {
+    /// All three, mesh first.
+    pub const ALL: [FlowRepr; 3] = [FlowRepr::Mesh, FlowRepr::Linear, FlowRepr::Vertex];
+
+    /// Its name (`mesh`, `linear`, `vertex`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Mesh => "mesh",
+            Self::Linear => "linear",
+            Self::Vertex => "vertex",
+        }
+    }
+}
+
 /// A dense flow field over the image, px per window, with the pixels it covers.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FlowField {

@@ -16,8 +16,9 @@ use super::edge::{
 use super::smooth::{smooth_residuals, smooth_with_gradient, SmoothForm};
 use crate::camera::Camera;
 use crate::events::{filters, EventStream, Window};
+use crate::flow::baselines::BaselineFlow;
 use crate::flow::mesh::{MeshFlow, MeshFlowConfig};
-use crate::flow::FlowField;
+use crate::flow::{FlowField, FlowRepr};
 use crate::interp::{samples_paper, samples_reference, RotationSpace};
 use crate::iwe::{Focus, Iwe, SparseIwe};
 
@@ -39,6 +40,8 @@ pub struct ObjectiveConfig {
     pub smooth: SmoothForm,
     /// Mesh-flow samples c_k.
     pub samples: Vec<f64>,
+    /// The flow the CM term warps by (mesh, or a baseline for the comparison study).
+    pub flow: FlowRepr,
     /// Slerp space.
     pub rotation_space: RotationSpace,
     /// At most this many events per window (seeded uniform subsample beyond).
@@ -66,6 +69,7 @@ impl ObjectiveConfig {
             edge: EdgeConfig::default(),
             smooth: SmoothForm::Paper,
             samples: samples_paper(4),
+            flow: FlowRepr::Mesh,
             rotation_space: RotationSpace::Full,
             event_cap: 10_000,
             seed: 0,
@@ -152,6 +156,8 @@ pub struct ObjectiveScratch {
     frozen: bool,
     /// Whether the last evaluation ran the CM term (its IWEs are current).
     cm_evaluated: bool,
+    /// The last evaluation's baseline flow, when the CM term warped by one.
+    baseline: Option<BaselineFlow>,
 }
 
 impl Default for ObjectiveScratch {
@@ -167,6 +173,7 @@ impl Default for ObjectiveScratch {
             cm_grad1: [0.0; NUM_PARAMS],
             frozen: false,
             cm_evaluated: false,
+            baseline: None,
         }
     }
 }
@@ -178,11 +185,13 @@ impl ObjectiveScratch {
         &self.cm_grad1
     }
 
-    /// The last evaluation's forward and backward IWEs (t_ref = 1, 0) and mesh flow, when it
-    /// ran the CM term (the flow is valid inside the hand's box, the images everywhere).
+    /// The last evaluation's forward and backward IWEs (t_ref = 1, 0) and the flow they were
+    /// warped by, when it ran the CM term (a mesh flow is valid inside the hand's box, the
+    /// images everywhere).
     pub fn images(&self) -> Option<(&Iwe, &Iwe, &FlowField)> {
         let [fw, bw] = &self.cm.iwe;
-        (fw.iwe.width > 0 && self.cm_evaluated).then_some((&fw.iwe, &bw.iwe, &self.flow.field))
+        let flow = self.baseline.as_ref().map_or(&self.flow.field, |b| &b.field);
+        (fw.iwe.width > 0 && self.cm_evaluated).then_some((&fw.iwe, &bw.iwe, flow))
     }
 
     /// The last evaluation's edge correspondences.
@@ -277,20 +286,30 @@ pub fn objective_with_gradient_in(
     };
     let (mut g0, mut g1) = ([0.0; NUM_PARAMS], [0.0; NUM_PARAMS]);
     let add = |g: &mut [f64; NUM_PARAMS], d: &[f64; NUM_PARAMS], s: f64| g.iter_mut().zip(d).for_each(|(a, b)| *a += s * b);
-    let needs_flow = cfg.lambda_cm != 0.0 || cfg.lambda_edge != 0.0;
+    // The mesh flow: for the CM term (unless it warps by a baseline) and the edge term.
+    let needs_flow = (cfg.lambda_cm != 0.0 && cfg.flow == FlowRepr::Mesh) || cfg.lambda_edge != 0.0;
     if needs_flow {
         sc.flow.compute_into(model, cam, p0, p1, &cfg.flow_config());
     }
     let mf = &sc.flow;
     let mut cm = CmValue { loss: 0.0, focus_fw: 0.0, focus_bw: 0.0 };
-    if needs_flow && cfg.lambda_cm != 0.0 {
-        cm = cm_in(&w, t0, t1, &mf.field, cfg.focus, None, &mut sc.cm);
-        let (a, b) = mf.adjoint_sparse(&model.faces, &sc.cm.grad);
+    sc.baseline = None;
+    if cfg.lambda_cm != 0.0 {
+        let (a, b) = if cfg.flow == FlowRepr::Mesh {
+            cm = cm_in(&w, t0, t1, &mf.field, cfg.focus, None, &mut sc.cm);
+            mf.adjoint_sparse(&model.faces, &sc.cm.grad)
+        } else {
+            let bf = BaselineFlow::compute(model, cam, p0, p1, cfg.flow, &cfg.samples);
+            cm = cm_in(&w, t0, t1, &bf.field, cfg.focus, None, &mut sc.cm);
+            let g = bf.adjoint_sparse(&model.faces, &sc.cm.grad);
+            sc.baseline = Some(bf);
+            g
+        };
         add(&mut g0, &a, cfg.lambda_cm);
         add(&mut g1, &b, cfg.lambda_cm);
         sc.cm_grad1 = b.map(|x| cfg.lambda_cm * x);
     }
-    sc.cm_evaluated = needs_flow && cfg.lambda_cm != 0.0;
+    sc.cm_evaluated = cfg.lambda_cm != 0.0;
     if !sc.cm_evaluated {
         sc.cm_grad1 = [0.0; NUM_PARAMS];
     }

@@ -10,8 +10,14 @@
 //! polarity flipped) from φ_k — a warp to t̃ = 1 of the reversed window is a warp to t̃ = 0 of
 //! the original, so the IWE, edge and smoothness terms are the original's at that frame.
 
+use std::collections::BTreeMap;
+
 use hand_model::{HandModel, HandParams, KeypointOrder};
 
+use super::journal::{cell_mean, Journal, Key, Record, StudyError};
+use super::{run_units, Unit};
+use crate::camera::Camera;
+use crate::dataset::Sequence;
 use crate::events::{EventStream, Window};
 use crate::metrics::{mpjpe_mm, pa_mpjpe_mm, RootInMean};
 use crate::objective::edge::EdgeForm;
@@ -29,29 +35,107 @@ pub fn reversed(w: &Window<'_>, t0: i64, t1: i64) -> EventStream {
     s
 }
 
-/// One row of the study's table: an objective and a solver.
+/// The paper's published table (REFERENCE.md §9, EvRealHands): σ, initial MPJPE, IWE-to-vertex
+/// ΔMPJPE, vertex-to-event ΔMPJPE (mm).
+pub const PAPER_TABLE: [[f64; 4]; 5] = [
+    [0.16, 23.25, -1.95, 3.40],
+    [0.20, 28.90, -2.98, 0.81],
+    [0.24, 34.44, -3.40, -0.81],
+    [0.28, 39.87, -3.84, -0.53],
+    [0.32, 45.16, -5.35, -1.55],
+];
+
+/// Where a row's fit starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Start {
+    /// The perturbed ground truth (the protocol).
+    #[default]
+    Perturbed,
+    /// The learned initialiser's prediction from the middle frame's ground truth and the window's
+    /// events (the perturbation is not used; ΔMPJPE is still against the perturbed start).
+    FlowNet,
+}
+
+/// One row of the study's table: an objective, a solver and a start.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Row {
     /// Its name in the table.
     pub name: String,
     /// The fit (objective, solver, limits).
     pub fit: FitConfig,
+    /// Where the fit starts.
+    #[serde(default)]
+    pub start: Start,
 }
 
-/// The paper's two rows (λ_edge·edge + λ_smooth·smooth, Adam lr 0.005, ≤ 100 iterations, stop at
-/// |ΔL| ≤ 8e−5; no CM) and ours (the `fit` preset with the trust region and joint limits).
+impl Row {
+    fn new(name: &str, fit: FitConfig) -> Self {
+        Self { name: name.into(), fit, start: Start::Perturbed }
+    }
+}
+
+/// The paper's edge + smoothness objective (no CM) with Adam lr 0.005, ≤ 100 iterations, stop
+/// at |ΔL| ≤ 8e−5.
+fn paper_adam(form: EdgeForm) -> FitConfig {
+    let mut o = ObjectiveConfig::paper();
+    o.lambda_cm = 0.0;
+    o.edge.form = form;
+    FitConfig { objective: o, solver: SolverKind::Adam, max_iters: 100, tol_cost: 8e-5, adam_lr: 0.005, ..FitConfig::default() }
+}
+
+/// The paper's two rows and ours (the `fit` preset with the trust region and joint limits).
 pub fn default_rows() -> Vec<Row> {
-    let paper = |form: EdgeForm| {
-        let mut o = ObjectiveConfig::paper();
-        o.lambda_cm = 0.0;
-        o.edge.form = form;
-        FitConfig { objective: o, solver: SolverKind::Adam, max_iters: 100, tol_cost: 8e-5, adam_lr: 0.005, ..FitConfig::default() }
-    };
     vec![
-        Row { name: "paper: IWE-to-vertex (Adam)".into(), fit: paper(EdgeForm::IweToVertex) },
-        Row { name: "paper: vertex-to-event (Adam)".into(), fit: paper(EdgeForm::VertexToEvent) },
-        Row { name: "ours: CM + motion prior (trust region, joint limits)".into(), fit: FitConfig::default() },
+        Row::new("paper: IWE-to-vertex (Adam)", paper_adam(EdgeForm::IweToVertex)),
+        Row::new("paper: vertex-to-event (Adam)", paper_adam(EdgeForm::VertexToEvent)),
+        Row::new("ours: CM + motion prior (trust region, joint limits)", FitConfig::default()),
     ]
+}
+
+/// The diagnostic row (`--extra-rows`): the paper's IWE-to-vertex objective minimised by the
+/// trust region instead of 100 small Adam steps — is the paper's row limited by its loss or by
+/// its optimiser?
+pub fn paper_objective_trust_region_row() -> Row {
+    Row::new(
+        "paper's IWE-to-vertex objective, trust region",
+        FitConfig { objective: paper_adam(EdgeForm::IweToVertex).objective, ..FitConfig::default() },
+    )
+}
+
+/// Ours started from the FlowNet's prediction instead of the perturbed frame.
+pub fn flownet_row() -> Row {
+    Row { start: Start::FlowNet, ..Row::new("ours, FlowNet start", FitConfig::default()) }
+}
+
+/// The loss ablation (`study losses`): all terms, without CM, without edge, without smooth —
+/// with the paper's weights and Adam (λ_CM 3, λ_edge 0.2, λ_smooth 0.1) and with ours and the
+/// trust region (λ_CM 3, IWE-to-vertex λ_edge 0.2, quadratic motion prior λ 10).
+pub fn loss_rows() -> Vec<Row> {
+    let paper = FitConfig { objective: ObjectiveConfig::paper(), ..paper_adam(EdgeForm::IweToVertex) };
+    let ours = FitConfig { objective: ObjectiveConfig { lambda_edge: 0.2, ..ObjectiveConfig::fit() }, ..FitConfig::default() };
+    let mut rows = vec![];
+    for (family, fit) in [("paper weights, Adam", paper), ("ours, trust region", ours)] {
+        rows.push(Row::new(&format!("{family}: all"), fit.clone()));
+        for (term, zero) in [("CM", 0usize), ("edge", 1), ("smooth", 2)] {
+            let mut f = fit.clone();
+            *[&mut f.objective.lambda_cm, &mut f.objective.lambda_edge, &mut f.objective.lambda_smooth][zero] = 0.0;
+            rows.push(Row::new(&format!("{family}: without {term}"), f));
+        }
+    }
+    rows
+}
+
+/// Where the triples come from.
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Source {
+    /// Simulated random-motion sequences ([`simulated_triple`]).
+    #[default]
+    Simulated,
+    /// EvRealHands-style folders: consecutive annotated frames with MANO parameters
+    /// ([`sequence_triples`]).
+    Sequences(Vec<std::path::PathBuf>),
 }
 
 /// Study settings.
@@ -63,19 +147,46 @@ pub struct NoiseConfig {
     pub samples: usize,
     /// Seed of the sequences and of the noise (the paper's 8840).
     pub seed: u64,
-    /// Frame spacing = window length (µs).
+    /// Frame spacing = window length (µs) of simulated triples.
     pub window_us: i64,
     /// The rows.
     pub rows: Vec<Row>,
+    /// The triples.
+    #[serde(default)]
+    pub source: Source,
 }
 
 impl Default for NoiseConfig {
     fn default() -> Self {
-        Self { sigmas: vec![0.16, 0.20, 0.24, 0.28, 0.32], samples: 65, seed: 8840, window_us: 66_667, rows: default_rows() }
+        Self {
+            sigmas: vec![0.16, 0.20, 0.24, 0.28, 0.32],
+            samples: 65,
+            seed: 8840,
+            window_us: 66_667,
+            rows: default_rows(),
+            source: Source::Simulated,
+        }
     }
 }
 
-/// A simulated triple: the events of the two windows and the three ground-truth frames.
+impl NoiseConfig {
+    /// The table's groups: one per σ, as the records name them.
+    pub fn groups(&self) -> Vec<String> {
+        self.sigmas.iter().map(|s| sigma_label(*s)).collect()
+    }
+
+    /// Every (group, row) of the table.
+    pub fn keys(&self) -> Vec<(String, String)> {
+        self.groups().into_iter().flat_map(|g| self.rows.iter().map(move |r| (g.clone(), r.name.clone()))).collect()
+    }
+}
+
+/// σ as a group name ("0.16").
+pub fn sigma_label(s: f64) -> String {
+    format!("{s}")
+}
+
+/// A triple: the events of the two windows, the three ground-truth frames and the camera.
 #[derive(Debug, Clone)]
 pub struct Triple {
     /// Frame times t_{k−1}, t_k, t_{k+1} (µs).
@@ -84,56 +195,120 @@ pub struct Triple {
     pub gt: [HandParams; 3],
     /// Events over [t_{k−1}, t_{k+1}].
     pub events: EventStream,
+    /// The (undistorted) camera of the events.
+    pub camera: Camera,
 }
 
-/// Triple `i` of the study: random motion ("normal random") at normal speed, 0.4–0.5 m, its own
-/// simulation (seed from (seed, i)), frames at 0.1 s + n·window.
-pub fn triple(model: &HandModel, cfg: &NoiseConfig, i: usize) -> Triple {
+/// Triple `i` of a simulated study: random motion ("normal random") at normal speed,
+/// 0.4–0.5 m, its own simulation (seed from (seed, i)), frames at 0.1 s + n·window.
+pub fn simulated_triple(model: &HandModel, cfg: &NoiseConfig, i: usize) -> Triple {
     let seed = cfg.seed.wrapping_mul(1_000_003).wrapping_add(i as u64);
     let dist = 0.4 + 0.1 * ((seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 11) as f64 / (1u64 << 53) as f64);
     let t = [100_000, 100_000 + cfg.window_us, 100_000 + 2 * cfg.window_us];
     let dur = t[2] as f64 * 1e-6 + 0.01;
     let motion = Motion::new(model, Gesture::Random, 1.0, dist, dur + 0.05, seed);
-    let sim = simulate(model, &motion, &SimConfig::default(), dur, seed);
+    let sc = SimConfig::default();
+    let sim = simulate(model, &motion, &sc, dur, seed);
     let gt = t.map(|us| motion.params_at(us as f64 * 1e-6));
-    Triple { t, gt, events: sim.events.window(t[0], t[2]).to_stream() }
+    Triple { t, gt, events: sim.events.window(t[0], t[2]).to_stream(), camera: sc.camera }
+}
+
+/// The triples of sequence folders: every three consecutive annotated frames that all have MANO
+/// parameters, `samples` of them spread evenly over all folders (in folder order), with the
+/// folder's undistorted, right-hand events.
+pub fn sequence_triples(dirs: &[std::path::PathBuf], samples: usize) -> Result<Vec<Triple>, String> {
+    let mut all: Vec<(usize, [usize; 3])> = vec![];
+    let mut seqs = vec![];
+    for (s, d) in dirs.iter().enumerate() {
+        let seq = Sequence::load(d).map_err(|e| format!("{}: {e}", d.display()))?;
+        let mut frames: Vec<_> = seq.frames.iter().enumerate().filter(|(_, f)| f.params.is_some()).collect();
+        frames.sort_by_key(|(_, f)| f.id);
+        for w in frames.windows(3) {
+            if w[1].1.id == w[0].1.id + 1 && w[2].1.id == w[1].1.id + 1 {
+                all.push((s, [w[0].0, w[1].0, w[2].0]));
+            }
+        }
+        seqs.push(seq);
+    }
+    if all.len() < samples {
+        return Err(format!("the folders have {} triples of consecutive annotated frames; {samples} asked for", all.len()));
+    }
+    let mut events: Vec<Option<EventStream>> = vec![None; seqs.len()];
+    (0..samples)
+        .map(|i| {
+            let (s, idx) = all[i * all.len() / samples];
+            let seq = &seqs[s];
+            if events[s].is_none() {
+                events[s] = Some(seq.events().map_err(|e| format!("{}: {e}", seq.dir.display()))?);
+            }
+            let ev = events[s].as_ref().ok_or("events")?;
+            let f = idx.map(|k| &seq.frames[k]);
+            let t = f.map(|f| f.t_us);
+            let gt = f.map(|f| f.params.unwrap_or_else(HandParams::zeros));
+            Ok(Triple { t, gt, events: ev.window(t[0], t[2]).to_stream(), camera: seq.camera })
+        })
+        .collect()
 }
 
 /// One fitted sample of one row at one σ.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SampleResult {
-    /// Mean root-aligned MPJPE of the two perturbed frames before the fit (mm).
+    /// Mean root-aligned MPJPE of the two perturbed frames (mm).
     pub before_mm: f64,
-    /// … after.
+    /// … of the fits' starts (the perturbed frames, or the FlowNet's predictions).
+    pub start_mm: f64,
+    /// … after the fits.
     pub after_mm: f64,
     /// PA-MPJPE after (mm).
     pub pa_after_mm: f64,
-    /// Wall time of the two fits (s).
+    /// Mean solver iterations of the two fits.
+    pub iterations: f64,
+    /// Wall time of the two fits, the start's included (s).
     pub seconds: f64,
 }
 
-/// Fits triple `tr` at noise σ with `row` (noise seeds: (cfg.seed, sample index, frame)).
-pub fn run_sample(model: &HandModel, cfg: &NoiseConfig, tr: &Triple, i: usize, sigma: f64, row: &Row) -> Result<SampleResult, String> {
-    let cam = SimConfig::default().camera;
+/// What the FlowNet row calls: (camera, window, t0, t1, φ₀) → φ₁.
+pub type Initialiser<'a> = dyn Fn(&Camera, &Window<'_>, i64, i64, &HandParams) -> Result<HandParams, String> + Sync + 'a;
+
+/// Fits triple `tr` (sample `i`) at noise σ with `row` (noise seeds: (cfg.seed, i, frame)).
+pub fn run_sample(
+    model: &HandModel,
+    cfg: &NoiseConfig,
+    tr: &Triple,
+    i: usize,
+    sigma: f64,
+    row: &Row,
+    learned: Option<&Initialiser<'_>>,
+) -> Result<SampleResult, String> {
+    let cam = tr.camera;
     let kp = |p: &HandParams| model.forward(p).keypoints(KeypointOrder::OpenPose);
     let err = |p: &HandParams, g: &HandParams| mpjpe_mm(&kp(p), &kp(g), 0, RootInMean::Exclude).map_err(|e| e.to_string());
     let [ta, tb, tc] = tr.t;
-    let (mut before, mut after, mut pa, mut secs) = (0.0, 0.0, 0.0, 0.0);
+    let mut r = SampleResult { before_mm: 0.0, start_mm: 0.0, after_mm: 0.0, pa_after_mm: 0.0, iterations: 0.0, seconds: 0.0 };
     for (side, gt) in [(0usize, tr.gt[0]), (1, tr.gt[2])] {
-        let start = perturb(&gt, sigma, cfg.seed + 2 * i as u64 + side as u64);
-        let r = if side == 1 {
-            fit_window(model, &cam, &tr.events.window(tb, tc), tb, tc, &tr.gt[1], &start, &row.fit)
+        let perturbed = perturb(&gt, sigma, cfg.seed + 2 * i as u64 + side as u64);
+        let rev;
+        let (w, t0, t1) = if side == 1 {
+            (tr.events.window(tb, tc), tb, tc)
         } else {
-            let rev = reversed(&tr.events.window(ta, tb), ta, tb);
-            fit_window(model, &cam, &rev.as_window(), ta, tb, &tr.gt[1], &start, &row.fit)
-        }
-        .map_err(|e| e.to_string())?;
-        before += err(&start, &gt)? / 2.0;
-        after += err(&r.params, &gt)? / 2.0;
-        pa += pa_mpjpe_mm(&kp(&r.params), &kp(&gt)).map_err(|e| e.to_string())? / 2.0;
-        secs += r.seconds;
+            rev = reversed(&tr.events.window(ta, tb), ta, tb);
+            (rev.as_window(), ta, tb)
+        };
+        let clock = std::time::Instant::now();
+        let start = match row.start {
+            Start::Perturbed => perturbed,
+            Start::FlowNet => learned.ok_or("the FlowNet row needs the learned initialiser")?(&cam, &w, t0, t1, &tr.gt[1])?,
+        };
+        let init_s = clock.elapsed().as_secs_f64();
+        let fit = fit_window(model, &cam, &w, t0, t1, &tr.gt[1], &start, &row.fit).map_err(|e| e.to_string())?;
+        r.before_mm += err(&perturbed, &gt)? / 2.0;
+        r.start_mm += err(&start, &gt)? / 2.0;
+        r.after_mm += err(&fit.params, &gt)? / 2.0;
+        r.pa_after_mm += pa_mpjpe_mm(&kp(&fit.params), &kp(&gt)).map_err(|e| e.to_string())? / 2.0;
+        r.iterations += fit.iterations as f64 / 2.0;
+        r.seconds += fit.seconds + init_s;
     }
-    Ok(SampleResult { before_mm: before, after_mm: after, pa_after_mm: pa, seconds: secs })
+    Ok(r)
 }
 
 /// One cell of the table: a row at a σ, over the samples.
@@ -145,51 +320,83 @@ pub struct Cell {
     pub sigma: f64,
     /// Samples.
     pub samples: usize,
-    /// Mean initial MPJPE (mm).
+    /// Mean initial (perturbed) MPJPE (mm).
     pub initial_mm: f64,
-    /// Mean ΔMPJPE = after − before (mm).
+    /// Mean MPJPE of the fits' starts (mm).
+    pub start_mm: f64,
+    /// Mean ΔMPJPE = after − initial (mm).
     pub delta_mm: f64,
     /// Mean PA-MPJPE after the fit (mm).
     pub pa_after_mm: f64,
+    /// Mean solver iterations per fit.
+    pub iterations: f64,
     /// Mean time per sample (two fits, s).
     pub seconds: f64,
 }
 
-/// The study: every (σ, sample, row), samples in parallel (rayon; each sample's result depends
-/// only on its indices, so the table is the same on any thread count).
-pub fn run(model: &HandModel, cfg: &NoiseConfig, progress: &(dyn Fn() + Sync)) -> Result<Vec<Cell>, String> {
-    use rayon::prelude::*;
-    let triples: Vec<Triple> = (0..cfg.samples).into_par_iter().map(|i| triple(model, cfg, i)).collect();
-    let mut cells = vec![];
+/// The study's units: one per triple, with every (σ, row).
+pub fn units(cfg: &NoiseConfig) -> Vec<Unit> {
+    let n = cfg.sigmas.len() * cfg.rows.len();
+    (0..cfg.samples).map(|i| Unit { sample: i, keys: (0..n).collect() }).collect()
+}
+
+/// Runs the unfinished jobs of `todo` (from [`super::pending`] of [`units`]), appending each to
+/// `journal` (`learned`: the FlowNet row's initialiser). Triples are prepared per sample
+/// (simulated, or read from the folders of the source).
+pub fn run(
+    model: &HandModel,
+    cfg: &NoiseConfig,
+    journal: &Journal<SampleResult>,
+    todo: Vec<Unit>,
+    learned: Option<&Initialiser<'_>>,
+    progress: &(dyn Fn() + Sync),
+) -> Result<Vec<Record<SampleResult>>, StudyError> {
+    let loaded = match &cfg.source {
+        Source::Sequences(dirs) if !todo.is_empty() => Some(sequence_triples(dirs, cfg.samples).map_err(StudyError::Sample)?),
+        _ => None,
+    };
+    let keys = cfg.keys();
+    let prepare = |u: &Unit| -> Result<Triple, String> {
+        Ok(match &loaded {
+            Some(t) => t[u.sample].clone(),
+            None => simulated_triple(model, cfg, u.sample),
+        })
+    };
+    let nr = cfg.rows.len();
+    let eval = |tr: &Triple, i: usize, k: usize| run_sample(model, cfg, tr, i, cfg.sigmas[k / nr], &cfg.rows[k % nr], learned);
+    run_units(journal, &keys, todo, &prepare, &eval, progress)
+}
+
+/// The table's cells from the records (means in sample order: the same for any thread count,
+/// shard split or resumption).
+pub fn cells(cfg: &NoiseConfig, records: &BTreeMap<Key, SampleResult>) -> Vec<Cell> {
+    let mut out = vec![];
     for &sigma in &cfg.sigmas {
+        let g = sigma_label(sigma);
         for row in &cfg.rows {
-            let res: Result<Vec<SampleResult>, String> = triples
-                .par_iter()
-                .enumerate()
-                .map(|(i, tr)| {
-                    let r = run_sample(model, cfg, tr, i, sigma, row);
-                    progress();
-                    r
-                })
-                .collect();
-            let res = res?;
-            let n = res.len().max(1) as f64;
-            let mean = |f: &dyn Fn(&SampleResult) -> f64| res.iter().map(f).sum::<f64>() / n;
-            cells.push(Cell {
+            let m = |f: fn(&SampleResult) -> f64| cell_mean(records, &g, &row.name, f);
+            let (initial_mm, samples) = m(|r| r.before_mm);
+            if samples == 0 {
+                continue;
+            }
+            out.push(Cell {
                 row: row.name.clone(),
                 sigma,
-                samples: res.len(),
-                initial_mm: mean(&|r| r.before_mm),
-                delta_mm: mean(&|r| r.after_mm - r.before_mm),
-                pa_after_mm: mean(&|r| r.pa_after_mm),
-                seconds: mean(&|r| r.seconds),
+                samples,
+                initial_mm,
+                start_mm: m(|r| r.start_mm).0,
+                delta_mm: m(|r| r.after_mm - r.before_mm).0,
+                pa_after_mm: m(|r| r.pa_after_mm).0,
+                iterations: m(|r| r.iterations).0,
+                seconds: m(|r| r.seconds).0,
             });
         }
     }
-    Ok(cells)
+    out
 }
 
-/// The paper-style Markdown table: one line per σ, the initial MPJPE and each row's ΔMPJPE.
+/// The paper-style Markdown tables: ΔMPJPE per σ and row (with the initial MPJPE), then
+/// PA-MPJPE after the fit, iterations and time per sample.
 pub fn markdown(cells: &[Cell], rows: &[Row]) -> String {
     let mut sigmas: Vec<f64> = vec![];
     for c in cells {
@@ -197,24 +404,38 @@ pub fn markdown(cells: &[Cell], rows: &[Row]) -> String {
             sigmas.push(c.sigma);
         }
     }
-    let mut s = String::from("| σ | initial MPJPE (mm) |");
-    for r in rows {
-        s += &format!(" {} ΔMPJPE (mm) |", r.name);
-    }
-    s += "\n|---|---|";
-    s += &"---|".repeat(rows.len());
-    s += "\n";
-    for sg in sigmas {
-        let at: Vec<&Cell> = cells.iter().filter(|c| c.sigma == sg).collect();
-        let init = at.first().map_or(f64::NAN, |c| c.initial_mm);
-        s += &format!("| {sg:.2} | {init:.2} |");
+    let table = |title: &str, with_initial: bool, f: &dyn Fn(&Cell) -> String| {
+        let mut s = format!("| σ |{}", if with_initial { " initial MPJPE (mm) |" } else { "" });
         for r in rows {
-            match at.iter().find(|c| c.row == r.name) {
-                Some(c) => s += &format!(" {:+.2} |", c.delta_mm),
-                None => s += " – |",
-            }
+            s += &format!(" {} {title} |", r.name);
         }
-        s += "\n";
+        s += &format!("\n|---|{}{}\n", if with_initial { "---|" } else { "" }, "---|".repeat(rows.len()));
+        for &sg in &sigmas {
+            let at: Vec<&Cell> = cells.iter().filter(|c| c.sigma == sg).collect();
+            s += &format!("| {sg:.2} |");
+            if with_initial {
+                s += &format!(" {:.2} |", at.first().map_or(f64::NAN, |c| c.initial_mm));
+            }
+            for r in rows {
+                match at.iter().find(|c| c.row == r.name) {
+                    Some(c) => s += &format!(" {} |", f(c)),
+                    None => s += " – |",
+                }
+            }
+            s += "\n";
+        }
+        s
+    };
+    let mut s = table("ΔMPJPE (mm)", true, &|c| format!("{:+.2}", c.delta_mm));
+    s += "\n";
+    s += &table("PA-MPJPE after (mm)", false, &|c| format!("{:.2}", c.pa_after_mm));
+    s += "\n";
+    s += &table("iterations / s per sample", false, &|c| format!("{:.1} / {:.2}", c.iterations, c.seconds));
+    if let Some(c) = cells.iter().find(|c| (c.start_mm - c.initial_mm).abs() > 1e-9) {
+        s += &format!(
+            "\nRows whose fit starts elsewhere than the perturbed frame (here \"{}\": start MPJPE {:.2} mm) have ΔMPJPE against the perturbed frame's MPJPE.\n",
+            c.row, c.start_mm
+        );
     }
     s
 }
@@ -222,6 +443,7 @@ pub fn markdown(cells: &[Cell], rows: &[Row]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::study::journal::Shard;
 
     #[test]
     fn reversing_twice_gives_the_window_back() {
@@ -237,8 +459,8 @@ mod tests {
     }
 
     /// The tiny study (1 σ, 2 samples, the paper's first row and ours at 5 iterations): the
-    /// table has one line per σ and a column per row, and a second run, on one thread, gives the
-    /// same numbers.
+    /// table has one line per σ and a column per row, a second run on one thread gives the same
+    /// records, and two shards merged give them too.
     #[test]
     fn a_tiny_study_has_the_table_structure_and_repeats_exactly() {
         let model = hand_model::builtin::load().unwrap();
@@ -248,17 +470,59 @@ mod tests {
             r.fit.max_iters = 5;
         }
         let cfg = NoiseConfig { sigmas: vec![0.2], samples: 2, rows: rows.clone(), ..NoiseConfig::default() };
-        let a = run(&model, &cfg, &|| {}).unwrap();
-        // The same on one thread.
+        let dir = std::env::temp_dir().join(format!("evhandfit-noise-tiny-{}", std::process::id()));
+        let run_in = |sub: &str, shard: Shard| {
+            let j = Journal::open(&dir.join(sub), "noise", &cfg, true).unwrap();
+            let todo = super::super::pending(&j, &cfg.keys(), &units(&cfg), shard);
+            let new = run(&model, &cfg, &j, todo, None, &|| {}).unwrap();
+            j.finish(new)
+        };
+        let a = run_in("a", Shard::ALL);
+        // The same on one thread, and from two shards.
         let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
-        let b = pool.install(|| run(&model, &cfg, &|| {})).unwrap();
-        assert_eq!(a.len(), 2);
-        let strip = |c: &[Cell]| c.iter().map(|c| (c.initial_mm, c.delta_mm, c.pa_after_mm)).collect::<Vec<_>>();
-        assert_eq!(strip(&a), strip(&b));
-        assert!(a.iter().all(|c| c.initial_mm > 5.0 && c.delta_mm.is_finite() && c.samples == 2));
-        let md = markdown(&a, &rows);
-        assert_eq!(md.lines().count(), 3, "{md}");
-        assert!(md.lines().nth(2).unwrap().starts_with("| 0.20 |"), "{md}");
-        assert_eq!(md.lines().next().unwrap().matches("ΔMPJPE").count(), 2);
+        let b = pool.install(|| run_in("b", Shard::ALL));
+        // The same numbers but the wall times.
+        let untimed =
+            |r: &BTreeMap<Key, SampleResult>| r.iter().map(|(k, v)| (k.clone(), SampleResult { seconds: 0.0, ..*v })).collect::<Vec<_>>();
+        assert_eq!(untimed(&a), untimed(&b));
+        run_in("s0", Shard::new(0, 2).unwrap());
+        run_in("s1", Shard::new(1, 2).unwrap());
+        let (settings, merged) = Journal::<SampleResult>::merge(&[dir.join("s0"), dir.join("s1")], "noise").unwrap();
+        assert_eq!(untimed(&merged), untimed(&a));
+        assert_eq!(serde_json::from_value::<NoiseConfig>(settings).unwrap(), cfg);
+        let c = cells(&cfg, &a);
+        assert_eq!(c.len(), 2);
+        assert!(c.iter().all(|c| c.initial_mm > 5.0 && c.delta_mm.is_finite() && c.samples == 2 && c.start_mm == c.initial_mm));
+        let md = markdown(&c, &rows);
+        let first: Vec<&str> = md.split("\n\n").next().unwrap().lines().collect();
+        assert_eq!(first.len(), 3, "{md}");
+        assert!(first[2].starts_with("| 0.20 |"), "{md}");
+        assert_eq!(first[0].matches("ΔMPJPE").count(), 2);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn the_loss_rows_switch_off_one_term_each() {
+        let rows = loss_rows();
+        assert_eq!(rows.len(), 8);
+        for family in rows.chunks(4) {
+            let all = &family[0].fit.objective;
+            assert!(all.lambda_cm > 0.0 && all.lambda_edge > 0.0 && all.lambda_smooth > 0.0);
+            let zeros: Vec<[bool; 3]> = family[1..]
+                .iter()
+                .map(|r| [r.fit.objective.lambda_cm == 0.0, r.fit.objective.lambda_edge == 0.0, r.fit.objective.lambda_smooth == 0.0])
+                .collect();
+            assert_eq!(zeros, vec![[true, false, false], [false, true, false], [false, false, true]]);
+        }
+    }
+
+    #[test]
+    fn triples_come_from_a_sequence_folder() {
+        let dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/sample_grab");
+        let t = sequence_triples(std::slice::from_ref(&dir), 2).unwrap();
+        assert_eq!(t.len(), 2);
+        assert!(t.iter().all(|t| t.t[0] < t.t[1] && t.t[1] < t.t[2] && !t.events.t.is_empty()));
+        let e = sequence_triples(&[dir], 10_000).unwrap_err();
+        assert!(e.contains("10000 asked for"), "{e}");
     }
 }
