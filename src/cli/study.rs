@@ -73,6 +73,9 @@ pub struct NoiseArgs {
     /// (`noise`; about 4 extra minutes at the defaults).
     #[arg(long)]
     pub extra_rows: bool,
+    /// λ of the motion prior in our rows (default: the `fit` preset's 10).
+    #[arg(long)]
+    pub lambda_smooth: Option<f64>,
     /// FlowNet weights for that row (default: the shipped ones).
     #[arg(long)]
     pub flownet_weights: Option<PathBuf>,
@@ -96,6 +99,9 @@ pub struct FlowArgs {
     /// Seed of the simulations and the noise.
     #[arg(long, default_value_t = 8841)]
     pub seed: u64,
+    /// λ of the fit's motion prior (default: the `fit` preset's 10).
+    #[arg(long)]
+    pub lambda_smooth: Option<f64>,
 }
 
 #[derive(Debug, Args)]
@@ -160,6 +166,15 @@ fn noise_config(a: &NoiseArgs, study: &str) -> Result<NoiseConfig> {
     }
     if !losses && a.extra_rows {
         cfg.rows.insert(2, noise::paper_objective_trust_region_row());
+    }
+    if let Some(l) = a.lambda_smooth {
+        if !(l.is_finite() && l >= 0.0) {
+            bail!("--lambda-smooth must be finite and ≥ 0 (got {l})");
+        }
+        for r in cfg.rows.iter_mut().filter(|r| r.name.starts_with("ours")) {
+            r.fit.objective.lambda_smooth = l;
+            r.name += &format!(" [λ_smooth {l}]");
+        }
     }
     if cfg.samples == 0 || cfg.sigmas.is_empty() {
         bail!("need at least one sample and one σ");
@@ -287,7 +302,13 @@ fn run_flow(a: &FlowArgs) -> Result<()> {
     if !(a.sigma.is_finite() && a.sigma >= 0.0) {
         bail!("σ must be finite and ≥ 0 (got {})", a.sigma);
     }
-    let cfg = FlowStudyConfig { scenes, samples: a.samples, sigma: a.sigma, seed: a.seed, ..FlowStudyConfig::default() };
+    let mut cfg = FlowStudyConfig { scenes, samples: a.samples, sigma: a.sigma, seed: a.seed, ..FlowStudyConfig::default() };
+    if let Some(l) = a.lambda_smooth {
+        if !(l.is_finite() && l >= 0.0) {
+            bail!("--lambda-smooth must be finite and ≥ 0 (got {l})");
+        }
+        cfg.fit.objective.lambda_smooth = l;
+    }
     let shard = shard_of(&a.run)?;
     let model = hand_model::builtin::load()?;
     let journal = Journal::open(&a.run.out, "flow", &cfg, a.run.force)?;
@@ -321,12 +342,13 @@ fn write_flow(
     let cells = flow_study::cells(cfg, records);
     let partial = if complete.is_err() { " — partial (a shard's samples only; `evhandfit study merge` joins the shards)" } else { "" };
     let md = format!(
-        "{}\n{} simulated {:.2} ms windows per scene type, seed {}, fits from σ = {} starts; {timing}{partial}.\n",
+        "{}\n{} simulated {:.2} ms windows per scene type, seed {}, fits from σ = {} starts (motion prior λ {}); {timing}{partial}.\n",
         flow_study::markdown(&cells, &cfg.flows),
         cfg.samples,
         cfg.window_us as f64 * 1e-3,
         cfg.seed,
-        cfg.sigma
+        cfg.sigma,
+        cfg.fit.objective.lambda_smooth
     );
     let mut csv = String::from(
         "scene,flow,windows,contrast_gt,contrast_zero_flow,start_mpjpe_mm,after_mpjpe_mm,pa_mpjpe_after_mm,iterations,seconds\n",
