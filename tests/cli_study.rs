@@ -84,7 +84,7 @@ fn losses_and_flow_studies_write_their_tables() {
     }
     let (ok, _, err) = run(&["study", "flow", "--out", s(&root.join("g")), "--scenes", "underwater"]);
     assert!(!ok && err.contains("unknown scene type"), "{err}");
-    let (ok, _, err) = run(&["study", "flow", "--out", s(&root.join("h")), "--lambda-smooth", "-1"]);
+    let (ok, _, err) = run(&["study", "flow", "--out", s(&root.join("h")), "--lambda-smooth=-1"]);
     assert!(!ok && err.contains("--lambda-smooth"), "{err}");
     std::fs::remove_dir_all(&root).ok();
 }
