@@ -37,6 +37,10 @@ pub struct SolveArgs {
     /// λ_smooth.
     #[arg(long)]
     pub lambda_smooth: Option<f64>,
+    /// Multipliers of the smoothness weights per group: translation, global rotation,
+    /// articulation, shape (e.g. `0.01,1,1,1` lets the hand translate freely).
+    #[arg(long, value_delimiter = ',')]
+    pub smooth_scale: Option<Vec<f64>>,
     /// Events per window at most (seeded subsample beyond).
     #[arg(long)]
     pub event_cap: Option<usize>,
@@ -90,6 +94,9 @@ impl SolveArgs {
                 *slot = v;
             }
         }
+        if let Some(v) = &self.smooth_scale {
+            o.smooth_scale = group_scale(v)?;
+        }
         if let Some(n) = self.event_cap {
             o.event_cap = n.max(1);
         }
@@ -122,6 +129,17 @@ impl SolveArgs {
         }
         Ok(c)
     }
+}
+
+/// `--smooth-scale T,R,P,B`: four finite multipliers ≥ 0.
+pub fn group_scale(v: &[f64]) -> Result<[f64; 4]> {
+    let g: [f64; 4] = v
+        .try_into()
+        .map_err(|_| anyhow::anyhow!("--smooth-scale takes 4 values (translation,rotation,articulation,shape), got {}", v.len()))?;
+    if let Some(x) = g.iter().find(|x| !(x.is_finite() && **x >= 0.0)) {
+        bail!("--smooth-scale values must be finite and ≥ 0 (got {x})");
+    }
+    Ok(g)
 }
 
 /// The learned initialiser of `--init flownet`: the FlowNet's prediction on the window, then

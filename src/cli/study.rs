@@ -76,6 +76,9 @@ pub struct NoiseArgs {
     /// λ of the motion prior in our rows (default: the `fit` preset's 10).
     #[arg(long)]
     pub lambda_smooth: Option<f64>,
+    /// Per-group multipliers of our rows' motion prior: translation,rotation,articulation,shape.
+    #[arg(long, value_delimiter = ',')]
+    pub smooth_scale: Option<Vec<f64>>,
     /// FlowNet weights for that row (default: the shipped ones).
     #[arg(long)]
     pub flownet_weights: Option<PathBuf>,
@@ -102,6 +105,9 @@ pub struct FlowArgs {
     /// λ of the fit's motion prior (default: the `fit` preset's 10).
     #[arg(long)]
     pub lambda_smooth: Option<f64>,
+    /// Per-group multipliers of the fit's motion prior: translation,rotation,articulation,shape.
+    #[arg(long, value_delimiter = ',')]
+    pub smooth_scale: Option<Vec<f64>>,
 }
 
 #[derive(Debug, Args)]
@@ -174,6 +180,13 @@ fn noise_config(a: &NoiseArgs, study: &str) -> Result<NoiseConfig> {
         for r in cfg.rows.iter_mut().filter(|r| r.name.starts_with("ours")) {
             r.fit.objective.lambda_smooth = l;
             r.name += &format!(" [λ_smooth {l}]");
+        }
+    }
+    if let Some(v) = &a.smooth_scale {
+        let g = super::common::group_scale(v)?;
+        for r in cfg.rows.iter_mut().filter(|r| r.name.starts_with("ours")) {
+            r.fit.objective.smooth_scale = g;
+            r.name += &format!(" [prior × {g:?}]");
         }
     }
     if cfg.samples == 0 || cfg.sigmas.is_empty() {
@@ -309,6 +322,9 @@ fn run_flow(a: &FlowArgs) -> Result<()> {
         }
         cfg.fit.objective.lambda_smooth = l;
     }
+    if let Some(v) = &a.smooth_scale {
+        cfg.fit.objective.smooth_scale = super::common::group_scale(v)?;
+    }
     let shard = shard_of(&a.run)?;
     let model = hand_model::builtin::load()?;
     let journal = Journal::open(&a.run.out, "flow", &cfg, a.run.force)?;
@@ -342,13 +358,14 @@ fn write_flow(
     let cells = flow_study::cells(cfg, records);
     let partial = if complete.is_err() { " — partial (a shard's samples only; `evhandfit study merge` joins the shards)" } else { "" };
     let md = format!(
-        "{}\n{} simulated {:.2} ms windows per scene type, seed {}, fits from σ = {} starts (motion prior λ {}); {timing}{partial}.\n",
+        "{}\n{} simulated {:.2} ms windows per scene type, seed {}, fits from σ = {} starts (motion prior λ {}, group multipliers {:?}); {timing}{partial}.\n",
         flow_study::markdown(&cells, &cfg.flows),
         cfg.samples,
         cfg.window_us as f64 * 1e-3,
         cfg.seed,
         cfg.sigma,
-        cfg.fit.objective.lambda_smooth
+        cfg.fit.objective.lambda_smooth,
+        cfg.fit.objective.smooth_scale
     );
     let mut csv = String::from(
         "scene,flow,windows,contrast_gt,contrast_zero_flow,start_mpjpe_mm,after_mpjpe_mm,pa_mpjpe_after_mm,iterations,seconds\n",

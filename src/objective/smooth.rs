@@ -27,8 +27,12 @@ fn sigmoid(x: f64) -> f64 {
     1.0 / (1.0 + (-x).exp())
 }
 
-/// Per-component weights w_i of S = Σ_i w_i (φ₁ − φ₀)_i².
-fn weights(form: SmoothForm) -> [f64; NUM_PARAMS] {
+/// Per-group multipliers of the weights w_i: translation, global rotation, articulation, shape
+/// (all 1: the forms as published).
+pub type GroupScale = [f64; 4];
+
+/// Per-component weights w_i of S = Σ_i w_i (φ₁ − φ₀)_i², times the group multipliers.
+fn weights(form: SmoothForm, scale: &GroupScale) -> [f64; NUM_PARAMS] {
     let mut w = [0.0; NUM_PARAMS];
     match form {
         SmoothForm::Paper => {
@@ -42,6 +46,9 @@ fn weights(form: SmoothForm) -> [f64; NUM_PARAMS] {
             w[BETAS..].iter_mut().for_each(|x| *x = 0.2 / 10.0);
         }
     }
+    for (range, k) in [(TRANS..GLOBAL_ORIENT, 0), (GLOBAL_ORIENT..POSE, 1), (POSE..BETAS, 2), (BETAS..NUM_PARAMS, 3)] {
+        w[range].iter_mut().for_each(|x| *x *= scale[k]);
+    }
     w
 }
 
@@ -52,8 +59,13 @@ const MARGIN: f64 = 0.5;
 /// (Δ = φ₁ − φ₀, ∂r_i/∂φ₁,i = sqrt(w_i) = −∂r_i/∂φ₀,i: a diagonal Jacobian, returned as its
 /// diagonal) and the outer factor σ′(z) (0 below the margin; 1 for [`SmoothForm::Quadratic`],
 /// L = ‖r‖²), so that the Gauss–Newton Hessian w.r.t. φ₁ is 2·outer·diag(w).
-pub fn smooth_residuals(p0: &HandParams, p1: &HandParams, form: SmoothForm) -> ([f64; NUM_PARAMS], [f64; NUM_PARAMS], f64) {
-    let w = weights(form);
+pub fn smooth_residuals(
+    p0: &HandParams,
+    p1: &HandParams,
+    form: SmoothForm,
+    scale: &GroupScale,
+) -> ([f64; NUM_PARAMS], [f64; NUM_PARAMS], f64) {
+    let w = weights(form, scale);
     let (a, b) = (p0.to_vec(), p1.to_vec());
     let r: [f64; NUM_PARAMS] = std::array::from_fn(|i| w[i].sqrt() * (b[i] - a[i]));
     if form == SmoothForm::Quadratic {
@@ -70,11 +82,16 @@ pub fn smooth_residuals(p0: &HandParams, p1: &HandParams, form: SmoothForm) -> (
 }
 
 /// L_smooth(φ₀, φ₁) and (∂L/∂φ₀, ∂L/∂φ₁).
-pub fn smooth_with_gradient(p0: &HandParams, p1: &HandParams, form: SmoothForm) -> (f64, [f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
+pub fn smooth_with_gradient(
+    p0: &HandParams,
+    p1: &HandParams,
+    form: SmoothForm,
+    scale: &GroupScale,
+) -> (f64, [f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
     let (a, b) = (p0.to_vec(), p1.to_vec());
     let d: Vec<f64> = b.iter().zip(&a).map(|(x, y)| x - y).collect();
     // z = Σ_i w_i d_i² − margin, with per-component weights w_i.
-    let w = weights(form);
+    let w = weights(form, scale);
     if form == SmoothForm::Quadratic {
         let v: f64 = w.iter().zip(&d).map(|(wi, di)| wi * di * di).sum();
         let g1: [f64; NUM_PARAMS] = std::array::from_fn(|i| 2.0 * w[i] * d[i]);
@@ -107,7 +124,9 @@ mod tests {
             for scale in [0.02, 0.5] {
                 let p0 = HandParams::try_from_slice(&(0..NUM_PARAMS).map(|_| g.symmetric()).collect::<Vec<_>>()).unwrap();
                 let p1 = HandParams::try_from_slice(&p0.to_vec().iter().map(|x| x + scale * g.symmetric()).collect::<Vec<_>>()).unwrap();
-                let (v, g0, g1) = smooth_with_gradient(&p0, &p1, form);
+                // Unit group multipliers, and uneven ones.
+                let gs: GroupScale = if scale < 0.1 { [1.0; 4] } else { [0.05, 2.0, 0.5, 3.0] };
+                let (v, g0, g1) = smooth_with_gradient(&p0, &p1, form, &gs);
                 if scale < 0.1 && form == SmoothForm::Paper {
                     assert_eq!(v, 0.5);
                     assert!(g1.iter().all(|&x| x == 0.0));
@@ -122,7 +141,13 @@ mod tests {
                             } else {
                                 b[i] += s
                             }
-                            smooth_with_gradient(&HandParams::try_from_slice(&a).unwrap(), &HandParams::try_from_slice(&b).unwrap(), form).0
+                            smooth_with_gradient(
+                                &HandParams::try_from_slice(&a).unwrap(),
+                                &HandParams::try_from_slice(&b).unwrap(),
+                                form,
+                                &gs,
+                            )
+                            .0
                         };
                         let fd = (at(H) - at(-H)) / (2.0 * H);
                         let an = if end == 0 { g0[i] } else { g1[i] };
@@ -133,6 +158,19 @@ mod tests {
         }
     }
 
+    /// A group multiplier scales that group's part of the quadratic prior only.
+    #[test]
+    fn group_multipliers_scale_their_group() {
+        let p0 = HandParams::zeros();
+        let mut p1 = HandParams::zeros();
+        p1.trans[0] = 0.01;
+        p1.pose[4] = 0.2;
+        let at = |gs: GroupScale| smooth_with_gradient(&p0, &p1, SmoothForm::Quadratic, &gs).0;
+        let (t, a) = (at([1.0, 0.0, 0.0, 0.0]), at([0.0, 0.0, 1.0, 0.0]));
+        assert!((t - 1000.0 / 3.0 * 1e-4).abs() < 1e-12 && (a - 0.04 / 45.0).abs() < 1e-12);
+        assert!((at([0.1, 1.0, 1.0, 1.0]) - (0.1 * t + a)).abs() < 1e-12);
+    }
+
     /// The residual form reproduces the value and the gradient: L = σ(max(0, ‖r‖² − b)),
     /// ∂L/∂φ₁ = 2σ′·diag(J)·r.
     #[test]
@@ -141,8 +179,9 @@ mod tests {
         for form in [SmoothForm::Paper, SmoothForm::ReferenceCode, SmoothForm::Quadratic] {
             let p0 = HandParams::try_from_slice(&(0..NUM_PARAMS).map(|_| g.symmetric()).collect::<Vec<_>>()).unwrap();
             let p1 = HandParams::try_from_slice(&p0.to_vec().iter().map(|x| x + 0.5 * g.symmetric()).collect::<Vec<_>>()).unwrap();
-            let (v, _, g1) = smooth_with_gradient(&p0, &p1, form);
-            let (r, jd, outer) = smooth_residuals(&p0, &p1, form);
+            let gs: GroupScale = [0.1, 1.0, 2.0, 1.0];
+            let (v, _, g1) = smooth_with_gradient(&p0, &p1, form, &gs);
+            let (r, jd, outer) = smooth_residuals(&p0, &p1, form, &gs);
             let z = r.iter().map(|x| x * x).sum::<f64>() - 0.5;
             let value = if form == SmoothForm::Quadratic { z + 0.5 } else { sigmoid(z) };
             assert!(z > 0.0 && (value - v).abs() < 1e-12);

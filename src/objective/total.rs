@@ -13,7 +13,7 @@ use super::cm::{cm_in, CmScratch, CmValue};
 use super::edge::{
     correspondences, correspondences_sparse, edge_loss_from, edge_loss_with_gradient, edge_residuals, Correspondence, EdgeConfig, EdgeForm,
 };
-use super::smooth::{smooth_residuals, smooth_with_gradient, SmoothForm};
+use super::smooth::{smooth_residuals, smooth_with_gradient, GroupScale, SmoothForm};
 use crate::camera::Camera;
 use crate::events::{filters, EventStream, Window};
 use crate::flow::baselines::BaselineFlow;
@@ -38,6 +38,9 @@ pub struct ObjectiveConfig {
     pub edge: EdgeConfig,
     /// Smoothness form.
     pub smooth: SmoothForm,
+    /// Multipliers of the smoothness weights per group: translation, global rotation,
+    /// articulation, shape (all 1: the form as published).
+    pub smooth_scale: GroupScale,
     /// Mesh-flow samples c_k.
     pub samples: Vec<f64>,
     /// The flow the CM term warps by (mesh, or a baseline for the comparison study).
@@ -68,6 +71,7 @@ impl ObjectiveConfig {
             focus: Focus::Variance,
             edge: EdgeConfig::default(),
             smooth: SmoothForm::Paper,
+            smooth_scale: [1.0; 4],
             samples: samples_paper(4),
             flow: FlowRepr::Mesh,
             rotation_space: RotationSpace::Full,
@@ -241,7 +245,7 @@ pub fn gauss_newton_1(
         }
     }
     if cfg.lambda_smooth != 0.0 {
-        let (_, jd, outer) = smooth_residuals(p0, p1, cfg.smooth);
+        let (_, jd, outer) = smooth_residuals(p0, p1, cfg.smooth, &cfg.smooth_scale);
         for a in 0..n {
             h[a * n + a] += 2.0 * cfg.lambda_smooth * outer * jd[a] * jd[a];
         }
@@ -370,7 +374,7 @@ pub fn objective_with_gradient_in(
     }
     let mut smooth = 0.0;
     if cfg.lambda_smooth != 0.0 {
-        let (v, a, b) = smooth_with_gradient(p0, p1, cfg.smooth);
+        let (v, a, b) = smooth_with_gradient(p0, p1, cfg.smooth, &cfg.smooth_scale);
         add(&mut g0, &a, cfg.lambda_smooth);
         add(&mut g1, &b, cfg.lambda_smooth);
         smooth = v;
