@@ -43,6 +43,9 @@ fn main() {
         if let Some(v) = env("LAMBDA_SMOOTH") {
             cfg.objective.lambda_smooth = v;
         }
+        if let Some(v) = env("TRANS_PRIOR_SCALE") {
+            cfg.objective.smooth_scale[0] = v;
+        }
         if let Some(v) = env("TOL") {
             cfg.tol_cost = v;
         }
