@@ -159,6 +159,8 @@ fn bad_inputs_answer_with_one_line_errors() {
         (vec!["fit", "--sequence", sa, "--frame", "2", "--preset", "nope"], "unknown preset"),
         (vec!["track", "--sequence", sa, "--out", "/tmp/x", "--shard", "3/2"], "--shard"),
         (vec!["fit", "--sequence", sa, "--frame", "2", "--solver", "newton"], "unknown solver"),
+        (vec!["fit", "--sequence", sa, "--frame", "2", "--smooth-scale", "1,2"], "takes 4 values"),
+        (vec!["fit", "--sequence", sa, "--frame", "2", "--smooth-scale", "1,1,inf,1"], "finite and ≥ 0"),
     ];
     for (args, expect) in cases {
         let (ok, _, err) = run(&args);
