@@ -54,10 +54,22 @@ fn mesh_flow_and_adjoint(b: Bencher) {
     let mut sc = CmScratch::default();
     cm_in(&w, s.t0, s.t1, &mf.field, Focus::Variance, None, &mut sc);
     let grad = sc.grad.clone();
+    let ends = alternating(&s.p1);
+    let mut k = 0;
     b.bench_local(|| {
-        mf.compute_into(&s.model, &s.cfg.camera, &s.p0, &s.p1, &flow_cfg());
+        k += 1;
+        mf.compute_into(&s.model, &s.cfg.camera, &s.p0, &ends[k % 2], &flow_cfg());
         black_box(mf.adjoint_sparse(&s.model.faces, &grad))
     });
+}
+
+/// φ₁ and a nearby φ₁′: the benches alternate between them, as a solver evaluates a new φ₁
+/// each time with φ₀ held (so the φ₀ sample mesh is reused, the others are recomputed).
+fn alternating(p1: &HandParams) -> [HandParams; 2] {
+    let mut q = *p1;
+    q.trans[0] += 1e-4;
+    q.pose[3] += 1e-3;
+    [*p1, q]
 }
 
 #[divan::bench]
@@ -88,17 +100,23 @@ fn edge_value_and_gradient(b: Bencher) {
 
 #[divan::bench(args = [2_500, 10_000, 20_000])]
 fn full_objective_and_gradient(b: Bencher, n: usize) {
-    full_objective(b, n, 1.0);
+    full_objective(b, n, 1.0, false);
 }
 
 /// The same window seen by a 2× larger sensor (692×520, f doubled: the same events at twice the
 /// coordinates), 10 000 events: how the cost grows with image size.
 #[divan::bench]
 fn full_objective_and_gradient_2x_image(b: Bencher) {
-    full_objective(b, 10_000, 2.0);
+    full_objective(b, 10_000, 2.0, false);
 }
 
-fn full_objective(b: Bencher, n: usize, scale: f64) {
+/// Both ends new at every call (nothing reused: the cost outside a fit).
+#[divan::bench]
+fn full_objective_and_gradient_both_ends_new(b: Bencher) {
+    full_objective(b, 10_000, 1.0, true);
+}
+
+fn full_objective(b: Bencher, n: usize, scale: f64, both: bool) {
     let mut s = setup(n);
     if scale != 1.0 {
         let c = &mut s.cfg.camera;
@@ -115,5 +133,11 @@ fn full_objective(b: Bencher, n: usize, scale: f64) {
     cfg.event_cap = n;
     let w = s.events.as_window();
     let mut sc = ObjectiveScratch::default();
-    b.bench_local(|| black_box(objective_with_gradient_in(&mut sc, &s.model, &s.cfg.camera, &w, s.t0, s.t1, &s.p0, &s.p1, &cfg)));
+    let (ends0, ends1) = (alternating(&s.p0), alternating(&s.p1));
+    let mut k = 0;
+    b.bench_local(|| {
+        k += 1;
+        let p0 = if both { &ends0[k % 2] } else { &s.p0 };
+        black_box(objective_with_gradient_in(&mut sc, &s.model, &s.cfg.camera, &w, s.t0, s.t1, p0, &ends1[k % 2], &cfg))
+    });
 }

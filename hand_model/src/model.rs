@@ -318,6 +318,12 @@ impl HandModel {
         self.derived.pattern_id = NEXT_ID.fetch_add(1, Ordering::Relaxed);
     }
 
+    /// An id of this model's derived data, new each time it is built (a load, a rebuild): a
+    /// cache key for results of the forward pass (clones share it, as they share the data).
+    pub fn id(&self) -> u64 {
+        self.derived.pattern_id
+    }
+
     /// Rest joints J_regressor·v_template `[16][3]` (β = 0), metres.
     pub fn rest_joints(&self) -> [[f64; 3]; NUM_JOINTS] {
         self.derived.j_template

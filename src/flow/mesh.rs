@@ -44,6 +44,8 @@ struct Sample {
     vertices: Vec<[f64; 3]>,
     jacobian: HandJacobian,
     raster: Raster,
+    /// What `vertices`, `jacobian` and `raster` were computed from: (model id, φ(c_k), camera).
+    key: Option<(u64, HandParams, Camera)>,
 }
 
 /// Mesh flow with everything its adjoint needs. Its buffers are reused by
@@ -111,14 +113,21 @@ impl MeshFlow {
                     vertices: vec![],
                     jacobian: HandJacobian::default(),
                     raster: Raster::default(),
+                    key: None,
                 });
             }
             let s = &mut self.samples[k];
             s.c = c;
             s.interp = interp;
-            model.forward_with_jacobian_into(&p, &mut self.out, &mut s.jacobian);
-            s.vertices.clone_from(&self.out.vertices);
-            rasterize_into(cam, &s.vertices, &model.faces, &mut s.raster);
+            // A sample mesh whose parameters equal those of the last call (the c = 0
+            // mesh at φ₀, which a fit holds) keeps its forward pass and raster.
+            let key = Some((model.id(), p, *cam));
+            if s.key != key {
+                model.forward_with_jacobian_into(&p, &mut self.out, &mut s.jacobian);
+                s.vertices.clone_from(&self.out.vertices);
+                rasterize_into(cam, &s.vertices, &model.faces, &mut s.raster);
+                s.key = key;
+            }
         }
         self.update_speeds();
         self.splat(&model.faces);
@@ -373,6 +382,33 @@ mod tests {
     use super::*;
     use crate::sim::{davis346, Gesture, Motion};
     use hand_model::testing::XorShift;
+
+    /// Reusing the held φ₀ mesh across calls gives what a fresh computation gives, and a
+    /// different model (or camera) is not mistaken for the cached one.
+    #[test]
+    fn cached_sample_meshes_equal_fresh_ones() {
+        let (model, cam, p0, p1) = setup(0.05);
+        let cfg = MeshFlowConfig { samples: crate::interp::samples_reference(), ..MeshFlowConfig::default() };
+        let mut mf = MeshFlow::compute(&model, &cam, &p0, &p1, &cfg);
+        let mut q1 = p1;
+        q1.trans[0] += 0.004;
+        q1.pose[7] += 0.1;
+        mf.compute_into(&model, &cam, &p0, &q1, &cfg);
+        let fresh = MeshFlow::compute(&model, &cam, &p0, &q1, &cfg);
+        assert_eq!(mf.field, fresh.field);
+        let grad: Vec<[f64; 2]> = (0..fresh.field.flow.len()).map(|i| [(i % 7) as f64 - 3.0, (i % 5) as f64 - 2.0]).collect();
+        assert_eq!(mf.adjoint(&model.faces, &grad), fresh.adjoint(&model.faces, &grad));
+        // Another model with the same parameters: recomputed (a scaled template).
+        let mut other = model.clone();
+        other.v_template.iter_mut().for_each(|x| *x *= 1.1);
+        other.derive();
+        mf.compute_into(&other, &cam, &p0, &q1, &cfg);
+        assert_eq!(mf.field, MeshFlow::compute(&other, &cam, &p0, &q1, &cfg).field);
+        let mut cam2 = cam;
+        cam2.fx *= 1.2;
+        mf.compute_into(&other, &cam2, &p0, &q1, &cfg);
+        assert_eq!(mf.field, MeshFlow::compute(&other, &cam2, &p0, &q1, &cfg).field);
+    }
 
     fn setup(gap_s: f64) -> (HandModel, Camera, HandParams, HandParams) {
         let model = hand_model::builtin::load().unwrap();
