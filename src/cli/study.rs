@@ -285,11 +285,17 @@ fn write_noise(
     let title = if study == "losses" { "Loss ablation: ΔMPJPE against σ" } else { "ΔMPJPE against σ (after − before fitting)" };
     let png = line_plot(&series, title, "σ", "ΔMPJPE (mm)", 900, 560).map_err(|e| anyhow::anyhow!("plot: {e}"))?;
     write_atomic(&out.join(format!("{study}.png")), &png.to_png().map_err(|e| anyhow::anyhow!("plot: {e}"))?, true)?;
-    write_atomic(&out.join(format!("{study}.json")), &serde_json::to_vec_pretty(&doc)?, true)?;
+    write_tables(out, study, &md, &csv, &doc, json)
+}
+
+/// `<study>.json`, `.csv` and `.md` (the Markdown last: its presence marks a finished table),
+/// and the table (or the JSON) on stdout.
+fn write_tables(out: &Path, study: &str, md: &str, csv: &str, doc: &serde_json::Value, json: bool) -> Result<()> {
+    write_atomic(&out.join(format!("{study}.json")), &serde_json::to_vec_pretty(doc)?, true)?;
     write_atomic(&out.join(format!("{study}.csv")), csv.as_bytes(), true)?;
     write_atomic(&out.join(format!("{study}.md")), md.as_bytes(), true)?;
     if json {
-        println!("{}", serde_json::to_string_pretty(&doc)?);
+        println!("{}", serde_json::to_string_pretty(doc)?);
     } else {
         print!("{md}");
     }
@@ -377,15 +383,7 @@ fn write_flow(
         );
     }
     let doc = serde_json::json!({"config": cfg, "cells": cells, "wall_seconds": wall, "complete": complete.is_ok()});
-    write_atomic(&out.join("flow.json"), &serde_json::to_vec_pretty(&doc)?, true)?;
-    write_atomic(&out.join("flow.csv"), csv.as_bytes(), true)?;
-    write_atomic(&out.join("flow.md"), md.as_bytes(), true)?;
-    if json {
-        println!("{}", serde_json::to_string_pretty(&doc)?);
-    } else {
-        print!("{md}");
-    }
-    Ok(())
+    write_tables(out, "flow", &md, &csv, &doc, json)
 }
 
 /// The wall times recorded in the inputs' `<study>.json`, summed.

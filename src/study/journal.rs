@@ -150,13 +150,18 @@ impl<R: Serialize + DeserializeOwned + Clone> Journal<R> {
             let text = serde_json::to_vec_pretty(&want).map_err(|e| StudyError::Corrupt { path: spath.clone(), message: e.to_string() })?;
             std::fs::write(&spath, text).map_err(io(&spath))?;
         }
-        // Rewrite the readable records (drops a torn line) and append from there.
-        let mut file = std::fs::File::create(&path).map_err(io(&path))?;
+        // Rewrite the readable records (drops a torn line) into a temporary file, swap it in
+        // (an interruption here loses nothing), and append from there.
+        let mut text = String::new();
         for ((group, row, sample), result) in &done {
             let rec = Record { group: group.clone(), row: row.clone(), sample: *sample, result: result.clone() };
-            writeln!(file, "{}", serde_json::to_string(&rec).map_err(|e| StudyError::Sample(e.to_string()))?).map_err(io(&path))?;
+            text += &serde_json::to_string(&rec).map_err(|e| StudyError::Sample(e.to_string()))?;
+            text.push('\n');
         }
-        file.flush().map_err(io(&path))?;
+        let tmp = dir.join(format!(".{name}.jsonl.tmp-{}", std::process::id()));
+        std::fs::write(&tmp, text).map_err(io(&tmp))?;
+        std::fs::rename(&tmp, &path).map_err(io(&path))?;
+        let file = std::fs::OpenOptions::new().append(true).open(&path).map_err(io(&path))?;
         Ok(Self { done, file: Mutex::new(file), path })
     }
 
