@@ -77,6 +77,10 @@ fn losses_and_flow_studies_write_their_tables() {
     for r in ["paper weights, Adam: all", "without CM", "without edge", "without smooth", "ours, trust region: all"] {
         assert!(header.contains(r), "{r}: {header}");
     }
+    // The FlowNet row (in by default): its own start, reported beside the table.
+    let (ok, out, err) = run(&["study", "noise", "--out", s(&root.join("n")), "--samples", "1", "--sigmas", "0.2"]);
+    assert!(ok, "{err}");
+    assert!(out.lines().next().unwrap().contains("ours, FlowNet start") && out.contains("start MPJPE"), "{out}");
     let (ok, out, err) = run(&["study", "flow", "--out", s(&root.join("f")), "--samples", "1", "--scenes", "fixed,rotation"]);
     assert!(ok, "{err}");
     for r in ["mesh flow", "linear flow", "vertex flow", "| fixed |", "| rotation |", "| all |"] {

@@ -142,6 +142,14 @@ pub fn group_scale(v: &[f64]) -> Result<[f64; 4]> {
     Ok(g)
 }
 
+/// The FlowNet at `weights` (default: the shipped ones).
+#[cfg(feature = "flownet")]
+pub fn load_flownet(weights: Option<&Path>) -> Result<evhandfit::flownet::infer::FlowNet> {
+    use evhandfit::flownet::infer::{FlowNet, SHIPPED_WEIGHTS};
+    let path = weights.map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(SHIPPED_WEIGHTS));
+    FlowNet::load(&path).with_context(|| format!("loading the FlowNet from {}", path.display()))
+}
+
 /// The learned initialiser of `--init flownet`: the FlowNet's prediction on the window, then
 /// flow → pose from φ₀, with the objective's mesh-flow samples.
 #[cfg(feature = "flownet")]
@@ -151,9 +159,7 @@ pub fn learned_init<'a>(
     cam: &'a evhandfit::camera::Camera,
     cfg: &TrackConfig,
 ) -> Result<Box<evhandfit::track::LearnedInit<'a>>> {
-    use evhandfit::flownet::infer::{FlowNet, SHIPPED_WEIGHTS};
-    let path = weights.map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(SHIPPED_WEIGHTS));
-    let net = FlowNet::load(&path).with_context(|| format!("loading the FlowNet from {}", path.display()))?;
+    let net = load_flownet(weights)?;
     let flow_cfg = cfg.fit.objective.flow_config();
     let init_cfg = cfg.flownet.clone();
     Ok(Box::new(move |w, t0, t1, p0| {

@@ -200,13 +200,10 @@ fn noise_config(a: &NoiseArgs, study: &str) -> Result<NoiseConfig> {
 
 #[cfg(feature = "flownet")]
 fn flownet<'a>(weights: Option<&Path>, model: &'a hand_model::HandModel) -> Result<Box<noise::Initialiser<'a>>> {
-    use evhandfit::flownet::infer::{FlowNet, SHIPPED_WEIGHTS};
-    let path = weights.map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(SHIPPED_WEIGHTS));
-    let net = std::sync::Mutex::new(FlowNet::load(&path).with_context(|| format!("loading the FlowNet from {}", path.display()))?);
+    let net = super::common::load_flownet(weights)?;
     let track = evhandfit::track::TrackConfig::default();
     let (flow_cfg, init_cfg) = (track.fit.objective.flow_config(), track.flownet);
     Ok(Box::new(move |cam, w, t0, t1, p0| {
-        let net = net.lock().unwrap_or_else(|e| e.into_inner());
         net.initialise(model, cam, w, t0, t1, p0, &flow_cfg, &init_cfg).map(|r| r.params).map_err(|e| e.to_string())
     }))
 }
