@@ -63,8 +63,83 @@ impl BoxTrustRegion {
     }
 }
 
-/// min ½ sᵀBs + gᵀs subject to lo ≤ s ≤ hi (clarabel; B symmetric positive semi-definite).
+/// min ½ sᵀBs + gᵀs subject to lo ≤ s ≤ hi (lo ≤ 0 ≤ hi; B symmetric positive semi-definite):
+/// [`box_qp_active_set`] when it finds the minimiser (its KKT conditions met), clarabel
+/// otherwise ([`box_qp_clarabel`]). Both give the same minimiser of a positive-definite model;
+/// the active-set solve is ≈ 100× cheaper for 61 variables (docs/PERFORMANCE.md).
 pub fn box_qp(b: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f64]) -> Result<DVector<f64>, Error> {
+    match box_qp_active_set(b, g, lo, hi) {
+        Some(s) => Ok(s),
+        None => box_qp_clarabel(b, g, lo, hi),
+    }
+}
+
+/// The box QP by a primal active-set method for a positive-definite B (Nocedal & Wright,
+/// Algorithm 16.3, for bounds): start at the unconstrained minimiser clamped into the box, its
+/// clamped components at their bounds (the working set W); then repeatedly minimise over the
+/// free components with W held (B_FF s_F = −(g_F + B_FW s_W), Cholesky) and move towards that
+/// point as far as the box allows, adding the bound that blocks; at a minimiser over the free
+/// components, release the bound whose multiplier has the wrong sign (the model's slope
+/// (Bs + g)_i < 0 at a lower bound, > 0 at an upper one), or stop when none has: s is then the
+/// QP's minimiser (KKT). Components with lo = hi stay held. None when B_FF is not positive
+/// definite or after 4n iterations.
+pub fn box_qp_active_set(b: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f64]) -> Option<DVector<f64>> {
+    let n = g.len();
+    let held = |i: usize| lo[i] >= hi[i];
+    let newton = b.clone().cholesky()?.solve(&(-g));
+    let mut s = DVector::from_iterator(n, (0..n).map(|i| newton[i].clamp(lo[i], hi[i])));
+    let mut bound: Vec<bool> = (0..n).map(|i| held(i) || s[i] != newton[i]).collect();
+    if !bound.iter().any(|&x| x) {
+        // The unconstrained minimiser lies in the box.
+        return Some(s);
+    }
+    let scale = g.amax().max(1e-300);
+    for _ in 0..4 * n {
+        let free: Vec<usize> = (0..n).filter(|&i| !bound[i]).collect();
+        // The minimiser over the free components with the others held.
+        let target = if free.is_empty() {
+            DVector::zeros(0)
+        } else {
+            let mut held_part = s.clone();
+            free.iter().for_each(|&i| held_part[i] = 0.0);
+            let rhs = DVector::from_iterator(free.len(), free.iter().map(|&i| -(g[i] + b.row(i).dot(&held_part.transpose()))));
+            DMatrix::from_fn(free.len(), free.len(), |r, c| b[(free[r], free[c])]).cholesky()?.solve(&rhs)
+        };
+        // The longest step towards it inside the box, and the bound that blocks it.
+        let (mut alpha, mut block) = (1.0f64, None);
+        for (k, &i) in free.iter().enumerate() {
+            let d = target[k] - s[i];
+            let room = if d > 0.0 { hi[i] - s[i] } else { lo[i] - s[i] };
+            if d != 0.0 && room / d < alpha {
+                alpha = (room / d).max(0.0);
+                block = Some((i, if d > 0.0 { hi[i] } else { lo[i] }));
+            }
+        }
+        for (k, &i) in free.iter().enumerate() {
+            s[i] += alpha * (target[k] - s[i]);
+        }
+        if let Some((i, at)) = block {
+            s[i] = at;
+            bound[i] = true;
+            continue;
+        }
+        // A minimiser over the free components: release the worst wrong-signed bound, if any.
+        let slope = b * &s + g;
+        let worst = (0..n)
+            .filter(|&i| bound[i] && !held(i))
+            .map(|i| (i, if s[i] <= lo[i] { -slope[i] } else { slope[i] }))
+            .filter(|&(_, v)| v > 1e-12 * scale)
+            .max_by(|a, b| a.1.total_cmp(&b.1));
+        match worst {
+            Some((i, _)) => bound[i] = false,
+            None => return Some(s),
+        }
+    }
+    None
+}
+
+/// The box QP by clarabel's interior-point method (the fallback of [`box_qp`]).
+pub fn box_qp_clarabel(b: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f64]) -> Result<DVector<f64>, Error> {
     let n = g.len();
     // Upper triangle of B in CSC; components with lo = hi are held by the constraints.
     let (mut colptr, mut rowval, mut nzval) = (vec![0usize], vec![], vec![]);
@@ -193,6 +268,52 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The active-set solve on random positive-definite models of 61 variables with
+    /// trust-region-like boxes (some components held, lo = hi = 0): it succeeds on every one,
+    /// meets the KKT conditions (checked here), and agrees with clarabel's interior point (whose
+    /// model value it matches or beats; clarabel stops within its tolerances, up to 1e-4 of the
+    /// box's size on these ill-conditioned models). Releasing a bound of the right sign, or
+    /// dropping the held components' B_FW s_W term, makes it fail.
+    #[test]
+    fn the_active_set_solve_finds_clarabels_minimiser() {
+        let mut rng = hand_model::testing::XorShift::new(61);
+        let n = 61;
+        let mut active_total = 0;
+        for trial in 0..40 {
+            let a = DMatrix::from_fn(n, n, |_, _| rng.symmetric());
+            let b = &a * a.transpose() * (0.1 + rng.uniform()) + DMatrix::identity(n, n) * 1e-2;
+            let g = DVector::from_fn(n, |_, _| rng.symmetric() * 10.0 * (1.0 + trial as f64));
+            let r = 0.05 + rng.uniform();
+            let lo: Vec<f64> = (0..n).map(|i| if i % 17 == 3 { 0.0 } else { -r * (0.2 + rng.uniform()) }).collect();
+            let hi: Vec<f64> = (0..n).map(|i| if i % 17 == 3 { 0.0 } else { r * (0.2 + rng.uniform()) }).collect();
+            let fast = box_qp_active_set(&b, &g, &lo, &hi).unwrap_or_else(|| panic!("trial {trial}: no active-set solution"));
+            let slow = box_qp_clarabel(&b, &g, &lo, &hi).unwrap();
+            // The KKT conditions, checked here independently: inside the box, zero slope on
+            // the free components, slope pointing out of the box at the bounds.
+            let slope = &b * &fast + &g;
+            let tol = 1e-9 * g.amax();
+            for i in 0..n {
+                assert!(fast[i] >= lo[i] && fast[i] <= hi[i], "trial {trial}: component {i} outside the box");
+                let ok = if lo[i] == hi[i] {
+                    true
+                } else if fast[i] == lo[i] {
+                    slope[i] >= -tol
+                } else if fast[i] == hi[i] {
+                    slope[i] <= tol
+                } else {
+                    slope[i].abs() <= tol
+                };
+                assert!(ok, "trial {trial}, {i}: slope {:e} at {} in [{}, {}]", slope[i], fast[i], lo[i], hi[i]);
+            }
+            // Clarabel's interior point stops within its tolerances of the same minimiser.
+            let m = |s: &DVector<f64>| g.dot(s) + 0.5 * s.dot(&(&b * s));
+            assert!(m(&fast) <= m(&slow) + 1e-12 * m(&slow).abs(), "trial {trial}: {} vs {}", m(&fast), m(&slow));
+            assert!((&fast - &slow).amax() < 1e-3 * r, "trial {trial}: {:e}", (&fast - &slow).amax());
+            active_total += (0..n).filter(|&i| fast[i] == lo[i] || fast[i] == hi[i]).count();
+        }
+        assert!(active_total > 40 * 5, "the boxes must bind: {active_total} bound components");
+    }
 
     /// The box QP against the closed form for a diagonal B: s_i = clamp(−g_i/B_ii, lo_i, hi_i).
     #[test]
