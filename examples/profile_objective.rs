@@ -1,5 +1,5 @@
 //! Runs the full objective + gradient (paper preset, 4 meshes, 10 000 events) N times on one
-//! simulated window, for profilers: `cargo run --release --example profile_objective [N]`.
+//! simulated window (φ₁ alternating, φ₀ held; `PRESET=fit` for the fitting preset), for profilers: `cargo run --release --example profile_objective [N]`.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // example scaffolding
 use evhandfit::events::filters;
 use evhandfit::interp::samples_reference;
@@ -15,13 +15,20 @@ fn main() {
     let (t0, t1) = (200_000, 266_667);
     let ev = filters::subsample(&sim.events.window(t0, t1).to_stream(), 10_000, 0);
     let (p0, p1) = (motion.params_at(0.2), motion.params_at(0.266667));
-    let mut ocfg = ObjectiveConfig::paper();
+    // PRESET=fit|paper (default paper, with the reference code's 4 samples).
+    let preset = std::env::var("PRESET").unwrap_or_else(|_| "paper".into());
+    let mut ocfg = ObjectiveConfig::preset(&preset).expect("PRESET: paper, fit or reference-code");
     ocfg.samples = samples_reference();
+    // φ₁ alternates between two nearby values with φ₀ held, as a solver evaluates.
+    let mut q = p1;
+    q.trans[0] += 1e-4;
+    q.pose[3] += 1e-3;
+    let ends = [p1, q];
     let mut scratch = ObjectiveScratch::default();
     let t = std::time::Instant::now();
     let mut total = 0.0;
-    for _ in 0..n {
-        total += objective_with_gradient_in(&mut scratch, &model, &cfg.camera, &ev.as_window(), t0, t1, &p0, &p1, &ocfg).0.total;
+    for k in 0..n {
+        total += objective_with_gradient_in(&mut scratch, &model, &cfg.camera, &ev.as_window(), t0, t1, &p0, &ends[k % 2], &ocfg).0.total;
     }
     println!(
         "{:.3} ms per objective + gradient ({} events), checksum {total:.6}",

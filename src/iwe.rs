@@ -119,6 +119,14 @@ impl SparseIwe {
         self.frac.clear();
         let plane = width * height;
         let (wi, hi) = (width as i64, height as i64);
+        let (data, seen, support) = (&mut self.iwe.data, &mut self.seen, &mut self.support);
+        let mut add = |k: usize, wt: f64| {
+            data[k] += wt;
+            if !seen[k] {
+                seen[k] = true;
+                support.push(k as u32);
+            }
+        };
         for i in 0..w.len() {
             let [u, v] = warped(w.x[i], w.y[i], tt[i], flow[i], t_ref);
             if !(u.is_finite() && v.is_finite()) {
@@ -131,21 +139,34 @@ impl SparseIwe {
             self.cell.push([u0, v0]);
             self.frac.push([fu, fv]);
             let base = if w.p[i] { 0 } else { plane };
-            for (du, dv, wt) in [(0, 0, (1.0 - fu) * (1.0 - fv)), (1, 0, fu * (1.0 - fv)), (0, 1, (1.0 - fu) * fv), (1, 1, fu * fv)] {
+            if fu == 0.0 && fv == 0.0 {
+                // On the cell's corner (an event that does not move): all the weight on one
+                // pixel, the other three weights are exactly 0.
+                if u0 >= 0 && v0 >= 0 && u0 < wi && v0 < hi {
+                    add(base + v0 as usize * width + u0 as usize, 1.0);
+                }
+                continue;
+            }
+            let weights = [(1.0 - fu) * (1.0 - fv), fu * (1.0 - fv), (1.0 - fu) * fv, fu * fv];
+            if u0 >= 0 && v0 >= 0 && u0 + 1 < wi && v0 + 1 < hi {
+                // All four neighbours inside.
+                let k = base + v0 as usize * width + u0 as usize;
+                for (off, wt) in [0, 1, width, width + 1].into_iter().zip(weights) {
+                    add(k + off, wt);
+                }
+                continue;
+            }
+            for ((du, dv), wt) in [(0, 0), (1, 0), (0, 1), (1, 1)].into_iter().zip(weights) {
                 let (x, y) = (u0 + du, v0 + dv);
                 if x >= 0 && y >= 0 && x < wi && y < hi {
-                    let k = base + y as usize * width + x as usize;
-                    self.iwe.data[k] += wt;
-                    if !self.seen[k] {
-                        self.seen[k] = true;
-                        self.support.push(k as u32);
-                    }
+                    add(base + y as usize * width + x as usize, wt);
                 }
             }
         }
     }
 
-    /// Flat indices `channel·W·H + y·W + x` that received votes, each once.
+    /// Flat indices `channel·W·H + y·W + x` that received votes, each once (every non-zero
+    /// pixel is among them).
     pub fn support(&self) -> &[u32] {
         &self.support
     }
@@ -177,32 +198,40 @@ impl SparseIwe {
     /// (I − μ_c)/N, need not be stored as an image: only the ≤ 4 pixels each event voted into
     /// are read), with the voting cells of the vote.
     pub fn adjoint_with(&self, w: &Window<'_>, tt: &[f64], t_ref: f64, grad: impl Fn(usize) -> f64, out: &mut Vec<[f64; 2]>) {
-        let (width, height) = (self.iwe.width, self.iwe.height);
-        let plane = width * height;
-        let (wi, hi) = (width as i64, height as i64);
         out.clear();
-        out.extend((0..w.len()).map(|i| {
-            let [u0, v0] = self.cell[i];
-            if u0 == i64::MIN {
-                return [0.0; 2];
-            }
-            let [fu, fv] = self.frac[i];
-            let base = if w.p[i] { 0 } else { plane };
-            let g = |du: i64, dv: i64| {
+        out.extend((0..w.len()).map(|i| self.event_adjoint(i, w.p[i], tt[i], t_ref, &grad)));
+    }
+
+    /// ∂L/∂F_i of event i alone (polarity `p`, normalised time `tt`), as [`Self::adjoint_with`]
+    /// computes it: for callers that need it only for some events.
+    #[inline]
+    pub fn event_adjoint(&self, i: usize, p: bool, tt: f64, t_ref: f64, grad: &impl Fn(usize) -> f64) -> [f64; 2] {
+        let (width, height) = (self.iwe.width, self.iwe.height);
+        let (wi, hi) = (width as i64, height as i64);
+        let [u0, v0] = self.cell[i];
+        if u0 == i64::MIN {
+            return [0.0; 2];
+        }
+        let [fu, fv] = self.frac[i];
+        let base = if p { 0 } else { width * height };
+        let [g00, g10, g01, g11] = if u0 >= 0 && v0 >= 0 && u0 + 1 < wi && v0 + 1 < hi {
+            let k = base + v0 as usize * width + u0 as usize;
+            [grad(k), grad(k + 1), grad(k + width), grad(k + width + 1)]
+        } else {
+            [(0, 0), (1, 0), (0, 1), (1, 1)].map(|(du, dv)| {
                 let (x, y) = (u0 + du, v0 + dv);
                 if x >= 0 && y >= 0 && x < wi && y < hi {
                     grad(base + y as usize * width + x as usize)
                 } else {
                     0.0
                 }
-            };
-            let (g00, g10, g01, g11) = (g(0, 0), g(1, 0), g(0, 1), g(1, 1));
-            // ∂w/∂u and ∂w/∂v of the four bilinear weights.
-            let du = -(1.0 - fv) * g00 + (1.0 - fv) * g10 - fv * g01 + fv * g11;
-            let dv = -(1.0 - fu) * g00 - fu * g10 + (1.0 - fu) * g01 + fu * g11;
-            let s = t_ref - tt[i];
-            [s * du, s * dv]
-        }));
+            })
+        };
+        // ∂w/∂u and ∂w/∂v of the four bilinear weights.
+        let du = (1.0 - fv) * (g10 - g00) + fv * (g11 - g01);
+        let dv = (1.0 - fu) * (g01 - g00) + fu * (g11 - g10);
+        let s = t_ref - tt;
+        [s * du, s * dv]
     }
 }
 

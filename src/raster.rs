@@ -23,6 +23,9 @@ pub const NEAR_M: f64 = 1e-3;
 pub const NONE: u32 = u32::MAX;
 
 /// What the rasteriser saw, over the box `[x0, x0 + width) × [y0, y0 + height)` of the image.
+/// Per pixel it keeps the scan's result (the winner's 1/z and screen weights); the
+/// barycentrics and depth are computed when a pixel is read ([`Raster::at`],
+/// [`Raster::covered`]), so a caller that reads a few pixels pays only for those.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Raster {
     /// Left column of the box.
@@ -35,19 +38,15 @@ pub struct Raster {
     pub height: usize,
     /// Image width and height (px).
     pub image: (usize, usize),
-    /// Front-most triangle per box pixel (row-major), or [`NONE`].
-    pub triangle: Vec<u32>,
-    /// Perspective-correct barycentrics per box pixel.
-    pub bary: Vec<[f64; 3]>,
-    /// Depth (m) per box pixel (∞ where none).
-    pub depth: Vec<f64>,
-    /// Scan scratch, kept for reuse.
+    /// One cell per box pixel (row-major).
     cells: Vec<Cell>,
+    /// Per face, the 1/z of its three vertices (valid for the faces that won a pixel).
+    tri_iz: Vec<[f64; 3]>,
     /// Projected vertices, kept for reuse.
     proj: Vec<[f64; 4]>,
 }
 
-/// One pixel during the scan.
+/// One pixel of the scan.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 struct Cell {
     /// 1/z of the nearest hit so far (0: none).
@@ -56,31 +55,42 @@ struct Cell {
     la: f64,
     /// … of vertex b.
     lb: f64,
-    /// Its triangle.
+    /// Its triangle ([`NONE`]: none).
     tri: u32,
 }
 
 impl Raster {
     /// Triangle, barycentrics and depth at image pixel (x, y), if the mesh covers it.
+    #[inline]
     pub fn at(&self, x: usize, y: usize) -> Option<(u32, [f64; 3], f64)> {
         if x < self.x0 || y < self.y0 || x >= self.x0 + self.width || y >= self.y0 + self.height {
             return None;
         }
-        let k = (y - self.y0) * self.width + (x - self.x0);
-        (self.triangle[k] != NONE).then(|| (self.triangle[k], self.bary[k], self.depth[k]))
+        self.hit((y - self.y0) * self.width + (x - self.x0))
+    }
+
+    /// Triangle, perspective-correct barycentrics b_j = λ_j (1/z_j) z and depth z = 1/Σ λ_k/z_k
+    /// of box pixel k.
+    #[inline]
+    fn hit(&self, k: usize) -> Option<(u32, [f64; 3], f64)> {
+        let c = self.cells[k];
+        if c.tri == NONE {
+            return None;
+        }
+        let [ia, ib, ic] = self.tri_iz[c.tri as usize];
+        let z = 1.0 / c.s;
+        Some((c.tri, [c.la * ia * z, c.lb * ib * z, (1.0 - c.la - c.lb) * ic * z], z))
     }
 
     /// Number of covered pixels.
     pub fn coverage(&self) -> usize {
-        self.triangle.iter().filter(|&&t| t != NONE).count()
+        self.cells.iter().filter(|c| c.tri != NONE).count()
     }
 
     /// Covered pixels as (x, y, triangle, barycentrics), row by row.
     pub fn covered(&self) -> impl Iterator<Item = (usize, usize, u32, [f64; 3])> + '_ {
         let w = self.width.max(1);
-        self.triangle.chunks(w).zip(self.bary.chunks(w)).enumerate().flat_map(move |(r, (tri, bary))| {
-            tri.iter().zip(bary).enumerate().filter(|(_, (&t, _))| t != NONE).map(move |(c, (&t, &b))| (self.x0 + c, self.y0 + r, t, b))
-        })
+        (0..self.cells.len()).filter_map(move |k| self.hit(k).map(|(t, b, _)| (self.x0 + k % w, self.y0 + k / w, t, b)))
     }
 }
 
@@ -139,8 +149,9 @@ pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], o
     let y1 = vmax.floor().min(ih as f64 - 1.0);
     out.image = (iw, ih);
     if !(x0 <= x1 && y0 <= y1) {
-        let (cells, proj) = (std::mem::take(&mut out.cells), proj);
-        *out = Raster { image: (iw, ih), cells, proj, ..Default::default() };
+        let (mut cells, tri_iz) = (std::mem::take(&mut out.cells), std::mem::take(&mut out.tri_iz));
+        cells.clear();
+        *out = Raster { image: (iw, ih), cells, tri_iz, proj, ..Default::default() };
         return;
     }
     let (x0, y0) = (x0 as usize, y0 as usize);
@@ -151,10 +162,12 @@ pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], o
     out.height = h;
     // The scan keeps one cell per pixel — 1/z (larger = nearer), the winner's screen weights
     // (λ_a, λ_b) and its triangle — in one array (one memory stream in the inner loop); the
-    // perspective-correct barycentrics and depth are computed once per covered pixel at the end.
+    // perspective-correct barycentrics and depth are computed when a pixel is read.
     let mut cells = std::mem::take(&mut out.cells);
     cells.clear();
     cells.resize(w * h, Cell { s: 0.0, la: 0.0, lb: 0.0, tri: NONE });
+    let mut tri_iz = std::mem::take(&mut out.tri_iz);
+    tri_iz.resize(faces.len(), [0.0; 3]);
     for (t, f) in faces.iter().enumerate() {
         let [a, b, c] = f.map(|i| proj[i as usize]);
         if a[2] <= NEAR_M || b[2] <= NEAR_M || c[2] <= NEAR_M {
@@ -174,6 +187,7 @@ pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], o
             continue;
         }
         let (iza, izb, izc) = (a[3], b[3], c[3]);
+        tri_iz[t] = [iza, izb, izc];
         // λ_a(x, y) = ((b − p) × (c − p)) / area is affine in (x, y): λ_a = ka_x x + ka_y y + ka_0.
         let edge = |p: [f64; 4], q: [f64; 4]| ((p[1] - q[1]) * inv_area, (q[0] - p[0]) * inv_area, (p[0] * q[1] - p[1] * q[0]) * inv_area);
         let (ka_x, ka_y, ka_0) = edge(b, c);
@@ -203,21 +217,8 @@ pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], o
             }
         }
     }
-    out.triangle.clear();
-    out.triangle.extend(cells.iter().map(|c| c.tri));
-    out.depth.clear();
-    out.depth.resize(w * h, f64::INFINITY);
-    out.bary.clear();
-    out.bary.resize(w * h, [0.0; 3]);
-    for ((c, depth), bary) in cells.iter().zip(&mut out.depth).zip(&mut out.bary) {
-        if c.tri != NONE {
-            let [ia, ib, ic] = faces[c.tri as usize].map(|i| proj[i as usize][3]);
-            let z = 1.0 / c.s;
-            *depth = z;
-            *bary = [c.la * ia * z, c.lb * ib * z, (1.0 - c.la - c.lb) * ic * z];
-        }
-    }
     out.cells = cells;
+    out.tri_iz = tri_iz;
     out.proj = proj;
 }
 
@@ -228,30 +229,21 @@ pub fn rasterize(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]]) -> Ras
     r
 }
 
-/// The exact reference: for each pixel centre of `box_like`'s box, parry3d's first hit of the
-/// camera ray through it (triangle = `subshape`), barycentrics of the hit point in that
-/// triangle and its depth. Errors when parry cannot build the mesh.
-pub fn reference(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], box_like: &Raster) -> Result<Raster, String> {
+/// What [`reference`] found at one pixel: (triangle, barycentrics, depth), as [`Raster::at`].
+pub type Hit = (u32, [f64; 3], f64);
+
+/// The exact reference: for each pixel centre of `box_like`'s box (row-major), parry3d's first
+/// hit of the camera ray through it (triangle = `subshape`), the barycentrics of the hit point
+/// in that triangle and its depth. Errors when parry cannot build the mesh.
+pub fn reference(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], box_like: &Raster) -> Result<Vec<Option<Hit>>, String> {
     let mesh =
         TriMesh::new(vertices.iter().map(|v| PVec::new(v[0], v[1], v[2])).collect(), faces.to_vec()).map_err(|e| format!("{e:?}"))?;
     let (w, h) = (box_like.width, box_like.height);
-    let mut out = Raster {
-        x0: box_like.x0,
-        y0: box_like.y0,
-        width: w,
-        height: h,
-        image: box_like.image,
-        triangle: vec![NONE; w * h],
-        bary: vec![[0.0; 3]; w * h],
-        depth: vec![f64::INFINITY; w * h],
-        cells: vec![],
-        proj: vec![],
-    };
-    for k in 0..w * h {
+    let hit = |k: usize| -> Option<Hit> {
         let (x, y) = ((box_like.x0 + k % w) as f64, (box_like.y0 + k / w) as f64);
         let dir = PVec::new((x - cam.cx) / cam.fx, (y - cam.cy) / cam.fy, 1.0);
         let ray = Ray::new(PVec::ZERO, dir);
-        let Some(hit) = mesh.cast_local_ray_and_get_normal(&ray, f64::MAX, false) else { continue };
+        let hit = mesh.cast_local_ray_and_get_normal(&ray, f64::MAX, false)?;
         let t = hit.subshape;
         let p = dir * hit.time_of_impact;
         let [a, b, c] = faces[t as usize].map(|i| PVec::from(vertices[i as usize]));
@@ -260,11 +252,9 @@ pub fn reference(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], box_li
         let nn = n.dot(n);
         let ba = (b - p).cross(c - p).dot(n) / nn;
         let bb = (c - p).cross(a - p).dot(n) / nn;
-        out.triangle[k] = t;
-        out.bary[k] = [ba, bb, 1.0 - ba - bb];
-        out.depth[k] = p.z;
-    }
-    Ok(out)
+        Some((t, [ba, bb, 1.0 - ba - bb], p.z))
+    };
+    Ok((0..w * h).map(hit).collect())
 }
 
 #[cfg(test)]
@@ -291,7 +281,7 @@ mod tests {
         assert!((p[0] / p[2] * 300.0 + 20.0 - 20.0).abs() < 1e-9 && (p[1] / p[2] * 300.0 + 15.0 - 15.0).abs() < 1e-9);
         assert!((b.iter().sum::<f64>() - 1.0).abs() < 1e-12);
         let reference = reference(&cam(), &v, &f, &r).unwrap();
-        assert_eq!(reference.at(20, 15).unwrap().0, 1);
+        assert_eq!(reference[(15 - r.y0) * r.width + (20 - r.x0)].unwrap().0, 1);
     }
 
     #[test]

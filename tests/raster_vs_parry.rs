@@ -37,24 +37,24 @@ fn rasteriser_matches_ray_casting_on_200_random_poses() {
         let r = rasterize(&cam, &v, faces);
         let exact = reference(&cam, &v, faces, &r).unwrap();
         assert!(r.coverage() > 200, "pose {pose}: the hand covers {} px", r.coverage());
-        for k in 0..r.triangle.len() {
-            let (ta, tb) = (r.triangle[k], exact.triangle[k]);
-            let near_edge = |t: u32, b: &[f64; 3]| t != NONE && b.iter().any(|&x| x < EDGE);
-            if near_edge(ta, &r.bary[k]) || near_edge(tb, &exact.bary[k]) {
+        for (k, exact) in exact.iter().enumerate() {
+            let (x, y) = (r.x0 + k % r.width, r.y0 + k / r.width);
+            let ours = r.at(x, y);
+            let near_edge = |h: &Option<(u32, [f64; 3], f64)>| h.is_some_and(|(_, b, _)| b.iter().any(|&x| x < EDGE));
+            if near_edge(&ours) || near_edge(exact) {
                 edge_pixels += 1;
                 continue;
             }
-            assert_eq!(ta, tb, "pose {pose}, pixel ({}, {}): raster {ta}, ray {tb}", r.x0 + k % r.width, r.y0 + k / r.width);
-            if ta == NONE {
-                continue;
-            }
+            let tri = |h: &Option<(u32, [f64; 3], f64)>| h.map_or(NONE, |h| h.0);
+            assert_eq!(tri(&ours), tri(exact), "pose {pose}, pixel ({x}, {y}): raster {}, ray {}", tri(&ours), tri(exact));
+            let (Some((_, b, z)), Some((_, be, ze))) = (ours, exact) else { continue };
             compared += 1;
             for j in 0..3 {
-                let d = (r.bary[k][j] - exact.bary[k][j]).abs();
+                let d = (b[j] - be[j]).abs();
                 worst_bary = worst_bary.max(d);
                 assert!(d < 1e-6, "pose {pose}: barycentric {j} differs by {d:e}");
             }
-            assert!((r.depth[k] - exact.depth[k]).abs() < 1e-9);
+            assert!((z - ze).abs() < 1e-9);
         }
     }
     eprintln!("{compared} covered pixels compared, {edge_pixels} edge pixels skipped, worst barycentric difference {worst_bary:.2e}");

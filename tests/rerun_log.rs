@@ -39,7 +39,7 @@ fn a_fit_log_decodes_with_the_documented_entities_and_timelines() {
             frame: 1,
         };
         rec.log_events(&ctx).unwrap();
-        let mut scratch = ObjectiveScratch::default();
+        let mut scratch = ObjectiveScratch::with_dense_flow();
         rec.log_iterate(&ctx, 0, &init, &r.initial, &[(10, [100.0, 100.0])], None).unwrap();
         for e in &r.trace {
             let p = hand_model::HandParams::try_from_slice(&e.params).unwrap();

@@ -79,7 +79,7 @@ impl Logger {
             let (model, camera, events, objective) = (f.model.clone(), *f.camera, f.events.to_stream(), f.objective.clone());
             let (t0, t1, p0, gt, frame, init) = (f.t0, f.t1, *f.p0, f.gt.copied(), f.frame, *f.init);
             let rec = rec.clone();
-            let mut sc = ObjectiveScratch::default();
+            let mut sc = ObjectiveScratch::with_dense_flow();
             let mut log = move |it: i64, p: &HandParams| -> Result<()> {
                 let w = events.as_window();
                 let ctx = FrameContext {

@@ -66,6 +66,9 @@ pub struct MeshFlow {
     sum: Vec<[f64; 2]>,
     /// Union of the samples' raster boxes [x0, x1) × [y0, y1): outside it the field is zero.
     bbox: [usize; 4],
+    /// The pixels (y·W + x) the field was computed at, for [`MeshFlow::compute_at_into`]
+    /// (`None`: the whole box).
+    pixels: Option<Vec<u32>>,
     camera: Camera,
     out: HandOutput,
 }
@@ -80,6 +83,7 @@ impl Default for MeshFlow {
             count: vec![],
             sum: vec![],
             bbox: [0; 4],
+            pixels: None,
             camera: Camera { fx: 1.0, fy: 1.0, cx: 0.0, cy: 0.0, width: 0, height: 0, distortion: Default::default() },
             out: HandOutput::default(),
         }
@@ -96,11 +100,43 @@ impl MeshFlow {
 
     /// [`MeshFlow::compute`] into this value's buffers.
     pub fn compute_into(&mut self, model: &HandModel, cam: &Camera, p0: &HandParams, p1: &HandParams, cfg: &MeshFlowConfig) {
+        self.prepare(model, cam, p0, p1, cfg);
+        self.clear_field();
+        self.pixels = None;
+        self.splat(&model.faces);
+    }
+
+    /// [`MeshFlow::compute_into`] with the field computed only at `pixels` (flat y·W + x,
+    /// inside the image, each once) and zero elsewhere: all a term needs that reads the flow
+    /// at the events' pixels (the CM term), for a fraction of the splat's cost. The adjoints
+    /// take gradients at these pixels.
+    #[allow(clippy::too_many_arguments)]
+    pub fn compute_at_into(
+        &mut self,
+        model: &HandModel,
+        cam: &Camera,
+        p0: &HandParams,
+        p1: &HandParams,
+        cfg: &MeshFlowConfig,
+        pixels: &[u32],
+    ) {
+        self.prepare(model, cam, p0, p1, cfg);
+        self.clear_field();
+        let mut list = self.pixels.take().unwrap_or_default();
+        list.clear();
+        list.extend_from_slice(pixels);
+        self.splat_at(&model.faces, &list);
+        self.pixels = Some(list);
+    }
+
+    /// The sample meshes (forward pass, Jacobian, raster) and their speeds.
+    fn prepare(&mut self, model: &HandModel, cam: &Camera, p0: &HandParams, p1: &HandParams, cfg: &MeshFlowConfig) {
         let (w, h) = (cam.width as usize, cam.height as usize);
         if self.field.width != w || self.field.height != h {
             self.field = FlowField::zeros(w, h);
             self.count = vec![0; w * h];
             self.bbox = [0; 4];
+            self.pixels = None;
         }
         self.camera = *cam;
         self.samples.truncate(cfg.samples.len());
@@ -130,7 +166,49 @@ impl MeshFlow {
             }
         }
         self.update_speeds();
-        self.splat(&model.faces);
+    }
+
+    /// Zeroes what the last splat wrote (its box or its pixels).
+    fn clear_field(&mut self) {
+        let w = self.field.width;
+        let [bx0, by0, bx1, by1] = self.bbox;
+        for y in by0..by1 {
+            let r = y * w;
+            self.field.flow[r + bx0..r + bx1].fill([0.0; 2]);
+            self.field.covered[r + bx0..r + bx1].fill(false);
+            self.count[r + bx0..r + bx1].fill(0);
+        }
+        self.bbox = [0; 4];
+        for &p in self.pixels.iter().flatten() {
+            let p = p as usize;
+            self.field.flow[p] = [0.0; 2];
+            self.field.covered[p] = false;
+            self.count[p] = 0;
+        }
+    }
+
+    /// F(x) at the listed pixels only (the same sums in the same order as [`Self::splat`]).
+    fn splat_at(&mut self, faces: &[[u32; 3]], pixels: &[u32]) {
+        let w = self.field.width.max(1);
+        for &p in pixels {
+            let (x, y) = (p as usize % w, p as usize / w);
+            let (mut q, mut m) = ([0.0f64; 2], 0u16);
+            for (s, speed) in self.samples.iter().zip(&self.speeds) {
+                if let Some((t, b, _)) = s.raster.at(x, y) {
+                    let f = faces[t as usize];
+                    let (a, bb, c) = (speed[f[0] as usize], speed[f[1] as usize], speed[f[2] as usize]);
+                    q[0] += b[0] * a[0] + b[1] * bb[0] + b[2] * c[0];
+                    q[1] += b[0] * a[1] + b[1] * bb[1] + b[2] * c[1];
+                    m += 1;
+                }
+            }
+            if m > 0 {
+                let (p, inv) = (p as usize, 1.0 / m as f64);
+                self.field.flow[p] = [q[0] * inv, q[1] * inv];
+                self.field.covered[p] = true;
+                self.count[p] = m;
+            }
+        }
     }
 
     /// P_k and S_k from the sample meshes.
@@ -161,16 +239,9 @@ impl MeshFlow {
     }
 
     /// F(x) from the speeds and the frozen rasters, written over the union of the raster boxes
-    /// (the previous call's box is cleared first).
+    /// (on a cleared field).
     fn splat(&mut self, faces: &[[u32; 3]]) {
         let w = self.field.width;
-        let [bx0, by0, bx1, by1] = self.bbox;
-        for y in by0..by1 {
-            let r = y * w;
-            self.field.flow[r + bx0..r + bx1].fill([0.0; 2]);
-            self.field.covered[r + bx0..r + bx1].fill(false);
-            self.count[r + bx0..r + bx1].fill(0);
-        }
         let rasters = self.samples.iter().map(|s| &s.raster).filter(|r| r.width > 0 && r.height > 0);
         let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
         for r in rasters.clone() {
@@ -220,7 +291,11 @@ impl MeshFlow {
             s.vertices = model.forward(&p).vertices;
         }
         copy.update_speeds();
-        copy.splat(&model.faces);
+        copy.clear_field();
+        match copy.pixels.take() {
+            Some(list) => copy.splat_at(&model.faces, &list),
+            None => copy.splat(&model.faces),
+        }
         copy.field
     }
 
@@ -229,13 +304,14 @@ impl MeshFlow {
         let w = self.field.width;
         let [x0, y0, x1, y1] = self.bbox;
         let mut sparse = Vec::new();
-        for y in y0..y1 {
-            for x in x0..x1 {
-                let g = grad[y * w + x];
-                if g != [0.0; 2] {
-                    sparse.push(((y * w + x) as u32, g));
-                }
+        let mut take = |k: usize| {
+            if grad[k] != [0.0; 2] {
+                sparse.push((k as u32, grad[k]));
             }
+        };
+        match &self.pixels {
+            Some(list) => list.iter().for_each(|&k| take(k as usize)),
+            None => (y0..y1).for_each(|y| (x0..x1).for_each(|x| take(y * w + x))),
         }
         self.adjoint_sparse(faces, &sparse)
     }

@@ -62,7 +62,6 @@ pub struct CmScratch {
     flow: Vec<[f64; 2]>,
     /// The forward (t_ref = 1) and backward (t_ref = 0) IWE of the last evaluation.
     pub iwe: [SparseIwe; 2],
-    per_event: Vec<[f64; 2]>,
     grad_img: Vec<[f64; 2]>,
     listed: Vec<bool>,
     /// ∂L/∂F of the last evaluation at the covered pixels that hold events, each once:
@@ -95,24 +94,30 @@ pub fn cm_in(
     sc.grad.clear();
     let mut f = [0.0; 2];
     for (slot, t_ref) in [(0usize, 1.0), (1, 0.0)] {
-        let CmScratch { tt, flow, iwe, per_event, grad_img, listed, grad, .. } = &mut *sc;
+        let CmScratch { tt, flow, iwe, grad_img, listed, grad, .. } = &mut *sc;
         let img = &mut iwe[slot];
         img.vote(w, tt, flow, t_ref, width, height, cells.map(|c| &c[slot][..]));
-        if focus == Focus::Variance {
+        let gi = if focus == Focus::Variance {
             // The variance's gradient (I − μ_c)/N, evaluated only where events voted.
             let (value, mu) = img.variance_and_means();
             f[slot] = value;
-            let (data, n) = (&img.iwe.data, plane as f64);
-            img.adjoint_with(w, tt, t_ref, |k| (data[k] - mu[(k >= plane) as usize]) / n, per_event);
+            Err(mu)
         } else {
             let (value, gi) = focus_with_gradient(&img.iwe, focus);
             f[slot] = value;
-            img.adjoint_with(w, tt, t_ref, |k| gi.data[k], per_event);
-        }
-        // L = −f: ∂L/∂F_i = −∂f/∂F_i, accumulated at the event's pixel.
-        for (i, g) in per_event.iter().enumerate() {
+            Ok(gi)
+        };
+        let (data, n) = (&img.iwe.data, plane as f64);
+        let grad_at = |k: usize| match &gi {
+            Err(mu) => (data[k] - mu[(k >= plane) as usize]) / n,
+            Ok(gi) => gi.data[k],
+        };
+        // L = −f: ∂L/∂F_i = −∂f/∂F_i, accumulated at the event's pixel; only events on the
+        // hand (where the flow has a derivative) need the voting adjoint.
+        for i in 0..w.len() {
             let k = w.y[i] as usize * width + w.x[i] as usize;
             if k < plane && field.covered[k] {
+                let g = img.event_adjoint(i, w.p[i], tt[i], t_ref, &grad_at);
                 grad_img[k][0] -= g[0];
                 grad_img[k][1] -= g[1];
                 if !listed[k] {

@@ -162,6 +162,12 @@ pub struct ObjectiveScratch {
     cm_evaluated: bool,
     /// The last evaluation's baseline flow, when the CM term warped by one.
     baseline: Option<BaselineFlow>,
+    /// Whether the mesh flow is computed over the hand's whole box (for images of it) rather
+    /// than only at the events' pixels, which is all the terms read.
+    dense_flow: bool,
+    /// The events' pixels (y·W + x, each once) and their marks.
+    event_pixels: Vec<u32>,
+    marked: Vec<bool>,
 }
 
 impl Default for ObjectiveScratch {
@@ -178,11 +184,21 @@ impl Default for ObjectiveScratch {
             frozen: false,
             cm_evaluated: false,
             baseline: None,
+            dense_flow: false,
+            event_pixels: vec![],
+            marked: vec![],
         }
     }
 }
 
 impl ObjectiveScratch {
+    /// A scratch whose evaluations compute the mesh flow over the hand's whole box, so that
+    /// [`Self::images`] holds a complete flow image (for logging; the terms' values and
+    /// gradients are the same either way).
+    pub fn with_dense_flow() -> Self {
+        Self { dense_flow: true, ..Self::default() }
+    }
+
     /// λ_CM ∂L_CM/∂φ₁ of the last evaluation (what a solver's curvature estimate for the CM
     /// term is built from).
     pub fn cm_gradient_1(&self) -> &[f64; NUM_PARAMS] {
@@ -190,8 +206,8 @@ impl ObjectiveScratch {
     }
 
     /// The last evaluation's forward and backward IWEs (t_ref = 1, 0) and the flow they were
-    /// warped by, when it ran the CM term (a mesh flow is valid inside the hand's box, the
-    /// images everywhere).
+    /// warped by, when it ran the CM term (a mesh flow is valid inside the hand's box with
+    /// [`Self::with_dense_flow`], otherwise only at the events' pixels; the images everywhere).
     pub fn images(&self) -> Option<(&Iwe, &Iwe, &FlowField)> {
         let [fw, bw] = &self.cm.iwe;
         let flow = self.baseline.as_ref().map_or(&self.flow.field, |b| &b.field);
@@ -292,8 +308,24 @@ pub fn objective_with_gradient_in(
     let add = |g: &mut [f64; NUM_PARAMS], d: &[f64; NUM_PARAMS], s: f64| g.iter_mut().zip(d).for_each(|(a, b)| *a += s * b);
     // The mesh flow: for the CM term (unless it warps by a baseline) and the edge term.
     let needs_flow = (cfg.lambda_cm != 0.0 && cfg.flow == FlowRepr::Mesh) || cfg.lambda_edge != 0.0;
-    if needs_flow {
+    if needs_flow && sc.dense_flow {
         sc.flow.compute_into(model, cam, p0, p1, &cfg.flow_config());
+    } else if needs_flow {
+        // Every term reads the flow at the events' pixels only.
+        let (width, plane) = (cam.width as usize, cam.width as usize * cam.height as usize);
+        sc.marked.resize(plane, false);
+        sc.event_pixels.clear();
+        for i in 0..w.len() {
+            let k = w.y[i] as usize * width + w.x[i] as usize;
+            if k < plane && !sc.marked[k] {
+                sc.marked[k] = true;
+                sc.event_pixels.push(k as u32);
+            }
+        }
+        for &k in &sc.event_pixels {
+            sc.marked[k as usize] = false;
+        }
+        sc.flow.compute_at_into(model, cam, p0, p1, &cfg.flow_config(), &sc.event_pixels);
     }
     let mf = &sc.flow;
     let mut cm = CmValue { loss: 0.0, focus_fw: 0.0, focus_bw: 0.0 };
@@ -439,6 +471,43 @@ mod tests {
                     .chain(&fresh.2)
                     .zip(reused.1.iter().chain(&reused.2))
                     .all(|(a, b)| (a - b).abs() < 1e-9 * (1.0 + a.abs())));
+            }
+        }
+    }
+
+    /// The mesh flow computed only at the events' pixels gives the objective and gradients of
+    /// the flow over the whole box, bit for bit (the same sums in the same order), for every
+    /// preset and across reused scratches; the flow itself agrees at every event's pixel and
+    /// is zero elsewhere.
+    #[test]
+    fn the_flow_at_the_events_pixels_gives_the_dense_flows_objective() {
+        use crate::sim::{simulate, Gesture, Motion, SimConfig};
+        let model = hand_model::builtin::load().unwrap();
+        let sc = SimConfig::default();
+        let (mut sparse, mut dense) = (ObjectiveScratch::default(), ObjectiveScratch::with_dense_flow());
+        for (k, (gesture, dist)) in [(Gesture::Wave, 0.35), (Gesture::Pinch, 0.3)].into_iter().enumerate() {
+            let motion = Motion::new(&model, gesture, 1.0, dist, 0.2, k as u64);
+            let sim = simulate(&model, &motion, &sc, 0.2, k as u64);
+            let (t0, t1) = (66_667, 133_333);
+            let w = sim.events.window(t0, t1);
+            let (p0, p1) = (motion.params_at(0.066667), motion.params_at(0.133333));
+            for cfg in [ObjectiveConfig::paper(), ObjectiveConfig::reference_code(), ObjectiveConfig::fit()] {
+                let a = objective_with_gradient_in(&mut sparse, &model, &sc.camera, &w, t0, t1, &p0, &p1, &cfg);
+                let b = objective_with_gradient_in(&mut dense, &model, &sc.camera, &w, t0, t1, &p0, &p1, &cfg);
+                assert_eq!(a, b, "{gesture:?}");
+                let (fs, fd) = (&sparse.images().unwrap().2, &dense.images().unwrap().2);
+                // The events the objective sees (capped with its seed).
+                let seen = filters::subsample(&w.to_stream(), cfg.event_cap, cfg.seed);
+                let mut at_event = vec![false; fs.flow.len()];
+                (0..seen.len()).for_each(|i| at_event[seen.y[i] as usize * fs.width + seen.x[i] as usize] = true);
+                assert!(fd.covered.iter().filter(|&&c| c).count() > fs.covered.iter().filter(|&&c| c).count());
+                for k in 0..fs.flow.len() {
+                    if at_event[k] {
+                        assert_eq!((fs.flow[k], fs.covered[k]), (fd.flow[k], fd.covered[k]), "pixel {k}");
+                    } else {
+                        assert_eq!((fs.flow[k], fs.covered[k]), ([0.0; 2], false), "pixel {k}");
+                    }
+                }
             }
         }
     }
