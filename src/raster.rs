@@ -129,6 +129,72 @@ fn project(cam: &Camera, p: &[f64; 3]) -> [f64; 4] {
     [cam.fx * p[0] * iz + cam.cx, cam.fy * p[1] * iz + cam.cy, z, iz]
 }
 
+/// One triangle set up for the scan: its pixel box (inclusive, clipped) and the affine screen
+/// weights λ_a = ka·(x, y, 1), λ_b = kb·(x, y, 1) (λ_c = 1 − λ_a − λ_b).
+struct Setup {
+    t: u32,
+    x: [isize; 2],
+    y: [isize; 2],
+    ka: [f64; 3],
+    kb: [f64; 3],
+    iz: [f64; 3],
+}
+
+/// Calls `scan` for every usable triangle (all vertices beyond [`NEAR_M`], not degenerate)
+/// whose pixel box meets `clip` = [x0, x1, y0, y1] (inclusive), its box clipped; records each
+/// such triangle's vertex 1/z in `tri_iz`.
+fn for_each_triangle(proj: &[[f64; 4]], faces: &[[u32; 3]], clip: [isize; 4], tri_iz: &mut [[f64; 3]], mut scan: impl FnMut(&Setup)) {
+    for (t, f) in faces.iter().enumerate() {
+        let [a, b, c] = f.map(|i| proj[i as usize]);
+        if a[2] <= NEAR_M || b[2] <= NEAR_M || c[2] <= NEAR_M {
+            continue;
+        }
+        // Twice the signed area; degenerate triangles cover nothing.
+        let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
+        if area.abs() < 1e-12 {
+            continue;
+        }
+        let inv_area = 1.0 / area;
+        let x = [ceil_i(a[0].min(b[0]).min(c[0])).max(clip[0]), floor_i(a[0].max(b[0]).max(c[0])).min(clip[1])];
+        let y = [ceil_i(a[1].min(b[1]).min(c[1])).max(clip[2]), floor_i(a[1].max(b[1]).max(c[1])).min(clip[3])];
+        if x[0] > x[1] || y[0] > y[1] {
+            continue;
+        }
+        tri_iz[t] = [a[3], b[3], c[3]];
+        // λ_a(x, y) = ((b − p) × (c − p)) / area is affine in (x, y).
+        let edge = |p: [f64; 4], q: [f64; 4]| [(p[1] - q[1]) * inv_area, (q[0] - p[0]) * inv_area, (p[0] * q[1] - p[1] * q[0]) * inv_area];
+        scan(&Setup { t: t as u32, x, y, ka: edge(b, c), kb: edge(c, a), iz: tri_iz[t] });
+    }
+}
+
+impl Setup {
+    /// Covers `cell` at the pixel column `x` of a row whose weights at x = 0 are (ra, rb), if
+    /// the pixel centre lies inside (edges included) and nearer than the cell's hit; returns
+    /// whether it lies inside. The dense and the point rasteriser share it, so they agree bit
+    /// for bit.
+    #[inline(always)]
+    fn cover(&self, cell: &mut Cell, x: f64, ra: f64, rb: f64) -> bool {
+        let la = self.ka[0] * x + ra;
+        let lb = self.kb[0] * x + rb;
+        let lc = 1.0 - la - lb;
+        if la >= 0.0 && lb >= 0.0 && lc >= 0.0 {
+            let s = la * self.iz[0] + lb * self.iz[1] + lc * self.iz[2];
+            if s > cell.s {
+                *cell = Cell { s, la, lb, tri: self.t };
+            }
+            true
+        } else {
+            false
+        }
+    }
+
+    /// The row weights at x = 0: (ka_y y + ka_0, kb_y y + kb_0).
+    #[inline(always)]
+    fn row(&self, y: f64) -> (f64, f64) {
+        (self.ka[1] * y + self.ka[2], self.kb[1] * y + self.kb[2])
+    }
+}
+
 /// Rasterises `vertices` (camera frame, m) with `faces` into `out` (its buffers are reused).
 pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], out: &mut Raster) {
     let mut proj = std::mem::take(&mut out.proj);
@@ -168,58 +234,129 @@ pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], o
     cells.resize(w * h, Cell { s: 0.0, la: 0.0, lb: 0.0, tri: NONE });
     let mut tri_iz = std::mem::take(&mut out.tri_iz);
     tri_iz.resize(faces.len(), [0.0; 3]);
-    for (t, f) in faces.iter().enumerate() {
-        let [a, b, c] = f.map(|i| proj[i as usize]);
-        if a[2] <= NEAR_M || b[2] <= NEAR_M || c[2] <= NEAR_M {
-            continue;
-        }
-        // Twice the signed area; degenerate triangles cover nothing.
-        let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
-        if area.abs() < 1e-12 {
-            continue;
-        }
-        let inv_area = 1.0 / area;
-        let tx0 = ceil_i(a[0].min(b[0]).min(c[0])).max(x0 as isize);
-        let tx1 = floor_i(a[0].max(b[0]).max(c[0])).min((x0 + w) as isize - 1);
-        let ty0 = ceil_i(a[1].min(b[1]).min(c[1])).max(y0 as isize);
-        let ty1 = floor_i(a[1].max(b[1]).max(c[1])).min((y0 + h) as isize - 1);
-        if tx0 > tx1 || ty0 > ty1 {
-            continue;
-        }
-        let (iza, izb, izc) = (a[3], b[3], c[3]);
-        tri_iz[t] = [iza, izb, izc];
-        // λ_a(x, y) = ((b − p) × (c − p)) / area is affine in (x, y): λ_a = ka_x x + ka_y y + ka_0.
-        let edge = |p: [f64; 4], q: [f64; 4]| ((p[1] - q[1]) * inv_area, (q[0] - p[0]) * inv_area, (p[0] * q[1] - p[1] * q[0]) * inv_area);
-        let (ka_x, ka_y, ka_0) = edge(b, c);
-        let (kb_x, kb_y, kb_0) = edge(c, a);
-        let (sx0, sx1) = (tx0 as usize - x0, tx1 as usize - x0 + 1);
-        for py in ty0 as usize..ty1 as usize + 1 {
-            let y = py as f64;
+    let clip = [x0 as isize, (x0 + w) as isize - 1, y0 as isize, (y0 + h) as isize - 1];
+    for_each_triangle(&proj, faces, clip, &mut tri_iz, |tri| {
+        let (sx0, sx1) = (tri.x[0] as usize - x0, tri.x[1] as usize - x0 + 1);
+        for py in tri.y[0] as usize..tri.y[1] as usize + 1 {
+            let (ra, rb) = tri.row(py as f64);
             let row = (py - y0) * w;
-            let x = tx0 as f64;
-            let mut la = ka_x * x + ka_y * y + ka_0;
-            let mut lb = kb_x * x + kb_y * y + kb_0;
+            let mut x = tri.x[0] as f64;
             // A row crosses a triangle in one run: stop at its end.
             let mut entered = false;
             for cell in &mut cells[row + sx0..row + sx1] {
-                let lc = 1.0 - la - lb;
-                if la >= 0.0 && lb >= 0.0 && lc >= 0.0 {
+                if tri.cover(cell, x, ra, rb) {
                     entered = true;
-                    let s = la * iza + lb * izb + lc * izc;
-                    if s > cell.s {
-                        *cell = Cell { s, la, lb, tri: t as u32 };
-                    }
                 } else if entered {
                     break;
                 }
-                la += ka_x;
-                lb += kb_x;
+                x += 1.0;
             }
         }
-    }
+    });
     out.cells = cells;
     out.tri_iz = tri_iz;
     out.proj = proj;
+}
+
+/// A set of image pixels (for [`rasterize_at_into`]), sorted by flat index y·W + x, with for
+/// every image pixel the position of the first set pixel at or after it: a triangle row finds
+/// its first set pixel in one lookup.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct PixelSet {
+    width: usize,
+    /// Flat indices y·W + x, ascending, each once.
+    pixels: Vec<u32>,
+    /// `next[k]`: the number of set pixels below flat index k (W·H + 1 entries).
+    next: Vec<u32>,
+}
+
+impl PixelSet {
+    /// The pixels (flat y·W + x) of a `width`×`height` image among `pixels`, each once; those
+    /// outside the image are left out. O(W·H): built once per set.
+    pub fn new(width: usize, height: usize, pixels: &[u32]) -> Self {
+        let n = width * height;
+        let mut member = vec![false; n];
+        pixels.iter().filter(|&&k| (k as usize) < n).for_each(|&k| member[k as usize] = true);
+        let mut next = Vec::with_capacity(n + 1);
+        let mut sorted = Vec::new();
+        for (k, &m) in member.iter().enumerate() {
+            next.push(sorted.len() as u32);
+            if m {
+                sorted.push(k as u32);
+            }
+        }
+        next.push(sorted.len() as u32);
+        Self { width, pixels: sorted, next }
+    }
+
+    /// The pixels, ascending; position i is slot i of a [`PointRaster`].
+    pub fn pixels(&self) -> &[u32] {
+        &self.pixels
+    }
+
+    /// The slot of pixel k (flat y·W + x), if the set holds it.
+    #[inline]
+    pub fn slot(&self, k: u32) -> Option<usize> {
+        let i = *self.next.get(k as usize)? as usize;
+        (self.pixels.get(i) == Some(&k)).then_some(i)
+    }
+}
+
+/// What the rasteriser saw at the pixels of a [`PixelSet`] (slot i: the set's i-th pixel): the
+/// same triangle, barycentrics and depth as a [`Raster`] of the mesh has there, bit for bit,
+/// for the cost of testing those pixels only.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PointRaster {
+    cells: Vec<Cell>,
+    tri_iz: Vec<[f64; 3]>,
+    proj: Vec<[f64; 4]>,
+}
+
+impl PointRaster {
+    /// Triangle, barycentrics and depth at slot i, if the mesh covers that pixel.
+    #[inline]
+    pub fn hit(&self, i: usize) -> Option<(u32, [f64; 3], f64)> {
+        let c = *self.cells.get(i)?;
+        if c.tri == NONE {
+            return None;
+        }
+        let [ia, ib, ic] = self.tri_iz[c.tri as usize];
+        let z = 1.0 / c.s;
+        Some((c.tri, [c.la * ia * z, c.lb * ib * z, (1.0 - c.la - c.lb) * ic * z], z))
+    }
+
+    /// Number of covered pixels of the set.
+    pub fn coverage(&self) -> usize {
+        self.cells.iter().filter(|c| c.tri != NONE).count()
+    }
+}
+
+/// Rasterises `vertices` with `faces` at the pixels of `set` only, into `out` (buffers reused):
+/// each triangle's rows visit the set's pixels inside its box instead of every pixel of it.
+pub fn rasterize_at_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], set: &PixelSet, out: &mut PointRaster) {
+    out.proj.clear();
+    out.proj.extend(vertices.iter().map(|p| project(cam, p)));
+    out.cells.clear();
+    out.cells.resize(set.pixels.len(), Cell { s: 0.0, la: 0.0, lb: 0.0, tri: NONE });
+    out.tri_iz.resize(faces.len(), [0.0; 3]);
+    let rows = set.next.len().saturating_sub(1) / set.width.max(1);
+    let clip = [0, set.width as isize - 1, 0, rows as isize - 1];
+    let PointRaster { cells, tri_iz, proj } = out;
+    for_each_triangle(proj, faces, clip, tri_iz, |tri| {
+        for py in tri.y[0] as usize..tri.y[1] as usize + 1 {
+            let row = py * set.width;
+            let (first, end) = (set.next[row + tri.x[0] as usize] as usize, set.next[row + tri.x[1] as usize + 1] as usize);
+            let (ra, rb) = tri.row(py as f64);
+            let mut entered = false;
+            for (&k, cell) in set.pixels[first..end].iter().zip(&mut cells[first..end]) {
+                if tri.cover(cell, (k as usize - row) as f64, ra, rb) {
+                    entered = true;
+                } else if entered {
+                    break;
+                }
+            }
+        }
+    });
 }
 
 /// Rasterises into a new [`Raster`].
@@ -282,6 +419,43 @@ mod tests {
         assert!((b.iter().sum::<f64>() - 1.0).abs() < 1e-12);
         let reference = reference(&cam(), &v, &f, &r).unwrap();
         assert_eq!(reference[(15 - r.y0) * r.width + (20 - r.x0)].unwrap().0, 1);
+    }
+
+    /// The point rasteriser gives the dense one's triangle, barycentrics and depth bit for bit
+    /// at every pixel of random sets (on and off the hand, duplicates and out-of-image indices
+    /// given), and a pixel set finds each of its pixels' slots.
+    #[test]
+    fn the_point_raster_equals_the_dense_raster_at_its_pixels() {
+        let model = hand_model::builtin::load().unwrap();
+        let cam = Camera::new(320.0, 320.0, 173.0, 130.0, 346, 260, Distortion::default()).unwrap();
+        let mut g = hand_model::testing::XorShift::new(5);
+        let mut out = PointRaster::default();
+        for (trial, dist) in [0.3, 0.5, 0.7].into_iter().enumerate() {
+            let mut p = hand_model::HandParams::zeros();
+            p.global_orient = [g.symmetric(), g.symmetric(), g.symmetric()];
+            (0..45).for_each(|i| p.pose[i] = 0.3 * g.symmetric());
+            let wrist = model.forward(&p).joints[0];
+            p.trans = [-wrist[0], -wrist[1], dist - wrist[2]];
+            let v = model.forward(&p).vertices;
+            let dense = rasterize(&cam, &v, &model.faces);
+            let n = 346 * 260;
+            let mut pixels: Vec<u32> = (0..4000).map(|_| (g.uniform() * n as f64) as u32).collect();
+            // Duplicates and out-of-image indices are dropped.
+            pixels.extend_from_slice(&[pixels[0], pixels[1], n as u32, n as u32 + 7]);
+            let set = PixelSet::new(346, 260, &pixels);
+            assert!(set.pixels().windows(2).all(|w| w[0] < w[1]) && set.pixels().len() < 4000);
+            rasterize_at_into(&cam, &v, &model.faces, &set, &mut out);
+            let mut covered = 0;
+            for (i, &k) in set.pixels().iter().enumerate() {
+                assert_eq!(set.slot(k), Some(i));
+                let want = dense.at(k as usize % 346, k as usize / 346);
+                assert_eq!(out.hit(i), want, "trial {trial}, pixel {k}");
+                covered += want.is_some() as usize;
+            }
+            assert!(covered > 50, "trial {trial}: {covered} covered pixels in the set");
+            assert_eq!(out.coverage(), covered);
+            assert_eq!(set.slot(n as u32 + 7), None);
+        }
     }
 
     #[test]

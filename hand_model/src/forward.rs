@@ -91,6 +91,10 @@ impl HandJacobian {
                     gl[a][l] = g[b * LANES + l][a];
                 }
             }
+            if gl.iter().flatten().all(|&x| x == 0.0) {
+                // Nothing to add (a gradient that touches part of the mesh).
+                continue;
+            }
             for (col, o) in acc.iter_mut().enumerate() {
                 for a in 0..3 {
                     let lanes = &block[3 * col + a];

@@ -16,7 +16,7 @@ use hand_model::{HandJacobian, HandModel, HandOutput, HandParams, NUM_PARAMS};
 use super::FlowField;
 use crate::camera::Camera;
 use crate::interp::{interpolate_with_jacobian, InterpJacobian, RotationSpace};
-use crate::raster::{rasterize_into, Raster};
+use crate::raster::{rasterize_at_into, rasterize_into, PixelSet, PointRaster, Raster};
 
 /// Settings.
 #[derive(Debug, Clone, PartialEq)]
@@ -43,9 +43,24 @@ struct Sample {
     interp: InterpJacobian,
     vertices: Vec<[f64; 3]>,
     jacobian: HandJacobian,
+    /// The raster over the mesh's box (current when `dense`).
     raster: Raster,
-    /// What `vertices`, `jacobian` and `raster` were computed from: (model id, φ(c_k), camera).
-    key: Option<(u64, HandParams, Camera)>,
+    /// The raster at the pixel set's pixels (current when not `dense`).
+    points: PointRaster,
+    dense: bool,
+    /// What `vertices`, `jacobian` and the raster were computed from: (model id, φ(c_k),
+    /// camera, pixel set generation or `None` for the dense raster).
+    key: Option<(u64, HandParams, Camera, Option<u64>)>,
+}
+
+impl Sample {
+    /// The triangle and barycentrics at pixel k = y·W + x of an image W wide, whose slot in the
+    /// pixel set is `slot` (needed when the raster is a point raster).
+    #[inline]
+    fn hit(&self, k: u32, w: usize, slot: Option<usize>) -> Option<(u32, [f64; 3])> {
+        let h = if self.dense { self.raster.at(k as usize % w, k as usize / w) } else { self.points.hit(slot?) };
+        h.map(|(t, b, _)| (t, b))
+    }
 }
 
 /// Mesh flow with everything its adjoint needs. Its buffers are reused by
@@ -66,9 +81,13 @@ pub struct MeshFlow {
     sum: Vec<[f64; 2]>,
     /// Union of the samples' raster boxes [x0, x1) × [y0, y1): outside it the field is zero.
     bbox: [usize; 4],
-    /// The pixels (y·W + x) the field was computed at, for [`MeshFlow::compute_at_into`]
-    /// (`None`: the whole box).
-    pixels: Option<Vec<u32>>,
+    /// Whether the last call computed the field at the pixel set's pixels only.
+    sparse: bool,
+    /// The pixels of [`MeshFlow::compute_at_into`], the list it was built from, and a
+    /// generation number that changes with it (part of the sample meshes' keys).
+    set: PixelSet,
+    set_input: Vec<u32>,
+    set_generation: u64,
     camera: Camera,
     out: HandOutput,
 }
@@ -83,7 +102,10 @@ impl Default for MeshFlow {
             count: vec![],
             sum: vec![],
             bbox: [0; 4],
-            pixels: None,
+            sparse: false,
+            set: PixelSet::default(),
+            set_input: vec![],
+            set_generation: 0,
             camera: Camera { fx: 1.0, fy: 1.0, cx: 0.0, cy: 0.0, width: 0, height: 0, distortion: Default::default() },
             out: HandOutput::default(),
         }
@@ -100,16 +122,18 @@ impl MeshFlow {
 
     /// [`MeshFlow::compute`] into this value's buffers.
     pub fn compute_into(&mut self, model: &HandModel, cam: &Camera, p0: &HandParams, p1: &HandParams, cfg: &MeshFlowConfig) {
-        self.prepare(model, cam, p0, p1, cfg);
+        self.prepare(model, cam, p0, p1, cfg, None);
         self.clear_field();
-        self.pixels = None;
+        self.sparse = false;
         self.splat(&model.faces);
     }
 
-    /// [`MeshFlow::compute_into`] with the field computed only at `pixels` (flat y·W + x,
-    /// inside the image, each once) and zero elsewhere: all a term needs that reads the flow
-    /// at the events' pixels (the CM term), for a fraction of the splat's cost. The adjoints
-    /// take gradients at these pixels.
+    /// [`MeshFlow::compute_into`] with the field computed only at `pixels` (flat y·W + x;
+    /// duplicates and pixels outside the image are ignored) and zero elsewhere: all a term
+    /// needs that reads the flow at the events' pixels (the CM term). The sample meshes are
+    /// rasterised at those pixels only ([`PointRaster`]), except the last one when `dense_last`
+    /// (the edge term reads its raster at the vertices). The adjoints take gradients at these
+    /// pixels.
     #[allow(clippy::too_many_arguments)]
     pub fn compute_at_into(
         &mut self,
@@ -119,27 +143,35 @@ impl MeshFlow {
         p1: &HandParams,
         cfg: &MeshFlowConfig,
         pixels: &[u32],
+        dense_last: bool,
     ) {
-        self.prepare(model, cam, p0, p1, cfg);
+        // What the last call wrote goes first (its box or its pixel set).
         self.clear_field();
-        let mut list = self.pixels.take().unwrap_or_default();
-        list.clear();
-        list.extend_from_slice(pixels);
-        self.splat_at(&model.faces, &list);
-        self.pixels = Some(list);
+        let (w, h) = (cam.width as usize, cam.height as usize);
+        if self.set_input != pixels || self.field.width != w || self.field.height != h {
+            self.set_input.clear();
+            self.set_input.extend_from_slice(pixels);
+            self.set = PixelSet::new(w, h, pixels);
+            self.set_generation += 1;
+        }
+        self.prepare(model, cam, p0, p1, cfg, Some(dense_last));
+        self.sparse = true;
+        self.splat_at(&model.faces);
     }
 
-    /// The sample meshes (forward pass, Jacobian, raster) and their speeds.
-    fn prepare(&mut self, model: &HandModel, cam: &Camera, p0: &HandParams, p1: &HandParams, cfg: &MeshFlowConfig) {
+    /// The sample meshes (forward pass, Jacobian, raster) and their speeds; `points`: rasterise
+    /// at the pixel set (`Some(dense_last)`) or densely (`None`).
+    fn prepare(&mut self, model: &HandModel, cam: &Camera, p0: &HandParams, p1: &HandParams, cfg: &MeshFlowConfig, points: Option<bool>) {
         let (w, h) = (cam.width as usize, cam.height as usize);
         if self.field.width != w || self.field.height != h {
             self.field = FlowField::zeros(w, h);
             self.count = vec![0; w * h];
             self.bbox = [0; 4];
-            self.pixels = None;
+            self.sparse = false;
         }
         self.camera = *cam;
-        self.samples.truncate(cfg.samples.len());
+        let n = cfg.samples.len();
+        self.samples.truncate(n);
         for (k, &c) in cfg.samples.iter().enumerate() {
             let (p, interp) = interpolate_with_jacobian(model, p0, p1, c, cfg.space);
             if k == self.samples.len() {
@@ -149,19 +181,27 @@ impl MeshFlow {
                     vertices: vec![],
                     jacobian: HandJacobian::default(),
                     raster: Raster::default(),
+                    points: PointRaster::default(),
+                    dense: true,
                     key: None,
                 });
             }
             let s = &mut self.samples[k];
             s.c = c;
             s.interp = interp;
-            // A sample mesh whose parameters equal those of the last call (the c = 0
-            // mesh at φ₀, which a fit holds) keeps its forward pass and raster.
-            let key = Some((model.id(), p, *cam));
+            let dense = points.is_none_or(|dense_last| dense_last && k + 1 == n);
+            // A sample mesh whose parameters (and raster kind) equal those of the last call
+            // (the c = 0 mesh at φ₀, which a fit holds) keeps its forward pass and raster.
+            let key = Some((model.id(), p, *cam, (!dense).then_some(self.set_generation)));
             if s.key != key {
                 model.forward_with_jacobian_into(&p, &mut self.out, &mut s.jacobian);
                 s.vertices.clone_from(&self.out.vertices);
-                rasterize_into(cam, &s.vertices, &model.faces, &mut s.raster);
+                if dense {
+                    rasterize_into(cam, &s.vertices, &model.faces, &mut s.raster);
+                } else {
+                    rasterize_at_into(cam, &s.vertices, &model.faces, &self.set, &mut s.points);
+                }
+                s.dense = dense;
                 s.key = key;
             }
         }
@@ -179,7 +219,8 @@ impl MeshFlow {
             self.count[r + bx0..r + bx1].fill(0);
         }
         self.bbox = [0; 4];
-        for &p in self.pixels.iter().flatten() {
+        let listed = if self.sparse { self.set.pixels() } else { &[] };
+        for &p in listed {
             let p = p as usize;
             self.field.flow[p] = [0.0; 2];
             self.field.covered[p] = false;
@@ -187,14 +228,14 @@ impl MeshFlow {
         }
     }
 
-    /// F(x) at the listed pixels only (the same sums in the same order as [`Self::splat`]).
-    fn splat_at(&mut self, faces: &[[u32; 3]], pixels: &[u32]) {
+    /// F(x) at the pixel set's pixels only (the same sums in the same order as
+    /// [`Self::splat`]).
+    fn splat_at(&mut self, faces: &[[u32; 3]]) {
         let w = self.field.width.max(1);
-        for &p in pixels {
-            let (x, y) = (p as usize % w, p as usize / w);
+        for (slot, &p) in self.set.pixels().iter().enumerate() {
             let (mut q, mut m) = ([0.0f64; 2], 0u16);
             for (s, speed) in self.samples.iter().zip(&self.speeds) {
-                if let Some((t, b, _)) = s.raster.at(x, y) {
+                if let Some((t, b)) = s.hit(p, w, Some(slot)) {
                     let f = faces[t as usize];
                     let (a, bb, c) = (speed[f[0] as usize], speed[f[1] as usize], speed[f[2] as usize]);
                     q[0] += b[0] * a[0] + b[1] * bb[0] + b[2] * c[0];
@@ -292,9 +333,10 @@ impl MeshFlow {
         }
         copy.update_speeds();
         copy.clear_field();
-        match copy.pixels.take() {
-            Some(list) => copy.splat_at(&model.faces, &list),
-            None => copy.splat(&model.faces),
+        if copy.sparse {
+            copy.splat_at(&model.faces);
+        } else {
+            copy.splat(&model.faces);
         }
         copy.field
     }
@@ -309,9 +351,10 @@ impl MeshFlow {
                 sparse.push((k as u32, grad[k]));
             }
         };
-        match &self.pixels {
-            Some(list) => list.iter().for_each(|&k| take(k as usize)),
-            None => (y0..y1).for_each(|y| (x0..x1).for_each(|x| take(y * w + x))),
+        if self.sparse {
+            self.set.pixels().iter().for_each(|&k| take(k as usize));
+        } else {
+            (y0..y1).for_each(|y| (x0..x1).for_each(|x| take(y * w + x)));
         }
         self.adjoint_sparse(faces, &sparse)
     }
@@ -319,6 +362,12 @@ impl MeshFlow {
     /// [`MeshFlow::adjoint`] for a G that is non-zero only at the listed pixels (flat index
     /// y·W + x, each listed once): the events' pixels, for the CM term.
     pub fn adjoint_sparse(&self, faces: &[[u32; 3]], grad: &[(u32, [f64; 2])]) -> ([f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
+        self.adjoint_sparse_with(faces, grad, true)
+    }
+
+    /// [`MeshFlow::adjoint_sparse`]; without `phi0` only ∂L/∂φ₁ is computed (∂L/∂φ₀ is returned
+    /// as zeros): the c = 0 sample, the mesh at φ₀, then needs no vertex–Jacobian product.
+    pub fn adjoint_sparse_with(&self, faces: &[[u32; 3]], grad: &[(u32, [f64; 2])], phi0: bool) -> ([f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
         let n = self.samples.len();
         let nv = self.samples.first().map_or(0, |s| s.vertices.len());
         let w = self.field.width.max(1);
@@ -329,10 +378,10 @@ impl MeshFlow {
             if m == 0 {
                 continue;
             }
-            let (x, y) = (p as usize % w, p as usize / w);
             let inv = 1.0 / m as f64;
+            let slot = self.slot(p);
             for (s, gk) in self.samples.iter().zip(gs.iter_mut()) {
-                if let Some((t, b, _)) = s.raster.at(x, y) {
+                if let Some((t, b)) = s.hit(p, w, slot) {
                     let f = faces[t as usize];
                     for j in 0..3 {
                         let wt = b[j] * inv;
@@ -364,6 +413,10 @@ impl MeshFlow {
         let (mut g0, mut g1) = ([0.0; NUM_PARAMS], [0.0; NUM_PARAMS]);
         let mut gx = vec![[0.0; 3]; nv];
         for (k, s) in self.samples.iter().enumerate() {
+            if !phi0 && s.c == 0.0 {
+                // φ(0) = φ₀: nothing of this sample reaches φ₁.
+                continue;
+            }
             for ((o, x), g) in gx.iter_mut().zip(&s.vertices).zip(&gp[k]) {
                 let (_, j) = self.camera.pinhole_project_with_jacobian(x);
                 *o = std::array::from_fn(|a| j[0][a] * g[0] + j[1][a] * g[1]);
@@ -374,6 +427,9 @@ impl MeshFlow {
                 g0[i] += a[i];
                 g1[i] += b[i];
             }
+        }
+        if !phi0 {
+            g0 = [0.0; NUM_PARAMS];
         }
         (g0, g1)
     }
@@ -411,10 +467,10 @@ impl MeshFlow {
             if m == 0 {
                 continue;
             }
-            let (x, y) = (p as usize % w, p as usize / w);
             let inv = 1.0 / m as f64;
+            let slot = self.slot(p);
             for k in 0..n {
-                let Some((t, b, _)) = self.samples[k].raster.at(x, y) else { continue };
+                let Some((t, b)) = self.samples[k].hit(p, w, slot) else { continue };
                 let src = if k + 1 < n { k } else { n - 2 };
                 let scale = inv / (1.0 - self.samples[src].c);
                 for (jj, &v) in faces[t as usize].iter().enumerate() {
@@ -431,12 +487,23 @@ impl MeshFlow {
         out
     }
 
+    /// Pixel k's slot in the pixel set, when the last call rasterised at it.
+    fn slot(&self, k: u32) -> Option<usize> {
+        if self.sparse {
+            self.set.slot(k)
+        } else {
+            None
+        }
+    }
+
     /// Number of sample meshes.
     pub fn n_samples(&self) -> usize {
         self.samples.len()
     }
 
-    /// The raster of sample k.
+    /// The raster of sample k (over the mesh's box: every sample after
+    /// [`MeshFlow::compute_into`], the last one after [`MeshFlow::compute_at_into`] with
+    /// `dense_last`; otherwise empty or stale).
     pub fn raster(&self, k: usize) -> &Raster {
         &self.samples[k].raster
     }
@@ -446,7 +513,8 @@ impl MeshFlow {
         self.samples[k].interp.vjp(g)
     }
 
-    /// Sample k's c, vertices, vertex Jacobian (w.r.t. φ(c_k)) and raster.
+    /// Sample k's c, vertices, vertex Jacobian (w.r.t. φ(c_k)) and raster (see
+    /// [`MeshFlow::raster`] for when it is current).
     pub fn sample(&self, k: usize) -> (f64, &[[f64; 3]], &HandJacobian, &Raster) {
         let s = &self.samples[k];
         (s.c, &s.vertices, &s.jacobian, &s.raster)
@@ -484,6 +552,42 @@ mod tests {
         cam2.fx *= 1.2;
         mf.compute_into(&other, &cam2, &p0, &q1, &cfg);
         assert_eq!(mf.field, MeshFlow::compute(&other, &cam2, &p0, &q1, &cfg).field);
+    }
+
+    /// The flow at a pixel set (point rasters) equals the dense flow at those pixels, and the
+    /// adjoint of a gradient on them equals the dense adjoint, bit for bit, with or without the
+    /// last sample's dense raster; the held φ₀ mesh is not reused across different pixel sets
+    /// (nor between the dense and point rasters), and the Jacobian rows agree too.
+    #[test]
+    fn the_flow_at_a_pixel_set_equals_the_dense_flow_there() {
+        let (model, cam, p0, p1) = setup(0.05);
+        let cfg = MeshFlowConfig { samples: crate::interp::samples_reference(), ..MeshFlowConfig::default() };
+        let dense = MeshFlow::compute(&model, &cam, &p0, &p1, &cfg);
+        let n = dense.field.flow.len();
+        let mut g = XorShift::new(17);
+        let mut mf = MeshFlow::default();
+        for (trial, dense_last) in [false, true, false].into_iter().enumerate() {
+            let pixels: Vec<u32> = (0..5000).map(|_| (g.uniform() * n as f64) as u32).collect();
+            mf.compute_at_into(&model, &cam, &p0, &p1, &cfg, &pixels, dense_last);
+            let listed: std::collections::HashSet<u32> = pixels.iter().copied().collect();
+            let mut covered = 0;
+            for k in 0..n {
+                let want = if listed.contains(&(k as u32)) { (dense.field.flow[k], dense.field.covered[k]) } else { ([0.0; 2], false) };
+                assert!((mf.field.flow[k], mf.field.covered[k]) == want, "trial {trial}, pixel {k}");
+                covered += (want.1 && listed.contains(&(k as u32))) as usize;
+            }
+            assert!(covered > 100, "{covered}");
+            let grad: Vec<[f64; 2]> = (0..n)
+                .map(|i| if listed.contains(&(i as u32)) { [(i % 7) as f64 - 3.0, (i % 5) as f64 - 2.0] } else { [0.0; 2] })
+                .collect();
+            assert_eq!(mf.adjoint(&model.faces, &grad), dense.adjoint(&model.faces, &grad), "trial {trial}");
+            let some: Vec<u32> = pixels.iter().copied().filter(|&k| dense.field.covered[k as usize]).take(20).collect();
+            assert_eq!(mf.jacobian_phi1(&model.faces, &some), dense.jacobian_phi1(&model.faces, &some));
+        }
+        // Back to the dense flow in the same buffers.
+        mf.compute_into(&model, &cam, &p0, &p1, &cfg);
+        let differ = (0..n).find(|&k| (mf.field.flow[k], mf.field.covered[k]) != (dense.field.flow[k], dense.field.covered[k]));
+        assert_eq!(differ, None, "{:?}", differ.map(|k| (mf.field.flow[k], dense.field.flow[k])));
     }
 
     fn setup(gap_s: f64) -> (HandModel, Camera, HandParams, HandParams) {

@@ -168,6 +168,8 @@ pub struct ObjectiveScratch {
     /// The events' pixels (y·W + x, each once) and their marks.
     event_pixels: Vec<u32>,
     marked: Vec<bool>,
+    /// Whether ∂L/∂φ₀ is computed (a fit holding φ₀ does not need it).
+    phi0_gradient: bool,
 }
 
 impl Default for ObjectiveScratch {
@@ -187,6 +189,7 @@ impl Default for ObjectiveScratch {
             dense_flow: false,
             event_pixels: vec![],
             marked: vec![],
+            phi0_gradient: true,
         }
     }
 }
@@ -197,6 +200,12 @@ impl ObjectiveScratch {
     /// gradients are the same either way).
     pub fn with_dense_flow() -> Self {
         Self { dense_flow: true, ..Self::default() }
+    }
+
+    /// A scratch for a fit that holds φ₀: its evaluations return ∂L/∂φ₀ as zeros and skip
+    /// the work only it needs (the φ₀ mesh's vertex–Jacobian product); ∂L/∂φ₁ is the same.
+    pub fn holding_phi0() -> Self {
+        Self { phi0_gradient: false, ..Self::default() }
     }
 
     /// λ_CM ∂L_CM/∂φ₁ of the last evaluation (what a solver's curvature estimate for the CM
@@ -325,7 +334,8 @@ pub fn objective_with_gradient_in(
         for &k in &sc.event_pixels {
             sc.marked[k as usize] = false;
         }
-        sc.flow.compute_at_into(model, cam, p0, p1, &cfg.flow_config(), &sc.event_pixels);
+        // The edge term reads φ₁'s raster at the vertices.
+        sc.flow.compute_at_into(model, cam, p0, p1, &cfg.flow_config(), &sc.event_pixels, cfg.lambda_edge != 0.0);
     }
     let mf = &sc.flow;
     let mut cm = CmValue { loss: 0.0, focus_fw: 0.0, focus_bw: 0.0 };
@@ -333,7 +343,7 @@ pub fn objective_with_gradient_in(
     if cfg.lambda_cm != 0.0 {
         let (a, b) = if cfg.flow == FlowRepr::Mesh {
             cm = cm_in(&w, t0, t1, &mf.field, cfg.focus, None, &mut sc.cm);
-            mf.adjoint_sparse(&model.faces, &sc.cm.grad)
+            mf.adjoint_sparse_with(&model.faces, &sc.cm.grad, sc.phi0_gradient)
         } else {
             let bf = BaselineFlow::compute(model, cam, p0, p1, cfg.flow, &cfg.samples);
             cm = cm_in(&w, t0, t1, &bf.field, cfg.focus, None, &mut sc.cm);
@@ -411,6 +421,9 @@ pub fn objective_with_gradient_in(
         add(&mut g1, &b, cfg.lambda_smooth);
         smooth = v;
     }
+    if !sc.phi0_gradient {
+        g0 = [0.0; NUM_PARAMS];
+    }
     let total = cfg.lambda_cm * cm.loss + cfg.lambda_edge * edge + cfg.lambda_smooth * smooth;
     (Terms { cm: cm.loss, focus_fw: cm.focus_fw, focus_bw: cm.focus_bw, edge, edge_pairs, smooth, total }, g0, g1)
 }
@@ -478,13 +491,14 @@ mod tests {
     /// The mesh flow computed only at the events' pixels gives the objective and gradients of
     /// the flow over the whole box, bit for bit (the same sums in the same order), for every
     /// preset and across reused scratches; the flow itself agrees at every event's pixel and
-    /// is zero elsewhere.
+    /// is zero elsewhere. A scratch holding φ₀ gives the same value and ∂L/∂φ₁.
     #[test]
     fn the_flow_at_the_events_pixels_gives_the_dense_flows_objective() {
         use crate::sim::{simulate, Gesture, Motion, SimConfig};
         let model = hand_model::builtin::load().unwrap();
         let sc = SimConfig::default();
-        let (mut sparse, mut dense) = (ObjectiveScratch::default(), ObjectiveScratch::with_dense_flow());
+        let (mut sparse, mut dense, mut held) =
+            (ObjectiveScratch::default(), ObjectiveScratch::with_dense_flow(), ObjectiveScratch::holding_phi0());
         for (k, (gesture, dist)) in [(Gesture::Wave, 0.35), (Gesture::Pinch, 0.3)].into_iter().enumerate() {
             let motion = Motion::new(&model, gesture, 1.0, dist, 0.2, k as u64);
             let sim = simulate(&model, &motion, &sc, 0.2, k as u64);
@@ -495,6 +509,9 @@ mod tests {
                 let a = objective_with_gradient_in(&mut sparse, &model, &sc.camera, &w, t0, t1, &p0, &p1, &cfg);
                 let b = objective_with_gradient_in(&mut dense, &model, &sc.camera, &w, t0, t1, &p0, &p1, &cfg);
                 assert_eq!(a, b, "{gesture:?}");
+                // Holding φ₀: the same value and ∂L/∂φ₁, no ∂L/∂φ₀.
+                let c = objective_with_gradient_in(&mut held, &model, &sc.camera, &w, t0, t1, &p0, &p1, &cfg);
+                assert_eq!((&c.0, c.1, c.2), (&a.0, [0.0; NUM_PARAMS], a.2), "{gesture:?}");
                 let (fs, fd) = (&sparse.images().unwrap().2, &dense.images().unwrap().2);
                 // The events the objective sees (capped with its seed).
                 let seen = filters::subsample(&w.to_stream(), cfg.event_cap, cfg.seed);

@@ -112,7 +112,7 @@ impl<'a> FitProblem<'a> {
             p0: *p0,
             cfg: cfg.clone(),
             bounds,
-            scratch: RefCell::new(ObjectiveScratch::default()),
+            scratch: RefCell::new(ObjectiveScratch::holding_phi0()),
             cache: RefCell::new(Vec::new()),
             evaluations: Cell::new(0),
         }

@@ -77,33 +77,36 @@ pub fn box_qp(b: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f64]) -> Res
 /// The box QP by a primal active-set method for a positive-definite B (Nocedal & Wright,
 /// Algorithm 16.3, for bounds): start at the unconstrained minimiser clamped into the box, its
 /// clamped components at their bounds (the working set W); then repeatedly minimise over the
-/// free components with W held (B_FF s_F = −(g_F + B_FW s_W), Cholesky) and move towards that
-/// point as far as the box allows, adding the bound that blocks; at a minimiser over the free
-/// components, release the bound whose multiplier has the wrong sign (the model's slope
-/// (Bs + g)_i < 0 at a lower bound, > 0 at an upper one), or stop when none has: s is then the
-/// QP's minimiser (KKT). Components with lo = hi stay held. None when B_FF is not positive
-/// definite or after 4n iterations.
+/// free components F with W held (B_FF s_F = −(g_F + B_FW s_W)) and move towards that point as
+/// far as the box allows, adding the bound that blocks; at a minimiser over F, release the
+/// bound whose multiplier has the wrong sign (the model's slope (Bs + g)_i < 0 at a lower
+/// bound, > 0 at an upper one), or stop when none has: s is then the QP's minimiser (KKT).
+/// The Cholesky factor of B_FF is updated as F changes (a row and column removed or inserted,
+/// O(|F|²)) rather than refactored. Components with lo = hi stay held. None when a factor is
+/// not positive definite or after 4n iterations.
 pub fn box_qp_active_set(b: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f64]) -> Option<DVector<f64>> {
     let n = g.len();
     let held = |i: usize| lo[i] >= hi[i];
     let newton = b.clone().cholesky()?.solve(&(-g));
     let mut s = DVector::from_iterator(n, (0..n).map(|i| newton[i].clamp(lo[i], hi[i])));
-    let mut bound: Vec<bool> = (0..n).map(|i| held(i) || s[i] != newton[i]).collect();
-    if !bound.iter().any(|&x| x) {
+    let mut free: Vec<usize> = (0..n).filter(|&i| !held(i) && s[i] == newton[i]).collect();
+    if free.len() == n {
         // The unconstrained minimiser lies in the box.
         return Some(s);
     }
+    let factor = |free: &[usize]| DMatrix::from_fn(free.len(), free.len(), |r, c| b[(free[r], free[c])]).cholesky();
+    let mut chol = if free.is_empty() { None } else { Some(factor(&free)?) };
     let scale = g.amax().max(1e-300);
     for _ in 0..4 * n {
-        let free: Vec<usize> = (0..n).filter(|&i| !bound[i]).collect();
         // The minimiser over the free components with the others held.
-        let target = if free.is_empty() {
-            DVector::zeros(0)
-        } else {
-            let mut held_part = s.clone();
-            free.iter().for_each(|&i| held_part[i] = 0.0);
-            let rhs = DVector::from_iterator(free.len(), free.iter().map(|&i| -(g[i] + b.row(i).dot(&held_part.transpose()))));
-            DMatrix::from_fn(free.len(), free.len(), |r, c| b[(free[r], free[c])]).cholesky()?.solve(&rhs)
+        let target = match &chol {
+            Some(c) => {
+                let mut held_part = s.clone();
+                free.iter().for_each(|&i| held_part[i] = 0.0);
+                let rhs = DVector::from_iterator(free.len(), free.iter().map(|&i| -(g[i] + b.row(i).dot(&held_part.transpose()))));
+                c.solve(&rhs)
+            }
+            None => DVector::zeros(0),
         };
         // The longest step towards it inside the box, and the bound that blocks it.
         let (mut alpha, mut block) = (1.0f64, None);
@@ -112,28 +115,44 @@ pub fn box_qp_active_set(b: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f
             let room = if d > 0.0 { hi[i] - s[i] } else { lo[i] - s[i] };
             if d != 0.0 && room / d < alpha {
                 alpha = (room / d).max(0.0);
-                block = Some((i, if d > 0.0 { hi[i] } else { lo[i] }));
+                block = Some((k, if d > 0.0 { hi[i] } else { lo[i] }));
             }
         }
         for (k, &i) in free.iter().enumerate() {
             s[i] += alpha * (target[k] - s[i]);
         }
-        if let Some((i, at)) = block {
-            s[i] = at;
-            bound[i] = true;
+        if let Some((k, at)) = block {
+            s[free[k]] = at;
+            free.remove(k);
+            chol = match chol {
+                Some(c) if !free.is_empty() => Some(c.remove_column(k)),
+                _ => None,
+            };
             continue;
         }
         // A minimiser over the free components: release the worst wrong-signed bound, if any.
         let slope = b * &s + g;
         let worst = (0..n)
-            .filter(|&i| bound[i] && !held(i))
+            .filter(|&i| !held(i) && free.binary_search(&i).is_err())
             .map(|i| (i, if s[i] <= lo[i] { -slope[i] } else { slope[i] }))
             .filter(|&(_, v)| v > 1e-12 * scale)
             .max_by(|a, b| a.1.total_cmp(&b.1));
-        match worst {
-            Some((i, _)) => bound[i] = false,
-            None => return Some(s),
-        }
+        let Some((i, _)) = worst else { return Some(s) };
+        let k = free.partition_point(|&j| j < i);
+        free.insert(k, i);
+        chol = match chol {
+            Some(c) => {
+                let col = DVector::from_iterator(free.len(), free.iter().map(|&j| b[(j, i)]));
+                let c = c.insert_column(k, col);
+                // A failed update leaves a non-finite or non-positive pivot: refactor.
+                if c.l_dirty().diagonal().iter().all(|&d| d.is_finite() && d > 0.0) {
+                    Some(c)
+                } else {
+                    Some(factor(&free)?)
+                }
+            }
+            None => Some(factor(&free)?),
+        };
     }
     None
 }
