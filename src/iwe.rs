@@ -115,8 +115,9 @@ impl SparseIwe {
             self.seen[k as usize] = false;
         }
         self.support.clear();
-        self.cell.clear();
-        self.frac.clear();
+        // Every event gets its cell and fraction written below.
+        self.cell.resize(w.len(), [0; 2]);
+        self.frac.resize(w.len(), [0.0; 2]);
         let plane = width * height;
         let (wi, hi) = (width as i64, height as i64);
         let (data, seen, support) = (&mut self.iwe.data, &mut self.seen, &mut self.support);
@@ -127,17 +128,17 @@ impl SparseIwe {
                 support.push(k as u32);
             }
         };
-        for i in 0..w.len() {
+        for (i, (cell, frac)) in self.cell.iter_mut().zip(self.frac.iter_mut()).enumerate() {
             let [u, v] = warped(w.x[i], w.y[i], tt[i], flow[i], t_ref);
             if !(u.is_finite() && v.is_finite()) {
-                self.cell.push([i64::MIN; 2]);
-                self.frac.push([0.0; 2]);
+                *cell = [i64::MIN; 2];
+                *frac = [0.0; 2];
                 continue;
             }
             let [u0, v0] = cells.map_or([floor_i(u) as i64, floor_i(v) as i64], |c| [c[i][0] as i64, c[i][1] as i64]);
             let (fu, fv) = (u - u0 as f64, v - v0 as f64);
-            self.cell.push([u0, v0]);
-            self.frac.push([fu, fv]);
+            *cell = [u0, v0];
+            *frac = [fu, fv];
             let base = if w.p[i] { 0 } else { plane };
             if fu == 0.0 && fv == 0.0 {
                 // On the cell's corner (an event that does not move): all the weight on one

@@ -131,6 +131,7 @@ fn project(cam: &Camera, p: &[f64; 3]) -> [f64; 4] {
 
 /// One triangle set up for the scan: its pixel box (inclusive, clipped) and the affine screen
 /// weights λ_a = ka·(x, y, 1), λ_b = kb·(x, y, 1) (λ_c = 1 − λ_a − λ_b).
+#[derive(Clone, Copy)]
 struct Setup {
     t: u32,
     x: [isize; 2],
@@ -236,6 +237,7 @@ pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], o
     tri_iz.resize(faces.len(), [0.0; 3]);
     let clip = [x0 as isize, (x0 + w) as isize - 1, y0 as isize, (y0 + h) as isize - 1];
     for_each_triangle(&proj, faces, clip, &mut tri_iz, |tri| {
+        let tri = *tri;
         let (sx0, sx1) = (tri.x[0] as usize - x0, tri.x[1] as usize - x0 + 1);
         for py in tri.y[0] as usize..tri.y[1] as usize + 1 {
             let (ra, rb) = tri.row(py as f64);
