@@ -59,6 +59,20 @@ struct Cell {
     tri: u32,
 }
 
+impl Cell {
+    /// The hit's triangle, perspective-correct barycentrics b_j = λ_j (1/z_j) z and depth
+    /// z = 1/Σ λ_k/z_k, given each triangle's vertex 1/z; None for an empty cell.
+    #[inline]
+    fn resolve(&self, tri_iz: &[[f64; 3]]) -> Option<(u32, [f64; 3], f64)> {
+        if self.tri == NONE {
+            return None;
+        }
+        let [ia, ib, ic] = tri_iz[self.tri as usize];
+        let z = 1.0 / self.s;
+        Some((self.tri, [self.la * ia * z, self.lb * ib * z, (1.0 - self.la - self.lb) * ic * z], z))
+    }
+}
+
 impl Raster {
     /// Triangle, barycentrics and depth at image pixel (x, y), if the mesh covers it.
     #[inline]
@@ -69,17 +83,10 @@ impl Raster {
         self.hit((y - self.y0) * self.width + (x - self.x0))
     }
 
-    /// Triangle, perspective-correct barycentrics b_j = λ_j (1/z_j) z and depth z = 1/Σ λ_k/z_k
-    /// of box pixel k.
+    /// Triangle, barycentrics and depth of box pixel k.
     #[inline]
     fn hit(&self, k: usize) -> Option<(u32, [f64; 3], f64)> {
-        let c = self.cells[k];
-        if c.tri == NONE {
-            return None;
-        }
-        let [ia, ib, ic] = self.tri_iz[c.tri as usize];
-        let z = 1.0 / c.s;
-        Some((c.tri, [c.la * ia * z, c.lb * ib * z, (1.0 - c.la - c.lb) * ic * z], z))
+        self.cells[k].resolve(&self.tri_iz)
     }
 
     /// Number of covered pixels.
@@ -318,13 +325,7 @@ impl PointRaster {
     /// Triangle, barycentrics and depth at slot i, if the mesh covers that pixel.
     #[inline]
     pub fn hit(&self, i: usize) -> Option<(u32, [f64; 3], f64)> {
-        let c = *self.cells.get(i)?;
-        if c.tri == NONE {
-            return None;
-        }
-        let [ia, ib, ic] = self.tri_iz[c.tri as usize];
-        let z = 1.0 / c.s;
-        Some((c.tri, [c.la * ia * z, c.lb * ib * z, (1.0 - c.la - c.lb) * ic * z], z))
+        self.cells.get(i)?.resolve(&self.tri_iz)
     }
 
     /// Number of covered pixels of the set.

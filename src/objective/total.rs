@@ -165,9 +165,8 @@ pub struct ObjectiveScratch {
     /// Whether the mesh flow is computed over the hand's whole box (for images of it) rather
     /// than only at the events' pixels, which is all the terms read.
     dense_flow: bool,
-    /// The events' pixels (y·W + x, each once) and their marks.
+    /// The events' pixels (y·W + x, one per event).
     event_pixels: Vec<u32>,
-    marked: Vec<bool>,
     /// Whether ∂L/∂φ₀ is computed (a fit holding φ₀ does not need it).
     phi0_gradient: bool,
 }
@@ -188,7 +187,6 @@ impl Default for ObjectiveScratch {
             baseline: None,
             dense_flow: false,
             event_pixels: vec![],
-            marked: vec![],
             phi0_gradient: true,
         }
     }
@@ -320,20 +318,10 @@ pub fn objective_with_gradient_in(
     if needs_flow && sc.dense_flow {
         sc.flow.compute_into(model, cam, p0, p1, &cfg.flow_config());
     } else if needs_flow {
-        // Every term reads the flow at the events' pixels only.
-        let (width, plane) = (cam.width as usize, cam.width as usize * cam.height as usize);
-        sc.marked.resize(plane, false);
+        // Every term reads the flow at the events' pixels only (the pixel set drops repeats).
+        let width = cam.width;
         sc.event_pixels.clear();
-        for i in 0..w.len() {
-            let k = w.y[i] as usize * width + w.x[i] as usize;
-            if k < plane && !sc.marked[k] {
-                sc.marked[k] = true;
-                sc.event_pixels.push(k as u32);
-            }
-        }
-        for &k in &sc.event_pixels {
-            sc.marked[k as usize] = false;
-        }
+        sc.event_pixels.extend((0..w.len()).map(|i| w.y[i] as u32 * width + w.x[i] as u32));
         // The edge term reads φ₁'s raster at the vertices.
         sc.flow.compute_at_into(model, cam, p0, p1, &cfg.flow_config(), &sc.event_pixels, cfg.lambda_edge != 0.0);
     }
