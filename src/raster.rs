@@ -149,9 +149,16 @@ struct Setup {
 }
 
 /// Calls `scan` for every usable triangle (all vertices beyond [`NEAR_M`], not degenerate)
-/// whose pixel box meets `clip` = [x0, x1, y0, y1] (inclusive), its box clipped; records each
-/// such triangle's vertex 1/z in `tri_iz`.
-fn for_each_triangle(proj: &[[f64; 4]], faces: &[[u32; 3]], clip: [isize; 4], tri_iz: &mut [[f64; 3]], mut scan: impl FnMut(&Setup)) {
+/// whose pixel box meets `clip` = [x0, x1, y0, y1] (inclusive) and for which `wants(x, y)`
+/// holds for its clipped box; records each such triangle's vertex 1/z in `tri_iz`.
+fn for_each_triangle(
+    proj: &[[f64; 4]],
+    faces: &[[u32; 3]],
+    clip: [isize; 4],
+    tri_iz: &mut [[f64; 3]],
+    wants: impl Fn([isize; 2], [isize; 2]) -> bool,
+    mut scan: impl FnMut(&Setup),
+) {
     for (t, f) in faces.iter().enumerate() {
         let [a, b, c] = f.map(|i| proj[i as usize]);
         if a[2] <= NEAR_M || b[2] <= NEAR_M || c[2] <= NEAR_M {
@@ -165,7 +172,7 @@ fn for_each_triangle(proj: &[[f64; 4]], faces: &[[u32; 3]], clip: [isize; 4], tr
         let inv_area = 1.0 / area;
         let x = [ceil_i(a[0].min(b[0]).min(c[0])).max(clip[0]), floor_i(a[0].max(b[0]).max(c[0])).min(clip[1])];
         let y = [ceil_i(a[1].min(b[1]).min(c[1])).max(clip[2]), floor_i(a[1].max(b[1]).max(c[1])).min(clip[3])];
-        if x[0] > x[1] || y[0] > y[1] {
+        if x[0] > x[1] || y[0] > y[1] || !wants(x, y) {
             continue;
         }
         tri_iz[t] = [a[3], b[3], c[3]];
@@ -243,25 +250,32 @@ pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], o
     let mut tri_iz = std::mem::take(&mut out.tri_iz);
     tri_iz.resize(faces.len(), [0.0; 3]);
     let clip = [x0 as isize, (x0 + w) as isize - 1, y0 as isize, (y0 + h) as isize - 1];
-    for_each_triangle(&proj, faces, clip, &mut tri_iz, |tri| {
-        let tri = *tri;
-        let (sx0, sx1) = (tri.x[0] as usize - x0, tri.x[1] as usize - x0 + 1);
-        for py in tri.y[0] as usize..tri.y[1] as usize + 1 {
-            let (ra, rb) = tri.row(py as f64);
-            let row = (py - y0) * w;
-            let mut x = tri.x[0] as f64;
-            // A row crosses a triangle in one run: stop at its end.
-            let mut entered = false;
-            for cell in &mut cells[row + sx0..row + sx1] {
-                if tri.cover(cell, x, ra, rb) {
-                    entered = true;
-                } else if entered {
-                    break;
+    for_each_triangle(
+        &proj,
+        faces,
+        clip,
+        &mut tri_iz,
+        |_, _| true,
+        |tri| {
+            let tri = *tri;
+            let (sx0, sx1) = (tri.x[0] as usize - x0, tri.x[1] as usize - x0 + 1);
+            for py in tri.y[0] as usize..tri.y[1] as usize + 1 {
+                let (ra, rb) = tri.row(py as f64);
+                let row = (py - y0) * w;
+                let mut x = tri.x[0] as f64;
+                // A row crosses a triangle in one run: stop at its end.
+                let mut entered = false;
+                for cell in &mut cells[row + sx0..row + sx1] {
+                    if tri.cover(cell, x, ra, rb) {
+                        entered = true;
+                    } else if entered {
+                        break;
+                    }
+                    x += 1.0;
                 }
-                x += 1.0;
             }
-        }
-    });
+        },
+    );
     out.cells = cells;
     out.tri_iz = tri_iz;
     out.proj = proj;
@@ -345,10 +359,23 @@ pub fn rasterize_at_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]]
     let rows = set.next.len().saturating_sub(1) / set.width.max(1);
     let clip = [0, set.width as isize - 1, 0, rows as isize - 1];
     let PointRaster { cells, tri_iz, proj } = out;
-    for_each_triangle(proj, faces, clip, tri_iz, |tri| {
+    // The positions of row y's set pixels in columns x[0]..=x[1].
+    let span =
+        |y: usize, x: [isize; 2]| (set.next[y * set.width + x[0] as usize] as usize, set.next[y * set.width + x[1] as usize + 1] as usize);
+    // Triangles whose box holds no set pixel are skipped before their edge functions.
+    let wants = |x: [isize; 2], y: [isize; 2]| {
+        (y[0] as usize..y[1] as usize + 1).any(|py| {
+            let (first, end) = span(py, x);
+            first < end
+        })
+    };
+    for_each_triangle(proj, faces, clip, tri_iz, wants, |tri| {
         for py in tri.y[0] as usize..tri.y[1] as usize + 1 {
+            let (first, end) = span(py, tri.x);
+            if first == end {
+                continue;
+            }
             let row = py * set.width;
-            let (first, end) = (set.next[row + tri.x[0] as usize] as usize, set.next[row + tri.x[1] as usize + 1] as usize);
             let (ra, rb) = tri.row(py as f64);
             let mut entered = false;
             for (&k, cell) in set.pixels[first..end].iter().zip(&mut cells[first..end]) {
