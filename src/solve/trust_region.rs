@@ -79,10 +79,10 @@ pub fn box_qp(b: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f64]) -> Res
 /// clamped components at their bounds (the working set W); then repeatedly minimise over the
 /// free components F with W held (B_FF s_F = −(g_F + B_FW s_W)) and move towards that point as
 /// far as the box allows, adding the bound that blocks; at a minimiser over F, release the
-/// bound whose multiplier has the wrong sign (the model's slope (Bs + g)_i < 0 at a lower
+/// bounds whose multipliers have the wrong sign (the model's slope (Bs + g)_i < 0 at a lower
 /// bound, > 0 at an upper one), or stop when none has: s is then the QP's minimiser (KKT).
-/// The Cholesky factor of B_FF is updated as F changes (a row and column removed or inserted,
-/// O(|F|²)) rather than refactored. Components with lo = hi stay held. None when a factor is
+/// The Cholesky factor of B_FF is updated as F changes by one (a row and column removed or
+/// inserted, O(|F|²)) and refactored when several bounds are released at once. Components with lo = hi stay held. None when a factor is
 /// not positive definite or after 4n iterations.
 pub fn box_qp_active_set(b: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f64]) -> Option<DVector<f64>> {
     let n = g.len();
@@ -130,29 +130,41 @@ pub fn box_qp_active_set(b: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f
             };
             continue;
         }
-        // A minimiser over the free components: release the worst wrong-signed bound, if any.
+        // A minimiser over the free components: release the bounds whose multipliers have the
+        // wrong sign, if any.
         let slope = b * &s + g;
-        let worst = (0..n)
+        let wrong: Vec<usize> = (0..n)
             .filter(|&i| !held(i) && free.binary_search(&i).is_err())
-            .map(|i| (i, if s[i] <= lo[i] { -slope[i] } else { slope[i] }))
-            .filter(|&(_, v)| v > 1e-12 * scale)
-            .max_by(|a, b| a.1.total_cmp(&b.1));
-        let Some((i, _)) = worst else { return Some(s) };
-        let k = free.partition_point(|&j| j < i);
-        free.insert(k, i);
-        chol = match chol {
-            Some(c) => {
-                let col = DVector::from_iterator(free.len(), free.iter().map(|&j| b[(j, i)]));
-                let c = c.insert_column(k, col);
-                // A failed update leaves a non-finite or non-positive pivot: refactor.
-                if c.l_dirty().diagonal().iter().all(|&d| d.is_finite() && d > 0.0) {
-                    Some(c)
-                } else {
-                    Some(factor(&free)?)
-                }
+            .filter(|&i| (if s[i] <= lo[i] { -slope[i] } else { slope[i] }) > 1e-12 * scale)
+            .collect();
+        match wrong[..] {
+            [] => return Some(s),
+            [i] => {
+                let k = free.partition_point(|&j| j < i);
+                free.insert(k, i);
+                chol = match chol {
+                    Some(c) => {
+                        let col = DVector::from_iterator(free.len(), free.iter().map(|&j| b[(j, i)]));
+                        let c = c.insert_column(k, col);
+                        // A failed update leaves a non-finite or non-positive pivot: refactor.
+                        if c.l_dirty().diagonal().iter().all(|&d| d.is_finite() && d > 0.0) {
+                            Some(c)
+                        } else {
+                            Some(factor(&free)?)
+                        }
+                    }
+                    None => Some(factor(&free)?),
+                };
             }
-            None => Some(factor(&free)?),
-        };
+            _ => {
+                // Several at once (a clamped start often holds many that the minimiser frees):
+                // one refactorisation instead of one iteration each. A released component that
+                // would move out of the box blocks the next step at once and is held again.
+                free.extend(wrong);
+                free.sort_unstable();
+                chol = Some(factor(&free)?);
+            }
+        }
     }
     None
 }
