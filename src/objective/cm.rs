@@ -13,7 +13,7 @@ use crate::camera::Camera;
 use crate::events::Window;
 use crate::flow::mesh::{MeshFlow, MeshFlowConfig};
 use crate::flow::FlowField;
-use crate::iwe::{focus_with_gradient, Focus, SparseIwe};
+use crate::iwe::{focus_with_gradient, Focus, Iwe, SparseIwe};
 
 /// The CM term's value and parts.
 #[derive(Debug, Clone, PartialEq)]
@@ -69,6 +69,12 @@ pub struct CmScratch {
     pub grad: Vec<(u32, [f64; 2])>,
 }
 
+/// A focus measure's gradient ∂f/∂I: the variance's from its channel means, or an image.
+enum FocusGradient {
+    Variance([f64; 2]),
+    Image(Iwe),
+}
+
 /// L_CM of the events under a given flow field, with ∂L/∂F left in `sc.grad` (sparse) and the
 /// two IWEs in `sc.iwe`. O(events) for the variance; the other focus measures sweep the image.
 pub fn cm_in(
@@ -97,20 +103,20 @@ pub fn cm_in(
         let CmScratch { tt, flow, iwe, grad_img, listed, grad, .. } = &mut *sc;
         let img = &mut iwe[slot];
         img.vote(w, tt, flow, t_ref, width, height, cells.map(|c| &c[slot][..]));
-        let gi = if focus == Focus::Variance {
-            // The variance's gradient (I − μ_c)/N, evaluated only where events voted.
+        // ∂f/∂I: the variance's (I − μ_c)/N is evaluated where events voted, the other
+        // measures give an image.
+        let (value, gradient) = if focus == Focus::Variance {
             let (value, mu) = img.variance_and_means();
-            f[slot] = value;
-            Err(mu)
+            (value, FocusGradient::Variance(mu))
         } else {
             let (value, gi) = focus_with_gradient(&img.iwe, focus);
-            f[slot] = value;
-            Ok(gi)
+            (value, FocusGradient::Image(gi))
         };
+        f[slot] = value;
         let (data, n) = (&img.iwe.data, plane as f64);
-        let grad_at = |k: usize| match &gi {
-            Err(mu) => (data[k] - mu[(k >= plane) as usize]) / n,
-            Ok(gi) => gi.data[k],
+        let grad_at = |k: usize| match &gradient {
+            FocusGradient::Variance(mu) => (data[k] - mu[(k >= plane) as usize]) / n,
+            FocusGradient::Image(gi) => gi.data[k],
         };
         // L = −f: ∂L/∂F_i = −∂f/∂F_i, accumulated at the event's pixel; only events on the
         // hand (where the flow has a derivative) need the voting adjoint.

@@ -66,7 +66,8 @@ impl BoxTrustRegion {
 /// min ½ sᵀBs + gᵀs subject to lo ≤ s ≤ hi (lo ≤ 0 ≤ hi; B symmetric positive semi-definite):
 /// [`box_qp_active_set`] when it finds the minimiser (its KKT conditions met), clarabel
 /// otherwise ([`box_qp_clarabel`]). Both give the same minimiser of a positive-definite model;
-/// the active-set solve is ≈ 100× cheaper for 61 variables (docs/PERFORMANCE.md).
+/// the active-set solve is ≈ 50× cheaper for 61 variables (0.025 vs 1.22 ms,
+/// docs/PERFORMANCE.md).
 pub fn box_qp(b: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f64]) -> Result<DVector<f64>, Error> {
     match box_qp_active_set(b, g, lo, hi) {
         Some(s) => Ok(s),
@@ -74,7 +75,7 @@ pub fn box_qp(b: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f64]) -> Res
     }
 }
 
-/// The box QP by a primal active-set method for a positive-definite B (Nocedal & Wright,
+/// The box QP by a primal active-set method for a positive-definite B (after Nocedal & Wright,
 /// Algorithm 16.3, for bounds): start at the unconstrained minimiser clamped into the box, its
 /// clamped components at their bounds (the working set W); then repeatedly minimise over the
 /// free components F with W held (B_FF s_F = −(g_F + B_FW s_W)) and move towards that point as
@@ -82,8 +83,9 @@ pub fn box_qp(b: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f64]) -> Res
 /// bounds whose multipliers have the wrong sign (the model's slope (Bs + g)_i < 0 at a lower
 /// bound, > 0 at an upper one), or stop when none has: s is then the QP's minimiser (KKT).
 /// The Cholesky factor of B_FF is updated as F changes by one (a row and column removed or
-/// inserted, O(|F|²)) and refactored when several bounds are released at once. Components with lo = hi stay held. None when a factor is
-/// not positive definite or after 4n iterations.
+/// inserted, O(|F|²)) and refactored when several bounds are released at once. Components
+/// with lo = hi stay held. None when a factor is not positive definite or after 4n
+/// iterations.
 pub fn box_qp_active_set(b: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f64]) -> Option<DVector<f64>> {
     let n = g.len();
     let held = |i: usize| lo[i] >= hi[i];
