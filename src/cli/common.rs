@@ -28,6 +28,9 @@ pub struct SolveArgs {
     /// Stop when an iteration changes the objective by at most this.
     #[arg(long)]
     pub tol: Option<f64>,
+    /// The trust region's smallest radius (parameter-scale units; it stops below it).
+    #[arg(long)]
+    pub tr_min_radius: Option<f64>,
     /// λ_CM.
     #[arg(long)]
     pub lambda_cm: Option<f64>,
@@ -108,6 +111,9 @@ impl SolveArgs {
         }
         if let Some(t) = self.tol {
             c.fit.tol_cost = t;
+        }
+        if let Some(r) = self.tr_min_radius {
+            c.fit.tr_min_radius = r;
         }
         c.fit.fix_shape |= self.fix_shape;
         c.uncertainty |= self.uncertainty;

@@ -64,6 +64,9 @@ pub struct FitConfig {
     pub max_iters: u64,
     /// Stop when a step changes the objective by at most this.
     pub tol_cost: f64,
+    /// The trust region stops when its radius falls below this, in parameter-scale units
+    /// ([`parameter_scales`]: 0.05 = 0.5 mm of translation, 5 mrad of rotation).
+    pub tr_min_radius: f64,
     /// Adam's step size.
     pub adam_lr: f64,
     /// Hold the shape at its initial value.
@@ -83,6 +86,7 @@ impl Default for FitConfig {
             solver: SolverKind::TrustRegion,
             max_iters: 100,
             tol_cost: 8e-5,
+            tr_min_radius: 0.05,
             adam_lr: 0.005,
             fix_shape: false,
             trans_bound_m: 0.05,
@@ -284,6 +288,7 @@ pub fn fit_window_with(
         SolverKind::TrustRegion => {
             let mut s = trust_region::BoxTrustRegion::new(&bounds.lower, &bounds.upper, &parameter_scales());
             s.tol_cost = cfg.tol_cost;
+            s.min_radius = cfg.tr_min_radius;
             let res = Executor::new(&problem, s)
                 .configure(|st| st.param(x0.clone()).max_iters(cfg.max_iters))
                 .add_observer(trace.clone(), ObserverMode::Always)

@@ -5,7 +5,8 @@
 //! of the least-squares terms (edge, smoothness; [`super::problem::FitProblem`]'s `Hessian`),
 //! C a curvature estimate for the rest (the CM term), built by damped BFGS updates (Powell) from
 //! the steps s and the part of the gradient change G does not explain, y = Δg − G s, started at
-//! c₀·D⁻² (D the parameter scales, c₀ = ‖D g₀‖∞ so that a first step is about one scale unit).
+//! c₀·D⁻² (D the parameter scales, c₀ = ‖D g₀‖∞ so that a first step is about one scale unit)
+//! and rescaled after the first step to the curvature measured along it (Oren–Luenberger).
 //! The step solves min m(s) s.t. max(lower − x, −Δ·D) ≤ s ≤ min(upper − x, Δ·D) — the box of
 //! the bounds intersected with a scaled ∞-norm trust region — and is clamped into those bounds
 //! (clarabel's interior point can sit a hair outside). ρ = (f(x) − f(x + s))/(−m(s)): accept if
@@ -32,13 +33,15 @@ pub struct BoxTrustRegion {
     pub max_radius: f64,
     /// Stop on an accepted step with |Δf| ≤ this, or when the radius falls below `min_radius`.
     pub tol_cost: f64,
-    /// Smallest radius.
+    /// Stop when the radius falls below this (scale units).
     pub min_radius: f64,
     scale: Vec<f64>,
     lower: Vec<f64>,
     upper: Vec<f64>,
     /// C (the curvature estimate beyond Gauss–Newton).
     curvature: Option<DMatrix<f64>>,
+    /// Whether C is still C₀ (the first update rescales it).
+    first_update: bool,
     converged: bool,
 }
 
@@ -49,11 +52,12 @@ impl BoxTrustRegion {
             radius: 1.0,
             max_radius: 8.0,
             tol_cost: 8e-5,
-            min_radius: 1e-3,
+            min_radius: 0.05,
             scale: scale.to_vec(),
             lower: lower.to_vec(),
             upper: upper.to_vec(),
             curvature: None,
+            first_update: true,
             converged: false,
         }
     }
@@ -261,6 +265,16 @@ where
         let g_trial = problem.gradient(&trial)?;
         let step = &trial - &x;
         let y = &g_trial - &g - &gn * &step;
+        if self.first_update {
+            // Oren–Luenberger scaling: C₀ ← (sᵀy / sᵀC₀s) C₀, C₀'s curvature along the first
+            // step made the measured one, before the first update.
+            self.first_update = false;
+            let cs = &c * &step;
+            let (scs, sy) = (step.dot(&cs), step.dot(&y));
+            if scs > 1e-300 && sy > 0.0 {
+                c *= sy / scs;
+            }
+        }
         let cs = &c * &step;
         let scs = step.dot(&cs);
         if scs > 1e-300 {
