@@ -59,3 +59,27 @@ fn forward_with_jacobian_and_keypoints(b: Bencher, name: &str) {
         black_box((kp, kj));
     });
 }
+
+/// ∂L/∂φ for a dense g = ∂L/∂v without the Jacobian (`HandModel::vertex_vjp`), against the
+/// Jacobian route it replaces (forward + Jacobian, then `HandJacobian::vertex_vjp`).
+#[divan::bench(args = ["builtin", "dense"])]
+fn vertex_vjp(b: Bencher, name: &str) {
+    let m = model(name);
+    let p = params(4);
+    let mut g = XorShift::new(99);
+    let grad: Vec<[f64; 3]> = (0..m.n_vertices).map(|_| [g.symmetric(), g.symmetric(), g.symmetric()]).collect();
+    b.bench(|| black_box(m.vertex_vjp(black_box(&p), &grad)));
+}
+
+#[divan::bench(args = ["builtin", "dense"])]
+fn vertex_vjp_through_the_jacobian(b: Bencher, name: &str) {
+    let m = model(name);
+    let p = params(4);
+    let mut g = XorShift::new(99);
+    let grad: Vec<[f64; 3]> = (0..m.n_vertices).map(|_| [g.symmetric(), g.symmetric(), g.symmetric()]).collect();
+    let (mut out, mut jac) = (HandOutput::default(), HandJacobian::default());
+    b.bench_local(|| {
+        m.forward_with_jacobian_into(black_box(&p), &mut out, &mut jac);
+        black_box(jac.vertex_vjp(&grad))
+    });
+}

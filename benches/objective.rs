@@ -59,7 +59,7 @@ fn mesh_flow_and_adjoint(b: Bencher) {
     b.bench_local(|| {
         k += 1;
         mf.compute_into(&s.model, &s.cfg.camera, &s.p0, &ends[k % 2], &flow_cfg());
-        black_box(mf.adjoint_sparse(&s.model.faces, &grad))
+        black_box(mf.adjoint_sparse(&s.model, &grad))
     });
 }
 

@@ -147,7 +147,7 @@ pub(crate) struct Flat<'a> {
 }
 
 impl<'a> Flat<'a> {
-    fn new(kin: &'a Kinematics, parents: &'a [Option<usize>; NUM_JOINTS]) -> Self {
+    pub(crate) fn new(kin: &'a Kinematics, parents: &'a [Option<usize>; NUM_JOINTS]) -> Self {
         Flat {
             rw: kin.rw.map(|m| [m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 0)], m[(1, 1)], m[(1, 2)], m[(2, 0)], m[(2, 1)], m[(2, 2)]]),
             tk: kin.tk.map(Into::into),

@@ -9,6 +9,7 @@ use crate::blocks::{Blocks, Lane, Pattern, LANES};
 use crate::forward::Flat;
 use crate::model::{NUM_BETAS, NUM_JOINTS};
 use crate::params::{BETAS, GLOBAL_ORIENT, NUM_PARAMS};
+use crate::vjp::{sums_blocks, Sums};
 
 /// Whether the AVX2 + FMA build can run here (the detection result is cached by std).
 #[cfg(target_arch = "x86_64")]
@@ -44,6 +45,16 @@ pub(crate) fn with_jacobian(
         return;
     }
     jacobian_blocks::<Separate>(blocks, betas, f, trans, s, vertices, jac);
+}
+
+/// The lane sums of [`crate::vjp`] over every block with a non-zero g.
+pub(crate) fn vjp_sums(blocks: &Blocks, betas: &[f64; NUM_BETAS], f: &Flat, g: &[[f64; 3]], s: &mut Sums) {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        avx2::vjp_sums(blocks, betas, f, g, s);
+        return;
+    }
+    sums_blocks::<Separate>(blocks, betas, f, g, s);
 }
 
 /// [`with_jacobian`] forced onto the baseline build (to test it on machines that have AVX2).
@@ -108,6 +119,16 @@ mod avx2 {
         debug_assert!(has_avx2_fma());
         // SAFETY: only called after `has_avx2_fma()` returned true.
         unsafe { run(blocks, betas, f, trans, s, vertices, jac) }
+    }
+
+    pub(super) fn vjp_sums(blocks: &Blocks, betas: &[f64; NUM_BETAS], f: &Flat, g: &[[f64; 3]], s: &mut Sums) {
+        #[target_feature(enable = "avx2,fma")]
+        fn run(blocks: &Blocks, betas: &[f64; NUM_BETAS], f: &Flat, g: &[[f64; 3]], s: &mut Sums) {
+            sums_blocks::<Fused>(blocks, betas, f, g, s);
+        }
+        debug_assert!(has_avx2_fma());
+        // SAFETY: only called after `has_avx2_fma()` returned true.
+        unsafe { run(blocks, betas, f, g, s) }
     }
 }
 
@@ -242,7 +263,7 @@ fn shaped<M: Madd>(vt: &[Lane], sd: &[Lane], betas: &[f64; NUM_BETAS]) -> [Lane;
 
 /// y_j = R^w_j v_p + T_j for one joint, per lane.
 #[inline(always)]
-fn transformed<M: Madd>(f: &Flat, j: usize, vp: &[Lane; 3]) -> [Lane; 3] {
+pub(crate) fn transformed<M: Madd>(f: &Flat, j: usize, vp: &[Lane; 3]) -> [Lane; 3] {
     let (r, t) = (&f.rw[j], &f.tk[j]);
     let mut y = [[0.0; LANES]; 3];
     for a in 0..3 {
@@ -253,9 +274,22 @@ fn transformed<M: Madd>(f: &Flat, j: usize, vp: &[Lane; 3]) -> [Lane; 3] {
     y
 }
 
-/// Forward only: v = Σ_j w_j (R^w_j v_p + T_j), v_p = v_s + Σ_k P_k vec(R_k − I).
+/// A block's v_p = v_s + Σ_k P_k vec(R_k − I) and its shapedirs, weights and corrective
+/// blocks.
+pub(crate) struct Parts<'d> {
+    /// v_p.
+    pub(crate) vp: [Lane; 3],
+    /// Shapedirs `[3·10]`.
+    pub(crate) sd: &'d [Lane],
+    /// The pattern's weights.
+    pub(crate) w: &'d [Lane],
+    /// Corrective blocks `[n_b·27]`.
+    pub(crate) pd: &'d [Lane],
+}
+
+/// [`Parts`] of one block.
 #[inline(always)]
-fn block_forward<M: Madd>(g: &Pattern, data: &[Lane], betas: &[f64; NUM_BETAS], f: &Flat, s: &mut Scratch) -> [Lane; 3] {
+pub(crate) fn block_vertex_parts<'d, M: Madd>(g: &Pattern, data: &'d [Lane], betas: &[f64; NUM_BETAS], f: &Flat) -> Parts<'d> {
     let (vt, sd, w, pd) = split(g, data);
     let mut vp = shaped::<M>(vt, sd, betas);
     for (&k, pd) in g.blocks.iter().zip(pd.chunks_exact(27)) {
@@ -269,6 +303,13 @@ fn block_forward<M: Madd>(g: &Pattern, data: &[Lane], betas: &[f64; NUM_BETAS], 
             }
         }
     }
+    Parts { vp, sd, w, pd }
+}
+
+/// Forward only: v = Σ_j w_j (R^w_j v_p + T_j), v_p = v_s + Σ_k P_k vec(R_k − I).
+#[inline(always)]
+fn block_forward<M: Madd>(g: &Pattern, data: &[Lane], betas: &[f64; NUM_BETAS], f: &Flat, s: &mut Scratch) -> [Lane; 3] {
+    let Parts { vp, w, .. } = block_vertex_parts::<M>(g, data, betas, f);
     s.vp = vp;
     let mut v = [[0.0; LANES]; 3];
     for (wj, &j) in w.iter().zip(&g.weighted) {

@@ -28,6 +28,7 @@ pub mod model;
 pub mod params;
 pub mod rotation;
 pub mod testing;
+mod vjp;
 
 pub use error::ModelError;
 pub use forward::{HandJacobian, HandOutput};

@@ -11,7 +11,7 @@
 //! S → P_L, P_k; P → X by the projection Jacobian; X → φ(c_k) by the hand model's
 //! vertex–Jacobian product; φ(c_k) → (φ₀, φ₁) by the interpolation's.
 
-use hand_model::{HandJacobian, HandModel, HandOutput, HandParams, NUM_PARAMS};
+use hand_model::{HandModel, HandOutput, HandParams, NUM_PARAMS};
 
 use super::FlowField;
 use crate::camera::Camera;
@@ -42,13 +42,14 @@ struct Sample {
     c: f64,
     interp: InterpJacobian,
     vertices: Vec<[f64; 3]>,
-    jacobian: HandJacobian,
+    /// φ(c_k), where the adjoint takes the hand model's vector–Jacobian product.
+    params: HandParams,
     /// The raster over the mesh's box (current when `dense`).
     raster: Raster,
     /// The raster at the pixel set's pixels (current when not `dense`).
     points: PointRaster,
     dense: bool,
-    /// What `vertices`, `jacobian` and the raster were computed from: (model id, φ(c_k),
+    /// What `vertices` and the raster were computed from: (model id, φ(c_k),
     /// camera, pixel set generation or `None` for the dense raster).
     key: Option<(u64, HandParams, Camera, Option<u64>)>,
 }
@@ -179,7 +180,7 @@ impl MeshFlow {
                     c,
                     interp: interp.clone(),
                     vertices: vec![],
-                    jacobian: HandJacobian::default(),
+                    params: p,
                     raster: Raster::default(),
                     points: PointRaster::default(),
                     dense: true,
@@ -194,7 +195,8 @@ impl MeshFlow {
             // (the c = 0 mesh at φ₀, which a fit holds) keeps its forward pass and raster.
             let key = Some((model.id(), p, *cam, (!dense).then_some(self.set_generation)));
             if s.key != key {
-                model.forward_with_jacobian_into(&p, &mut self.out, &mut s.jacobian);
+                model.forward_into(&p, &mut self.out);
+                s.params = p;
                 s.vertices.clone_from(&self.out.vertices);
                 if dense {
                     rasterize_into(cam, &s.vertices, &model.faces, &mut s.raster);
@@ -342,7 +344,7 @@ impl MeshFlow {
     }
 
     /// ∂L/∂φ₀ and ∂L/∂φ₁ for G = ∂L/∂F (px per window per pixel, row-major).
-    pub fn adjoint(&self, faces: &[[u32; 3]], grad: &[[f64; 2]]) -> ([f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
+    pub fn adjoint(&self, model: &HandModel, grad: &[[f64; 2]]) -> ([f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
         let w = self.field.width;
         let [x0, y0, x1, y1] = self.bbox;
         let mut sparse = Vec::new();
@@ -356,18 +358,19 @@ impl MeshFlow {
         } else {
             (y0..y1).for_each(|y| (x0..x1).for_each(|x| take(y * w + x)));
         }
-        self.adjoint_sparse(faces, &sparse)
+        self.adjoint_sparse(model, &sparse)
     }
 
     /// [`MeshFlow::adjoint`] for a G that is non-zero only at the listed pixels (flat index
     /// y·W + x, each listed once): the events' pixels, for the CM term.
-    pub fn adjoint_sparse(&self, faces: &[[u32; 3]], grad: &[(u32, [f64; 2])]) -> ([f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
-        self.adjoint_sparse_with(faces, grad, true)
+    pub fn adjoint_sparse(&self, model: &HandModel, grad: &[(u32, [f64; 2])]) -> ([f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
+        self.adjoint_sparse_with(model, grad, true)
     }
 
     /// [`MeshFlow::adjoint_sparse`]; without `phi0` only ∂L/∂φ₁ is computed (∂L/∂φ₀ is returned
     /// as zeros): the c = 0 sample, the mesh at φ₀, then needs no vertex–Jacobian product.
-    pub fn adjoint_sparse_with(&self, faces: &[[u32; 3]], grad: &[(u32, [f64; 2])], phi0: bool) -> ([f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
+    pub fn adjoint_sparse_with(&self, model: &HandModel, grad: &[(u32, [f64; 2])], phi0: bool) -> ([f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
+        let faces = &model.faces;
         let n = self.samples.len();
         let nv = self.samples.first().map_or(0, |s| s.vertices.len());
         let w = self.field.width.max(1);
@@ -421,7 +424,7 @@ impl MeshFlow {
                 let (_, j) = self.camera.pinhole_project_with_jacobian(x);
                 *o = std::array::from_fn(|a| j[0][a] * g[0] + j[1][a] * g[1]);
             }
-            let gphi = s.jacobian.vertex_vjp(&gx);
+            let gphi = model.vertex_vjp(&s.params, &gx);
             let (a, b) = s.interp.vjp(&gphi);
             for i in 0..NUM_PARAMS {
                 g0[i] += a[i];
@@ -438,8 +441,11 @@ impl MeshFlow {
     /// evaluation's frozen rasters; zero where F covers nothing. From F(x) = Σ_k (m_k/M) Σ_j b_j
     /// S_k[v_j], S_k = (P_L − P_k)/(1 − c_k) and ∂P_k[v]/∂φ₁ = (∂π/∂X · ∂X_k[v]/∂φ(c_k)) ·
     /// ∂φ(c_k)/∂φ₁ (the interpolation's block-diagonal Jacobian, applied as its VJP).
-    pub fn jacobian_phi1(&self, faces: &[[u32; 3]], pixels: &[u32]) -> Vec<[[f64; NUM_PARAMS]; 2]> {
+    pub fn jacobian_phi1(&self, model: &HandModel, pixels: &[u32]) -> Vec<[[f64; NUM_PARAMS]; 2]> {
+        let faces = &model.faces;
         let n = self.samples.len();
+        // The sample meshes' vertex Jacobians (the flow itself keeps only their vertices).
+        let jacobians: Vec<_> = self.samples.iter().map(|s| model.forward_with_jacobian(&s.params).1).collect();
         let nv = self.samples.first().map_or(0, |s| s.vertices.len());
         let w = self.field.width.max(1);
         // ∂P_k[v]/∂φ₁, computed on first use.
@@ -450,7 +456,7 @@ impl MeshFlow {
             }
             let s = &self.samples[k];
             let (_, j) = self.camera.pinhole_project_with_jacobian(&s.vertices[v]);
-            let rows = s.jacobian.vertex_rows(v);
+            let rows = jacobians[k].vertex_rows(v);
             let d: Rows2 = std::array::from_fn(|a| {
                 let g: [f64; NUM_PARAMS] = std::array::from_fn(|c| j[a][0] * rows[0][c] + j[a][1] * rows[1][c] + j[a][2] * rows[2][c]);
                 s.interp.vjp(&g).1
@@ -513,11 +519,11 @@ impl MeshFlow {
         self.samples[k].interp.vjp(g)
     }
 
-    /// Sample k's c, vertices, vertex Jacobian (w.r.t. φ(c_k)) and raster (see
-    /// [`MeshFlow::raster`] for when it is current).
-    pub fn sample(&self, k: usize) -> (f64, &[[f64; 3]], &HandJacobian, &Raster) {
+    /// Sample k's c, vertices, parameters φ(c_k) and raster (see [`MeshFlow::raster`] for when
+    /// it is current).
+    pub fn sample(&self, k: usize) -> (f64, &[[f64; 3]], &HandParams, &Raster) {
         let s = &self.samples[k];
-        (s.c, &s.vertices, &s.jacobian, &s.raster)
+        (s.c, &s.vertices, &s.params, &s.raster)
     }
 }
 
@@ -541,7 +547,7 @@ mod tests {
         let fresh = MeshFlow::compute(&model, &cam, &p0, &q1, &cfg);
         assert_eq!(mf.field, fresh.field);
         let grad: Vec<[f64; 2]> = (0..fresh.field.flow.len()).map(|i| [(i % 7) as f64 - 3.0, (i % 5) as f64 - 2.0]).collect();
-        assert_eq!(mf.adjoint(&model.faces, &grad), fresh.adjoint(&model.faces, &grad));
+        assert_eq!(mf.adjoint(&model, &grad), fresh.adjoint(&model, &grad));
         // Another model with the same parameters: recomputed (a scaled template).
         let mut other = model.clone();
         other.v_template.iter_mut().for_each(|x| *x *= 1.1);
@@ -580,9 +586,9 @@ mod tests {
             let grad: Vec<[f64; 2]> = (0..n)
                 .map(|i| if listed.contains(&(i as u32)) { [(i % 7) as f64 - 3.0, (i % 5) as f64 - 2.0] } else { [0.0; 2] })
                 .collect();
-            assert_eq!(mf.adjoint(&model.faces, &grad), dense.adjoint(&model.faces, &grad), "trial {trial}");
+            assert_eq!(mf.adjoint(&model, &grad), dense.adjoint(&model, &grad), "trial {trial}");
             let some: Vec<u32> = pixels.iter().copied().filter(|&k| dense.field.covered[k as usize]).take(20).collect();
-            assert_eq!(mf.jacobian_phi1(&model.faces, &some), dense.jacobian_phi1(&model.faces, &some));
+            assert_eq!(mf.jacobian_phi1(&model, &some), dense.jacobian_phi1(&model, &some));
         }
         // Back to the dense flow in the same buffers.
         mf.compute_into(&model, &cam, &p0, &p1, &cfg);
@@ -610,7 +616,7 @@ mod tests {
         let functional = |f: &FlowField| f.flow.iter().zip(&grad).map(|(a, b)| a[0] * b[0] + a[1] * b[1]).sum::<f64>();
         // The frozen flow at the same parameters is the flow itself.
         assert!((functional(&mf.frozen(&model, &p0, &p1, &cfg)) - functional(&mf.field)).abs() < 1e-9);
-        let (g0, g1) = mf.adjoint(&model.faces, &grad);
+        let (g0, g1) = mf.adjoint(&model, &grad);
         let scale = g0.iter().chain(&g1).fold(0.0f64, |m, x| m.max(x.abs()));
         const H: f64 = 1e-6;
         let mut worst = 0.0f64;
@@ -653,7 +659,7 @@ mod tests {
         let pixels: Vec<u32> =
             mf.field.covered.iter().enumerate().filter(|(_, &c)| c).map(|(k, _)| k as u32).step_by(7).take(200).collect();
         assert_eq!(pixels.len(), 200);
-        let jac = mf.jacobian_phi1(&model.faces, &pixels);
+        let jac = mf.jacobian_phi1(&model, &pixels);
         let scale = jac.iter().flatten().flatten().fold(0.0f64, |m, x| m.max(x.abs()));
         assert!(scale > 0.0);
         let mut g = XorShift::new(11);

@@ -103,7 +103,7 @@ pub fn pose_from_flow(
     let mut trial = MeshFlow::default();
     while iterations < cfg.iterations && !px.is_empty() {
         iterations += 1;
-        let jac = mf.jacobian_phi1(&model.faces, &px);
+        let jac = mf.jacobian_phi1(model, &px);
         let n = px.len() as f64;
         let mut jtj = DMatrix::<f64>::zeros(FREE, FREE);
         let mut jtr = DVector::<f64>::zeros(FREE);

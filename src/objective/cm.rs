@@ -155,7 +155,7 @@ pub fn cm_with_gradient(
 ) -> (CmValue, [f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
     let mf = MeshFlow::compute(model, cam, p0, p1, flow_cfg);
     let (value, grad_field) = cm_from_field(w, t0, t1, &mf.field, focus);
-    let (g0, g1) = mf.adjoint(&model.faces, &grad_field);
+    let (g0, g1) = mf.adjoint(model, &grad_field);
     (value, g0, g1)
 }
 
@@ -184,7 +184,7 @@ mod tests {
         let fcfg = MeshFlowConfig::default();
         let mf = MeshFlow::compute(&model, &cfg.camera, &p0, &p1, &fcfg);
         let (value, gf) = cm_from_field(&w, t0, t1, &mf.field, Focus::Variance);
-        let (g0, g1) = mf.adjoint(&model.faces, &gf);
+        let (g0, g1) = mf.adjoint(&model, &gf);
         let norm = g0.iter().chain(&g1).map(|x| x * x).sum::<f64>().sqrt();
         assert!(value.loss < 0.0 && norm > 0.0);
         // Voting cells frozen at the base point (documented): the derivative is then two-sided.

@@ -239,16 +239,17 @@ pub fn edge_loss_with_gradient(
     form: EdgeForm,
 ) -> (f64, [f64; NUM_PARAMS]) {
     let mut out = HandOutput::default();
-    let mut jac = HandJacobian::default();
-    model.forward_with_jacobian_into(p1, &mut out, &mut jac);
-    edge_loss_from(cam, &out.vertices, &jac, corr, form)
+    model.forward_into(p1, &mut out);
+    edge_loss_from(model, cam, &out.vertices, p1, corr, form)
 }
 
-/// [`edge_loss_with_gradient`] from φ₁'s vertices and Jacobian, when the caller has them.
+/// [`edge_loss_with_gradient`] from φ₁'s vertices, when the caller has them (the gradient is
+/// the hand model's vector–Jacobian product at φ₁).
 pub fn edge_loss_from(
+    model: &HandModel,
     cam: &Camera,
     vertices: &[[f64; 3]],
-    jac: &HandJacobian,
+    p1: &HandParams,
     corr: &[Correspondence],
     form: EdgeForm,
 ) -> (f64, [f64; NUM_PARAMS]) {
@@ -274,7 +275,7 @@ pub fn edge_loss_from(
             gx[c.vertex][a] += c.weight / wsum * (dl[0] * j[0][a] + dl[1] * j[1][a]);
         }
     }
-    (loss, jac.vertex_vjp(&gx))
+    (loss, model.vertex_vjp(p1, &gx))
 }
 
 /// L_edge as a least-squares residual vector at φ₁, with the rows ∂r/∂φ₁ (correspondences
@@ -355,7 +356,7 @@ mod tests {
             assert!(corr.len() > 20, "{form:?}");
             let (out, jac) = model.forward_with_jacobian(&q1);
             let (r, rows) = edge_residuals(&cfg.camera, &out.vertices, &jac, &corr, form);
-            let (l, g) = edge_loss_from(&cfg.camera, &out.vertices, &jac, &corr, form);
+            let (l, g) = edge_loss_from(&model, &cfg.camera, &out.vertices, &q1, &corr, form);
             let l2: f64 = r.iter().map(|x| x * x).sum();
             assert!((l - l2).abs() < 1e-9 * l.max(1.0), "{form:?}: {l} vs {l2}");
             let g2: Vec<f64> = (0..NUM_PARAMS).map(|k| 2.0 * r.iter().zip(&rows).map(|(ri, row)| ri * row[k]).sum::<f64>()).collect();

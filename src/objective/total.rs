@@ -331,7 +331,7 @@ pub fn objective_with_gradient_in(
     if cfg.lambda_cm != 0.0 {
         let (a, b) = if cfg.flow == FlowRepr::Mesh {
             cm = cm_in(&w, t0, t1, &mf.field, cfg.focus, None, &mut sc.cm);
-            mf.adjoint_sparse_with(&model.faces, &sc.cm.grad, sc.phi0_gradient)
+            mf.adjoint_sparse_with(model, &sc.cm.grad, sc.phi0_gradient)
         } else {
             let bf = BaselineFlow::compute(model, cam, p0, p1, cfg.flow, &cfg.samples);
             cm = cm_in(&w, t0, t1, &bf.field, cfg.focus, None, &mut sc.cm);
@@ -353,7 +353,7 @@ pub fn objective_with_gradient_in(
         // then a smooth least-squares function of φ₁ and needs no IWE.
         let (l, g) = if needs_flow && mf.sample(mf.n_samples() - 1).0 == 1.0 {
             let last = mf.sample(mf.n_samples() - 1);
-            let (l, g) = edge_loss_from(cam, last.1, last.2, &sc.corr, cfg.edge.form);
+            let (l, g) = edge_loss_from(model, cam, last.1, last.2, &sc.corr, cfg.edge.form);
             let (g0_edge, g1_edge) = mf.sample_vjp(mf.n_samples() - 1, &g);
             add(&mut g0, &g0_edge, cfg.lambda_edge);
             (l, g1_edge)
@@ -388,7 +388,7 @@ pub fn objective_with_gradient_in(
             let corr = correspondences_sparse(model, cam, first.1, &sc.out1, last.3, iwe, &cfg.edge);
             // ∂L/∂φ(1) → ∂L/∂φ₁ through the interpolation (the identity unless a rotation
             // vector was re-canonicalised).
-            let (l, g) = edge_loss_from(cam, last.1, last.2, &corr, cfg.edge.form);
+            let (l, g) = edge_loss_from(model, cam, last.1, last.2, &corr, cfg.edge.form);
             let (g0_edge, g1_edge) = mf.sample_vjp(mf.n_samples() - 1, &g);
             add(&mut g0, &g0_edge, cfg.lambda_edge);
             (corr, (l, g1_edge))

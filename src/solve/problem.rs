@@ -56,6 +56,13 @@ impl Bounds {
     }
 }
 
+thread_local! {
+    /// The buffers of this thread's last finished fit, taken by its next one: a track fits
+    /// window after window, and its images are then allocated and zeroed once, not per window
+    /// (a reused scratch gives the same results as a new one; `total.rs` tests it).
+    static SPARE_SCRATCH: RefCell<Option<ObjectiveScratch>> = const { RefCell::new(None) };
+}
+
 /// One cached evaluation.
 #[derive(Debug, Clone)]
 pub struct Evaluation {
@@ -112,7 +119,7 @@ impl<'a> FitProblem<'a> {
             p0: *p0,
             cfg: cfg.clone(),
             bounds,
-            scratch: RefCell::new(ObjectiveScratch::holding_phi0()),
+            scratch: RefCell::new(SPARE_SCRATCH.with(|s| s.borrow_mut().take()).unwrap_or_else(ObjectiveScratch::holding_phi0)),
             cache: RefCell::new(Vec::new()),
             evaluations: Cell::new(0),
         }
@@ -219,6 +226,14 @@ impl Hessian for &FitProblem<'_> {
 
     fn hessian(&self, x: &Self::Param) -> Result<Self::Hessian, Error> {
         self.gauss_newton(x.as_slice())
+    }
+}
+
+impl Drop for FitProblem<'_> {
+    fn drop(&mut self) {
+        let mut scratch = std::mem::take(self.scratch.get_mut());
+        scratch.release();
+        SPARE_SCRATCH.with(|s| *s.borrow_mut() = Some(scratch));
     }
 }
 

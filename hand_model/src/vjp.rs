@@ -1,0 +1,249 @@
+//! The vector–Jacobian product of the forward pass, ∂L/∂φ = Σ_i g_iᵀ ∂v_i/∂φ for g = ∂L/∂v,
+//! without forming the 2334 × 61 Jacobian (what an objective's adjoint needs).
+//!
+//! From the Jacobian's columns ([`crate::forward`]), summed over the vertices before the
+//! per-joint factors that do not depend on the vertex are applied:
+//! - trans: Σ_i g_i.
+//! - θ_kq (rigid part): gᵀ(ω_kq × (U_k − W_k t^w_k)) = ω_kq · ((U_k − W_k t^w_k) × g), so
+//!   Σ_i = ω_kq · (X_k − t^w_k × Y_k) with X_k = Σ_{j∈sub(k)} Z_j, Y_k = Σ_{j∈sub(k)} b_j and
+//!   per joint Z_j = Σ_i w_ij (y_ij × g_i), b_j = Σ_i w_ij g_i (y_ij = R^w_j v_p,i + T_j).
+//! - θ_kq (pose corrective, k ≥ 1): with h_i = M_iᵀ g_i (M_i = Σ_j w_ij R^w_j),
+//!   Σ_e Q_k[e] D_k[e][q], Q_k[e] = Σ_i Σ_c h_i,c P_i,k[c][e] and D_k = vec(∂R_k/∂θ_kq).
+//! - β_b: Σ_i Σ_c h_i,c S_i[c][b] + Σ_j b_jᵀ ∂T_j/∂β_b.
+//!
+//! Per block of four vertices this is the forward pass plus ≈ 60 multiply-adds per vertex; blocks
+//! whose g is zero are skipped (a window's events touch part of the mesh).
+
+use crate::blocks::{Blocks, Lane, LANES};
+use crate::forward::Flat;
+use crate::kernels::{block_vertex_parts, transformed, Madd};
+use crate::model::{HandModel, NUM_BETAS, NUM_JOINTS};
+use crate::params::{HandParams, BETAS, GLOBAL_ORIENT, NUM_PARAMS, TRANS};
+
+/// The block-sum kernel (the dispatched or the baseline build).
+type SumsKernel = fn(&Blocks, &[f64; NUM_BETAS], &Flat, &[[f64; 3]], &mut Sums);
+
+/// Lane-wise sums over the blocks (summed across lanes once at the end).
+pub(crate) struct Sums {
+    /// Z_j.
+    z: [[Lane; 3]; NUM_JOINTS],
+    /// b_j.
+    b: [[Lane; 3]; NUM_JOINTS],
+    /// Q_k (k = 1..15 at k − 1).
+    q: [[Lane; 9]; NUM_JOINTS - 1],
+    /// Σ h_c S[c][b].
+    shape: [Lane; NUM_BETAS],
+    /// Σ g.
+    trans: [Lane; 3],
+}
+
+impl HandModel {
+    /// ∂L/∂φ = Σ_i g_iᵀ ∂v_i/∂φ at φ = `p` for g = ∂L/∂v (`[V][3]`), the same product as
+    /// [`crate::HandJacobian::vertex_vjp`] of this model's Jacobian at `p` without computing it
+    /// (the module doc gives the sums).
+    pub fn vertex_vjp(&self, p: &HandParams, g: &[[f64; 3]]) -> [f64; NUM_PARAMS] {
+        self.vertex_vjp_with(p, g, crate::kernels::vjp_sums)
+    }
+
+    /// [`Self::vertex_vjp`] with the block sums of `kernel` (the dispatched or the baseline build).
+    fn vertex_vjp_with(&self, p: &HandParams, g: &[[f64; 3]], kernel: SumsKernel) -> [f64; NUM_PARAMS] {
+        assert_eq!(g.len(), self.n_vertices, "one gradient per vertex");
+        let kin = self.kinematics(p, true);
+        let flat = Flat::new(&kin, &self.parents);
+        let z = [0.0; LANES];
+        let mut s = Box::new(Sums {
+            z: [[z; 3]; NUM_JOINTS],
+            b: [[z; 3]; NUM_JOINTS],
+            q: [[z; 9]; NUM_JOINTS - 1],
+            shape: [z; NUM_BETAS],
+            trans: [z; 3],
+        });
+        kernel(&self.derived.blocks, &p.betas, &flat, g, &mut s);
+        let total = |l: &Lane| l.iter().sum::<f64>();
+        let mut out = [0.0; NUM_PARAMS];
+        for a in 0..3 {
+            out[TRANS + a] = total(&s.trans[a]);
+        }
+        // X_k, Y_k: subtree sums, children first (a parent's index is below its children's).
+        let mut x: [[f64; 3]; NUM_JOINTS] = s.z.map(|v| v.each_ref().map(total));
+        let mut y: [[f64; 3]; NUM_JOINTS] = s.b.map(|v| v.each_ref().map(total));
+        let bj = y;
+        for k in (0..NUM_JOINTS).rev() {
+            if let Some(par) = self.parents[k] {
+                debug_assert!(par < k);
+                for a in 0..3 {
+                    x[par][a] += x[k][a];
+                    y[par][a] += y[k][a];
+                }
+            }
+        }
+        for k in 0..NUM_JOINTS {
+            let [tx, ty, tz] = flat.tw[k];
+            let [yx, yy, yz] = y[k];
+            let lever = [x[k][0] - (ty * yz - tz * yy), x[k][1] - (tz * yx - tx * yz), x[k][2] - (tx * yy - ty * yx)];
+            for q in 0..3 {
+                let o = flat.omega[k][q];
+                let mut d = o[0] * lever[0] + o[1] * lever[1] + o[2] * lever[2];
+                if k > 0 {
+                    let (qk, df) = (&s.q[k - 1], &kin.df[k - 1]);
+                    for e in 0..9 {
+                        d += total(&qk[e]) * df[e][q];
+                    }
+                }
+                out[GLOBAL_ORIENT + 3 * k + q] = d;
+            }
+        }
+        for b in 0..NUM_BETAS {
+            let mut d = total(&s.shape[b]);
+            for j in 0..NUM_JOINTS {
+                for a in 0..3 {
+                    d += bj[j][a] * kin.dtk[j][a][b];
+                }
+            }
+            out[BETAS + b] = d;
+        }
+        out
+    }
+}
+
+/// The lane sums of every block with a non-zero g.
+#[inline(always)]
+pub(crate) fn sums_blocks<M: Madd>(blocks: &Blocks, betas: &[f64; NUM_BETAS], f: &Flat, g: &[[f64; 3]], s: &mut Sums) {
+    for (b, gb) in g.chunks(LANES).enumerate() {
+        let mut gl = [[0.0f64; LANES]; 3];
+        for (l, v) in gb.iter().enumerate() {
+            for a in 0..3 {
+                gl[a][l] = v[a];
+            }
+        }
+        if gl.iter().flatten().all(|&x| x == 0.0) {
+            continue;
+        }
+        let (pattern, data, _) = blocks.block(b);
+        let parts = block_vertex_parts::<M>(pattern, data, betas, f);
+        // Σ g, and per weighted joint Z_j += w (y × g), b_j += w g; M = Σ w R^w_j.
+        let mut m = [[0.0; LANES]; 9];
+        for a in 0..3 {
+            for l in 0..LANES {
+                s.trans[a][l] += gl[a][l];
+            }
+        }
+        for (wj, &j) in parts.w.iter().zip(&pattern.weighted) {
+            let j = j as usize;
+            let y = transformed::<M>(f, j, &parts.vp);
+            let (zj, bj) = (&mut s.z[j], &mut s.b[j]);
+            for l in 0..LANES {
+                let w = wj[l];
+                let cross = [
+                    y[1][l] * gl[2][l] - y[2][l] * gl[1][l],
+                    y[2][l] * gl[0][l] - y[0][l] * gl[2][l],
+                    y[0][l] * gl[1][l] - y[1][l] * gl[0][l],
+                ];
+                for a in 0..3 {
+                    zj[a][l] = M::madd(w, cross[a], zj[a][l]);
+                    bj[a][l] = M::madd(w, gl[a][l], bj[a][l]);
+                }
+            }
+            let r = &f.rw[j];
+            for e in 0..9 {
+                for l in 0..LANES {
+                    m[e][l] = M::madd(wj[l], r[e], m[e][l]);
+                }
+            }
+        }
+        // h = Mᵀ g.
+        let mut h = [[0.0; LANES]; 3];
+        for c in 0..3 {
+            for l in 0..LANES {
+                h[c][l] = M::madd(m[c][l], gl[0][l], M::madd(m[3 + c][l], gl[1][l], m[6 + c][l] * gl[2][l]));
+            }
+        }
+        for (&k, pd) in pattern.blocks.iter().zip(parts.pd.chunks_exact(27)) {
+            let qk = &mut s.q[k as usize];
+            for e in 0..9 {
+                for l in 0..LANES {
+                    qk[e][l] = M::madd(h[0][l], pd[e][l], M::madd(h[1][l], pd[9 + e][l], M::madd(h[2][l], pd[18 + e][l], qk[e][l])));
+                }
+            }
+        }
+        for c in 0..3 {
+            for b in 0..NUM_BETAS {
+                let sd = &parts.sd[c * NUM_BETAS + b];
+                for l in 0..LANES {
+                    s.shape[b][l] = M::madd(h[c][l], sd[l], s.shape[b][l]);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::LoadOptions;
+    use crate::testing::XorShift;
+
+    fn models() -> Vec<HandModel> {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/mano_format_small_right.pkl");
+        let opts = LoadOptions { fingertip_ids: Some([3, 7, 11, 15, 19]), ..Default::default() };
+        // The fixture (dense weights and posedirs), the built-in hand and its densified version.
+        vec![
+            HandModel::load(&path, &opts).unwrap(),
+            crate::builtin::load().unwrap(),
+            crate::testing::densified(crate::builtin::load().unwrap(), 7),
+        ]
+    }
+
+    fn random_params(rng: &mut XorShift) -> HandParams {
+        let phi: Vec<f64> = (0..NUM_PARAMS).map(|i| if i < 3 { 0.1 * rng.symmetric() } else { 0.8 * rng.symmetric() }).collect();
+        HandParams::try_from_slice(&phi).unwrap()
+    }
+
+    #[test]
+    fn the_vjp_equals_the_jacobians_product() {
+        let mut rng = XorShift::new(0x9e37_79b9_7f4a_7c15);
+        for model in models() {
+            for t in 0..4 {
+                let p = random_params(&mut rng);
+                // A dense gradient, and one zero on most blocks (the skipped ones).
+                let g: Vec<[f64; 3]> = (0..model.n_vertices)
+                    .map(|i| if t % 2 == 1 && i % 9 != 0 { [0.0; 3] } else { [rng.symmetric(), rng.symmetric(), rng.symmetric()] })
+                    .collect();
+                let (_, jac) = model.forward_with_jacobian(&p);
+                let want = jac.vertex_vjp(&g);
+                let scale = want.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+                // The dispatched build (AVX2 + FMA where the CPU has them) and the baseline one.
+                let baseline = model.vertex_vjp_with(&p, &g, super::sums_blocks::<crate::kernels::Separate>);
+                for got in [model.vertex_vjp(&p, &g), baseline] {
+                    for c in 0..NUM_PARAMS {
+                        assert!((got[c] - want[c]).abs() <= 1e-12 * scale.max(1.0), "column {c}: {} vs {}", got[c], want[c]);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_vjp_matches_finite_differences() {
+        // L = Σ_i g_i · v_i(φ); ∂L/∂φ_c by central differences (h = 1e-6), relative error ≤ 1e-6.
+        let mut rng = XorShift::new(0x51_7cc1_b727_220a);
+        let model = crate::testing::densified(crate::builtin::load().unwrap(), 3);
+        let p = random_params(&mut rng);
+        let g: Vec<[f64; 3]> = (0..model.n_vertices).map(|_| [rng.symmetric(), rng.symmetric(), rng.symmetric()]).collect();
+        let loss = |q: &HandParams| -> f64 {
+            model.forward(q).vertices.iter().zip(&g).map(|(v, gi)| v[0] * gi[0] + v[1] * gi[1] + v[2] * gi[2]).sum()
+        };
+        let got = model.vertex_vjp(&p, &g);
+        let x = p.to_vec();
+        for c in 0..NUM_PARAMS {
+            let h = 1e-6;
+            let at = |d: f64| {
+                let mut y = x.clone();
+                y[c] += d;
+                loss(&HandParams::try_from_slice(&y).unwrap())
+            };
+            let fd = (at(h) - at(-h)) / (2.0 * h);
+            assert!((got[c] - fd).abs() <= 1e-6 * fd.abs().max(1.0), "column {c}: {} vs {fd}", got[c]);
+        }
+    }
+}
