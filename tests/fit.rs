@@ -109,3 +109,26 @@ fn uncertainty_is_finite_zero_for_held_parameters_and_shrinks_with_events() {
     eprintln!("keypoint σ: {:.2} mm mean with {} events, {:.2} mm with {}", m_all / 21.0, all.len(), m_few / 21.0, few.len());
     assert!(m_few > m_all, "fewer events should pin the joints less");
 }
+
+/// A thread's fits reuse the buffers of its previous fit (`FitProblem` keeps them): a window
+/// fitted after another one gives exactly what it gives on a fresh thread.
+#[test]
+fn a_fit_after_another_equals_a_fit_on_a_fresh_thread() {
+    let model = hand_model::builtin::load().unwrap();
+    let sc = SimConfig::default();
+    let motion = Motion::new(&model, Gesture::Grab, 0.5, 0.45, 0.4, 21);
+    let sim = simulate(&model, &motion, &sc, 0.4, 21);
+    let cfg = FitConfig { max_iters: 6, ..FitConfig::default() };
+    let fit = |k: i64| {
+        let (t0, t1) = (66_667 * k, 66_667 * (k + 1));
+        let (p0, gt) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
+        fit_window(&model, &sc.camera, &sim.events.window(t0, t1), t0, t1, &p0, &perturb(&gt, 0.16, 7 + k as u64), &cfg).unwrap()
+    };
+    let fresh = std::thread::scope(|s| s.spawn(|| fit(3)).join().unwrap());
+    let _ = fit(1);
+    let _ = fit(2);
+    let after = fit(3);
+    assert_eq!(after.params, fresh.params);
+    assert_eq!(after.terms, fresh.terms);
+    assert_eq!(after.iterations, fresh.iterations);
+}
