@@ -49,6 +49,12 @@ fn main() {
         if let Some(v) = env("TOL") {
             cfg.tol_cost = v;
         }
+        if let Some(v) = env("EVENT_CAP") {
+            cfg.objective.event_cap = v as usize;
+        }
+        if let Some(v) = env("MIN_RADIUS") {
+            cfg.tr_min_radius = v;
+        }
         if std::env::var("REF_SAMPLES").is_ok() {
             cfg.objective.samples = evhandfit::interp::samples_reference();
         }

@@ -90,5 +90,27 @@ fn losses_and_flow_studies_write_their_tables() {
     assert!(!ok && err.contains("unknown scene type"), "{err}");
     let (ok, _, err) = run(&["study", "flow", "--out", s(&root.join("h")), "--lambda-smooth=-1"]);
     assert!(!ok && err.contains("--lambda-smooth"), "{err}");
+    let (ok, _, err) = run(&["study", "flow", "--out", s(&root.join("i")), "--tr-min-radius=-1"]);
+    assert!(!ok && err.contains("--tr-min-radius"), "{err}");
+    let (ok, _, err) = run(&["study", "noise", "--out", s(&root.join("j")), "--event-cap", "0"]);
+    assert!(!ok && err.contains("--event-cap"), "{err}");
+    // Our rows carry the settings in their names (and so in the journal's settings).
+    let (ok, out, err) = run(&[
+        "study",
+        "noise",
+        "--out",
+        s(&root.join("k")),
+        "--samples",
+        "1",
+        "--sigmas",
+        "0.2",
+        "--no-flownet",
+        "--tr-min-radius",
+        "0.05",
+        "--event-cap",
+        "2000",
+    ]);
+    assert!(ok, "{err}");
+    assert!(out.lines().next().unwrap().contains("[radius ≥ 0.05] [≤ 2000 events]"), "{out}");
     std::fs::remove_dir_all(&root).ok();
 }

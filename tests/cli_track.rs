@@ -161,6 +161,7 @@ fn bad_inputs_answer_with_one_line_errors() {
         (vec!["fit", "--sequence", sa, "--frame", "2", "--solver", "newton"], "unknown solver"),
         (vec!["fit", "--sequence", sa, "--frame", "2", "--smooth-scale", "1,2"], "takes 4 values"),
         (vec!["fit", "--sequence", sa, "--frame", "2", "--smooth-scale", "1,1,inf,1"], "finite and ≥ 0"),
+        (vec!["fit", "--sequence", sa, "--frame", "2", "--tr-min-radius", "0"], "--tr-min-radius must be"),
     ];
     for (args, expect) in cases {
         let (ok, _, err) = run(&args);

@@ -28,7 +28,8 @@ pub struct SolveArgs {
     /// Stop when an iteration changes the objective by at most this.
     #[arg(long)]
     pub tol: Option<f64>,
-    /// The trust region's smallest radius (parameter-scale units; it stops below it).
+    /// The trust region's smallest radius (parameter-scale units; it stops below it; default
+    /// 0.001, 0.05 for about half the iterations at some accuracy).
     #[arg(long)]
     pub tr_min_radius: Option<f64>,
     /// λ_CM.
@@ -113,6 +114,9 @@ impl SolveArgs {
             c.fit.tol_cost = t;
         }
         if let Some(r) = self.tr_min_radius {
+            if !(r.is_finite() && r > 0.0) {
+                bail!("--tr-min-radius must be finite and > 0 (got {r})");
+            }
             c.fit.tr_min_radius = r;
         }
         c.fit.fix_shape |= self.fix_shape;

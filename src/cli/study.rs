@@ -79,6 +79,12 @@ pub struct NoiseArgs {
     /// Per-group multipliers of our rows' motion prior: translation,rotation,articulation,shape.
     #[arg(long, value_delimiter = ',')]
     pub smooth_scale: Option<Vec<f64>>,
+    /// Our rows' trust-region smallest radius (default 0.001; 0.05: the fast setting).
+    #[arg(long)]
+    pub tr_min_radius: Option<f64>,
+    /// Our rows' event cap per window (default: the `fit` preset's 10 000).
+    #[arg(long)]
+    pub event_cap: Option<usize>,
     /// FlowNet weights for that row (default: the shipped ones).
     #[arg(long)]
     pub flownet_weights: Option<PathBuf>,
@@ -108,6 +114,12 @@ pub struct FlowArgs {
     /// Per-group multipliers of the fit's motion prior: translation,rotation,articulation,shape.
     #[arg(long, value_delimiter = ',')]
     pub smooth_scale: Option<Vec<f64>>,
+    /// The fit's trust-region smallest radius (default 0.001; 0.05: the fast setting).
+    #[arg(long)]
+    pub tr_min_radius: Option<f64>,
+    /// The fit's event cap per window (default: the `fit` preset's 10 000).
+    #[arg(long)]
+    pub event_cap: Option<usize>,
 }
 
 #[derive(Debug, Args)]
@@ -187,6 +199,20 @@ fn noise_config(a: &NoiseArgs, study: &str) -> Result<NoiseConfig> {
         for r in cfg.rows.iter_mut().filter(|r| r.name.starts_with("ours")) {
             r.fit.objective.smooth_scale = g;
             r.name += &format!(" [prior × {g:?}]");
+        }
+    }
+    if let Some(m) = a.tr_min_radius {
+        let m = min_radius(m)?;
+        for r in cfg.rows.iter_mut().filter(|r| r.name.starts_with("ours")) {
+            r.fit.tr_min_radius = m;
+            r.name += &format!(" [radius ≥ {m}]");
+        }
+    }
+    if let Some(n) = a.event_cap {
+        let n = event_cap(n)?;
+        for r in cfg.rows.iter_mut().filter(|r| r.name.starts_with("ours")) {
+            r.fit.objective.event_cap = n;
+            r.name += &format!(" [≤ {n} events]");
         }
     }
     if cfg.samples == 0 || cfg.sigmas.is_empty() {
@@ -328,6 +354,12 @@ fn run_flow(a: &FlowArgs) -> Result<()> {
     if let Some(v) = &a.smooth_scale {
         cfg.fit.objective.smooth_scale = super::common::group_scale(v)?;
     }
+    if let Some(m) = a.tr_min_radius {
+        cfg.fit.tr_min_radius = min_radius(m)?;
+    }
+    if let Some(n) = a.event_cap {
+        cfg.fit.objective.event_cap = event_cap(n)?;
+    }
     let shard = shard_of(&a.run)?;
     let model = hand_model::builtin::load()?;
     let journal = Journal::open(&a.run.out, "flow", &cfg, a.run.force)?;
@@ -435,4 +467,20 @@ fn save_merged<R: serde::Serialize + Clone>(
     }
     write_atomic(&out.join(format!("{study}.settings.json")), &serde_json::to_vec_pretty(settings)?, true)?;
     write_atomic(&out.join(format!("{study}.jsonl")), lines.as_bytes(), true)
+}
+
+/// A trust-region smallest radius from a flag: finite and > 0.
+fn min_radius(m: f64) -> Result<f64> {
+    if !(m.is_finite() && m > 0.0) {
+        bail!("--tr-min-radius must be finite and > 0 (got {m})");
+    }
+    Ok(m)
+}
+
+/// An event cap from a flag: at least one event.
+fn event_cap(n: usize) -> Result<usize> {
+    if n == 0 {
+        bail!("--event-cap must be at least 1");
+    }
+    Ok(n)
 }

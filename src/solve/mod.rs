@@ -65,7 +65,8 @@ pub struct FitConfig {
     /// Stop when a step changes the objective by at most this.
     pub tol_cost: f64,
     /// The trust region stops when its radius falls below this, in parameter-scale units
-    /// ([`parameter_scales`]: 0.05 = 0.5 mm of translation, 5 mrad of rotation).
+    /// ([`parameter_scales`]: 0.001 = 10 µm of translation, 0.1 mrad of rotation). 0.05 stops
+    /// at half the iterations, for 1–6 mm of accuracy (docs/PERFORMANCE.md, "Fitting").
     pub tr_min_radius: f64,
     /// Adam's step size.
     pub adam_lr: f64,
@@ -86,7 +87,7 @@ impl Default for FitConfig {
             solver: SolverKind::TrustRegion,
             max_iters: 100,
             tol_cost: 8e-5,
-            tr_min_radius: 0.05,
+            tr_min_radius: 1e-3,
             adam_lr: 0.005,
             fix_shape: false,
             trans_bound_m: 0.05,

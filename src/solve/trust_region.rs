@@ -52,7 +52,7 @@ impl BoxTrustRegion {
             radius: 1.0,
             max_radius: 8.0,
             tol_cost: 8e-5,
-            min_radius: 0.05,
+            min_radius: 1e-3,
             scale: scale.to_vec(),
             lower: lower.to_vec(),
             upper: upper.to_vec(),
