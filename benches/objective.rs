@@ -9,7 +9,7 @@ use evhandfit::flow::mesh::{MeshFlow, MeshFlowConfig};
 use evhandfit::interp::{samples_reference, RotationSpace};
 use evhandfit::iwe::Focus;
 use evhandfit::objective::cm::{cm_in, CmScratch};
-use evhandfit::objective::edge::{correspondences_sparse, edge_loss_with_gradient, EdgeConfig};
+use evhandfit::objective::edge::{correspondences_sparse, edge_loss_with_gradient, DepthAt, EdgeConfig};
 use evhandfit::objective::total::{objective_with_gradient_in, ObjectiveConfig, ObjectiveScratch};
 use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
 use hand_model::{builtin, HandModel, HandParams};
@@ -93,7 +93,7 @@ fn edge_value_and_gradient(b: Bencher) {
     let raster = evhandfit::raster::rasterize(&s.cfg.camera, &out1.vertices, &s.model.faces);
     // Given the IWE, the meshes and φ₁'s raster (which the objective shares with the mesh flow).
     b.bench_local(|| {
-        let corr = correspondences_sparse(&s.model, &s.cfg.camera, &out0.vertices, &out1, &raster, &sc.iwe[0], &ecfg);
+        let corr = correspondences_sparse(&s.model, &s.cfg.camera, &out0.vertices, &out1, &DepthAt::Raster(&raster), &sc.iwe[0], &ecfg);
         black_box(edge_loss_with_gradient(&s.model, &s.cfg.camera, &s.p1, &corr, ecfg.form))
     });
 }

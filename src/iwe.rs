@@ -66,25 +66,58 @@ pub fn voting_cells(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64) -
     (0..w.len()).map(|i| warped(w.x[i], w.y[i], tt[i], flow[i], t_ref).map(f64::floor)).collect()
 }
 
+/// How an event voted (see [`SparseIwe`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Voted {
+    /// Non-finite warped position, or a corner outside the image: no vote (`k` holds the
+    /// channel's offset).
+    Nothing,
+    /// On its cell's corner (fraction 0, 0): weight 1 at `k`.
+    One,
+    /// All four neighbours inside: `k`, `k + 1`, `k + W`, `k + W + 1`.
+    Four,
+    /// Some neighbours outside the image: each tested (`k` holds the channel's offset).
+    Border,
+}
+
 /// An IWE voted in place, for evaluations in a loop: the full image is kept across calls and
 /// only the pixels events voted into are written (and cleared at the next vote), so a vote, the
-/// variance and the voting adjoint cost O(events), not O(pixels). Each event's voting cell and
-/// fractional position are kept for the adjoint. [`warp_and_vote`] is a fresh one.
+/// variance and the voting adjoint cost O(events), not O(pixels). Σ I and Σ I² per channel are
+/// accumulated while voting (adding w to a pixel holding a adds w(2a + w) to Σ I²), so the
+/// variance needs no pass over the voted pixels; the list of voted pixels is built only when
+/// asked for ([`SparseIwe::support`]). Each event's voting cell and fractional position are
+/// kept for the adjoint. [`warp_and_vote`] is a fresh one.
 #[derive(Debug, Clone)]
 pub struct SparseIwe {
     /// The image (zero outside [`SparseIwe::support`]).
     pub iwe: Iwe,
-    support: Vec<u32>,
-    seen: Vec<bool>,
+    /// Per event: how it voted and the flat index (channel·W·H + y·W + x) of its cell's
+    /// top-left pixel (when inside the image).
+    voted: Vec<(Voted, u32)>,
     /// Per event: the voting cell (⌊x′⌋, ⌊y′⌋), or `i64::MIN` for a non-finite position.
     cell: Vec<[i64; 2]>,
     /// Per event: x′ − cell.
     frac: Vec<[f64; 2]>,
+    /// Per channel: Σ I, Σ I² of the last vote.
+    sums: [[f64; 2]; 2],
+    /// The voted pixels, built on first use after a vote.
+    support: std::cell::OnceCell<Vec<u32>>,
+    /// Scratch of [`SparseIwe::support`]: one flag per pixel and channel, all false between
+    /// calls.
+    seen: std::cell::RefCell<Vec<bool>>,
 }
 
 impl Default for SparseIwe {
     fn default() -> Self {
-        Self { iwe: Iwe::zeros(0, 0), support: vec![], seen: vec![], cell: vec![], frac: vec![] }
+        Self {
+            iwe: Iwe::zeros(0, 0),
+            voted: vec![],
+            cell: vec![],
+            frac: vec![],
+            sums: [[0.0; 2]; 2],
+            support: Default::default(),
+            seen: Default::default(),
+        }
     }
 }
 
@@ -107,90 +140,185 @@ impl SparseIwe {
     ) {
         if self.iwe.width != width || self.iwe.height != height {
             self.iwe = Iwe::zeros(width, height);
-            self.seen = vec![false; 2 * width * height];
-            self.support.clear();
+            self.voted.clear();
         }
-        for &k in &self.support {
-            self.iwe.data[k as usize] = 0.0;
-            self.seen[k as usize] = false;
-        }
-        self.support.clear();
-        // Every event gets its cell and fraction written below.
-        self.cell.resize(w.len(), [0; 2]);
-        self.frac.resize(w.len(), [0.0; 2]);
+        self.clear();
+        // Every event gets its cell, fraction and vote written below.
+        let n = w.len();
+        self.cell.resize(n, [0; 2]);
+        self.frac.resize(n, [0.0; 2]);
+        self.voted.resize(n, (Voted::Nothing, 0));
         let plane = width * height;
         let (wi, hi) = (width as i64, height as i64);
-        let (data, seen, support) = (&mut self.iwe.data, &mut self.seen, &mut self.support);
-        let mut add = |k: usize, wt: f64| {
-            data[k] += wt;
-            if !seen[k] {
-                seen[k] = true;
-                support.push(k as u32);
-            }
-        };
-        for (i, (cell, frac)) in self.cell.iter_mut().zip(self.frac.iter_mut()).enumerate() {
-            let [u, v] = warped(w.x[i], w.y[i], tt[i], flow[i], t_ref);
+        let data = &mut self.iwe.data[..];
+        let (xs, ys, ps, tt, flow) = (&w.x[..n], &w.y[..n], &w.p[..n], &tt[..n], &flow[..n]);
+        let (cell, frac, voted) = (&mut self.cell[..n], &mut self.frac[..n], &mut self.voted[..n]);
+        // Σ I and Σ I² per channel, accumulated without branching on the channel: each event's
+        // contributions e₁ = Σ w, e₂ = Σ w(2a + w) go to the ON sums times m and to the OFF sums
+        // times 1 − m (m = 1 for ON).
+        let (mut s1, mut s2) = ([0.0f64; 2], [0.0f64; 2]);
+        for i in 0..n {
+            let [u, v] = warped(xs[i], ys[i], tt[i], flow[i], t_ref);
             if !(u.is_finite() && v.is_finite()) {
-                *cell = [i64::MIN; 2];
-                *frac = [0.0; 2];
+                cell[i] = [i64::MIN; 2];
+                frac[i] = [0.0; 2];
+                voted[i] = (Voted::Nothing, 0);
                 continue;
             }
             let [u0, v0] = cells.map_or([floor_i(u) as i64, floor_i(v) as i64], |c| [c[i][0] as i64, c[i][1] as i64]);
             let (fu, fv) = (u - u0 as f64, v - v0 as f64);
-            *cell = [u0, v0];
-            *frac = [fu, fv];
-            let base = if w.p[i] { 0 } else { plane };
+            cell[i] = [u0, v0];
+            frac[i] = [fu, fv];
+            let on = ps[i];
+            let base = if on { 0 } else { plane };
+            let (e1, e2);
             if fu == 0.0 && fv == 0.0 {
                 // On the cell's corner (an event that does not move): all the weight on one
                 // pixel, the other three weights are exactly 0.
                 if u0 >= 0 && v0 >= 0 && u0 < wi && v0 < hi {
-                    add(base + v0 as usize * width + u0 as usize, 1.0);
+                    let k = base + v0 as usize * width + u0 as usize;
+                    let a = &mut data[k];
+                    (e1, e2) = (1.0, 2.0 * *a + 1.0);
+                    *a += 1.0;
+                    voted[i] = (Voted::One, k as u32);
+                } else {
+                    // Outside: no vote, but its neighbours inside still get the adjoint's reads.
+                    voted[i] = (Voted::Nothing, base as u32);
+                    continue;
                 }
-                continue;
-            }
-            let weights = [(1.0 - fu) * (1.0 - fv), fu * (1.0 - fv), (1.0 - fu) * fv, fu * fv];
-            if u0 >= 0 && v0 >= 0 && u0 + 1 < wi && v0 + 1 < hi {
-                // All four neighbours inside.
-                let k = base + v0 as usize * width + u0 as usize;
-                for (off, wt) in [0, 1, width, width + 1].into_iter().zip(weights) {
-                    add(k + off, wt);
+            } else {
+                let weights = [(1.0 - fu) * (1.0 - fv), fu * (1.0 - fv), (1.0 - fu) * fv, fu * fv];
+                if u0 >= 0 && v0 >= 0 && u0 + 1 < wi && v0 + 1 < hi {
+                    // All four neighbours inside.
+                    let k = base + v0 as usize * width + u0 as usize;
+                    let q = &mut data[k..k + width + 2];
+                    let (a, b) = q.split_at_mut(width);
+                    let [w00, w10, w01, w11] = weights;
+                    let [a00, a10, a01, a11] = [a[0], a[1], b[0], b[1]];
+                    e1 = (w00 + w10) + (w01 + w11);
+                    e2 = (w00 * (2.0 * a00 + w00) + w10 * (2.0 * a10 + w10)) + (w01 * (2.0 * a01 + w01) + w11 * (2.0 * a11 + w11));
+                    a[0] = a00 + w00;
+                    a[1] = a10 + w10;
+                    b[0] = a01 + w01;
+                    b[1] = a11 + w11;
+                    voted[i] = (Voted::Four, k as u32);
+                } else {
+                    voted[i] = (Voted::Border, base as u32);
+                    let (mut a1, mut a2) = (0.0, 0.0);
+                    for ((du, dv), wt) in [(0, 0), (1, 0), (0, 1), (1, 1)].into_iter().zip(weights) {
+                        let (x, y) = (u0 + du, v0 + dv);
+                        if x >= 0 && y >= 0 && x < wi && y < hi {
+                            let a = &mut data[base + y as usize * width + x as usize];
+                            a1 += wt;
+                            a2 += wt * (2.0 * *a + wt);
+                            *a += wt;
+                        }
+                    }
+                    (e1, e2) = (a1, a2);
                 }
-                continue;
             }
-            for ((du, dv), wt) in [(0, 0), (1, 0), (0, 1), (1, 1)].into_iter().zip(weights) {
-                let (x, y) = (u0 + du, v0 + dv);
-                if x >= 0 && y >= 0 && x < wi && y < hi {
-                    add(base + y as usize * width + x as usize, wt);
+            let m = on as u8 as f64;
+            s1[0] += m * e1;
+            s2[0] += m * e2;
+            s1[1] += (1.0 - m) * e1;
+            s2[1] += (1.0 - m) * e2;
+        }
+        self.sums = [[s1[0], s2[0]], [s1[1], s2[1]]];
+    }
+
+    /// Calls `f` with the flat index of each pixel event i voted into (up to four).
+    #[inline]
+    fn event_pixels(&self, i: usize, mut f: impl FnMut(usize)) {
+        let (width, height) = (self.iwe.width, self.iwe.height);
+        let (kind, k) = self.voted[i];
+        let k = k as usize;
+        match kind {
+            Voted::Nothing => {}
+            Voted::One => f(k),
+            Voted::Four => [0, 1, width, width + 1].into_iter().for_each(|o| f(k + o)),
+            Voted::Border => {
+                let [u0, v0] = self.cell[i];
+                for (du, dv) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                    let (x, y) = (u0 + du, v0 + dv);
+                    if x >= 0 && y >= 0 && x < width as i64 && y < height as i64 {
+                        f(k + y as usize * width + x as usize);
+                    }
                 }
             }
         }
     }
 
-    /// Flat indices `channel·W·H + y·W + x` that received votes, each once (every non-zero
-    /// pixel is among them).
+    /// Zeroes the pixels the last vote wrote.
+    fn clear(&mut self) {
+        let width = self.iwe.width;
+        for i in 0..self.voted.len() {
+            match self.voted[i] {
+                (Voted::Nothing, _) => {}
+                (Voted::One, k) => self.iwe.data[k as usize] = 0.0,
+                (Voted::Four, k) => {
+                    let k = k as usize;
+                    let d = &mut self.iwe.data[k..k + width + 2];
+                    d[0] = 0.0;
+                    d[1] = 0.0;
+                    d[width] = 0.0;
+                    d[width + 1] = 0.0;
+                }
+                (Voted::Border, _) => {
+                    let mut ks = [usize::MAX; 4];
+                    let mut n = 0;
+                    self.event_pixels(i, |k| {
+                        ks[n] = k;
+                        n += 1;
+                    });
+                    ks[..n].iter().for_each(|&k| self.iwe.data[k] = 0.0);
+                }
+            }
+        }
+        self.voted.clear();
+        self.sums = [[0.0; 2]; 2];
+        self.support.take();
+    }
+
+    /// Flat indices `channel·W·H + y·W + x` that received votes, each once, in the order the
+    /// events first voted into them (every non-zero pixel is among them, and maybe pixels voted
+    /// a zero weight). Built on first use after a vote, O(events).
     pub fn support(&self) -> &[u32] {
-        &self.support
+        self.support.get_or_init(|| {
+            let mut seen = self.seen.borrow_mut();
+            seen.resize(self.iwe.data.len(), false);
+            let mut out = Vec::new();
+            for i in 0..self.voted.len() {
+                self.event_pixels(i, |k| {
+                    if !seen[k] {
+                        seen[k] = true;
+                        out.push(k as u32);
+                    }
+                });
+            }
+            out.iter().for_each(|&k| seen[k as usize] = false);
+            out
+        })
     }
 
     /// Pixel indices `y·W + x` that received votes in either channel, each once.
-    pub fn pixels(&self) -> impl Iterator<Item = usize> + '_ {
+    pub fn pixels(&self) -> impl Iterator<Item = usize> {
         let plane = self.iwe.width * self.iwe.height;
-        self.support.iter().map(|&k| k as usize).filter(move |&k| k < plane || !self.seen[k - plane]).map(move |k| k % plane)
+        let support = self.support();
+        // The ON channel's flags of the support scratch mark the ON pixels; the OFF pixels
+        // among them are left out.
+        let mut on = self.seen.borrow_mut();
+        support.iter().filter(|&&k| (k as usize) < plane).for_each(|&k| on[k as usize] = true);
+        let pixels: Vec<usize> = support.iter().map(|&k| k as usize).filter(|&k| k < plane || !on[k - plane]).map(|k| k % plane).collect();
+        support.iter().filter(|&&k| (k as usize) < plane).for_each(|&k| on[k as usize] = false);
+        pixels.into_iter()
     }
 
-    /// Variance focus and channel means ([`variance_and_means`]) from the support only.
+    /// Variance focus and channel means ([`variance_and_means`]) from the sums kept by the vote:
+    /// Var = Σ_c (Σ I_c² − N μ_c²) / 2N, μ_c = Σ I_c / N.
     pub fn variance_and_means(&self) -> (f64, [f64; 2]) {
-        let plane = self.iwe.width * self.iwe.height;
-        let n = plane as f64;
-        let (mut s, mut s2) = ([0.0; 2], [0.0; 2]);
-        for &k in &self.support {
-            let x = self.iwe.data[k as usize];
-            let c = (k as usize >= plane) as usize;
-            s[c] += x;
-            s2[c] += x * x;
-        }
-        let mu = [s[0] / n, s[1] / n];
-        let var = (0..2).map(|c| (s2[c] - n * mu[c] * mu[c]) / (2.0 * n)).sum();
+        let n = (self.iwe.width * self.iwe.height) as f64;
+        let mu = self.sums.map(|[s, _]| s / n);
+        let var = (0..2).map(|c| (self.sums[c][1] - n * mu[c] * mu[c]) / (2.0 * n)).sum();
         (var, mu)
     }
 
@@ -200,37 +328,73 @@ impl SparseIwe {
     /// are read), with the voting cells of the vote.
     pub fn adjoint_with(&self, w: &Window<'_>, tt: &[f64], t_ref: f64, grad: impl Fn(usize) -> f64, out: &mut Vec<[f64; 2]>) {
         out.clear();
-        out.extend((0..w.len()).map(|i| self.event_adjoint(i, w.p[i], tt[i], t_ref, &grad)));
+        out.extend((0..w.len()).map(|i| self.event_adjoint(i, tt[i], t_ref, &grad)));
     }
 
-    /// ∂L/∂F_i of event i alone (polarity `p`, normalised time `tt`), as [`Self::adjoint_with`]
-    /// computes it: for callers that need it only for some events.
+    /// ∂L/∂F_i of event i alone (normalised time `tt`), as [`Self::adjoint_with`] computes it:
+    /// for callers that need it only for some events.
     #[inline]
-    pub fn event_adjoint(&self, i: usize, p: bool, tt: f64, t_ref: f64, grad: &impl Fn(usize) -> f64) -> [f64; 2] {
+    pub fn event_adjoint(&self, i: usize, tt: f64, t_ref: f64, grad: &impl Fn(usize) -> f64) -> [f64; 2] {
+        let [g00, g10, g01, g11] = match self.voted[i] {
+            (Voted::Four, k) => {
+                let (k, width) = (k as usize, self.iwe.width);
+                [grad(k), grad(k + 1), grad(k + width), grad(k + width + 1)]
+            }
+            _ => match self.neighbours(i) {
+                Some(ks) => ks.map(|k| k.map_or(0.0, grad)),
+                None => return [0.0; 2],
+            },
+        };
+        self.chain(i, tt, t_ref, [g10 - g00, g11 - g01, g01 - g00, g11 - g10])
+    }
+
+    /// [`Self::event_adjoint`] for G = ∂Var/∂I = (I − μ_c)/N scaled by `scale`: inside the image
+    /// the means cancel in the differences the bilinear derivative takes, so only the four
+    /// pixels are read.
+    #[inline]
+    pub fn variance_event_adjoint(&self, i: usize, tt: f64, t_ref: f64, mu: [f64; 2], scale: f64) -> [f64; 2] {
+        let d = &self.iwe.data;
+        match self.voted[i] {
+            (Voted::Four, k) => {
+                let (k, width) = (k as usize, self.iwe.width);
+                let (i00, i10, i01, i11) = (d[k], d[k + 1], d[k + width], d[k + width + 1]);
+                self.chain(i, tt, t_ref, [scale * (i10 - i00), scale * (i11 - i01), scale * (i01 - i00), scale * (i11 - i10)])
+            }
+            _ => {
+                let plane = self.iwe.width * self.iwe.height;
+                self.event_adjoint(i, tt, t_ref, &|k: usize| scale * (d[k] - mu[(k >= plane) as usize]))
+            }
+        }
+    }
+
+    /// The flat indices of event i's four bilinear neighbours (`None` outside the image), or
+    /// `None` for an event without a vote.
+    fn neighbours(&self, i: usize) -> Option<[Option<usize>; 4]> {
         let (width, height) = (self.iwe.width, self.iwe.height);
-        let (wi, hi) = (width as i64, height as i64);
         let [u0, v0] = self.cell[i];
         if u0 == i64::MIN {
-            return [0.0; 2];
+            return None;
         }
-        let [fu, fv] = self.frac[i];
-        let base = if p { 0 } else { width * height };
-        let [g00, g10, g01, g11] = if u0 >= 0 && v0 >= 0 && u0 + 1 < wi && v0 + 1 < hi {
-            let k = base + v0 as usize * width + u0 as usize;
-            [grad(k), grad(k + 1), grad(k + width), grad(k + width + 1)]
-        } else {
-            [(0, 0), (1, 0), (0, 1), (1, 1)].map(|(du, dv)| {
-                let (x, y) = (u0 + du, v0 + dv);
-                if x >= 0 && y >= 0 && x < wi && y < hi {
-                    grad(base + y as usize * width + x as usize)
-                } else {
-                    0.0
-                }
-            })
+        let base = match self.voted[i] {
+            // A vote inside the image: the channel from the cell's index.
+            (Voted::Four | Voted::One, k) => (k as usize / (width * height)) * width * height,
+            // Border votes and corners outside the image keep the channel's offset.
+            (Voted::Border | Voted::Nothing, base) => base as usize,
         };
-        // ∂w/∂u and ∂w/∂v of the four bilinear weights.
-        let du = (1.0 - fv) * (g10 - g00) + fv * (g11 - g01);
-        let dv = (1.0 - fu) * (g01 - g00) + fu * (g11 - g10);
+        Some([(0, 0), (1, 0), (0, 1), (1, 1)].map(|(du, dv)| {
+            let (x, y) = (u0 + du, v0 + dv);
+            (x >= 0 && y >= 0 && x < width as i64 && y < height as i64).then(|| base + y as usize * width + x as usize)
+        }))
+    }
+
+    /// ∂L/∂F_i from the differences [g10 − g00, g11 − g01, g01 − g00, g11 − g10] of ∂L/∂I at
+    /// event i's neighbours: ∂L/∂u = (1 − f_v)(g10 − g00) + f_v (g11 − g01), ∂L/∂v likewise,
+    /// times ∂x′/∂F = t_ref − t̃.
+    #[inline]
+    fn chain(&self, i: usize, tt: f64, t_ref: f64, d: [f64; 4]) -> [f64; 2] {
+        let [fu, fv] = self.frac[i];
+        let du = (1.0 - fv) * d[0] + fv * d[1];
+        let dv = (1.0 - fu) * d[2] + fu * d[3];
         let s = t_ref - tt;
         [s * du, s * dv]
     }
@@ -359,6 +523,12 @@ mod tests {
         sp.adjoint_with(&w, &tt, 1.0, |k| gi.data[k], &mut a);
         sp.adjoint_with(&w, &tt, 1.0, |k| (sp.iwe.data[k] - mu[k / plane]) / plane as f64, &mut b);
         assert!(a.iter().flatten().zip(b.iter().flatten()).all(|(x, y)| (x - y).abs() < 1e-15));
+        // The variance's own adjoint (the means cancel inside the image) gives the same.
+        let scale = a.iter().flatten().fold(0.0f64, |m, x| m.max(x.abs()));
+        for (i, ai) in a.iter().enumerate() {
+            let c = sp.variance_event_adjoint(i, tt[i], 1.0, mu, 1.0 / plane as f64);
+            assert!((c[0] - ai[0]).abs() <= 1e-13 * scale && (c[1] - ai[1]).abs() <= 1e-13 * scale, "event {i}: {c:?} vs {ai:?}");
+        }
     }
 
     /// An in-place IWE reused for different votes equals a fresh one (values, support and

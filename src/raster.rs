@@ -282,34 +282,56 @@ pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], o
 }
 
 /// A set of image pixels (for [`rasterize_at_into`]), sorted by flat index y·W + x, with for
-/// every image pixel the position of the first set pixel at or after it: a triangle row finds
-/// its first set pixel in one lookup.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
+/// every pixel of the set's bounding box the position of the first set pixel at or after it: a
+/// triangle row finds its first set pixel in one lookup.
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct PixelSet {
+    /// Image width.
     width: usize,
+    /// The bounding box [x0, x0 + bw) × [y0, y0 + bh) of the set (empty set: all 0).
+    x0: usize,
+    y0: usize,
+    bw: usize,
+    bh: usize,
     /// Flat indices y·W + x, ascending, each once.
     pixels: Vec<u32>,
-    /// `next[k]`: the number of set pixels below flat index k (W·H + 1 entries).
+    /// Their columns x, as the scan's f64.
+    columns: Vec<f64>,
+    /// `next[j]`: the number of set pixels before box pixel j = (y − y0)·bw + (x − x0) in the
+    /// box's row-major order (bw·bh + 1 entries).
     next: Vec<u32>,
 }
 
 impl PixelSet {
     /// The pixels (flat y·W + x) of a `width`×`height` image among `pixels`, each once; those
-    /// outside the image are left out. O(W·H): built once per set.
+    /// outside the image are left out. O(pixels + the set's bounding box): built once per set.
     pub fn new(width: usize, height: usize, pixels: &[u32]) -> Self {
         let n = width * height;
-        let mut member = vec![false; n];
-        pixels.iter().filter(|&&k| (k as usize) < n).for_each(|&k| member[k as usize] = true);
-        let mut next = Vec::with_capacity(n + 1);
-        let mut sorted = Vec::new();
-        for (k, &m) in member.iter().enumerate() {
-            next.push(sorted.len() as u32);
-            if m {
-                sorted.push(k as u32);
+        let inside = || pixels.iter().map(|&k| k as usize).filter(|&k| k < n);
+        let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+        for k in inside() {
+            let (x, y) = (k % width, k / width);
+            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+        }
+        if x0 > x1 {
+            return Self { width, next: vec![0], ..Self::default() };
+        }
+        let (bw, bh) = (x1 + 1 - x0, y1 + 1 - y0);
+        let mut member = vec![false; bw * bh];
+        inside().for_each(|k| member[(k / width - y0) * bw + (k % width - x0)] = true);
+        let mut next = Vec::with_capacity(bw * bh + 1);
+        let (mut sorted, mut columns) = (Vec::new(), Vec::new());
+        for (r, row) in member.chunks_exact(bw).enumerate() {
+            for (c, &m) in row.iter().enumerate() {
+                next.push(sorted.len() as u32);
+                if m {
+                    sorted.push(((y0 + r) * width + x0 + c) as u32);
+                    columns.push((x0 + c) as f64);
+                }
             }
         }
         next.push(sorted.len() as u32);
-        Self { width, pixels: sorted, next }
+        Self { width, x0, y0, bw, bh, pixels: sorted, columns, next }
     }
 
     /// The pixels, ascending; position i is slot i of a [`PointRaster`].
@@ -320,8 +342,19 @@ impl PixelSet {
     /// The slot of pixel k (flat y·W + x), if the set holds it.
     #[inline]
     pub fn slot(&self, k: u32) -> Option<usize> {
-        let i = *self.next.get(k as usize)? as usize;
+        let (x, y) = (k as usize % self.width.max(1), k as usize / self.width.max(1));
+        if x < self.x0 || y < self.y0 || x >= self.x0 + self.bw || y >= self.y0 + self.bh {
+            return None;
+        }
+        let i = self.next[(y - self.y0) * self.bw + (x - self.x0)] as usize;
         (self.pixels.get(i) == Some(&k)).then_some(i)
+    }
+
+    /// The positions of row y's set pixels in the columns x[0]..=x[1] (inside the box).
+    #[inline]
+    fn span(&self, y: usize, x: [isize; 2]) -> (usize, usize) {
+        let r = (y - self.y0) * self.bw;
+        (self.next[r + x[0] as usize - self.x0] as usize, self.next[r + x[1] as usize - self.x0 + 1] as usize)
     }
 }
 
@@ -356,30 +389,28 @@ pub fn rasterize_at_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]]
     out.cells.clear();
     out.cells.resize(set.pixels.len(), Cell { s: 0.0, la: 0.0, lb: 0.0, tri: NONE });
     out.tri_iz.resize(faces.len(), [0.0; 3]);
-    let rows = set.next.len().saturating_sub(1) / set.width.max(1);
-    let clip = [0, set.width as isize - 1, 0, rows as isize - 1];
+    if set.pixels.is_empty() {
+        return;
+    }
+    let clip = [set.x0 as isize, (set.x0 + set.bw) as isize - 1, set.y0 as isize, (set.y0 + set.bh) as isize - 1];
     let PointRaster { cells, tri_iz, proj } = out;
-    // The positions of row y's set pixels in columns x[0]..=x[1].
-    let span =
-        |y: usize, x: [isize; 2]| (set.next[y * set.width + x[0] as usize] as usize, set.next[y * set.width + x[1] as usize + 1] as usize);
     // Triangles whose box holds no set pixel are skipped before their edge functions.
     let wants = |x: [isize; 2], y: [isize; 2]| {
         (y[0] as usize..y[1] as usize + 1).any(|py| {
-            let (first, end) = span(py, x);
+            let (first, end) = set.span(py, x);
             first < end
         })
     };
     for_each_triangle(proj, faces, clip, tri_iz, wants, |tri| {
         for py in tri.y[0] as usize..tri.y[1] as usize + 1 {
-            let (first, end) = span(py, tri.x);
+            let (first, end) = set.span(py, tri.x);
             if first == end {
                 continue;
             }
-            let row = py * set.width;
             let (ra, rb) = tri.row(py as f64);
             let mut entered = false;
-            for (&k, cell) in set.pixels[first..end].iter().zip(&mut cells[first..end]) {
-                if tri.cover(cell, (k as usize - row) as f64, ra, rb) {
+            for (&x, cell) in set.columns[first..end].iter().zip(&mut cells[first..end]) {
+                if tri.cover(cell, x, ra, rb) {
                     entered = true;
                 } else if entered {
                     break;
@@ -485,6 +516,24 @@ mod tests {
             assert!(covered > 50, "trial {trial}: {covered} covered pixels in the set");
             assert_eq!(out.coverage(), covered);
             assert_eq!(set.slot(n as u32 + 7), None);
+            // A small clustered set (the vertices' own pixels, as the edge term's visibility
+            // reads them): its table covers only its bounding box.
+            let at_vertices: Vec<u32> = v
+                .iter()
+                .map(|x| cam.pinhole_project(x))
+                .filter(|q| q[0] >= 0.0 && q[1] >= 0.0 && q[0] < 345.5 && q[1] < 259.5)
+                .map(|q| q[1].round() as u32 * 346 + q[0].round() as u32)
+                .collect();
+            let small = PixelSet::new(346, 260, &at_vertices);
+            rasterize_at_into(&cam, &v, &model.faces, &small, &mut out);
+            assert!(small.pixels().len() > 100);
+            for (i, &k) in small.pixels().iter().enumerate() {
+                assert_eq!(small.slot(k), Some(i));
+                assert_eq!(out.hit(i), dense.at(k as usize % 346, k as usize / 346), "trial {trial}, vertex pixel {k}");
+            }
+            // Pixels outside its box, or in it but not in the set, have no slot.
+            assert_eq!(small.slot(0), None);
+            assert!((0..n as u32).filter(|k| !small.pixels().contains(k)).step_by(97).all(|k| small.slot(k).is_none()));
         }
     }
 

@@ -91,6 +91,16 @@ pub struct MeshFlow {
     set_generation: u64,
     camera: Camera,
     out: HandOutput,
+    /// Buffers of the adjoint.
+    adjoint_scratch: std::cell::RefCell<AdjointScratch>,
+}
+
+/// Buffers of [`MeshFlow::adjoint_sparse_with`]: ∂L/∂S (then ∂L/∂P) of every sample's vertices,
+/// and one sample's ∂L/∂X.
+#[derive(Debug, Clone, Default)]
+struct AdjointScratch {
+    gs: Vec<[f64; 2]>,
+    gx: Vec<[f64; 3]>,
 }
 
 impl Default for MeshFlow {
@@ -109,6 +119,7 @@ impl Default for MeshFlow {
             set_generation: 0,
             camera: Camera { fx: 1.0, fy: 1.0, cx: 0.0, cy: 0.0, width: 0, height: 0, distortion: Default::default() },
             out: HandOutput::default(),
+            adjoint_scratch: Default::default(),
         }
     }
 }
@@ -374,8 +385,12 @@ impl MeshFlow {
         let n = self.samples.len();
         let nv = self.samples.first().map_or(0, |s| s.vertices.len());
         let w = self.field.width.max(1);
-        // ∂L/∂S_k[v] = Σ_x (m_k b_j / M)(x) G(x).
-        let mut gs = vec![vec![[0.0f64; 2]; nv]; n];
+        // ∂L/∂S_k[v] = Σ_x (m_k b_j / M)(x) G(x), sample k's vertices at k·nv.. in one buffer
+        // kept between calls.
+        let mut scratch = self.adjoint_scratch.borrow_mut();
+        let AdjointScratch { gs, gx } = &mut *scratch;
+        gs.clear();
+        gs.resize(n * nv, [0.0; 2]);
         for &(p, g) in grad {
             let m = self.count.get(p as usize).copied().unwrap_or(0);
             if m == 0 {
@@ -383,7 +398,7 @@ impl MeshFlow {
             }
             let inv = 1.0 / m as f64;
             let slot = self.slot(p);
-            for (s, gk) in self.samples.iter().zip(gs.iter_mut()) {
+            for (s, gk) in self.samples.iter().zip(gs.chunks_exact_mut(nv.max(1))) {
                 if let Some((t, b)) = s.hit(p, w, slot) {
                     let f = faces[t as usize];
                     for j in 0..3 {
@@ -394,37 +409,41 @@ impl MeshFlow {
                 }
             }
         }
-        // S_L = S_{L−1}; S_k = (P_L − P_k)/(1 − c_k).
-        let mut gp = vec![vec![[0.0f64; 2]; nv]; n];
+        // S_L = S_{L−1}; S_k = (P_L − P_k)/(1 − c_k): ∂L/∂P_k = −∂L/∂S_k/(1 − c_k) for k < L,
+        // ∂L/∂P_L = Σ_{k<L} ∂L/∂S_k/(1 − c_k), written over ∂L/∂S in place.
         if n >= 2 {
-            let last = std::mem::take(&mut gs[n - 1]);
-            for (a, b) in gs[n - 2].iter_mut().zip(&last) {
+            let (head, last) = gs.split_at_mut((n - 1) * nv);
+            for (a, b) in head[(n - 2) * nv..].iter_mut().zip(last.iter()) {
                 a[0] += b[0];
                 a[1] += b[1];
             }
-            for k in 0..n - 1 {
-                let inv = 1.0 / (1.0 - self.samples[k].c);
-                for v in 0..nv {
-                    let g = [gs[k][v][0] * inv, gs[k][v][1] * inv];
-                    gp[n - 1][v][0] += g[0];
-                    gp[n - 1][v][1] += g[1];
-                    gp[k][v][0] -= g[0];
-                    gp[k][v][1] -= g[1];
+            let inv: Vec<f64> = self.samples[..n - 1].iter().map(|s| 1.0 / (1.0 - s.c)).collect();
+            for v in 0..nv {
+                let mut acc = [0.0f64; 2];
+                for (k, &inv) in inv.iter().enumerate() {
+                    let q = &mut head[k * nv + v];
+                    let g = [q[0] * inv, q[1] * inv];
+                    acc[0] += g[0];
+                    acc[1] += g[1];
+                    *q = [-g[0], -g[1]];
                 }
+                last[v] = acc;
             }
+        } else {
+            gs.fill([0.0; 2]);
         }
         let (mut g0, mut g1) = ([0.0; NUM_PARAMS], [0.0; NUM_PARAMS]);
-        let mut gx = vec![[0.0; 3]; nv];
+        gx.resize(nv, [0.0; 3]);
         for (k, s) in self.samples.iter().enumerate() {
             if !phi0 && s.c == 0.0 {
                 // φ(0) = φ₀: nothing of this sample reaches φ₁.
                 continue;
             }
-            for ((o, x), g) in gx.iter_mut().zip(&s.vertices).zip(&gp[k]) {
+            for ((o, x), g) in gx.iter_mut().zip(&s.vertices).zip(&gs[k * nv..(k + 1) * nv]) {
                 let (_, j) = self.camera.pinhole_project_with_jacobian(x);
                 *o = std::array::from_fn(|a| j[0][a] * g[0] + j[1][a] * g[1]);
             }
-            let gphi = model.vertex_vjp(&s.params, &gx);
+            let gphi = model.vertex_vjp(&s.params, gx);
             let (a, b) = s.interp.vjp(&gphi);
             for i in 0..NUM_PARAMS {
                 g0[i] += a[i];

@@ -58,15 +58,68 @@ pub fn cm_from_field_in(
 /// Buffers of the CM term, reused across evaluations (see [`cm_in`]).
 #[derive(Debug, Clone, Default)]
 pub struct CmScratch {
+    /// The window the per-window buffers below were built for: (t0, t1, image width and
+    /// height, t, x, y).
+    window: (i64, i64, usize, usize, Vec<i64>, Vec<u16>, Vec<u16>),
+    /// Per event: t̃ = (t − t0)/(t1 − t0).
     tt: Vec<f64>,
+    /// Per image pixel (and one for outside): its slot while the slots are built, otherwise
+    /// `u32::MAX`.
+    slot_map: Vec<u32>,
+    /// Per event: the index of its pixel among the window's distinct event pixels.
+    event_slot: Vec<u32>,
+    /// The distinct event pixels (y·W + x, `u32::MAX` outside the image), in the order the
+    /// events first reach them.
+    slot_pixel: Vec<u32>,
+    /// Per distinct pixel: the flow there, whether the flow covers it, and ∂L/∂F there.
+    slot_flow: Vec<[f64; 2]>,
+    slot_covered: Vec<bool>,
+    slot_grad: Vec<[f64; 2]>,
+    /// Per event: the flow at its pixel.
     flow: Vec<[f64; 2]>,
     /// The forward (t_ref = 1) and backward (t_ref = 0) IWE of the last evaluation.
     pub iwe: [SparseIwe; 2],
-    grad_img: Vec<[f64; 2]>,
-    listed: Vec<bool>,
     /// ∂L/∂F of the last evaluation at the covered pixels that hold events, each once:
     /// (y·W + x, ∂L/∂F(x)). Zero elsewhere.
     pub grad: Vec<(u32, [f64; 2])>,
+}
+
+impl CmScratch {
+    /// Builds the per-window buffers (normalised times, each event's pixel slot) unless they
+    /// are for this window already (a solver evaluates one window many times).
+    fn prepare_window(&mut self, w: &Window<'_>, t0: i64, t1: i64, width: usize, height: usize) {
+        let (ct0, ct1, cw, ch, t, x, y) = &self.window;
+        if (*ct0, *ct1, *cw, *ch) == (t0, t1, width, height)
+            && t[..] == w.t[..]
+            && x[..] == w.x[..]
+            && y[..] == w.y[..]
+            && self.event_slot.len() == w.len()
+        {
+            return;
+        }
+        let span = (t1 - t0).max(1) as f64;
+        self.tt.clear();
+        self.tt.extend(w.t.iter().map(|&t| (t - t0) as f64 / span));
+        // Slots by first appearance (the order the gradient list keeps), through a per-pixel
+        // map (entry W·H for the pixels outside the image), reset afterwards.
+        let plane = width * height;
+        self.slot_map.resize(plane + 1, u32::MAX);
+        self.slot_pixel.clear();
+        self.event_slot.clear();
+        for i in 0..w.len() {
+            let (x, y) = (w.x[i] as usize, w.y[i] as usize);
+            let k = if x < width && y < height { y * width + x } else { plane };
+            if self.slot_map[k] == u32::MAX {
+                self.slot_map[k] = self.slot_pixel.len() as u32;
+                self.slot_pixel.push(if k < plane { k as u32 } else { u32::MAX });
+            }
+            self.event_slot.push(self.slot_map[k]);
+        }
+        for &k in &self.slot_pixel {
+            self.slot_map[if k == u32::MAX { plane } else { k as usize }] = u32::MAX;
+        }
+        self.window = (t0, t1, width, height, w.t.to_vec(), w.x.to_vec(), w.y.to_vec());
+    }
 }
 
 /// A focus measure's gradient ∂f/∂I: the variance's from its channel means, or an image.
@@ -88,19 +141,23 @@ pub fn cm_in(
 ) -> CmValue {
     let (width, height) = (field.width, field.height);
     let plane = width * height;
-    let span = (t1 - t0).max(1) as f64;
-    sc.tt.clear();
-    sc.tt.extend(w.t.iter().map(|&t| (t - t0) as f64 / span));
-    sc.flow.clear();
-    sc.flow.extend((0..w.len()).map(|i| field.at(w.x[i] as usize, w.y[i] as usize)));
-    if sc.grad_img.len() != plane {
-        sc.grad_img = vec![[0.0; 2]; plane];
-        sc.listed = vec![false; plane];
+    sc.prepare_window(w, t0, t1, width, height);
+    // The flow at each distinct event pixel, then at each event.
+    let at = |k: u32| if k == u32::MAX { ([0.0; 2], false) } else { (field.flow[k as usize], field.covered[k as usize]) };
+    sc.slot_flow.clear();
+    sc.slot_covered.clear();
+    for &k in &sc.slot_pixel {
+        let (f, c) = at(k);
+        sc.slot_flow.push(f);
+        sc.slot_covered.push(c);
     }
-    sc.grad.clear();
+    sc.slot_grad.clear();
+    sc.slot_grad.resize(sc.slot_pixel.len(), [0.0; 2]);
+    sc.flow.clear();
+    sc.flow.extend(sc.event_slot.iter().map(|&j| sc.slot_flow[j as usize]));
     let mut f = [0.0; 2];
     for (slot, t_ref) in [(0usize, 1.0), (1, 0.0)] {
-        let CmScratch { tt, flow, iwe, grad_img, listed, grad, .. } = &mut *sc;
+        let CmScratch { tt, flow, iwe, event_slot, slot_covered, slot_grad, .. } = &mut *sc;
         let img = &mut iwe[slot];
         img.vote(w, tt, flow, t_ref, width, height, cells.map(|c| &c[slot][..]));
         // ∂f/∂I: the variance's (I − μ_c)/N is evaluated where events voted, the other
@@ -113,30 +170,24 @@ pub fn cm_in(
             (value, FocusGradient::Image(gi))
         };
         f[slot] = value;
-        let (data, n) = (&img.iwe.data, plane as f64);
-        let grad_at = |k: usize| match &gradient {
-            FocusGradient::Variance(mu) => (data[k] - mu[(k >= plane) as usize]) / n,
-            FocusGradient::Image(gi) => gi.data[k],
-        };
+        let inv_n = 1.0 / plane as f64;
         // L = −f: ∂L/∂F_i = −∂f/∂F_i, accumulated at the event's pixel; only events on the
         // hand (where the flow has a derivative) need the voting adjoint.
-        for i in 0..w.len() {
-            let k = w.y[i] as usize * width + w.x[i] as usize;
-            if k < plane && field.covered[k] {
-                let g = img.event_adjoint(i, w.p[i], tt[i], t_ref, &grad_at);
-                grad_img[k][0] -= g[0];
-                grad_img[k][1] -= g[1];
-                if !listed[k] {
-                    listed[k] = true;
-                    grad.push((k as u32, [0.0; 2]));
-                }
+        for (i, &j) in event_slot.iter().enumerate() {
+            let j = j as usize;
+            if slot_covered[j] {
+                let g = match &gradient {
+                    FocusGradient::Variance(mu) => img.variance_event_adjoint(i, tt[i], t_ref, *mu, inv_n),
+                    FocusGradient::Image(gi) => img.event_adjoint(i, tt[i], t_ref, &|q| gi.data[q]),
+                };
+                slot_grad[j][0] -= g[0];
+                slot_grad[j][1] -= g[1];
             }
         }
     }
-    for (k, g) in sc.grad.iter_mut() {
-        *g = std::mem::take(&mut sc.grad_img[*k as usize]);
-        sc.listed[*k as usize] = false;
-    }
+    sc.grad.clear();
+    let CmScratch { slot_pixel, slot_covered, slot_grad, grad, .. } = &mut *sc;
+    grad.extend(slot_pixel.iter().zip(slot_covered.iter()).zip(slot_grad.iter()).filter(|((_, &c), _)| c).map(|((&k, _), &g)| (k, g)));
     CmValue { loss: -(f[0] + f[1]), focus_fw: f[0], focus_bw: f[1] }
 }
 

@@ -24,7 +24,7 @@ use hand_model::{HandJacobian, HandModel, HandOutput, HandParams, NUM_PARAMS};
 
 use crate::camera::Camera;
 use crate::iwe::{Iwe, SparseIwe};
-use crate::raster::{rasterize, Raster};
+use crate::raster::{rasterize, rasterize_at_into, PixelSet, PointRaster, Raster};
 
 /// Which edge term.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -67,8 +67,54 @@ pub struct Correspondence {
     pub weight: f64,
 }
 
-/// Visible vertices: front-facing and not occluded in `raster`.
-fn visible(cam: &Camera, out: &HandOutput, normals: &[[f64; 3]], raster: &Raster) -> Vec<bool> {
+/// Where a visibility test reads φ₁'s front-most depth: a raster over the mesh's box, or a
+/// point raster at the vertices' own pixels ([`DepthAt::at_vertices`]), which sees the same
+/// depths there for less work.
+pub enum DepthAt<'a> {
+    /// A dense raster.
+    Raster(&'a Raster),
+    /// A point raster and its pixel set.
+    Points(PixelSet, PointRaster),
+}
+
+impl DepthAt<'_> {
+    /// The point raster of `vertices` at their rounded projections inside the image (what
+    /// [`visible`] reads).
+    pub fn at_vertices(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]]) -> Self {
+        let (w, h) = (cam.width as usize, cam.height as usize);
+        let pixels: Vec<u32> = vertices
+            .iter()
+            .filter(|x| x[2] > 1e-3)
+            .filter_map(|x| {
+                let p = cam.pinhole_project(x);
+                let (px, py) = (p[0].round(), p[1].round());
+                (px >= 0.0 && py >= 0.0 && px < w as f64 && py < h as f64).then(|| py as u32 * w as u32 + px as u32)
+            })
+            .collect();
+        let set = PixelSet::new(w, h, &pixels);
+        let mut points = PointRaster::default();
+        rasterize_at_into(cam, vertices, faces, &set, &mut points);
+        DepthAt::Points(set, points)
+    }
+
+    /// The front-most depth at pixel (x, y), if the mesh covers it (and, for a point raster,
+    /// the set holds it).
+    fn depth(&self, x: usize, y: usize, width: usize) -> Option<f64> {
+        match self {
+            DepthAt::Raster(r) => r.at(x, y).map(|h| h.2),
+            DepthAt::Points(set, points) => {
+                if x >= width {
+                    return None;
+                }
+                points.hit(set.slot((y * width + x) as u32)?).map(|h| h.2)
+            }
+        }
+    }
+}
+
+/// Visible vertices: front-facing and not occluded in `depth`.
+fn visible(cam: &Camera, out: &HandOutput, normals: &[[f64; 3]], depth: &DepthAt<'_>) -> Vec<bool> {
+    let width = cam.width as usize;
     out.vertices
         .iter()
         .zip(normals)
@@ -81,7 +127,7 @@ fn visible(cam: &Camera, out: &HandOutput, normals: &[[f64; 3]], raster: &Raster
             if px < 0.0 || py < 0.0 {
                 return false;
             }
-            raster.at(px as usize, py as usize).is_some_and(|(_, _, z)| x[2] <= z + 0.005)
+            depth.depth(px as usize, py as usize, width).is_some_and(|z| x[2] <= z + 0.005)
         })
         .collect()
 }
@@ -112,7 +158,7 @@ pub fn correspondences_from(
     cfg: &EdgeConfig,
 ) -> Vec<Correspondence> {
     let plane = iwe_fw.width * iwe_fw.height;
-    correspondences_impl(model, cam, v0, out1, raster, iwe_fw, &|_| (0..plane).collect(), cfg)
+    correspondences_impl(model, cam, v0, out1, &DepthAt::Raster(raster), iwe_fw, &|_| (0..plane).collect(), cfg)
 }
 
 /// [`correspondences_from`] for an IWE voted in place: the key pixels are looked for among the
@@ -122,7 +168,7 @@ pub fn correspondences_sparse(
     cam: &Camera,
     v0: &[[f64; 3]],
     out1: &HandOutput,
-    raster: &Raster,
+    depth: &DepthAt<'_>,
     iwe_fw: &SparseIwe,
     cfg: &EdgeConfig,
 ) -> Vec<Correspondence> {
@@ -133,7 +179,36 @@ pub fn correspondences_sparse(
             None => iwe_fw.pixels().collect(),
         }
     };
-    correspondences_impl(model, cam, v0, out1, raster, &iwe_fw.iwe, &candidates, cfg)
+    correspondences_impl(model, cam, v0, out1, depth, &iwe_fw.iwe, &candidates, cfg)
+}
+
+/// For each key pixel k (flat y·W + x, W = `w`), the visible vertex j within its window
+/// (|π(X_j) − x_k|∞ ≤ hw) of largest weight_j / (d² + 4), ties to the smaller index; `None`
+/// when the window holds no visible vertex. The vertices are bucketed by cells of side 2·hw, so
+/// a window meets at most 2×2 cells and only their vertices are looked at (the same candidates
+/// as a scan over all vertices; the choice does not depend on their order).
+fn best_vertices(idx: &[usize], w: usize, proj1: &[[f64; 2]], vis: &[bool], weight: &[f64], hw: f64) -> Vec<Option<usize>> {
+    let side = (2.0 * hw).max(1.0);
+    let cell_of = |p: [f64; 2]| ((p[1] / side).floor() as i64, (p[0] / side).floor() as i64);
+    let mut buckets: Vec<((i64, i64), usize)> = (0..proj1.len()).filter(|&j| vis[j]).map(|j| (cell_of(proj1[j]), j)).collect();
+    buckets.sort_unstable();
+    idx.iter()
+        .map(|&k| {
+            let e = [(k % w) as f64, (k / w) as f64];
+            let (lo, hi) = (cell_of([e[0] - hw, e[1] - hw]), cell_of([e[0] + hw, e[1] + hw]));
+            let buckets = &buckets;
+            (lo.0..=hi.0)
+                .flat_map(move |cy| {
+                    let from = buckets.partition_point(|b| b.0 < (cy, lo.1));
+                    let to = buckets.partition_point(|b| b.0 <= (cy, hi.1));
+                    buckets[from..to.max(from)].iter().map(|b| b.1)
+                })
+                .filter(|&j| (proj1[j][0] - e[0]).abs() <= hw && (proj1[j][1] - e[1]).abs() <= hw)
+                .map(|j| (j, weight[j] / ((proj1[j][0] - e[0]).powi(2) + (proj1[j][1] - e[1]).powi(2) + 4.0)))
+                .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)))
+                .map(|(j, _)| j)
+        })
+        .collect()
 }
 
 /// The correspondences, key pixels looked for among `candidates(Some(c))` (pixel indices of
@@ -144,13 +219,13 @@ fn correspondences_impl(
     cam: &Camera,
     v0: &[[f64; 3]],
     out1: &HandOutput,
-    raster: &Raster,
+    depth: &DepthAt<'_>,
     iwe_fw: &Iwe,
     candidates: &dyn Fn(Option<usize>) -> Vec<usize>,
     cfg: &EdgeConfig,
 ) -> Vec<Correspondence> {
     let normals = out1.vertex_normals(&model.faces);
-    let vis = visible(cam, out1, &normals, raster);
+    let vis = visible(cam, out1, &normals, depth);
     let proj1: Vec<[f64; 2]> = out1.vertices.iter().map(|x| cam.pinhole_project(x)).collect();
     let (w, h) = (iwe_fw.width, iwe_fw.height);
     let plane = w * h;
@@ -190,18 +265,10 @@ fn correspondences_impl(
                     (1.2 - cos.abs()) * m
                 })
                 .collect();
+            let chosen = best_vertices(&idx, w, &proj1, &vis, &weight, hw);
             idx.iter()
-                .filter_map(|&k| {
-                    let e = [(k % w) as f64, (k / w) as f64];
-                    (0..proj1.len())
-                        .filter(|&j| vis[j] && (proj1[j][0] - e[0]).abs() <= hw && (proj1[j][1] - e[1]).abs() <= hw)
-                        .map(|j| {
-                            let d2 = (proj1[j][0] - e[0]).powi(2) + (proj1[j][1] - e[1]).powi(2);
-                            (j, weight[j] / (d2 + 4.0))
-                        })
-                        .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)))
-                        .map(|(j, _)| Correspondence { vertex: j, target: e, weight: weight[j] })
-                })
+                .zip(chosen)
+                .filter_map(|(&k, j)| Some(Correspondence { vertex: j?, target: [(k % w) as f64, (k / w) as f64], weight: weight[j?] }))
                 .collect()
         }
         EdgeForm::VertexToEvent => (0..proj1.len())
@@ -327,6 +394,35 @@ mod tests {
     use crate::iwe::{normalised_times, warp_and_vote};
     use crate::objective::cm::event_flow;
     use crate::sim::{simulate, Gesture, Motion, SimConfig};
+
+    /// The bucketed search for each key pixel's vertex picks what a scan over every vertex
+    /// picks (random projections, some invisible, windows at the image's edges, ties).
+    #[test]
+    fn the_bucketed_vertex_search_equals_the_full_scan() {
+        let mut g = hand_model::testing::XorShift::new(9);
+        let (w, h) = (60usize, 40usize);
+        for hw in [0.5, 3.0, 6.0] {
+            let n = 300;
+            let proj1: Vec<[f64; 2]> = (0..n).map(|_| [g.uniform() * 70.0 - 5.0, g.uniform() * 50.0 - 5.0]).collect();
+            let vis: Vec<bool> = (0..n).map(|_| g.uniform() < 0.7).collect();
+            // Quantised weights make ties.
+            let weight: Vec<f64> = (0..n).map(|_| (g.uniform() * 4.0).floor()).collect();
+            let idx: Vec<usize> = (0..200).map(|_| (g.uniform() * (w * h) as f64) as usize).collect();
+            let fast = best_vertices(&idx, w, &proj1, &vis, &weight, hw);
+            let mut found = 0;
+            for (&k, got) in idx.iter().zip(&fast) {
+                let e = [(k % w) as f64, (k / w) as f64];
+                let want = (0..n)
+                    .filter(|&j| vis[j] && (proj1[j][0] - e[0]).abs() <= hw && (proj1[j][1] - e[1]).abs() <= hw)
+                    .map(|j| (j, weight[j] / ((proj1[j][0] - e[0]).powi(2) + (proj1[j][1] - e[1]).powi(2) + 4.0)))
+                    .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)))
+                    .map(|(j, _)| j);
+                assert_eq!(*got, want, "hw {hw}, pixel {k}");
+                found += want.is_some() as usize;
+            }
+            assert!(found > if hw < 1.0 { 3 } else { 20 }, "hw {hw}: {found}");
+        }
+    }
 
     /// A simulated grab window: the model, the camera settings, φ₀, φ₁ and the forward IWE
     /// under the ground truth's mesh flow.

@@ -11,7 +11,8 @@ use hand_model::{HandModel, HandOutput, HandParams, NUM_PARAMS};
 
 use super::cm::{cm_in, CmScratch, CmValue};
 use super::edge::{
-    correspondences, correspondences_sparse, edge_loss_from, edge_loss_with_gradient, edge_residuals, Correspondence, EdgeConfig, EdgeForm,
+    correspondences, correspondences_sparse, edge_loss_from, edge_loss_with_gradient, edge_residuals, Correspondence, DepthAt, EdgeConfig,
+    EdgeForm,
 };
 use super::smooth::{smooth_residuals, smooth_with_gradient, GroupScale, SmoothForm};
 use crate::camera::Camera;
@@ -322,8 +323,9 @@ pub fn objective_with_gradient_in(
         let width = cam.width;
         sc.event_pixels.clear();
         sc.event_pixels.extend((0..w.len()).map(|i| w.y[i] as u32 * width + w.x[i] as u32));
-        // The edge term reads φ₁'s raster at the vertices.
-        sc.flow.compute_at_into(model, cam, p0, p1, &cfg.flow_config(), &sc.event_pixels, cfg.lambda_edge != 0.0);
+        // (The edge term reads φ₁'s depth at its vertices' pixels: a point raster of its own,
+        // below.)
+        sc.flow.compute_at_into(model, cam, p0, p1, &cfg.flow_config(), &sc.event_pixels, false);
     }
     let mf = &sc.flow;
     let mut cm = CmValue { loss: 0.0, focus_fw: 0.0, focus_bw: 0.0 };
@@ -380,12 +382,13 @@ pub fn objective_with_gradient_in(
             &sc.edge_iwe
         };
         // The mesh flow's first and last samples are the meshes at φ₀ and φ₁ (when the samples
-        // include both ends): reuse their vertices, Jacobian and raster.
+        // include both ends): reuse their vertices (and, with a dense flow, φ₁'s raster).
         let (first, last) = (mf.sample(0), mf.sample(mf.n_samples() - 1));
         let (corr, (v, b)) = if first.0 == 0.0 && last.0 == 1.0 {
             sc.out1.vertices.clear();
             sc.out1.vertices.extend_from_slice(last.1);
-            let corr = correspondences_sparse(model, cam, first.1, &sc.out1, last.3, iwe, &cfg.edge);
+            let depth = if sc.dense_flow { DepthAt::Raster(last.3) } else { DepthAt::at_vertices(cam, last.1, &model.faces) };
+            let corr = correspondences_sparse(model, cam, first.1, &sc.out1, &depth, iwe, &cfg.edge);
             // ∂L/∂φ(1) → ∂L/∂φ₁ through the interpolation (the identity unless a rotation
             // vector was re-canonicalised).
             let (l, g) = edge_loss_from(model, cam, last.1, last.2, &corr, cfg.edge.form);
