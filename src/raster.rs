@@ -306,6 +306,14 @@ impl PixelSet {
     /// The pixels (flat y·W + x) of a `width`×`height` image among `pixels`, each once; those
     /// outside the image are left out. O(pixels + the set's bounding box): built once per set.
     pub fn new(width: usize, height: usize, pixels: &[u32]) -> Self {
+        let mut set = Self::default();
+        set.rebuild(width, height, pixels, &mut Vec::new());
+        set
+    }
+
+    /// [`PixelSet::new`] into this set's buffers (`member`: a reused scratch), for a set built
+    /// at every evaluation.
+    pub fn rebuild(&mut self, width: usize, height: usize, pixels: &[u32], member: &mut Vec<bool>) {
         let n = width * height;
         let inside = || pixels.iter().map(|&k| k as usize).filter(|&k| k < n);
         let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
@@ -313,25 +321,31 @@ impl PixelSet {
             let (x, y) = (k % width, k / width);
             (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
         }
+        self.width = width;
+        self.pixels.clear();
+        self.columns.clear();
+        self.next.clear();
         if x0 > x1 {
-            return Self { width, next: vec![0], ..Self::default() };
+            (self.x0, self.y0, self.bw, self.bh) = (0, 0, 0, 0);
+            self.next.push(0);
+            return;
         }
         let (bw, bh) = (x1 + 1 - x0, y1 + 1 - y0);
-        let mut member = vec![false; bw * bh];
+        (self.x0, self.y0, self.bw, self.bh) = (x0, y0, bw, bh);
+        member.clear();
+        member.resize(bw * bh, false);
         inside().for_each(|k| member[(k / width - y0) * bw + (k % width - x0)] = true);
-        let mut next = Vec::with_capacity(bw * bh + 1);
-        let (mut sorted, mut columns) = (Vec::new(), Vec::new());
+        self.next.reserve(bw * bh + 1);
         for (r, row) in member.chunks_exact(bw).enumerate() {
             for (c, &m) in row.iter().enumerate() {
-                next.push(sorted.len() as u32);
+                self.next.push(self.pixels.len() as u32);
                 if m {
-                    sorted.push(((y0 + r) * width + x0 + c) as u32);
-                    columns.push((x0 + c) as f64);
+                    self.pixels.push(((y0 + r) * width + x0 + c) as u32);
+                    self.columns.push((x0 + c) as f64);
                 }
             }
         }
-        next.push(sorted.len() as u32);
-        Self { width, x0, y0, bw, bh, pixels: sorted, columns, next }
+        self.next.push(self.pixels.len() as u32);
     }
 
     /// The pixels, ascending; position i is slot i of a [`PointRaster`].
@@ -525,6 +539,10 @@ mod tests {
                 .map(|q| q[1].round() as u32 * 346 + q[0].round() as u32)
                 .collect();
             let small = PixelSet::new(346, 260, &at_vertices);
+            // Rebuilt in the buffers of a larger set, it equals a fresh one.
+            let (mut reused, mut member) = (set.clone(), vec![true; 3]);
+            reused.rebuild(346, 260, &at_vertices, &mut member);
+            assert_eq!(reused, small);
             rasterize_at_into(&cam, &v, &model.faces, &small, &mut out);
             assert!(small.pixels().len() > 100);
             for (i, &k) in small.pixels().iter().enumerate() {

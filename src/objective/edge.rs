@@ -68,45 +68,51 @@ pub struct Correspondence {
 }
 
 /// Where a visibility test reads φ₁'s front-most depth: a raster over the mesh's box, or a
-/// point raster at the vertices' own pixels ([`DepthAt::at_vertices`]), which sees the same
-/// depths there for less work.
+/// point raster at the vertices' own pixels ([`VertexDepth`]), which sees the same depths there
+/// for less work.
 pub enum DepthAt<'a> {
     /// A dense raster.
     Raster(&'a Raster),
-    /// A point raster and its pixel set.
-    Points(PixelSet, PointRaster),
+    /// A point raster at the vertices' pixels.
+    Points(&'a VertexDepth),
+}
+
+/// The point raster of a mesh at its vertices' rounded projections inside the image (what
+/// [`visible`] reads), with its buffers kept for the next mesh.
+#[derive(Debug, Clone, Default)]
+pub struct VertexDepth {
+    pixels: Vec<u32>,
+    member: Vec<bool>,
+    set: PixelSet,
+    points: PointRaster,
+}
+
+impl VertexDepth {
+    /// Rasterises `vertices` at their own pixels.
+    pub fn compute(&mut self, cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]]) {
+        let (w, h) = (cam.width as usize, cam.height as usize);
+        self.pixels.clear();
+        self.pixels.extend(vertices.iter().filter(|x| x[2] > 1e-3).filter_map(|x| {
+            let p = cam.pinhole_project(x);
+            let (px, py) = (p[0].round(), p[1].round());
+            (px >= 0.0 && py >= 0.0 && px < w as f64 && py < h as f64).then(|| py as u32 * w as u32 + px as u32)
+        }));
+        self.set.rebuild(w, h, &self.pixels, &mut self.member);
+        rasterize_at_into(cam, vertices, faces, &self.set, &mut self.points);
+    }
 }
 
 impl DepthAt<'_> {
-    /// The point raster of `vertices` at their rounded projections inside the image (what
-    /// [`visible`] reads).
-    pub fn at_vertices(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]]) -> Self {
-        let (w, h) = (cam.width as usize, cam.height as usize);
-        let pixels: Vec<u32> = vertices
-            .iter()
-            .filter(|x| x[2] > 1e-3)
-            .filter_map(|x| {
-                let p = cam.pinhole_project(x);
-                let (px, py) = (p[0].round(), p[1].round());
-                (px >= 0.0 && py >= 0.0 && px < w as f64 && py < h as f64).then(|| py as u32 * w as u32 + px as u32)
-            })
-            .collect();
-        let set = PixelSet::new(w, h, &pixels);
-        let mut points = PointRaster::default();
-        rasterize_at_into(cam, vertices, faces, &set, &mut points);
-        DepthAt::Points(set, points)
-    }
-
     /// The front-most depth at pixel (x, y), if the mesh covers it (and, for a point raster,
     /// the set holds it).
     fn depth(&self, x: usize, y: usize, width: usize) -> Option<f64> {
         match self {
             DepthAt::Raster(r) => r.at(x, y).map(|h| h.2),
-            DepthAt::Points(set, points) => {
+            DepthAt::Points(v) => {
                 if x >= width {
                     return None;
                 }
-                points.hit(set.slot((y * width + x) as u32)?).map(|h| h.2)
+                v.points.hit(v.set.slot((y * width + x) as u32)?).map(|h| h.2)
             }
         }
     }

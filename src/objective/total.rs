@@ -12,7 +12,7 @@ use hand_model::{HandModel, HandOutput, HandParams, NUM_PARAMS};
 use super::cm::{cm_in, CmScratch, CmValue};
 use super::edge::{
     correspondences, correspondences_sparse, edge_loss_from, edge_loss_with_gradient, edge_residuals, Correspondence, DepthAt, EdgeConfig,
-    EdgeForm,
+    EdgeForm, VertexDepth,
 };
 use super::smooth::{smooth_residuals, smooth_with_gradient, GroupScale, SmoothForm};
 use crate::camera::Camera;
@@ -170,6 +170,8 @@ pub struct ObjectiveScratch {
     event_pixels: Vec<u32>,
     /// Whether ∂L/∂φ₀ is computed (a fit holding φ₀ does not need it).
     phi0_gradient: bool,
+    /// φ₁'s depth at its vertices' pixels, for the edge term's visibility.
+    vertex_depth: VertexDepth,
 }
 
 impl Default for ObjectiveScratch {
@@ -189,6 +191,7 @@ impl Default for ObjectiveScratch {
             dense_flow: false,
             event_pixels: vec![],
             phi0_gradient: true,
+            vertex_depth: VertexDepth::default(),
         }
     }
 }
@@ -387,7 +390,12 @@ pub fn objective_with_gradient_in(
         let (corr, (v, b)) = if first.0 == 0.0 && last.0 == 1.0 {
             sc.out1.vertices.clear();
             sc.out1.vertices.extend_from_slice(last.1);
-            let depth = if sc.dense_flow { DepthAt::Raster(last.3) } else { DepthAt::at_vertices(cam, last.1, &model.faces) };
+            let depth = if sc.dense_flow {
+                DepthAt::Raster(last.3)
+            } else {
+                sc.vertex_depth.compute(cam, last.1, &model.faces);
+                DepthAt::Points(&sc.vertex_depth)
+            };
             let corr = correspondences_sparse(model, cam, first.1, &sc.out1, &depth, iwe, &cfg.edge);
             // ∂L/∂φ(1) → ∂L/∂φ₁ through the interpolation (the identity unless a rotation
             // vector was re-canonicalised).
