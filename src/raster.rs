@@ -300,19 +300,39 @@ pub struct PixelSet {
     /// `next[j]`: the number of set pixels before box pixel j = (y − y0)·bw + (x − x0) in the
     /// box's row-major order (bw·bh + 1 entries).
     next: Vec<u32>,
+    /// Summed-area table of a sparse set (empty otherwise): `area[r·(bw + 1) + c]`, the number
+    /// of set pixels in the box's rows < r and columns < c ((bw + 1)·(bh + 1) entries), for an
+    /// O(1) emptiness test of a box.
+    area: Vec<u32>,
 }
 
 impl PixelSet {
     /// The pixels (flat y·W + x) of a `width`×`height` image among `pixels`, each once; those
     /// outside the image are left out. O(pixels + the set's bounding box): built once per set.
+    /// A sparse set (under one pixel in 8 of its box, e.g. the events of a short window) also
+    /// gets a summed-area table, so that a triangle without set pixels is recognised in O(1)
+    /// instead of by a walk over its box's rows; a dense set's walk stops at its first row.
     pub fn new(width: usize, height: usize, pixels: &[u32]) -> Self {
         let mut set = Self::default();
-        set.rebuild(width, height, pixels, &mut Vec::new());
+        let mut member = Vec::new();
+        set.rebuild(width, height, pixels, &mut member);
+        if set.pixels.len() * 8 < set.bw * set.bh {
+            let bw = set.bw;
+            set.area.resize((bw + 1) * (set.bh + 1), 0);
+            for (r, row) in member.chunks_exact(bw).enumerate() {
+                let mut in_row = 0;
+                for (c, &m) in row.iter().enumerate() {
+                    in_row += m as u32;
+                    set.area[(r + 1) * (bw + 1) + c + 1] = set.area[r * (bw + 1) + c + 1] + in_row;
+                }
+            }
+        }
         set
     }
 
     /// [`PixelSet::new`] into this set's buffers (`member`: a reused scratch), for a set built
-    /// at every evaluation.
+    /// at every evaluation; without the summed-area table, whose building would cost more than
+    /// it saves there.
     pub fn rebuild(&mut self, width: usize, height: usize, pixels: &[u32], member: &mut Vec<bool>) {
         let n = width * height;
         let inside = || pixels.iter().map(|&k| k as usize).filter(|&k| k < n);
@@ -328,6 +348,7 @@ impl PixelSet {
         if x0 > x1 {
             (self.x0, self.y0, self.bw, self.bh) = (0, 0, 0, 0);
             self.next.push(0);
+            self.area.clear();
             return;
         }
         let (bw, bh) = (x1 + 1 - x0, y1 + 1 - y0);
@@ -346,6 +367,23 @@ impl PixelSet {
             }
         }
         self.next.push(self.pixels.len() as u32);
+        self.area.clear();
+    }
+
+    /// Whether the box x[0]..=x[1] × y[0]..=y[1] (inside the set's box) holds a set pixel: from
+    /// the summed-area table when the set has one, else row by row.
+    #[inline]
+    fn holds_any(&self, x: [isize; 2], y: [isize; 2]) -> bool {
+        if self.area.is_empty() {
+            return (y[0] as usize..y[1] as usize + 1).any(|py| {
+                let (first, end) = self.span(py, x);
+                first < end
+            });
+        }
+        let (c0, c1) = (x[0] as usize - self.x0, x[1] as usize - self.x0 + 1);
+        let (r0, r1) = (y[0] as usize - self.y0, y[1] as usize - self.y0 + 1);
+        let s = |r: usize, c: usize| self.area[r * (self.bw + 1) + c];
+        s(r1, c1) + s(r0, c0) > s(r0, c1) + s(r1, c0)
     }
 
     /// The pixels, ascending; position i is slot i of a [`PointRaster`].
@@ -409,12 +447,7 @@ pub fn rasterize_at_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]]
     let clip = [set.x0 as isize, (set.x0 + set.bw) as isize - 1, set.y0 as isize, (set.y0 + set.bh) as isize - 1];
     let PointRaster { cells, tri_iz, proj } = out;
     // Triangles whose box holds no set pixel are skipped before their edge functions.
-    let wants = |x: [isize; 2], y: [isize; 2]| {
-        (y[0] as usize..y[1] as usize + 1).any(|py| {
-            let (first, end) = set.span(py, x);
-            first < end
-        })
-    };
+    let wants = |x: [isize; 2], y: [isize; 2]| set.holds_any(x, y);
     for_each_triangle(proj, faces, clip, tri_iz, wants, |tri| {
         for py in tri.y[0] as usize..tri.y[1] as usize + 1 {
             let (first, end) = set.span(py, tri.x);
@@ -520,6 +553,14 @@ mod tests {
             let set = PixelSet::new(346, 260, &pixels);
             assert!(set.pixels().windows(2).all(|w| w[0] < w[1]) && set.pixels().len() < 4000);
             rasterize_at_into(&cam, &v, &model.faces, &set, &mut out);
+            // The sparse set culls triangles with its summed-area table; the same set without
+            // it (rebuilt: row by row) rasterises the same.
+            let mut by_rows = set.clone();
+            by_rows.rebuild(346, 260, &pixels, &mut vec![]);
+            assert!(!set.area.is_empty() && by_rows.area.is_empty() && by_rows.pixels() == set.pixels());
+            let mut rows_out = PointRaster::default();
+            rasterize_at_into(&cam, &v, &model.faces, &by_rows, &mut rows_out);
+            assert!((0..set.pixels().len()).all(|i| rows_out.hit(i) == out.hit(i)), "trial {trial}");
             let mut covered = 0;
             for (i, &k) in set.pixels().iter().enumerate() {
                 assert_eq!(set.slot(k), Some(i));
@@ -539,15 +580,19 @@ mod tests {
                 .map(|q| q[1].round() as u32 * 346 + q[0].round() as u32)
                 .collect();
             let small = PixelSet::new(346, 260, &at_vertices);
-            // Rebuilt in the buffers of a larger set, it equals a fresh one.
+            // Rebuilt in the buffers of a larger set it holds the same pixels and rasterises
+            // the same.
             let (mut reused, mut member) = (set.clone(), vec![true; 3]);
             reused.rebuild(346, 260, &at_vertices, &mut member);
-            assert_eq!(reused, small);
+            assert_eq!(reused.pixels(), small.pixels());
+            let mut again = PointRaster::default();
+            rasterize_at_into(&cam, &v, &model.faces, &reused, &mut again);
             rasterize_at_into(&cam, &v, &model.faces, &small, &mut out);
             assert!(small.pixels().len() > 100);
             for (i, &k) in small.pixels().iter().enumerate() {
                 assert_eq!(small.slot(k), Some(i));
                 assert_eq!(out.hit(i), dense.at(k as usize % 346, k as usize / 346), "trial {trial}, vertex pixel {k}");
+                assert_eq!(again.hit(i), out.hit(i));
             }
             // Pixels outside its box, or in it but not in the set, have no slot.
             assert_eq!(small.slot(0), None);
