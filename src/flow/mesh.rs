@@ -96,11 +96,13 @@ pub struct MeshFlow {
 }
 
 /// Buffers of [`MeshFlow::adjoint_sparse_with`]: ∂L/∂S (then ∂L/∂P) of every sample's vertices,
-/// and one sample's ∂L/∂X.
+/// one sample's ∂L/∂X, and the samples' 1/(1 − c_k).
 #[derive(Debug, Clone, Default)]
 struct AdjointScratch {
     gs: Vec<[f64; 2]>,
     gx: Vec<[f64; 3]>,
+    /// 1/(1 − c_k) per sample k < L.
+    inv: Vec<f64>,
 }
 
 impl Default for MeshFlow {
@@ -388,7 +390,7 @@ impl MeshFlow {
         // ∂L/∂S_k[v] = Σ_x (m_k b_j / M)(x) G(x), sample k's vertices at k·nv.. in one buffer
         // kept between calls.
         let mut scratch = self.adjoint_scratch.borrow_mut();
-        let AdjointScratch { gs, gx } = &mut *scratch;
+        let AdjointScratch { gs, gx, inv } = &mut *scratch;
         gs.clear();
         gs.resize(n * nv, [0.0; 2]);
         for &(p, g) in grad {
@@ -417,7 +419,8 @@ impl MeshFlow {
                 a[0] += b[0];
                 a[1] += b[1];
             }
-            let inv: Vec<f64> = self.samples[..n - 1].iter().map(|s| 1.0 / (1.0 - s.c)).collect();
+            inv.clear();
+            inv.extend(self.samples[..n - 1].iter().map(|s| 1.0 / (1.0 - s.c)));
             for v in 0..nv {
                 let mut acc = [0.0f64; 2];
                 for (k, &inv) in inv.iter().enumerate() {

@@ -89,12 +89,7 @@ impl CmScratch {
     /// are for this window already (a solver evaluates one window many times).
     fn prepare_window(&mut self, w: &Window<'_>, t0: i64, t1: i64, width: usize, height: usize) {
         let (ct0, ct1, cw, ch, t, x, y) = &self.window;
-        if (*ct0, *ct1, *cw, *ch) == (t0, t1, width, height)
-            && t[..] == w.t[..]
-            && x[..] == w.x[..]
-            && y[..] == w.y[..]
-            && self.event_slot.len() == w.len()
-        {
+        if (*ct0, *ct1, *cw, *ch) == (t0, t1, width, height) && t[..] == w.t[..] && x[..] == w.x[..] && y[..] == w.y[..] {
             return;
         }
         let span = (t1 - t0).max(1) as f64;
@@ -118,7 +113,14 @@ impl CmScratch {
         for &k in &self.slot_pixel {
             self.slot_map[if k == u32::MAX { plane } else { k as usize }] = u32::MAX;
         }
-        self.window = (t0, t1, width, height, w.t.to_vec(), w.x.to_vec(), w.y.to_vec());
+        let (ct0, ct1, cw, ch, t, x, y) = &mut self.window;
+        (*ct0, *ct1, *cw, *ch) = (t0, t1, width, height);
+        t.clear();
+        t.extend_from_slice(w.t);
+        x.clear();
+        x.extend_from_slice(w.x);
+        y.clear();
+        y.extend_from_slice(w.y);
     }
 }
 
