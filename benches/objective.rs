@@ -90,7 +90,7 @@ fn edge_value_and_gradient(b: Bencher) {
     cm_in(&w, s.t0, s.t1, &mf.field, Focus::Variance, None, &mut sc);
     let ecfg = EdgeConfig::default();
     let (out0, out1) = (s.model.forward(&s.p0), s.model.forward(&s.p1));
-    let raster = evhandfit::raster::rasterize(&s.cfg.camera, &out1.vertices, &s.model.faces);
+    let raster = evhandfit::raster::rasterize(&s.cfg.camera, &out1.vertices, &s.model.faces, evhandfit::flow::mesh::SIDES);
     // Given the IWE, the meshes and φ₁'s raster (which the objective shares with the mesh flow).
     b.bench_local(|| {
         let corr = correspondences_sparse(&s.model, &s.cfg.camera, &out0.vertices, &out1, &DepthAt::Raster(&raster), &sc.iwe[0], &ecfg);

@@ -4,7 +4,7 @@
 
 use divan::{black_box, Bencher};
 use evhandfit::camera::{Camera, Distortion};
-use evhandfit::raster::{rasterize_into, Raster};
+use evhandfit::raster::{rasterize_into, Raster, Sides};
 use hand_model::{builtin, HandParams};
 
 fn main() {
@@ -13,6 +13,16 @@ fn main() {
 
 #[divan::bench(args = [0.3, 0.5, 0.7])]
 fn rasterize_hand(b: Bencher, distance_m: f64) {
+    bench_sides(b, distance_m, Sides::Both);
+}
+
+/// The same with the front faces only, as the objectives rasterise.
+#[divan::bench(args = [0.3, 0.5, 0.7])]
+fn rasterize_hand_front_faces(b: Bencher, distance_m: f64) {
+    bench_sides(b, distance_m, Sides::Front);
+}
+
+fn bench_sides(b: Bencher, distance_m: f64, sides: Sides) {
     let model = builtin::load().unwrap();
     let cam = Camera::new(320.0, 320.0, 173.0, 130.0, 346, 260, Distortion::default()).unwrap();
     let mut p = HandParams::zeros();
@@ -23,7 +33,7 @@ fn rasterize_hand(b: Bencher, distance_m: f64) {
     let v = model.forward(&p).vertices;
     let mut r = Raster::default();
     b.bench_local(|| {
-        rasterize_into(&cam, black_box(&v), &model.faces, &mut r);
+        rasterize_into(&cam, black_box(&v), &model.faces, sides, &mut r);
         black_box(r.coverage())
     });
 }

@@ -2,7 +2,7 @@
 //! `cargo run --release --example profile_raster [N]`.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // example scaffolding
 use evhandfit::camera::{Camera, Distortion};
-use evhandfit::raster::{rasterize_into, Raster};
+use evhandfit::raster::{rasterize_into, Raster, Sides};
 use hand_model::{builtin, HandParams};
 
 fn main() {
@@ -19,7 +19,7 @@ fn main() {
     let t = std::time::Instant::now();
     let mut covered = 0;
     for _ in 0..n {
-        rasterize_into(&cam, &v, &model.faces, &mut r);
+        rasterize_into(&cam, &v, &model.faces, Sides::Both, &mut r);
         covered += r.coverage();
     }
     println!("{:.1} µs per raster, {} px covered", t.elapsed().as_secs_f64() * 1e6 / n.max(1) as f64, covered / n.max(1));

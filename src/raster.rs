@@ -4,9 +4,18 @@
 //! the front-most triangle, its perspective-correct barycentrics b (Σ b = 1; the 3-D point is
 //! Σ b_j X_j) and the depth z. For a triangle with projected vertices p_j and depths z_j, the
 //! screen-space edge-function weights λ_j at a pixel give b_j = (λ_j / z_j) / Σ_k (λ_k / z_k) and
-//! 1/z = Σ_k λ_k / z_k. No back-face culling: like a camera ray, the raster sees whichever
-//! side of the surface comes first (the mesh is open at the wrist). Triangles with a vertex
-//! at z ≤ [`NEAR_M`] are skipped.
+//! 1/z = Σ_k λ_k / z_k. Triangles with a vertex at z ≤ [`NEAR_M`] are skipped.
+//!
+//! [`Sides`] chooses what the raster sees. [`Sides::Both`]: like a camera ray, whichever side
+//! of the surface comes first — through the open wrist of the MANO mesh, the inside of the
+//! far wall. [`Sides::Front`]: only the triangles that face the camera, n·X < 0 for the
+//! outward normal n = (b − a) × (c − a) (the same test as the edge term's vertices); the rest
+//! are dropped before their setup. On a closed surface the first hit of a ray is always a
+//! front face, so the two agree bit for bit at every pixel whose [`Sides::Both`] hit faces
+//! the camera; they differ only where the wrist opening (or an interpenetration) shows a
+//! back face, which `Front` leaves uncovered. The objectives rasterise front faces (half the
+//! triangles); the simulator renders both sides, as it always has, so its events are
+//! unchanged.
 //!
 //! [`reference()`] computes the same quantities by casting the ray through each pixel centre with
 //! parry3d (f64), the exact but slow path the rasteriser is tested against.
@@ -21,6 +30,27 @@ use crate::camera::Camera;
 pub const NEAR_M: f64 = 1e-3;
 /// "No triangle" in [`Raster::triangle`].
 pub const NONE: u32 = u32::MAX;
+
+/// Which triangles a raster sees (module doc).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Sides {
+    /// Every triangle: the first surface along the ray, whichever way it faces.
+    Both,
+    /// Only the triangles facing the camera (n·X < 0).
+    Front,
+}
+
+impl Sides {
+    /// Whether a triangle of twice-signed screen area `area` (see [`for_each_triangle`]) is
+    /// drawn. The screen area is fx·fy·(a·n)/(z_a z_b z_c), so facing the camera ⇔ area < 0.
+    #[inline(always)]
+    fn draws(self, area: f64) -> bool {
+        match self {
+            Sides::Both => area.abs() >= 1e-12,
+            Sides::Front => area <= -1e-12,
+        }
+    }
+}
 
 /// What the rasteriser saw, over the box `[x0, x0 + width) × [y0, y0 + height)` of the image.
 /// Per pixel it keeps the scan's result (the winner's 1/z and screen weights); the
@@ -148,12 +178,13 @@ struct Setup {
     iz: [f64; 3],
 }
 
-/// Calls `scan` for every usable triangle (all vertices beyond [`NEAR_M`], not degenerate)
-/// whose pixel box meets `clip` = [x0, x1, y0, y1] (inclusive) and for which `wants(x, y)`
-/// holds for its clipped box; records each such triangle's vertex 1/z in `tri_iz`.
+/// Calls `scan` for every usable triangle (all vertices beyond [`NEAR_M`], not degenerate,
+/// drawn by `sides`) whose pixel box meets `clip` = [x0, x1, y0, y1] (inclusive) and for which
+/// `wants(x, y)` holds for its clipped box; records each such triangle's vertex 1/z in `tri_iz`.
 fn for_each_triangle(
     proj: &[[f64; 4]],
     faces: &[[u32; 3]],
+    sides: Sides,
     clip: [isize; 4],
     tri_iz: &mut [[f64; 3]],
     wants: impl Fn([isize; 2], [isize; 2]) -> bool,
@@ -166,7 +197,7 @@ fn for_each_triangle(
         }
         // Twice the signed area; degenerate triangles cover nothing.
         let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
-        if area.abs() < 1e-12 {
+        if !sides.draws(area) {
             continue;
         }
         let inv_area = 1.0 / area;
@@ -210,8 +241,9 @@ impl Setup {
     }
 }
 
-/// Rasterises `vertices` (camera frame, m) with `faces` into `out` (its buffers are reused).
-pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], out: &mut Raster) {
+/// Rasterises `vertices` (camera frame, m) with `faces`, the triangles `sides` draws, into
+/// `out` (its buffers are reused).
+pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], sides: Sides, out: &mut Raster) {
     let mut proj = std::mem::take(&mut out.proj);
     proj.clear();
     proj.extend(vertices.iter().map(|p| project(cam, p)));
@@ -253,6 +285,7 @@ pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], o
     for_each_triangle(
         &proj,
         faces,
+        sides,
         clip,
         &mut tri_iz,
         |_, _| true,
@@ -433,9 +466,10 @@ impl PointRaster {
     }
 }
 
-/// Rasterises `vertices` with `faces` at the pixels of `set` only, into `out` (buffers reused):
-/// each triangle's rows visit the set's pixels inside its box instead of every pixel of it.
-pub fn rasterize_at_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], set: &PixelSet, out: &mut PointRaster) {
+/// Rasterises `vertices` with `faces` (the triangles `sides` draws) at the pixels of `set`
+/// only, into `out` (buffers reused): each triangle's rows visit the set's pixels inside its
+/// box instead of every pixel of it.
+pub fn rasterize_at_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], sides: Sides, set: &PixelSet, out: &mut PointRaster) {
     out.proj.clear();
     out.proj.extend(vertices.iter().map(|p| project(cam, p)));
     out.cells.clear();
@@ -448,7 +482,7 @@ pub fn rasterize_at_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]]
     let PointRaster { cells, tri_iz, proj } = out;
     // Triangles whose box holds no set pixel are skipped before their edge functions.
     let wants = |x: [isize; 2], y: [isize; 2]| set.holds_any(x, y);
-    for_each_triangle(proj, faces, clip, tri_iz, wants, |tri| {
+    for_each_triangle(proj, faces, sides, clip, tri_iz, wants, |tri| {
         for py in tri.y[0] as usize..tri.y[1] as usize + 1 {
             let (first, end) = set.span(py, tri.x);
             if first == end {
@@ -468,9 +502,9 @@ pub fn rasterize_at_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]]
 }
 
 /// Rasterises into a new [`Raster`].
-pub fn rasterize(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]]) -> Raster {
+pub fn rasterize(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], sides: Sides) -> Raster {
     let mut r = Raster::default();
-    rasterize_into(cam, vertices, faces, &mut r);
+    rasterize_into(cam, vertices, faces, sides, &mut r);
     r
 }
 
@@ -478,18 +512,31 @@ pub fn rasterize(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]]) -> Ras
 pub type Hit = (u32, [f64; 3], f64);
 
 /// The exact reference: for each pixel centre of `box_like`'s box (row-major), parry3d's first
-/// hit of the camera ray through it (triangle = `subshape`), the barycentrics of the hit point
-/// in that triangle and its depth. Errors when parry cannot build the mesh.
-pub fn reference(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], box_like: &Raster) -> Result<Vec<Option<Hit>>, String> {
-    let mesh =
-        TriMesh::new(vertices.iter().map(|v| PVec::new(v[0], v[1], v[2])).collect(), faces.to_vec()).map_err(|e| format!("{e:?}"))?;
+/// hit of the camera ray through it on the triangles `sides` draws (for [`Sides::Front`], the
+/// mesh of the faces with a·((b − a) × (c − a)) < 0 in 3-D), the hit's triangle, the
+/// barycentrics of the hit point in it and its depth. Errors when parry cannot build the mesh.
+pub fn reference(
+    cam: &Camera,
+    vertices: &[[f64; 3]],
+    faces: &[[u32; 3]],
+    sides: Sides,
+    box_like: &Raster,
+) -> Result<Vec<Option<Hit>>, String> {
+    let facing = |f: &[u32; 3]| {
+        let [a, b, c] = f.map(|i| PVec::from(vertices[i as usize]));
+        a.dot((b - a).cross(c - a)) < 0.0
+    };
+    // Face ids of the mesh parry sees, in `faces`' numbering.
+    let ids: Vec<u32> = (0..faces.len() as u32).filter(|&t| sides == Sides::Both || facing(&faces[t as usize])).collect();
+    let kept = ids.iter().map(|&t| faces[t as usize]).collect();
+    let mesh = TriMesh::new(vertices.iter().map(|v| PVec::new(v[0], v[1], v[2])).collect(), kept).map_err(|e| format!("{e:?}"))?;
     let (w, h) = (box_like.width, box_like.height);
     let hit = |k: usize| -> Option<Hit> {
         let (x, y) = ((box_like.x0 + k % w) as f64, (box_like.y0 + k / w) as f64);
         let dir = PVec::new((x - cam.cx) / cam.fx, (y - cam.cy) / cam.fy, 1.0);
         let ray = Ray::new(PVec::ZERO, dir);
         let hit = mesh.cast_local_ray_and_get_normal(&ray, f64::MAX, false)?;
-        let t = hit.subshape;
+        let t = ids[hit.subshape as usize];
         let p = dir * hit.time_of_impact;
         let [a, b, c] = faces[t as usize].map(|i| PVec::from(vertices[i as usize]));
         // Barycentrics of p in (a, b, c): areas of the sub-triangles along the normal.
@@ -517,7 +564,7 @@ mod tests {
     fn nearer_triangles_win_and_barycentrics_reproduce_the_point() {
         let v = [[-0.05, -0.05, 1.0], [0.05, -0.05, 1.0], [0.0, 0.05, 1.0], [-0.05, -0.05, 0.5], [0.05, -0.05, 0.5], [0.0, 0.05, 0.7]];
         let f = [[0, 1, 2], [3, 4, 5]];
-        let r = rasterize(&cam(), &v, &f);
+        let r = rasterize(&cam(), &v, &f, Sides::Both);
         let (t, b, z) = r.at(20, 15).unwrap();
         assert_eq!(t, 1);
         let p: Vec<f64> = (0..3).map(|d| b[0] * v[3][d] + b[1] * v[4][d] + b[2] * v[5][d]).collect();
@@ -525,15 +572,37 @@ mod tests {
         // The ray through the pixel centre passes through p.
         assert!((p[0] / p[2] * 300.0 + 20.0 - 20.0).abs() < 1e-9 && (p[1] / p[2] * 300.0 + 15.0 - 15.0).abs() < 1e-9);
         assert!((b.iter().sum::<f64>() - 1.0).abs() < 1e-12);
-        let reference = reference(&cam(), &v, &f, &r).unwrap();
+        let reference = reference(&cam(), &v, &f, Sides::Both, &r).unwrap();
         assert_eq!(reference[(15 - r.y0) * r.width + (20 - r.x0)].unwrap().0, 1);
+    }
+
+    /// Both triangles above turn their outward normal (b − a) × (c − a) away from the camera:
+    /// a front-face raster sees neither, and once the far one is turned round, only it.
+    #[test]
+    fn a_front_face_raster_drops_the_triangles_facing_away() {
+        let v = [[-0.05, -0.05, 1.0], [0.05, -0.05, 1.0], [0.0, 0.05, 1.0], [-0.05, -0.05, 0.5], [0.05, -0.05, 0.5], [0.0, 0.05, 0.7]];
+        assert_eq!(rasterize(&cam(), &v, &[[0, 1, 2], [3, 4, 5]], Sides::Front).coverage(), 0);
+        let f = [[0, 2, 1], [3, 4, 5]];
+        let (front, both) = (rasterize(&cam(), &v, &f, Sides::Front), rasterize(&cam(), &v, &f, Sides::Both));
+        assert_eq!((front.at(20, 15).unwrap().0, both.at(20, 15).unwrap().0), (0, 1));
+        let reference = reference(&cam(), &v, &f, Sides::Front, &front).unwrap();
+        assert_eq!(reference[(15 - front.y0) * front.width + (20 - front.x0)].unwrap().0, 0);
+        assert!(front.covered().all(|(_, _, t, _)| t == 0));
     }
 
     /// The point rasteriser gives the dense one's triangle, barycentrics and depth bit for bit
     /// at every pixel of random sets (on and off the hand, duplicates and out-of-image indices
-    /// given), and a pixel set finds each of its pixels' slots.
+    /// given), for both [`Sides`], and a pixel set finds each of its pixels' slots. The front
+    /// faces' raster equals both sides' at every pixel whose hit faces the camera, and is
+    /// uncovered or farther elsewhere.
     #[test]
     fn the_point_raster_equals_the_dense_raster_at_its_pixels() {
+        for sides in [Sides::Both, Sides::Front] {
+            point_raster_equals_dense_raster(sides);
+        }
+    }
+
+    fn point_raster_equals_dense_raster(sides: Sides) {
         let model = hand_model::builtin::load().unwrap();
         let cam = Camera::new(320.0, 320.0, 173.0, 130.0, 346, 260, Distortion::default()).unwrap();
         let mut g = hand_model::testing::XorShift::new(5);
@@ -545,21 +614,46 @@ mod tests {
             let wrist = model.forward(&p).joints[0];
             p.trans = [-wrist[0], -wrist[1], dist - wrist[2]];
             let v = model.forward(&p).vertices;
-            let dense = rasterize(&cam, &v, &model.faces);
+            let dense = rasterize(&cam, &v, &model.faces, sides);
+            let both = rasterize(&cam, &v, &model.faces, Sides::Both);
+            let facing = |t: u32| {
+                let [a, b, c] = model.faces[t as usize].map(|i| v[i as usize]);
+                let (e1, e2) = ([b[0] - a[0], b[1] - a[1], b[2] - a[2]], [c[0] - a[0], c[1] - a[1], c[2] - a[2]]);
+                let n = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]];
+                a[0] * n[0] + a[1] * n[1] + a[2] * n[2] < 0.0
+            };
+            // Pixels where both sides' raster sees a back face: those the front faces' raster
+            // leaves uncovered.
+            let (mut back, mut uncovered) = (0, 0);
+            for (x, y, t, _) in both.covered() {
+                let (hit, seen) = (both.at(x, y), dense.at(x, y));
+                if sides == Sides::Both || facing(t) {
+                    assert_eq!(seen, hit, "{sides:?}, trial {trial}, pixel ({x}, {y})");
+                } else {
+                    back += 1;
+                    uncovered += seen.is_none() as usize;
+                    assert!(seen.is_none_or(|s| facing(s.0) && s.2 > hit.unwrap().2), "trial {trial}, pixel ({x}, {y})");
+                }
+            }
+            assert!(dense.covered().all(|(_, _, t, _)| sides == Sides::Both || facing(t)));
+            assert_eq!(dense.coverage() + uncovered, both.coverage(), "{sides:?}, trial {trial}");
+            if sides == Sides::Front {
+                eprintln!("trial {trial}: {back} of {} covered pixels see a back face, {uncovered} left uncovered", both.coverage());
+            }
             let n = 346 * 260;
             let mut pixels: Vec<u32> = (0..4000).map(|_| (g.uniform() * n as f64) as u32).collect();
             // Duplicates and out-of-image indices are dropped.
             pixels.extend_from_slice(&[pixels[0], pixels[1], n as u32, n as u32 + 7]);
             let set = PixelSet::new(346, 260, &pixels);
             assert!(set.pixels().windows(2).all(|w| w[0] < w[1]) && set.pixels().len() < 4000);
-            rasterize_at_into(&cam, &v, &model.faces, &set, &mut out);
+            rasterize_at_into(&cam, &v, &model.faces, sides, &set, &mut out);
             // The sparse set culls triangles with its summed-area table; the same set without
             // it (rebuilt: row by row) rasterises the same.
             let mut by_rows = set.clone();
             by_rows.rebuild(346, 260, &pixels, &mut vec![]);
             assert!(!set.area.is_empty() && by_rows.area.is_empty() && by_rows.pixels() == set.pixels());
             let mut rows_out = PointRaster::default();
-            rasterize_at_into(&cam, &v, &model.faces, &by_rows, &mut rows_out);
+            rasterize_at_into(&cam, &v, &model.faces, sides, &by_rows, &mut rows_out);
             assert!((0..set.pixels().len()).all(|i| rows_out.hit(i) == out.hit(i)), "trial {trial}");
             let mut covered = 0;
             for (i, &k) in set.pixels().iter().enumerate() {
@@ -586,8 +680,8 @@ mod tests {
             reused.rebuild(346, 260, &at_vertices, &mut member);
             assert_eq!(reused.pixels(), small.pixels());
             let mut again = PointRaster::default();
-            rasterize_at_into(&cam, &v, &model.faces, &reused, &mut again);
-            rasterize_at_into(&cam, &v, &model.faces, &small, &mut out);
+            rasterize_at_into(&cam, &v, &model.faces, sides, &reused, &mut again);
+            rasterize_at_into(&cam, &v, &model.faces, sides, &small, &mut out);
             assert!(small.pixels().len() > 100);
             for (i, &k) in small.pixels().iter().enumerate() {
                 assert_eq!(small.slot(k), Some(i));
@@ -604,8 +698,8 @@ mod tests {
     fn meshes_behind_the_camera_or_outside_the_image_cover_nothing() {
         let f = [[0u32, 1, 2]];
         let behind = [[-0.05, -0.05, -1.0], [0.05, -0.05, -1.0], [0.0, 0.05, -1.0]];
-        assert_eq!(rasterize(&cam(), &behind, &f).coverage(), 0);
+        assert_eq!(rasterize(&cam(), &behind, &f, Sides::Both).coverage(), 0);
         let aside = [[5.0, 5.0, 1.0], [5.1, 5.0, 1.0], [5.0, 5.1, 1.0]];
-        assert_eq!(rasterize(&cam(), &aside, &f).coverage(), 0);
+        assert_eq!(rasterize(&cam(), &aside, &f, Sides::Both).coverage(), 0);
     }
 }

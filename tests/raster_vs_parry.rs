@@ -1,10 +1,11 @@
 //! The rasteriser against parry3d ray casting (the first hit of the ray through each pixel
-//! centre) on 200 random hand poses in front of a DAVIS346-like camera: the same triangle and
-//! barycentrics to 1e-6 at every pixel whose hit is not on an edge.
+//! centre) on 200 random hand poses in front of a DAVIS346-like camera, for both sides and
+//! for the front faces only (parry casting on the mesh of the faces that face the camera):
+//! the same triangle and barycentrics to 1e-6 at every pixel whose hit is not on an edge.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test scaffolding
 
 use evhandfit::camera::{Camera, Distortion};
-use evhandfit::raster::{rasterize, reference, NONE};
+use evhandfit::raster::{rasterize, reference, Sides, NONE};
 use hand_model::testing::XorShift;
 use hand_model::{builtin, HandParams, JointLimits};
 
@@ -34,27 +35,29 @@ fn rasteriser_matches_ray_casting_on_200_random_poses() {
         let target = [g.symmetric() * 0.05, g.symmetric() * 0.05, 0.3 + 0.4 * g.uniform()];
         p.trans = [target[0] - wrist[0], target[1] - wrist[1], target[2] - wrist[2]];
         let v = model.forward(&p).vertices;
-        let r = rasterize(&cam, &v, faces);
-        let exact = reference(&cam, &v, faces, &r).unwrap();
-        assert!(r.coverage() > 200, "pose {pose}: the hand covers {} px", r.coverage());
-        for (k, exact) in exact.iter().enumerate() {
-            let (x, y) = (r.x0 + k % r.width, r.y0 + k / r.width);
-            let ours = r.at(x, y);
-            let near_edge = |h: &Option<(u32, [f64; 3], f64)>| h.is_some_and(|(_, b, _)| b.iter().any(|&x| x < EDGE));
-            if near_edge(&ours) || near_edge(exact) {
-                edge_pixels += 1;
-                continue;
+        for sides in [Sides::Both, Sides::Front] {
+            let r = rasterize(&cam, &v, faces, sides);
+            let exact = reference(&cam, &v, faces, sides, &r).unwrap();
+            assert!(r.coverage() > 200, "pose {pose}: the hand covers {} px", r.coverage());
+            for (k, exact) in exact.iter().enumerate() {
+                let (x, y) = (r.x0 + k % r.width, r.y0 + k / r.width);
+                let ours = r.at(x, y);
+                let near_edge = |h: &Option<(u32, [f64; 3], f64)>| h.is_some_and(|(_, b, _)| b.iter().any(|&x| x < EDGE));
+                if near_edge(&ours) || near_edge(exact) {
+                    edge_pixels += 1;
+                    continue;
+                }
+                let tri = |h: &Option<(u32, [f64; 3], f64)>| h.map_or(NONE, |h| h.0);
+                assert_eq!(tri(&ours), tri(exact), "{sides:?}, pose {pose}, pixel ({x}, {y}): raster {}, ray {}", tri(&ours), tri(exact));
+                let (Some((_, b, z)), Some((_, be, ze))) = (ours, exact) else { continue };
+                compared += 1;
+                for j in 0..3 {
+                    let d = (b[j] - be[j]).abs();
+                    worst_bary = worst_bary.max(d);
+                    assert!(d < 1e-6, "pose {pose}: barycentric {j} differs by {d:e}");
+                }
+                assert!((z - ze).abs() < 1e-9);
             }
-            let tri = |h: &Option<(u32, [f64; 3], f64)>| h.map_or(NONE, |h| h.0);
-            assert_eq!(tri(&ours), tri(exact), "pose {pose}, pixel ({x}, {y}): raster {}, ray {}", tri(&ours), tri(exact));
-            let (Some((_, b, z)), Some((_, be, ze))) = (ours, exact) else { continue };
-            compared += 1;
-            for j in 0..3 {
-                let d = (b[j] - be[j]).abs();
-                worst_bary = worst_bary.max(d);
-                assert!(d < 1e-6, "pose {pose}: barycentric {j} differs by {d:e}");
-            }
-            assert!((z - ze).abs() < 1e-9);
         }
     }
     eprintln!("{compared} covered pixels compared, {edge_pixels} edge pixels skipped, worst barycentric difference {worst_bary:.2e}");

@@ -15,6 +15,7 @@
 
 use hand_model::{HandJacobian, HandModel, HandParams, NUM_PARAMS};
 
+use super::mesh::SIDES;
 use super::{FlowField, FlowRepr};
 use crate::camera::Camera;
 use crate::raster::{rasterize, Raster, NEAR_M};
@@ -81,7 +82,7 @@ impl BaselineFlow {
                         .collect();
             }
             FlowRepr::Vertex | FlowRepr::Mesh => {
-                f.rasters = samples.iter().map(|&c| rasterize(cam, &lerp(&f.v0, &f.v1, c), &model.faces)).collect();
+                f.rasters = samples.iter().map(|&c| rasterize(cam, &lerp(&f.v0, &f.v1, c), &model.faces, SIDES)).collect();
             }
         }
         f.field = f.field_of(&model.faces, &f.v0, &f.v1, true);

@@ -10,13 +10,21 @@
 //! adjoint differentiates F through S only: ∂L/∂S_k[v] = Σ_x (m_k b_j / M)(x) ∂L/∂F(x);
 //! S → P_L, P_k; P → X by the projection Jacobian; X → φ(c_k) by the hand model's
 //! vertex–Jacobian product; φ(c_k) → (φ₀, φ₁) by the interpolation's.
+//!
+//! The rasters see the hand's front faces only ([`SIDES`]): the surface a pixel shows, and
+//! half the triangles to scan.
 
 use hand_model::{HandModel, HandOutput, HandParams, NUM_PARAMS};
 
 use super::FlowField;
 use crate::camera::Camera;
 use crate::interp::{interpolate_with_jacobian, InterpJacobian, RotationSpace};
-use crate::raster::{rasterize_at_into, rasterize_into, PixelSet, PointRaster, Raster};
+use crate::raster::{rasterize_at_into, rasterize_into, PixelSet, PointRaster, Raster, Sides};
+
+/// The triangles the objectives' rasters see (mesh flow, the flow baselines, the edge term's
+/// visibility): the front faces. Where the open wrist shows the inside of the mesh the pixel
+/// is uncovered, as off the hand ([`crate::raster`]).
+pub const SIDES: Sides = Sides::Front;
 
 /// Settings.
 #[derive(Debug, Clone, PartialEq)]
@@ -212,9 +220,9 @@ impl MeshFlow {
                 s.params = p;
                 s.vertices.clone_from(&self.out.vertices);
                 if dense {
-                    rasterize_into(cam, &s.vertices, &model.faces, &mut s.raster);
+                    rasterize_into(cam, &s.vertices, &model.faces, SIDES, &mut s.raster);
                 } else {
-                    rasterize_at_into(cam, &s.vertices, &model.faces, &self.set, &mut s.points);
+                    rasterize_at_into(cam, &s.vertices, &model.faces, SIDES, &self.set, &mut s.points);
                 }
                 s.dense = dense;
                 s.key = key;

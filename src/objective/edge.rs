@@ -23,6 +23,7 @@
 use hand_model::{HandJacobian, HandModel, HandOutput, HandParams, NUM_PARAMS};
 
 use crate::camera::Camera;
+use crate::flow::mesh::SIDES;
 use crate::iwe::{Iwe, SparseIwe};
 use crate::raster::{rasterize, rasterize_at_into, PixelSet, PointRaster, Raster};
 
@@ -98,7 +99,7 @@ impl VertexDepth {
             (px >= 0.0 && py >= 0.0 && px < w as f64 && py < h as f64).then(|| py as u32 * w as u32 + px as u32)
         }));
         self.set.rebuild(w, h, &self.pixels, &mut self.member);
-        rasterize_at_into(cam, vertices, faces, &self.set, &mut self.points);
+        rasterize_at_into(cam, vertices, faces, SIDES, &self.set, &mut self.points);
     }
 }
 
@@ -148,7 +149,7 @@ pub fn correspondences(
     cfg: &EdgeConfig,
 ) -> Vec<Correspondence> {
     let (out0, out1) = (model.forward(p0), model.forward(p1));
-    let raster = rasterize(cam, &out1.vertices, &model.faces);
+    let raster = rasterize(cam, &out1.vertices, &model.faces, SIDES);
     correspondences_from(model, cam, &out0.vertices, &out1, &raster, iwe_fw, cfg)
 }
 

@@ -11,7 +11,7 @@
 use hand_model::{HandModel, HandOutput, HandParams};
 
 use super::SimConfig;
-use crate::raster::{rasterize_into, Raster};
+use crate::raster::{rasterize_into, Raster, Sides};
 
 /// The scene behind the hand.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -121,7 +121,7 @@ impl<'m> Renderer<'m> {
         let cam = self.cfg.camera;
         let (w, h) = (cam.width as usize, cam.height as usize);
         self.model.forward_into(p, &mut self.out);
-        rasterize_into(&cam, &self.out.vertices, &self.model.faces, &mut self.raster);
+        rasterize_into(&cam, &self.out.vertices, &self.model.faces, Sides::Both, &mut self.raster);
         let r = &self.raster;
         let now = (r.x0, r.y0, r.x0 + r.width, r.y0 + r.height);
         let region = if self.cfg.background.is_static() { super::union(self.last_box, now, w, h) } else { (0, 0, w, h) };
