@@ -1,5 +1,6 @@
 //! Runs the full objective + gradient (paper preset, 4 meshes, 10 000 events) N times on one
-//! simulated window (φ₁ alternating, φ₀ held; `PRESET=fit` for the fitting preset), for profilers: `cargo run --release --example profile_objective [N]`.
+//! simulated window (φ₁ alternating, φ₀ held; `PRESET=fit` for the fitting preset, `EVENTS=n`
+//! for another event cap), for profilers: `cargo run --release --example profile_objective [N]`.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // example scaffolding
 use evhandfit::events::filters;
 use evhandfit::interp::samples_reference;
@@ -13,7 +14,8 @@ fn main() {
     let motion = Motion::new(&model, Gesture::Wave, 1.0, 0.35, 0.4, 1);
     let sim = simulate(&model, &motion, &cfg, 0.4, 1);
     let (t0, t1) = (200_000, 266_667);
-    let ev = filters::subsample(&sim.events.window(t0, t1).to_stream(), 10_000, 0);
+    let cap = std::env::var("EVENTS").ok().and_then(|s| s.parse().ok()).unwrap_or(10_000);
+    let ev = filters::subsample(&sim.events.window(t0, t1).to_stream(), cap, 0);
     let (p0, p1) = (motion.params_at(0.2), motion.params_at(0.266667));
     // PRESET=fit|paper (default paper, with the reference code's 4 samples).
     let preset = std::env::var("PRESET").unwrap_or_else(|_| "paper".into());

@@ -45,10 +45,9 @@ impl Sides {
     /// drawn. The screen area is fx·fy·(a·n)/(z_a z_b z_c), so facing the camera ⇔ area < 0.
     #[inline(always)]
     fn draws(self, area: f64) -> bool {
-        match self {
-            Sides::Both => area.abs() >= 1e-12,
-            Sides::Front => area <= -1e-12,
-        }
+        // −|area| or area, chosen without a branch.
+        let signed = if self == Sides::Front { area } else { -area.abs() };
+        signed <= -1e-12
     }
 }
 
