@@ -68,8 +68,7 @@ pub struct CmScratch {
     slot_map: Vec<u32>,
     /// Per event: the index of its pixel among the window's distinct event pixels.
     event_slot: Vec<u32>,
-    /// The distinct event pixels (y·W + x, `u32::MAX` outside the image), in the order the
-    /// events first reach them.
+    /// The distinct event pixels (y·W + x, `u32::MAX` outside the image), ascending.
     slot_pixel: Vec<u32>,
     /// Per distinct pixel: the flow there, whether the flow covers it, and ∂L/∂F there.
     slot_flow: Vec<[f64; 2]>,
@@ -95,21 +94,33 @@ impl CmScratch {
         let span = (t1 - t0).max(1) as f64;
         self.tt.clear();
         self.tt.extend(w.t.iter().map(|&t| (t - t0) as f64 / span));
-        // Slots by first appearance (the order the gradient list keeps), through a per-pixel
-        // map (entry W·H for the pixels outside the image), reset afterwards.
+        // Slots in ascending pixel order (the order of the gradient list, and of the mesh
+        // flow's pixel set, whose rasters the adjoint then reads front to back), through a
+        // per-pixel map (entry W·H for the pixels outside the image), reset afterwards.
         let plane = width * height;
         self.slot_map.resize(plane + 1, u32::MAX);
         self.slot_pixel.clear();
         self.event_slot.clear();
-        for i in 0..w.len() {
+        let pixel = |i: usize| {
             let (x, y) = (w.x[i] as usize, w.y[i] as usize);
-            let k = if x < width && y < height { y * width + x } else { plane };
+            if x < width && y < height {
+                y * width + x
+            } else {
+                plane
+            }
+        };
+        for i in 0..w.len() {
+            let k = pixel(i);
             if self.slot_map[k] == u32::MAX {
-                self.slot_map[k] = self.slot_pixel.len() as u32;
+                self.slot_map[k] = 0;
                 self.slot_pixel.push(if k < plane { k as u32 } else { u32::MAX });
             }
-            self.event_slot.push(self.slot_map[k]);
         }
+        self.slot_pixel.sort_unstable();
+        for (j, &k) in self.slot_pixel.iter().enumerate() {
+            self.slot_map[if k == u32::MAX { plane } else { k as usize }] = j as u32;
+        }
+        self.event_slot.extend((0..w.len()).map(|i| self.slot_map[pixel(i)]));
         for &k in &self.slot_pixel {
             self.slot_map[if k == u32::MAX { plane } else { k as usize }] = u32::MAX;
         }
