@@ -300,17 +300,25 @@ impl SparseIwe {
         })
     }
 
-    /// Pixel indices `y·W + x` that received votes in either channel, each once.
-    pub fn pixels(&self) -> impl Iterator<Item = usize> {
+    /// Pixel indices `y·W + x` that received votes in either channel, each once (in the
+    /// order the events first voted into them): one pass over the events' votes with a flag
+    /// per pixel, without building the per-channel [`SparseIwe::support`].
+    pub fn pixels(&self) -> Vec<usize> {
         let plane = self.iwe.width * self.iwe.height;
-        let support = self.support();
-        // The ON channel's flags of the support scratch mark the ON pixels; the OFF pixels
-        // among them are left out.
-        let mut on = self.seen.borrow_mut();
-        support.iter().filter(|&&k| (k as usize) < plane).for_each(|&k| on[k as usize] = true);
-        let pixels: Vec<usize> = support.iter().map(|&k| k as usize).filter(|&k| k < plane || !on[k - plane]).map(|k| k % plane).collect();
-        support.iter().filter(|&&k| (k as usize) < plane).for_each(|&k| on[k as usize] = false);
-        pixels.into_iter()
+        let mut seen = self.seen.borrow_mut();
+        seen.resize(self.iwe.data.len(), false);
+        let mut out = Vec::new();
+        for i in 0..self.voted.len() {
+            self.event_pixels(i, |k| {
+                let p = if k >= plane { k - plane } else { k };
+                if !seen[p] {
+                    seen[p] = true;
+                    out.push(p);
+                }
+            });
+        }
+        out.iter().for_each(|&p| seen[p] = false);
+        out
     }
 
     /// Variance focus and channel means ([`variance_and_means`]) from the sums kept by the vote:
@@ -532,7 +540,7 @@ mod tests {
     }
 
     /// An in-place IWE reused for different votes equals a fresh one (values, support and
-    /// adjoint): the previous vote's pixels are cleared.
+    /// adjoint): the previous vote's pixels are cleared; its pixel list is the support's.
     #[test]
     fn a_reused_sparse_iwe_equals_a_fresh_one() {
         let mut g = XorShift::new(11);
@@ -556,6 +564,18 @@ mod tests {
                 let mut in_support = vec![false; sp.iwe.data.len()];
                 sp.support().iter().for_each(|&k| in_support[k as usize] = true);
                 assert!(sp.iwe.data.iter().zip(&in_support).all(|(&x, &s)| x == 0.0 || s));
+                // The pixels: the support's, both channels merged, each once.
+                let plane = 32 * 24;
+                let mut want: Vec<usize> = sp.support().iter().map(|&k| k as usize % plane).collect();
+                want.sort_unstable();
+                want.dedup();
+                let mut got = sp.pixels();
+                let n = got.len();
+                got.sort_unstable();
+                got.dedup();
+                assert_eq!((got.len(), &got), (n, &want), "round {round}");
+                // Called twice (its flag buffer is left clean), the same.
+                assert_eq!(sp.pixels().len(), n);
             }
         }
     }

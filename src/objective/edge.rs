@@ -183,7 +183,7 @@ pub fn correspondences_sparse(
     let candidates = |c: Option<usize>| -> Vec<usize> {
         match c {
             Some(c) => iwe_fw.support().iter().map(|&k| k as usize).filter(|&k| k / plane == c).map(|k| k % plane).collect(),
-            None => iwe_fw.pixels().collect(),
+            None => iwe_fw.pixels(),
         }
     };
     correspondences_impl(model, cam, v0, out1, depth, &iwe_fw.iwe, &candidates, cfg)
