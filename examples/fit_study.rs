@@ -1,6 +1,8 @@
 //! Fits perturbed windows of a simulated sequence with each solver and prints MPJPE before and
 //! after, iterations and time: `cargo run --release --example fit_study [sigma] [windows]`
-//! (windows alternate between a wave at 0.4 m and a grab at 0.45 m, half the default speed).
+//! (windows alternate between a wave at 0.4 m and a grab at 0.45 m, half the default speed;
+//! `INIT=previous` starts each fit at φ₀ instead of the perturbed ground truth; `DITHER=1`
+//! dithers the events).
 #![allow(clippy::unwrap_used, clippy::expect_used)] // example scaffolding
 use evhandfit::metrics::{mpjpe_mm, RootInMean};
 use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
@@ -52,6 +54,7 @@ fn main() {
         if let Some(v) = env("EVENT_CAP") {
             cfg.objective.event_cap = v as usize;
         }
+        cfg.objective.dither = std::env::var("DITHER").is_ok();
         if let Some(v) = env("MIN_RADIUS") {
             cfg.tr_min_radius = v;
         }
@@ -69,7 +72,8 @@ fn main() {
             let k = k / 2;
             let (t0, t1) = (100_000 + k as i64 * 66_667, 166_667 + k as i64 * 66_667);
             let (p0, gt) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
-            let init = perturb(&gt, sigma, 8840 + k as u64);
+            // INIT=previous starts at φ₀ (zero motion, as `track --init previous` does).
+            let init = if std::env::var("INIT").is_ok_and(|v| v == "previous") { p0 } else { perturb(&gt, sigma, 8840 + k as u64) };
             prev += mpjpe_mm(&kp(&p0), &kp(&gt), 0, RootInMean::Exclude).unwrap();
             let w = sim.events.window(t0, t1);
             let r = fit_window(&model, &sc.camera, &w, t0, t1, &p0, &init, &cfg).unwrap();

@@ -47,23 +47,46 @@ pub fn normalised_times(w: &Window<'_>, t0: i64, t1: i64) -> Vec<f64> {
     w.t.iter().map(|&t| (t - t0) as f64 / span).collect()
 }
 
-/// Warped position of event i.
+/// Warped position x′ = x + δ + (t_ref − t̃)·F of an event at pixel (x, y) with sub-pixel
+/// offset δ ([`dither`]; 0 without).
 #[inline]
-fn warped(x: u16, y: u16, tt: f64, f: [f64; 2], t_ref: f64) -> [f64; 2] {
-    [x as f64 + (t_ref - tt) * f[0], y as f64 + (t_ref - tt) * f[1]]
+fn warped(x: u16, y: u16, d: [f64; 2], tt: f64, f: [f64; 2], t_ref: f64) -> [f64; 2] {
+    [x as f64 + d[0] + (t_ref - tt) * f[0], y as f64 + d[1] + (t_ref - tt) * f[1]]
+}
+
+/// The sub-pixel dither of an event: an offset δ uniform in [−½, ½)² drawn from a hash of
+/// (t, x, y, p, seed), so the same event gets the same offset in every window, subsample and
+/// evaluation. An event camera reports the pixel an edge crossed, not where in it: warping
+/// from a uniform position in the pixel instead of its centre removes the lattice the events
+/// otherwise share. Without it, at zero flow (φ₁ = φ₀, the start of `track --init previous`)
+/// every event sits on a pixel centre, and any motion spreads its bilinear vote: the
+/// contrast falls linearly in every direction, a cusp that holds the solvers (docs/RESULTS.md,
+/// "Tracking whole sequences").
+pub fn dither(t: i64, x: u16, y: u16, p: bool, seed: u64) -> [f64; 2] {
+    let mix = |mut h: u64| {
+        // splitmix64's finaliser.
+        h = (h ^ (h >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        h = (h ^ (h >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        h ^ (h >> 31)
+    };
+    let h = mix(mix(t as u64 ^ seed.wrapping_mul(0x9e37_79b9_7f4a_7c15)) ^ ((x as u64) << 32 | (y as u64) << 1 | p as u64));
+    let unit = |b: u64| (b >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+    [unit(h), unit(mix(h))]
 }
 
 /// The IWE at `t_ref` of the events with per-event flow `flow` (px per window) and normalised
 /// times `tt`, on a `width`×`height` image.
 pub fn warp_and_vote(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64, width: usize, height: usize) -> Iwe {
     let mut s = SparseIwe::default();
-    s.vote(w, tt, flow, t_ref, width, height, None);
+    s.vote(w, tt, flow, t_ref, width, height, None, None);
     s.iwe
 }
 
 /// The voting cell (⌊x′⌋, ⌊y′⌋) of every event: what one evaluation freezes.
-pub fn voting_cells(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64) -> Vec<[f64; 2]> {
-    (0..w.len()).map(|i| warped(w.x[i], w.y[i], tt[i], flow[i], t_ref).map(f64::floor)).collect()
+/// `offset`: each event's dither δ ([`dither`]), or `None`.
+pub fn voting_cells(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64, offset: Option<&[[f64; 2]]>) -> Vec<[f64; 2]> {
+    let d = |i: usize| offset.map_or([0.0; 2], |o| o[i]);
+    (0..w.len()).map(|i| warped(w.x[i], w.y[i], d(i), tt[i], flow[i], t_ref).map(f64::floor)).collect()
 }
 
 /// How an event voted (see [`SparseIwe`]).
@@ -126,7 +149,8 @@ impl SparseIwe {
     /// (`None`: the cell its warped position falls in). With given cells the weights are the
     /// cells' bilinear functions extended linearly, the function whose derivative
     /// [`SparseIwe::adjoint_with`] is; events warped onto a cell boundary (e.g. those with
-    /// t̃ = t_ref, which do not move) make the IWE's derivative one-sided there.
+    /// t̃ = t_ref, which do not move) make the IWE's derivative one-sided there. `offset`:
+    /// each event's sub-pixel dither δ ([`dither`]), or `None` to warp from the pixel centres.
     #[allow(clippy::too_many_arguments)]
     pub fn vote(
         &mut self,
@@ -137,6 +161,28 @@ impl SparseIwe {
         width: usize,
         height: usize,
         cells: Option<&[[f64; 2]]>,
+        offset: Option<&[[f64; 2]]>,
+    ) {
+        // One loop per case, so that the loop without a dither has no per-event test for it.
+        match offset {
+            Some(o) => self.vote_with(w, tt, flow, t_ref, width, height, cells, |i| o[i]),
+            None => self.vote_with(w, tt, flow, t_ref, width, height, cells, |_| [0.0; 2]),
+        }
+    }
+
+    /// [`SparseIwe::vote`] with event i's dither δ = `delta(i)`.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn vote_with(
+        &mut self,
+        w: &Window<'_>,
+        tt: &[f64],
+        flow: &[[f64; 2]],
+        t_ref: f64,
+        width: usize,
+        height: usize,
+        cells: Option<&[[f64; 2]]>,
+        delta: impl Fn(usize) -> [f64; 2],
     ) {
         if self.iwe.width != width || self.iwe.height != height {
             self.iwe = Iwe::zeros(width, height);
@@ -158,7 +204,7 @@ impl SparseIwe {
         // times 1 − m (m = 1 for ON).
         let (mut s1, mut s2) = ([0.0f64; 2], [0.0f64; 2]);
         for i in 0..n {
-            let [u, v] = warped(xs[i], ys[i], tt[i], flow[i], t_ref);
+            let [u, v] = warped(xs[i], ys[i], delta(i), tt[i], flow[i], t_ref);
             if !(u.is_finite() && v.is_finite()) {
                 cell[i] = [i64::MIN; 2];
                 frac[i] = [0.0; 2];
@@ -520,7 +566,7 @@ mod tests {
         let w = s.as_window();
         let tt = normalised_times(&w, 0, 4000);
         let mut sp = SparseIwe::default();
-        sp.vote(&w, &tt, &flow, 1.0, 32, 24, None);
+        sp.vote(&w, &tt, &flow, 1.0, 32, 24, None, None);
         let (v, gi) = focus_with_gradient(&sp.iwe, Focus::Variance);
         let (v2, mu) = variance_and_means(&sp.iwe);
         let (v3, mu3) = sp.variance_and_means();
@@ -552,8 +598,8 @@ mod tests {
             let tt = normalised_times(&w, 0, 3000);
             for t_ref in [0.0, 1.0] {
                 let mut fresh = SparseIwe::default();
-                fresh.vote(&w, &tt, &flow, t_ref, 32, 24, None);
-                sp.vote(&w, &tt, &flow, t_ref, 32, 24, None);
+                fresh.vote(&w, &tt, &flow, t_ref, 32, 24, None, None);
+                sp.vote(&w, &tt, &flow, t_ref, 32, 24, None, None);
                 assert_eq!(fresh.iwe, sp.iwe, "round {round}");
                 assert_eq!(fresh.support(), sp.support());
                 let (mut a, mut b) = (vec![], vec![]);
@@ -578,6 +624,27 @@ mod tests {
                 assert_eq!(sp.pixels().len(), n);
             }
         }
+    }
+
+    /// The dither is uniform in [−½, ½)² (moments of 20 000 events), the same for the same
+    /// event and seed, and different for another seed or another event.
+    #[test]
+    fn the_dither_is_uniform_within_the_pixel_and_repeatable() {
+        let d: Vec<[f64; 2]> =
+            (0..20_000).map(|i| dither(1_000 + 37 * i as i64, (i % 346) as u16, (i % 260) as u16, i % 3 == 0, 5)).collect();
+        for a in 0..2 {
+            let n = d.len() as f64;
+            let mean = d.iter().map(|x| x[a]).sum::<f64>() / n;
+            let var = d.iter().map(|x| (x[a] - mean).powi(2)).sum::<f64>() / n;
+            assert!(d.iter().all(|x| (-0.5..0.5).contains(&x[a])));
+            assert!(mean.abs() < 0.01 && (var - 1.0 / 12.0).abs() < 0.003, "axis {a}: mean {mean}, variance {var}");
+        }
+        let corr = d.iter().map(|x| x[0] * x[1]).sum::<f64>() / d.len() as f64;
+        assert!(corr.abs() < 0.003, "{corr}");
+        assert_eq!(dither(5, 1, 2, true, 5), dither(5, 1, 2, true, 5));
+        assert_ne!(dither(5, 1, 2, true, 5), dither(5, 1, 2, true, 6));
+        assert_ne!(dither(5, 1, 2, true, 5), dither(5, 1, 2, false, 5));
+        assert_ne!(dither(5, 1, 2, true, 5), dither(6, 1, 2, true, 5));
     }
 
     #[test]
@@ -608,7 +675,7 @@ mod tests {
         for kind in [Focus::Variance, Focus::NormalizedVariance, Focus::GradientMagnitude] {
             for t_ref in [0.0, 1.0] {
                 let mut sp = SparseIwe::default();
-                sp.vote(&w, &tt, &flow, t_ref, 32, 24, None);
+                sp.vote(&w, &tt, &flow, t_ref, 32, 24, None, None);
                 let (_, gi) = focus_with_gradient(&sp.iwe, kind);
                 let mut an = vec![];
                 sp.adjoint_with(&w, &tt, t_ref, |k| gi.data[k], &mut an);
@@ -616,7 +683,7 @@ mod tests {
                 let mut checked = 0;
                 for i in (0..w.len()).step_by(7) {
                     for d in 0..2 {
-                        let pos = warped(w.x[i], w.y[i], tt[i], flow[i], t_ref)[d];
+                        let pos = warped(w.x[i], w.y[i], [0.0; 2], tt[i], flow[i], t_ref)[d];
                         if (pos - pos.round()).abs() < 1e-6 {
                             continue;
                         }

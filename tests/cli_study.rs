@@ -109,8 +109,9 @@ fn losses_and_flow_studies_write_their_tables() {
         "0.05",
         "--event-cap",
         "2000",
+        "--dither",
     ]);
     assert!(ok, "{err}");
-    assert!(out.lines().next().unwrap().contains("[radius ≥ 0.05] [≤ 2000 events]"), "{out}");
+    assert!(out.lines().next().unwrap().contains("[radius ≥ 0.05] [≤ 2000 events] [dither]"), "{out}");
     std::fs::remove_dir_all(&root).ok();
 }

@@ -33,7 +33,8 @@ fn fit_track_merge_and_refine_on_a_simulated_folder() {
     std::fs::create_dir_all(&root).unwrap();
     let (a, b) = (sequence(&root, "seq_a", 1), sequence(&root, "seq_b", 2));
     let (sa, sb) = (a.to_str().unwrap(), b.to_str().unwrap());
-    let fast = ["--max-iters", "4"];
+    // (With the events' dither, which the written config records.)
+    let fast = ["--max-iters", "4", "--dither"];
 
     // fit: one window, JSON result with MPJPE before and after.
     let res = root.join("fit.json");
@@ -62,6 +63,7 @@ fn fit_track_merge_and_refine_on_a_simulated_folder() {
     }
     let track_a: serde_json::Value = serde_json::from_slice(&std::fs::read(out_dir.join("seq_a.json")).unwrap()).unwrap();
     assert_eq!(track_a["frames"].as_array().unwrap().len(), 3);
+    assert_eq!(track_a["config"]["fit"]["objective"]["dither"], serde_json::Value::Bool(true));
     let merged = root.join("merged.json");
     let (ok, out, err) = run(&["merge", od, "--out", merged.to_str().unwrap()]);
     assert!(ok, "{err}");

@@ -48,6 +48,10 @@ pub struct SolveArgs {
     /// Events per window at most (seeded subsample beyond).
     #[arg(long)]
     pub event_cap: Option<usize>,
+    /// Warp each event from a seeded position within its pixel (sub-pixel dither): lets fits
+    /// started at zero motion (`--init previous`) move (docs/RESULTS.md).
+    #[arg(long)]
+    pub dither: bool,
     /// Hold the shape at its initial value.
     #[arg(long)]
     pub fix_shape: bool,
@@ -104,6 +108,7 @@ impl SolveArgs {
         if let Some(n) = self.event_cap {
             o.event_cap = n.max(1);
         }
+        o.dither |= self.dither;
         if let Some(s) = self.solver {
             c.fit.solver = s;
         }

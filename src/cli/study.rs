@@ -85,6 +85,9 @@ pub struct NoiseArgs {
     /// Our rows' event cap per window (default: the `fit` preset's 10 000).
     #[arg(long)]
     pub event_cap: Option<usize>,
+    /// Our rows' events warped from a seeded position within their pixel (sub-pixel dither).
+    #[arg(long)]
+    pub dither: bool,
     /// FlowNet weights for that row (default: the shipped ones).
     #[arg(long)]
     pub flownet_weights: Option<PathBuf>,
@@ -120,6 +123,9 @@ pub struct FlowArgs {
     /// The fit's event cap per window (default: the `fit` preset's 10 000).
     #[arg(long)]
     pub event_cap: Option<usize>,
+    /// The fit's events warped from a seeded position within their pixel (sub-pixel dither).
+    #[arg(long)]
+    pub dither: bool,
 }
 
 #[derive(Debug, Args)]
@@ -213,6 +219,12 @@ fn noise_config(a: &NoiseArgs, study: &str) -> Result<NoiseConfig> {
         for r in cfg.rows.iter_mut().filter(|r| r.name.starts_with("ours")) {
             r.fit.objective.event_cap = n;
             r.name += &format!(" [≤ {n} events]");
+        }
+    }
+    if a.dither {
+        for r in cfg.rows.iter_mut().filter(|r| r.name.starts_with("ours")) {
+            r.fit.objective.dither = true;
+            r.name += " [dither]";
         }
     }
     if cfg.samples == 0 || cfg.sigmas.is_empty() {
@@ -360,6 +372,7 @@ fn run_flow(a: &FlowArgs) -> Result<()> {
     if let Some(n) = a.event_cap {
         cfg.fit.objective.event_cap = event_cap(n)?;
     }
+    cfg.fit.objective.dither |= a.dither;
     let shard = shard_of(&a.run)?;
     let model = hand_model::builtin::load()?;
     let journal = Journal::open(&a.run.out, "flow", &cfg, a.run.force)?;

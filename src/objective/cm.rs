@@ -13,7 +13,7 @@ use crate::camera::Camera;
 use crate::events::Window;
 use crate::flow::mesh::{MeshFlow, MeshFlowConfig};
 use crate::flow::FlowField;
-use crate::iwe::{focus_with_gradient, Focus, Iwe, SparseIwe};
+use crate::iwe::{dither, focus_with_gradient, Focus, Iwe, SparseIwe};
 
 /// The CM term's value and parts.
 #[derive(Debug, Clone, PartialEq)]
@@ -28,7 +28,7 @@ pub struct CmValue {
 
 /// L_CM of the events under a given flow field, and ∂L/∂F(x) per pixel.
 pub fn cm_from_field(w: &Window<'_>, t0: i64, t1: i64, field: &FlowField, focus: Focus) -> (CmValue, Vec<[f64; 2]>) {
-    cm_from_field_in(w, t0, t1, field, focus, None)
+    cm_from_field_in(w, t0, t1, field, focus, None, None)
 }
 
 /// The per-event flow: the field at each event's pixel.
@@ -37,7 +37,8 @@ pub fn event_flow(w: &Window<'_>, field: &FlowField) -> Vec<[f64; 2]> {
 }
 
 /// [`cm_from_field`] with the voting cells of the forward and backward IWE given (see
-/// [`crate::iwe::SparseIwe::vote`]).
+/// [`crate::iwe::SparseIwe::vote`]), and the events dithered with this seed ([`dither`]) or
+/// not.
 pub fn cm_from_field_in(
     w: &Window<'_>,
     t0: i64,
@@ -45,9 +46,10 @@ pub fn cm_from_field_in(
     field: &FlowField,
     focus: Focus,
     cells: Option<&[Vec<[f64; 2]>; 2]>,
+    dither_seed: Option<u64>,
 ) -> (CmValue, Vec<[f64; 2]>) {
     let mut sc = CmScratch::default();
-    let v = cm_in(w, t0, t1, field, focus, cells, &mut sc);
+    let v = cm_in(w, t0, t1, field, focus, cells, dither_seed, &mut sc);
     let mut grad = vec![[0.0f64; 2]; field.flow.len()];
     for &(k, g) in &sc.grad {
         grad[k as usize] = g;
@@ -55,14 +57,27 @@ pub fn cm_from_field_in(
     (v, grad)
 }
 
+/// What a [`CmScratch`]'s per-window buffers were built for: (t0, t1), the image size, the
+/// dither seed, and the events' t, x, y.
+#[derive(Debug, Clone, Default, PartialEq)]
+struct WindowKey {
+    span: (i64, i64),
+    image: (usize, usize),
+    dither: Option<u64>,
+    t: Vec<i64>,
+    x: Vec<u16>,
+    y: Vec<u16>,
+}
+
 /// Buffers of the CM term, reused across evaluations (see [`cm_in`]).
 #[derive(Debug, Clone, Default)]
 pub struct CmScratch {
-    /// The window the per-window buffers below were built for: (t0, t1, image width and
-    /// height, t, x, y).
-    window: (i64, i64, usize, usize, Vec<i64>, Vec<u16>, Vec<u16>),
+    /// The window the per-window buffers below were built for.
+    window: WindowKey,
     /// Per event: t̃ = (t − t0)/(t1 − t0).
     tt: Vec<f64>,
+    /// Per event: its dither δ (empty without).
+    offset: Vec<[f64; 2]>,
     /// Per image pixel (and one for outside): its slot while the slots are built, otherwise
     /// `u32::MAX`.
     slot_map: Vec<u32>,
@@ -86,14 +101,22 @@ pub struct CmScratch {
 impl CmScratch {
     /// Builds the per-window buffers (normalised times, each event's pixel slot) unless they
     /// are for this window already (a solver evaluates one window many times).
-    fn prepare_window(&mut self, w: &Window<'_>, t0: i64, t1: i64, width: usize, height: usize) {
-        let (ct0, ct1, cw, ch, t, x, y) = &self.window;
-        if (*ct0, *ct1, *cw, *ch) == (t0, t1, width, height) && t[..] == w.t[..] && x[..] == w.x[..] && y[..] == w.y[..] {
+    fn prepare_window(&mut self, w: &Window<'_>, t0: i64, t1: i64, width: usize, height: usize, seed: Option<u64>) {
+        let k = &self.window;
+        if (k.span, k.image, k.dither) == ((t0, t1), (width, height), seed)
+            && k.t[..] == w.t[..]
+            && k.x[..] == w.x[..]
+            && k.y[..] == w.y[..]
+        {
             return;
         }
         let span = (t1 - t0).max(1) as f64;
         self.tt.clear();
         self.tt.extend(w.t.iter().map(|&t| (t - t0) as f64 / span));
+        self.offset.clear();
+        if let Some(seed) = seed {
+            self.offset.extend((0..w.len()).map(|i| dither(w.t[i], w.x[i], w.y[i], w.p[i], seed)));
+        }
         // Slots in ascending pixel order (the order of the gradient list, and of the mesh
         // flow's pixel set, whose rasters the adjoint then reads front to back), through a
         // per-pixel map (entry W·H for the pixels outside the image), reset afterwards.
@@ -124,14 +147,14 @@ impl CmScratch {
         for &k in &self.slot_pixel {
             self.slot_map[if k == u32::MAX { plane } else { k as usize }] = u32::MAX;
         }
-        let (ct0, ct1, cw, ch, t, x, y) = &mut self.window;
-        (*ct0, *ct1, *cw, *ch) = (t0, t1, width, height);
-        t.clear();
-        t.extend_from_slice(w.t);
-        x.clear();
-        x.extend_from_slice(w.x);
-        y.clear();
-        y.extend_from_slice(w.y);
+        let k = &mut self.window;
+        (k.span, k.image, k.dither) = ((t0, t1), (width, height), seed);
+        k.t.clear();
+        k.t.extend_from_slice(w.t);
+        k.x.clear();
+        k.x.extend_from_slice(w.x);
+        k.y.clear();
+        k.y.extend_from_slice(w.y);
     }
 }
 
@@ -142,7 +165,10 @@ enum FocusGradient {
 }
 
 /// L_CM of the events under a given flow field, with ∂L/∂F left in `sc.grad` (sparse) and the
-/// two IWEs in `sc.iwe`. O(events) for the variance; the other focus measures sweep the image.
+/// two IWEs in `sc.iwe`; the events warped from their pixel centres, or from their dithered
+/// positions with `dither_seed` ([`dither`]). O(events) for the variance; the other focus
+/// measures sweep the image.
+#[allow(clippy::too_many_arguments)]
 pub fn cm_in(
     w: &Window<'_>,
     t0: i64,
@@ -150,11 +176,12 @@ pub fn cm_in(
     field: &FlowField,
     focus: Focus,
     cells: Option<&[Vec<[f64; 2]>; 2]>,
+    dither_seed: Option<u64>,
     sc: &mut CmScratch,
 ) -> CmValue {
     let (width, height) = (field.width, field.height);
     let plane = width * height;
-    sc.prepare_window(w, t0, t1, width, height);
+    sc.prepare_window(w, t0, t1, width, height, dither_seed);
     // The flow at each distinct event pixel, then at each event.
     let at = |k: u32| if k == u32::MAX { ([0.0; 2], false) } else { (field.flow[k as usize], field.covered[k as usize]) };
     sc.slot_flow.clear();
@@ -170,9 +197,10 @@ pub fn cm_in(
     sc.flow.extend(sc.event_slot.iter().map(|&j| sc.slot_flow[j as usize]));
     let mut f = [0.0; 2];
     for (slot, t_ref) in [(0usize, 1.0), (1, 0.0)] {
-        let CmScratch { tt, flow, iwe, event_slot, slot_covered, slot_grad, .. } = &mut *sc;
+        let CmScratch { tt, offset, flow, iwe, event_slot, slot_covered, slot_grad, .. } = &mut *sc;
         let img = &mut iwe[slot];
-        img.vote(w, tt, flow, t_ref, width, height, cells.map(|c| &c[slot][..]));
+        let offset = (!offset.is_empty()).then_some(&offset[..]);
+        img.vote(w, tt, flow, t_ref, width, height, cells.map(|c| &c[slot][..]), offset);
         // ∂f/∂I: the variance's (I − μ_c)/N is evaluated where events voted, the other
         // measures give an image.
         let (value, gradient) = if focus == Focus::Variance {
@@ -234,9 +262,15 @@ mod tests {
     /// differences (h = 1e-7) in random directions of (φ₀, φ₁). Bound: 1e-6 relative to
     /// |∇L|·|direction|. (Without frozen cells the comparison fails for motions with a zero
     /// flow component: every event then sits on a cell boundary in that axis, where the
-    /// IWE's derivative is one-sided.)
+    /// IWE's derivative is one-sided.) With and without the events' dither.
     #[test]
     fn cm_gradient_matches_central_differences() {
+        for seed in [None, Some(7)] {
+            cm_gradient_matches_central_differences_with(seed);
+        }
+    }
+
+    fn cm_gradient_matches_central_differences_with(seed: Option<u64>) {
         let model = hand_model::builtin::load().unwrap();
         let motion = Motion::new(&model, Gesture::SwipeRight, 1.0, 0.4, 0.3, 4);
         let cfg = SimConfig::default();
@@ -247,14 +281,15 @@ mod tests {
         let (p0, p1) = (motion.params_at(0.1), motion.params_at(0.166667));
         let fcfg = MeshFlowConfig::default();
         let mf = MeshFlow::compute(&model, &cfg.camera, &p0, &p1, &fcfg);
-        let (value, gf) = cm_from_field(&w, t0, t1, &mf.field, Focus::Variance);
+        let (value, gf) = cm_from_field_in(&w, t0, t1, &mf.field, Focus::Variance, None, seed);
         let (g0, g1) = mf.adjoint(&model, &gf);
         let norm = g0.iter().chain(&g1).map(|x| x * x).sum::<f64>().sqrt();
         assert!(value.loss < 0.0 && norm > 0.0);
         // Voting cells frozen at the base point (documented): the derivative is then two-sided.
         let tt = normalised_times(&w, t0, t1);
         let flow = event_flow(&w, &mf.field);
-        let cells = [crate::iwe::voting_cells(&w, &tt, &flow, 1.0), crate::iwe::voting_cells(&w, &tt, &flow, 0.0)];
+        let offset: Option<Vec<[f64; 2]>> = seed.map(|s| (0..w.len()).map(|i| dither(w.t[i], w.x[i], w.y[i], w.p[i], s)).collect());
+        let cells = [1.0, 0.0].map(|t_ref| crate::iwe::voting_cells(&w, &tt, &flow, t_ref, offset.as_deref()));
         let mut g = XorShift::new(9);
         const H: f64 = 1e-7;
         for trial in 0..6 {
@@ -264,11 +299,11 @@ mod tests {
                 let a: Vec<f64> = p0.to_vec().iter().zip(&dir[..NUM_PARAMS]).map(|(x, d)| x + s * d).collect();
                 let b: Vec<f64> = p1.to_vec().iter().zip(&dir[NUM_PARAMS..]).map(|(x, d)| x + s * d).collect();
                 let field = mf.frozen(&model, &HandParams::try_from_slice(&a).unwrap(), &HandParams::try_from_slice(&b).unwrap(), &fcfg);
-                cm_from_field_in(&w, t0, t1, &field, Focus::Variance, Some(&cells)).0.loss
+                cm_from_field_in(&w, t0, t1, &field, Focus::Variance, Some(&cells), seed).0.loss
             };
             let fd = (at(H) - at(-H)) / (2.0 * H);
             let an: f64 = g0.iter().chain(&g1).zip(&dir).map(|(a, b)| a * b).sum();
-            assert!((fd - an).abs() < 1e-6 * norm * dn, "trial {trial}: analytic {an:e} fd {fd:e} (|∇L| {norm:e})");
+            assert!((fd - an).abs() < 1e-6 * norm * dn, "{seed:?}, trial {trial}: analytic {an:e} fd {fd:e} (|∇L| {norm:e})");
         }
     }
 }

@@ -50,8 +50,13 @@ pub struct ObjectiveConfig {
     pub rotation_space: RotationSpace,
     /// At most this many events per window (seeded uniform subsample beyond).
     pub event_cap: usize,
-    /// Seed of the subsample.
+    /// Seed of the subsample (and of the dither).
     pub seed: u64,
+    /// Warp each event from a seeded uniform position within its pixel instead of its centre
+    /// ([`crate::iwe::dither`]), for the CM term's IWEs (and the paper edge form, which reads
+    /// the forward one). Off in every preset (the paper's objective); it removes the
+    /// objective's cusp at zero motion, where fits from a held start stop (docs/RESULTS.md).
+    pub dither: bool,
 }
 
 /// The default is the `fit` preset (what `fit`, `track` and `refine` use); a config file's
@@ -78,6 +83,7 @@ impl ObjectiveConfig {
             rotation_space: RotationSpace::Full,
             event_cap: 10_000,
             seed: 0,
+            dither: false,
         }
     }
 
@@ -335,11 +341,11 @@ pub fn objective_with_gradient_in(
     sc.baseline = None;
     if cfg.lambda_cm != 0.0 {
         let (a, b) = if cfg.flow == FlowRepr::Mesh {
-            cm = cm_in(&w, t0, t1, &mf.field, cfg.focus, None, &mut sc.cm);
+            cm = cm_in(&w, t0, t1, &mf.field, cfg.focus, None, cfg.dither.then_some(cfg.seed), &mut sc.cm);
             mf.adjoint_sparse_with(model, &sc.cm.grad, sc.phi0_gradient)
         } else {
             let bf = BaselineFlow::compute(model, cam, p0, p1, cfg.flow, &cfg.samples);
-            cm = cm_in(&w, t0, t1, &bf.field, cfg.focus, None, &mut sc.cm);
+            cm = cm_in(&w, t0, t1, &bf.field, cfg.focus, None, cfg.dither.then_some(cfg.seed), &mut sc.cm);
             let g = bf.adjoint_sparse(&model.faces, &sc.cm.grad);
             sc.baseline = Some(bf);
             g
@@ -381,7 +387,7 @@ pub fn objective_with_gradient_in(
             sc.tt.extend(we.t.iter().map(|&t| (t - t0) as f64 / span));
             sc.event_flow.clear();
             sc.event_flow.extend((0..we.len()).map(|i| mf.field.at(we.x[i] as usize, we.y[i] as usize)));
-            sc.edge_iwe.vote(&we, &sc.tt, &sc.event_flow, 1.0, cam.width as usize, cam.height as usize, None);
+            sc.edge_iwe.vote(&we, &sc.tt, &sc.event_flow, 1.0, cam.width as usize, cam.height as usize, None, None);
             &sc.edge_iwe
         };
         // The mesh flow's first and last samples are the meshes at φ₀ and φ₁ (when the samples
