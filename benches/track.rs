@@ -6,8 +6,11 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // bench scaffolding
 
 use divan::{black_box, Bencher};
-use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
-use evhandfit::solve::{fit_window, perturb, FitConfig, SolverKind};
+use evhandfit::solve::fit_window;
+
+#[path = "common/track_window.rs"]
+#[allow(dead_code)] // the ground truth is the example's
+mod track_window;
 
 fn main() {
     divan::main();
@@ -15,17 +18,8 @@ fn main() {
 
 #[divan::bench(args = ["trust-region", "trust-region-fast", "adam", "lbfgs"], sample_count = 10)]
 fn fit_one_frame(b: Bencher, solver: &str) {
-    let model = hand_model::builtin::load().unwrap();
-    let sc = SimConfig::default();
-    let motion = Motion::new(&model, Gesture::Grab, 0.5, 0.45, 0.4, 21);
-    let sim = simulate(&model, &motion, &sc, 0.4, 21);
-    let (t0, t1) = (133_333, 200_000);
-    let (p0, gt) = (motion.params_at(0.133333), motion.params_at(0.2));
-    let init = perturb(&gt, 0.16, 8842);
-    let w = sim.events.window(t0, t1);
-    let mut cfg = FitConfig { solver: solver.trim_end_matches("-fast").parse::<SolverKind>().unwrap(), ..FitConfig::default() };
-    if solver.ends_with("-fast") {
-        cfg.tr_min_radius = 0.05;
-    }
-    b.bench_local(|| black_box(fit_window(&model, &sc.camera, &w, t0, t1, &p0, &init, &cfg).unwrap().iterations));
+    let s = track_window::track_window();
+    let w = s.sim.events.window(s.t0, s.t1);
+    let cfg = track_window::solver_config(solver);
+    b.bench_local(|| black_box(fit_window(&s.model, &s.sim_cfg.camera, &w, s.t0, s.t1, &s.p0, &s.init, &cfg).unwrap().iterations));
 }

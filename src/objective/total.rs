@@ -53,8 +53,8 @@ pub struct ObjectiveConfig {
     /// Seed of the subsample (and of the dither).
     pub seed: u64,
     /// Warp each event from a seeded uniform position within its pixel instead of its centre
-    /// ([`crate::iwe::dither`]), for the CM term's IWEs (and the paper edge form, which reads
-    /// the forward one). Off in every preset (the paper's objective); it removes the
+    /// ([`crate::iwe::dither`]), for the CM term's IWEs (and the paper edge form when it reads
+    /// the CM term's forward IWE). Off in every preset (the paper's objective); it removes the
     /// objective's cusp at zero motion, where fits from a held start stop (docs/RESULTS.md).
     pub dither: bool,
 }
