@@ -144,7 +144,7 @@ impl MeshFlow {
 
     /// [`MeshFlow::compute`] into this value's buffers.
     pub fn compute_into(&mut self, model: &HandModel, cam: &Camera, p0: &HandParams, p1: &HandParams, cfg: &MeshFlowConfig) {
-        self.prepare(model, cam, p0, p1, cfg, None);
+        self.prepare(model, cam, p0, p1, cfg, false);
         self.clear_field();
         self.sparse = false;
         self.splat(&model.faces);
@@ -153,8 +153,7 @@ impl MeshFlow {
     /// [`MeshFlow::compute_into`] with the field computed only at `pixels` (flat y·W + x;
     /// duplicates and pixels outside the image are ignored) and zero elsewhere: all a term
     /// needs that reads the flow at the events' pixels (the CM term). The sample meshes are
-    /// rasterised at those pixels only ([`PointRaster`]), except the last one when `dense_last`
-    /// (the edge term reads its raster at the vertices). The adjoints take gradients at these
+    /// rasterised at those pixels only ([`PointRaster`]). The adjoints take gradients at these
     /// pixels.
     #[allow(clippy::too_many_arguments)]
     pub fn compute_at_into(
@@ -165,7 +164,6 @@ impl MeshFlow {
         p1: &HandParams,
         cfg: &MeshFlowConfig,
         pixels: &[u32],
-        dense_last: bool,
     ) {
         // What the last call wrote goes first (its box or its pixel set).
         self.clear_field();
@@ -176,14 +174,14 @@ impl MeshFlow {
             self.set = PixelSet::new(w, h, pixels);
             self.set_generation += 1;
         }
-        self.prepare(model, cam, p0, p1, cfg, Some(dense_last));
+        self.prepare(model, cam, p0, p1, cfg, true);
         self.sparse = true;
         self.splat_at(&model.faces);
     }
 
-    /// The sample meshes (forward pass, Jacobian, raster) and their speeds; `points`: rasterise
-    /// at the pixel set (`Some(dense_last)`) or densely (`None`).
-    fn prepare(&mut self, model: &HandModel, cam: &Camera, p0: &HandParams, p1: &HandParams, cfg: &MeshFlowConfig, points: Option<bool>) {
+    /// The sample meshes (forward pass, Jacobian, raster) and their speeds, rasterised at the
+    /// pixel set (`at_set`) or densely.
+    fn prepare(&mut self, model: &HandModel, cam: &Camera, p0: &HandParams, p1: &HandParams, cfg: &MeshFlowConfig, at_set: bool) {
         let (w, h) = (cam.width as usize, cam.height as usize);
         if self.field.width != w || self.field.height != h {
             self.field = FlowField::zeros(w, h);
@@ -211,7 +209,7 @@ impl MeshFlow {
             let s = &mut self.samples[k];
             s.c = c;
             s.interp = interp;
-            let dense = points.is_none_or(|dense_last| dense_last && k + 1 == n);
+            let dense = !at_set;
             // A sample mesh whose parameters (and raster kind) equal those of the last call
             // (the c = 0 mesh at φ₀, which a fit holds) keeps its forward pass and raster.
             let key = Some((model.id(), p, *cam, (!dense).then_some(self.set_generation)));
@@ -537,9 +535,8 @@ impl MeshFlow {
         self.samples.len()
     }
 
-    /// The raster of sample k (over the mesh's box: every sample after
-    /// [`MeshFlow::compute_into`], the last one after [`MeshFlow::compute_at_into`] with
-    /// `dense_last`; otherwise empty or stale).
+    /// The raster of sample k (over the mesh's box after [`MeshFlow::compute_into`]; empty or
+    /// stale after [`MeshFlow::compute_at_into`]).
     pub fn raster(&self, k: usize) -> &Raster {
         &self.samples[k].raster
     }
@@ -591,8 +588,8 @@ mod tests {
     }
 
     /// The flow at a pixel set (point rasters) equals the dense flow at those pixels, and the
-    /// adjoint of a gradient on them equals the dense adjoint, bit for bit, with or without the
-    /// last sample's dense raster; the held φ₀ mesh is not reused across different pixel sets
+    /// adjoint of a gradient on them equals the dense adjoint, bit for bit, for three sets in
+    /// the same buffers; the held φ₀ mesh is not reused across different pixel sets
     /// (nor between the dense and point rasters), and the Jacobian rows agree too.
     #[test]
     fn the_flow_at_a_pixel_set_equals_the_dense_flow_there() {
@@ -602,9 +599,9 @@ mod tests {
         let n = dense.field.flow.len();
         let mut g = XorShift::new(17);
         let mut mf = MeshFlow::default();
-        for (trial, dense_last) in [false, true, false].into_iter().enumerate() {
+        for trial in 0..3 {
             let pixels: Vec<u32> = (0..5000).map(|_| (g.uniform() * n as f64) as u32).collect();
-            mf.compute_at_into(&model, &cam, &p0, &p1, &cfg, &pixels, dense_last);
+            mf.compute_at_into(&model, &cam, &p0, &p1, &cfg, &pixels);
             let listed: std::collections::HashSet<u32> = pixels.iter().copied().collect();
             let mut covered = 0;
             for k in 0..n {

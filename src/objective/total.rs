@@ -334,7 +334,7 @@ pub fn objective_with_gradient_in(
         sc.event_pixels.extend((0..w.len()).map(|i| w.y[i] as u32 * width + w.x[i] as u32));
         // (The edge term reads φ₁'s depth at its vertices' pixels: a point raster of its own,
         // below.)
-        sc.flow.compute_at_into(model, cam, p0, p1, &cfg.flow_config(), &sc.event_pixels, false);
+        sc.flow.compute_at_into(model, cam, p0, p1, &cfg.flow_config(), &sc.event_pixels);
     }
     let mf = &sc.flow;
     let mut cm = CmValue { loss: 0.0, focus_fw: 0.0, focus_bw: 0.0 };
