@@ -270,6 +270,38 @@ mod tests {
         }
     }
 
+    /// The cusp at zero motion and what the dither does to it: for a uniform flow ε·(1, ½)
+    /// over the image, L_CM(ε) has a kink at ε = 0 with the events on their pixel centres (it
+    /// rises on both sides, by an amount proportional to |ε|), and is smooth there with the
+    /// events dithered (its second difference ≪ its first).
+    #[test]
+    fn zero_motion_is_a_cusp_of_the_contrast_unless_the_events_are_dithered() {
+        let model = hand_model::builtin::load().unwrap();
+        let motion = Motion::new(&model, Gesture::Grab, 1.0, 0.4, 0.3, 4);
+        let cfg = SimConfig::default();
+        let sim = simulate(&model, &motion, &cfg, 0.3, 4);
+        let (t0, t1) = (100_000, 166_667);
+        let w = sim.events.window(t0, t1);
+        assert!(w.len() > 1000, "{}", w.len());
+        let (width, height) = (cfg.camera.width as usize, cfg.camera.height as usize);
+        let loss = |eps: f64, seed: Option<u64>| {
+            let mut field = FlowField::zeros(width, height);
+            field.flow.iter_mut().for_each(|f| *f = [eps, 0.5 * eps]);
+            field.covered.iter_mut().for_each(|c| *c = true);
+            cm_from_field_in(&w, t0, t1, &field, Focus::Variance, None, seed).0.loss
+        };
+        const H: f64 = 1e-3;
+        for seed in [None, Some(3)] {
+            let (lm, l0, lp) = (loss(-H, seed), loss(0.0, seed), loss(H, seed));
+            let (first, second) = ((lp - lm).abs() / 2.0, lp + lm - 2.0 * l0);
+            eprintln!("{seed:?}: L(−h) − L(0) = {:e}, L(h) − L(0) = {:e}", lm - l0, lp - l0);
+            match seed {
+                None => assert!(lm > l0 && lp > l0 && second > 10.0 * first, "{seed:?}: first {first:e}, second {second:e}"),
+                Some(_) => assert!(second.abs() < 0.1 * first, "{seed:?}: first {first:e}, second {second:e}"),
+            }
+        }
+    }
+
     fn cm_gradient_matches_central_differences_with(seed: Option<u64>) {
         let model = hand_model::builtin::load().unwrap();
         let motion = Motion::new(&model, Gesture::SwipeRight, 1.0, 0.4, 0.3, 4);
