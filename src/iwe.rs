@@ -61,7 +61,7 @@ fn warped(x: u16, y: u16, d: [f64; 2], tt: f64, f: [f64; 2], t_ref: f64) -> [f64
 /// otherwise share. Without it, at zero flow (φ₁ = φ₀, the start of `track --init previous`)
 /// every event sits on a pixel centre, and any motion spreads its bilinear vote: the
 /// contrast falls linearly in every direction, a cusp that holds the solvers (docs/RESULTS.md,
-/// "Tracking whole sequences").
+/// "Why fits started at zero motion stay there").
 pub fn dither(t: i64, x: u16, y: u16, p: bool, seed: u64) -> [f64; 2] {
     let mix = |mut h: u64| {
         // splitmix64's finaliser.
