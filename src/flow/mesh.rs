@@ -216,7 +216,9 @@ impl MeshFlow {
             if s.key != key {
                 model.forward_into(&p, &mut self.out);
                 s.params = p;
-                s.vertices.clone_from(&self.out.vertices);
+                // The forward pass's vertices become the sample's; its buffer gets the old
+                // ones, which the next forward pass overwrites.
+                std::mem::swap(&mut s.vertices, &mut self.out.vertices);
                 if dense {
                     rasterize_into(cam, &s.vertices, &model.faces, SIDES, &mut s.raster);
                 } else {
