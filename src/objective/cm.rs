@@ -70,10 +70,21 @@ struct WindowKey {
 }
 
 /// Buffers of the CM term, reused across evaluations (see [`cm_in`]).
+///
+/// The per-event buffers hold the window's events in pixel order (ascending y·W + x, in time
+/// order within a pixel; `order[i]`: the window's index of event i), so that the votes, the
+/// voting adjoints and the sums per pixel walk the image row by row instead of at random.
 #[derive(Debug, Clone, Default)]
 pub struct CmScratch {
     /// The window the per-window buffers below were built for.
     window: WindowKey,
+    /// Per event (pixel order): its index in the window.
+    order: Vec<u32>,
+    /// Per event (pixel order): t, x, y, p.
+    ev_t: Vec<i64>,
+    ev_x: Vec<u16>,
+    ev_y: Vec<u16>,
+    ev_p: Vec<bool>,
     /// Per event: t̃ = (t − t0)/(t1 − t0).
     tt: Vec<f64>,
     /// Per event: its dither δ (empty without).
@@ -110,13 +121,6 @@ impl CmScratch {
         {
             return;
         }
-        let span = (t1 - t0).max(1) as f64;
-        self.tt.clear();
-        self.tt.extend(w.t.iter().map(|&t| (t - t0) as f64 / span));
-        self.offset.clear();
-        if let Some(seed) = seed {
-            self.offset.extend((0..w.len()).map(|i| dither(w.t[i], w.x[i], w.y[i], w.p[i], seed)));
-        }
         // Slots in ascending pixel order (the order of the gradient list, and of the mesh
         // flow's pixel set, whose rasters the adjoint then reads front to back), through a
         // per-pixel map (entry W·H for the pixels outside the image), reset afterwards.
@@ -143,9 +147,38 @@ impl CmScratch {
         for (j, &k) in self.slot_pixel.iter().enumerate() {
             self.slot_map[if k == u32::MAX { plane } else { k as usize }] = j as u32;
         }
-        self.event_slot.extend((0..w.len()).map(|i| self.slot_map[pixel(i)]));
+        // The events in slot order, by a counting sort (stable: time order within a pixel):
+        // `start` counts the events per slot, then holds each slot's next position.
+        let n_slots = self.slot_pixel.len();
+        let slot_of: Vec<u32> = (0..w.len()).map(|i| self.slot_map[pixel(i)]).collect();
         for &k in &self.slot_pixel {
             self.slot_map[if k == u32::MAX { plane } else { k as usize }] = u32::MAX;
+        }
+        let mut start = vec![0u32; n_slots + 1];
+        slot_of.iter().for_each(|&j| start[j as usize + 1] += 1);
+        for j in 0..n_slots {
+            start[j + 1] += start[j];
+        }
+        self.order.clear();
+        self.order.resize(w.len(), 0);
+        for (i, &j) in slot_of.iter().enumerate() {
+            let q = &mut start[j as usize];
+            self.order[*q as usize] = i as u32;
+            *q += 1;
+        }
+        let order = &self.order;
+        self.event_slot.extend(order.iter().map(|&i| slot_of[i as usize]));
+        gather(&mut self.ev_t, w.t, order);
+        gather(&mut self.ev_x, w.x, order);
+        gather(&mut self.ev_y, w.y, order);
+        gather(&mut self.ev_p, w.p, order);
+        let span = (t1 - t0).max(1) as f64;
+        self.tt.clear();
+        self.tt.extend(self.ev_t.iter().map(|&t| (t - t0) as f64 / span));
+        self.offset.clear();
+        if let Some(seed) = seed {
+            let (t, x, y, p) = (&self.ev_t, &self.ev_x, &self.ev_y, &self.ev_p);
+            self.offset.extend((0..t.len()).map(|i| dither(t[i], x[i], y[i], p[i], seed)));
         }
         let k = &mut self.window;
         (k.span, k.image, k.dither) = ((t0, t1), (width, height), seed);
@@ -156,6 +189,12 @@ impl CmScratch {
         k.y.clear();
         k.y.extend_from_slice(w.y);
     }
+}
+
+/// `out[i] = src[order[i]]`.
+fn gather<T: Copy>(out: &mut Vec<T>, src: &[T], order: &[u32]) {
+    out.clear();
+    out.extend(order.iter().map(|&i| src[i as usize]));
 }
 
 /// A focus measure's gradient ∂f/∂I: the variance's from its channel means, or an image.
@@ -195,12 +234,21 @@ pub fn cm_in(
     sc.slot_grad.resize(sc.slot_pixel.len(), [0.0; 2]);
     sc.flow.clear();
     sc.flow.extend(sc.event_slot.iter().map(|&j| sc.slot_flow[j as usize]));
+    // Given voting cells are per window event: in pixel order like the events.
+    let cells: Option<[Vec<[f64; 2]>; 2]> = cells.map(|c| {
+        c.each_ref().map(|c| {
+            let mut v = vec![];
+            gather(&mut v, c, &sc.order);
+            v
+        })
+    });
     let mut f = [0.0; 2];
     for (slot, t_ref) in [(0usize, 1.0), (1, 0.0)] {
-        let CmScratch { tt, offset, flow, iwe, event_slot, slot_covered, slot_grad, .. } = &mut *sc;
+        let CmScratch { ev_t, ev_x, ev_y, ev_p, tt, offset, flow, iwe, event_slot, slot_covered, slot_grad, .. } = &mut *sc;
+        let ordered = Window { t: ev_t, x: ev_x, y: ev_y, p: ev_p, width: w.width, height: w.height };
         let img = &mut iwe[slot];
         let offset = (!offset.is_empty()).then_some(&offset[..]);
-        img.vote(w, tt, flow, t_ref, width, height, cells.map(|c| &c[slot][..]), offset);
+        img.vote(&ordered, tt, flow, t_ref, width, height, cells.as_ref().map(|c| &c[slot][..]), offset);
         // ∂f/∂I: the variance's (I − μ_c)/N is evaluated where events voted, the other
         // measures give an image.
         let (value, gradient) = if focus == Focus::Variance {
@@ -299,6 +347,28 @@ mod tests {
                 None => assert!(lm > l0 && lp > l0 && second > 10.0 * first, "{seed:?}: first {first:e}, second {second:e}"),
                 Some(_) => assert!(second.abs() < 0.1 * first, "{seed:?}: first {first:e}, second {second:e}"),
             }
+        }
+    }
+
+    /// The CM term sorts the events by pixel itself: the same events in another order (here
+    /// reversed) give the same loss and ∂L/∂F, to rounding (the sums run in another order).
+    #[test]
+    fn the_order_of_the_events_does_not_matter() {
+        let model = hand_model::builtin::load().unwrap();
+        let motion = Motion::new(&model, Gesture::SwipeRight, 1.0, 0.4, 0.3, 4);
+        let cfg = SimConfig::default();
+        let sim = simulate(&model, &motion, &cfg, 0.3, 4);
+        let (t0, t1) = (100_000, 166_667);
+        let w = sim.events.window(t0, t1);
+        let reversed = w.to_stream().select((0..w.len()).rev());
+        let mf = MeshFlow::compute(&model, &cfg.camera, &motion.params_at(0.1), &motion.params_at(0.166667), &MeshFlowConfig::default());
+        for seed in [None, Some(5)] {
+            let (a, ga) = cm_from_field_in(&w, t0, t1, &mf.field, Focus::Variance, None, seed);
+            let (b, gb) = cm_from_field_in(&reversed.as_window(), t0, t1, &mf.field, Focus::Variance, None, seed);
+            assert!((a.loss - b.loss).abs() <= 1e-12 * a.loss.abs(), "{seed:?}: {} vs {}", a.loss, b.loss);
+            let scale = ga.iter().flatten().fold(0.0f64, |m, x| m.max(x.abs()));
+            assert!(scale > 0.0);
+            assert!(ga.iter().flatten().zip(gb.iter().flatten()).all(|(x, y)| (x - y).abs() <= 1e-12 * scale), "{seed:?}");
         }
     }
 
