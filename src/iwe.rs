@@ -107,9 +107,11 @@ enum Voted {
 /// only the pixels events voted into are written (and cleared at the next vote), so a vote, the
 /// variance and the voting adjoint cost O(events), not O(pixels). Σ I and Σ I² per channel are
 /// accumulated while voting (adding w to a pixel holding a adds w(2a + w) to Σ I²), so the
-/// variance needs no pass over the voted pixels; the list of voted pixels is built only when
-/// asked for ([`SparseIwe::support`]). Each event's voting cell and fractional position are
-/// kept for the adjoint. [`warp_and_vote`] is a fresh one.
+/// variance needs no pass over the voted pixels. The vote also lists each pixel it writes
+/// while that pixel holds 0 (a store and a counter per write, no branch), which clearing, the
+/// support ([`SparseIwe::support`], deduplicated when first asked for) and the pixel list
+/// walk. Each event's voting cell and fractional position are kept for the adjoint.
+/// [`warp_and_vote`] is a fresh one.
 #[derive(Debug, Clone)]
 pub struct SparseIwe {
     /// The image (zero outside [`SparseIwe::support`]).
@@ -123,6 +125,13 @@ pub struct SparseIwe {
     frac: Vec<[f64; 2]>,
     /// Per channel: Σ I, Σ I² of the last vote.
     sums: [[f64; 2]; 2],
+    /// `touched[..n_touched]`: the flat index of every pixel the last vote wrote while it held
+    /// 0, in the order of the writes: each pixel it wrote is there (a pixel written a 0
+    /// weight, or back at 0 after a write, may be there more than once), so clearing, the
+    /// support and the pixel list walk it instead of the events' votes. `touched` is kept at
+    /// ≥ 4 entries per event, so the vote appends without a branch.
+    touched: Vec<u32>,
+    n_touched: usize,
     /// The voted pixels, built on first use after a vote.
     support: std::cell::OnceCell<Vec<u32>>,
     /// Scratch of [`SparseIwe::support`]: one flag per pixel and channel, all false between
@@ -138,6 +147,8 @@ impl Default for SparseIwe {
             cell: vec![],
             frac: vec![],
             sums: [[0.0; 2]; 2],
+            touched: vec![],
+            n_touched: 0,
             support: Default::default(),
             seen: Default::default(),
         }
@@ -187,6 +198,7 @@ impl SparseIwe {
         if self.iwe.width != width || self.iwe.height != height {
             self.iwe = Iwe::zeros(width, height);
             self.voted.clear();
+            self.n_touched = 0;
         }
         self.clear();
         // Every event gets its cell, fraction and vote written below.
@@ -194,11 +206,21 @@ impl SparseIwe {
         self.cell.resize(n, [0; 2]);
         self.frac.resize(n, [0.0; 2]);
         self.voted.resize(n, (Voted::Nothing, 0));
+        if self.touched.len() < 4 * n {
+            self.touched.resize(4 * n, 0);
+        }
         let plane = width * height;
         let (wi, hi) = (width as i64, height as i64);
         let data = &mut self.iwe.data[..];
         let (xs, ys, ps, tt, flow) = (&w.x[..n], &w.y[..n], &w.p[..n], &tt[..n], &flow[..n]);
         let (cell, frac, voted) = (&mut self.cell[..n], &mut self.frac[..n], &mut self.voted[..n]);
+        let touched = &mut self.touched[..4 * n];
+        let mut nt = 0;
+        // Appends pixel k if it holds 0 (before its write): a store and an add, no branch.
+        let mut touch = |k: usize, a: f64| {
+            touched[nt] = k as u32;
+            nt += (a == 0.0) as usize;
+        };
         // Σ I and Σ I² per channel, accumulated without branching on the channel: each event's
         // contributions e₁ = Σ w, e₂ = Σ w(2a + w) go to the ON sums times m and to the OFF sums
         // times 1 − m (m = 1 for ON).
@@ -224,6 +246,7 @@ impl SparseIwe {
                 if u0 >= 0 && v0 >= 0 && u0 < wi && v0 < hi {
                     let k = base + v0 as usize * width + u0 as usize;
                     let a = &mut data[k];
+                    touch(k, *a);
                     (e1, e2) = (1.0, 2.0 * *a + 1.0);
                     *a += 1.0;
                     voted[i] = (Voted::One, k as u32);
@@ -241,6 +264,10 @@ impl SparseIwe {
                     let (a, b) = q.split_at_mut(width);
                     let [w00, w10, w01, w11] = weights;
                     let [a00, a10, a01, a11] = [a[0], a[1], b[0], b[1]];
+                    touch(k, a00);
+                    touch(k + 1, a10);
+                    touch(k + width, a01);
+                    touch(k + width + 1, a11);
                     e1 = (w00 + w10) + (w01 + w11);
                     e2 = (w00 * (2.0 * a00 + w00) + w10 * (2.0 * a10 + w10)) + (w01 * (2.0 * a01 + w01) + w11 * (2.0 * a11 + w11));
                     a[0] = a00 + w00;
@@ -254,7 +281,9 @@ impl SparseIwe {
                     for ((du, dv), wt) in [(0, 0), (1, 0), (0, 1), (1, 1)].into_iter().zip(weights) {
                         let (x, y) = (u0 + du, v0 + dv);
                         if x >= 0 && y >= 0 && x < wi && y < hi {
-                            let a = &mut data[base + y as usize * width + x as usize];
+                            let k = base + y as usize * width + x as usize;
+                            let a = &mut data[k];
+                            touch(k, *a);
                             a1 += wt;
                             a2 += wt * (2.0 * *a + wt);
                             *a += wt;
@@ -270,56 +299,14 @@ impl SparseIwe {
             s2[1] += (1.0 - m) * e2;
         }
         self.sums = [[s1[0], s2[0]], [s1[1], s2[1]]];
-    }
-
-    /// Calls `f` with the flat index of each pixel event i voted into (up to four).
-    #[inline]
-    fn event_pixels(&self, i: usize, mut f: impl FnMut(usize)) {
-        let (width, height) = (self.iwe.width, self.iwe.height);
-        let (kind, k) = self.voted[i];
-        let k = k as usize;
-        match kind {
-            Voted::Nothing => {}
-            Voted::One => f(k),
-            Voted::Four => [0, 1, width, width + 1].into_iter().for_each(|o| f(k + o)),
-            Voted::Border => {
-                let [u0, v0] = self.cell[i];
-                for (du, dv) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                    let (x, y) = (u0 + du, v0 + dv);
-                    if x >= 0 && y >= 0 && x < width as i64 && y < height as i64 {
-                        f(k + y as usize * width + x as usize);
-                    }
-                }
-            }
-        }
+        self.n_touched = nt;
     }
 
     /// Zeroes the pixels the last vote wrote.
     fn clear(&mut self) {
-        let width = self.iwe.width;
-        for i in 0..self.voted.len() {
-            match self.voted[i] {
-                (Voted::Nothing, _) => {}
-                (Voted::One, k) => self.iwe.data[k as usize] = 0.0,
-                (Voted::Four, k) => {
-                    let k = k as usize;
-                    let d = &mut self.iwe.data[k..k + width + 2];
-                    d[0] = 0.0;
-                    d[1] = 0.0;
-                    d[width] = 0.0;
-                    d[width + 1] = 0.0;
-                }
-                (Voted::Border, _) => {
-                    let mut ks = [usize::MAX; 4];
-                    let mut n = 0;
-                    self.event_pixels(i, |k| {
-                        ks[n] = k;
-                        n += 1;
-                    });
-                    ks[..n].iter().for_each(|&k| self.iwe.data[k] = 0.0);
-                }
-            }
-        }
+        let data = &mut self.iwe.data;
+        self.touched[..self.n_touched].iter().for_each(|&k| data[k as usize] = 0.0);
+        self.n_touched = 0;
         self.voted.clear();
         self.sums = [[0.0; 2]; 2];
         self.support.take();
@@ -333,13 +320,11 @@ impl SparseIwe {
             let mut seen = self.seen.borrow_mut();
             seen.resize(self.iwe.data.len(), false);
             let mut out = Vec::new();
-            for i in 0..self.voted.len() {
-                self.event_pixels(i, |k| {
-                    if !seen[k] {
-                        seen[k] = true;
-                        out.push(k as u32);
-                    }
-                });
+            for &k in &self.touched[..self.n_touched] {
+                if !seen[k as usize] {
+                    seen[k as usize] = true;
+                    out.push(k);
+                }
             }
             out.iter().for_each(|&k| seen[k as usize] = false);
             out
@@ -354,14 +339,13 @@ impl SparseIwe {
         let mut seen = self.seen.borrow_mut();
         seen.resize(self.iwe.data.len(), false);
         let mut out = Vec::new();
-        for i in 0..self.voted.len() {
-            self.event_pixels(i, |k| {
-                let p = if k >= plane { k - plane } else { k };
-                if !seen[p] {
-                    seen[p] = true;
-                    out.push(p);
-                }
-            });
+        for &k in &self.touched[..self.n_touched] {
+            let k = k as usize;
+            let p = if k >= plane { k - plane } else { k };
+            if !seen[p] {
+                seen[p] = true;
+                out.push(p);
+            }
         }
         out.iter().for_each(|&p| seen[p] = false);
         out
