@@ -71,6 +71,19 @@ fn vertex_vjp(b: Bencher, name: &str) {
     b.bench(|| black_box(m.vertex_vjp(black_box(&p), &grad)));
 }
 
+/// `HandModel::vertex_vjp_at`: the same product at a forward pass, which keeps each vertex's
+/// v_p (what the mesh flow's adjoint does; the forward pass itself is not timed).
+#[divan::bench(args = ["builtin", "dense"])]
+fn vertex_vjp_at_a_forward_pass(b: Bencher, name: &str) {
+    let m = model(name);
+    let p = params(4);
+    let mut g = XorShift::new(99);
+    let grad: Vec<[f64; 3]> = (0..m.n_vertices).map(|_| [g.symmetric(), g.symmetric(), g.symmetric()]).collect();
+    let mut out = HandOutput::default();
+    m.forward_into(&p, &mut out);
+    b.bench(|| black_box(m.vertex_vjp_at(&out, black_box(&p), &grad)));
+}
+
 #[divan::bench(args = ["builtin", "dense"])]
 fn vertex_vjp_through_the_jacobian(b: Bencher, name: &str) {
     let m = model(name);

@@ -35,6 +35,18 @@ pub struct HandOutput {
     pub joints: [[f64; 3]; NUM_JOINTS],
     /// Fingertip vertex ids used for keypoints (thumb, index, middle, ring, pinky).
     pub fingertip_ids: [usize; 5],
+    /// Per 4-vertex block, the shaped and pose-corrected rest positions v_p of
+    /// [`HandModel::forward_into`], for [`HandModel::vertex_vjp_at`].
+    rest: Vec<[Lane; 3]>,
+    /// The (model id, φ) `rest` is of; `None` when it holds nothing.
+    rest_key: Option<(u64, HandParams)>,
+}
+
+impl HandOutput {
+    /// The kept v_p, if this output is the forward pass of model `id` at `p`.
+    pub(crate) fn rest_for(&self, id: u64, p: &HandParams) -> Option<&[[Lane; 3]]> {
+        (self.rest_key == Some((id, *p))).then_some(&self.rest[..])
+    }
 }
 
 /// ∂(vertices, joints)/∂φ.
@@ -280,9 +292,12 @@ impl HandModel {
         let flat = Flat::new(&kin, &self.parents);
         let mut s = Box::new(Scratch::default());
         let Some(jac) = jac else {
-            kernels::forward(&self.derived.blocks, &p.betas, &flat, &trans, &mut s, &mut out.vertices);
+            out.rest.resize(n.div_ceil(LANES), [[0.0; LANES]; 3]);
+            kernels::forward(&self.derived.blocks, &p.betas, &flat, &trans, &mut s, &mut out.vertices, &mut out.rest);
+            out.rest_key = Some((self.id(), *p));
             return;
         };
+        out.rest_key = None;
         let len = n.div_ceil(LANES) * 3 * NUM_PARAMS;
         if jac.pattern != self.derived.pattern_id || jac.vertices.len() != len {
             // Structural zeros and the constant ∂v/∂trans = I, written once per buffer and model.

@@ -18,14 +18,23 @@ fn has_avx2_fma() -> bool {
     std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
 }
 
-/// Vertices (+ trans) of every chunk, forward only.
-pub(crate) fn forward(blocks: &Blocks, betas: &[f64; NUM_BETAS], f: &Flat, trans: &[f64; 3], s: &mut Scratch, vertices: &mut [[f64; 3]]) {
+/// Vertices (+ trans) of every chunk, forward only, and each chunk's v_p (`rest`, one entry
+/// per chunk) for [`crate::HandModel::vertex_vjp_at`].
+pub(crate) fn forward(
+    blocks: &Blocks,
+    betas: &[f64; NUM_BETAS],
+    f: &Flat,
+    trans: &[f64; 3],
+    s: &mut Scratch,
+    vertices: &mut [[f64; 3]],
+    rest: &mut [[Lane; 3]],
+) {
     #[cfg(target_arch = "x86_64")]
     if has_avx2_fma() {
-        avx2::forward(blocks, betas, f, trans, s, vertices);
+        avx2::forward(blocks, betas, f, trans, s, vertices, rest);
         return;
     }
-    forward_blocks::<Separate>(blocks, betas, f, trans, s, vertices);
+    forward_blocks::<Separate>(blocks, betas, f, trans, s, vertices, rest);
 }
 
 /// Vertices (+ trans) of every chunk and their Jacobian (`jac`: `[61][3][V]`; only the
@@ -47,14 +56,15 @@ pub(crate) fn with_jacobian(
     jacobian_blocks::<Separate>(blocks, betas, f, trans, s, vertices, jac);
 }
 
-/// The lane sums of [`crate::vjp`] over every block with a non-zero g.
-pub(crate) fn vjp_sums(blocks: &Blocks, betas: &[f64; NUM_BETAS], f: &Flat, g: &[[f64; 3]], s: &mut Sums) {
+/// The lane sums of [`crate::vjp`] over every block with a non-zero g (`rest`: each block's
+/// v_p from the forward pass at the same φ, or `None` to compute it).
+pub(crate) fn vjp_sums(blocks: &Blocks, betas: &[f64; NUM_BETAS], f: &Flat, g: &[[f64; 3]], rest: Option<&[[Lane; 3]]>, s: &mut Sums) {
     #[cfg(target_arch = "x86_64")]
     if has_avx2_fma() {
-        avx2::vjp_sums(blocks, betas, f, g, s);
+        avx2::vjp_sums(blocks, betas, f, g, rest, s);
         return;
     }
-    sums_blocks::<Separate>(blocks, betas, f, g, s);
+    sums_blocks::<Separate>(blocks, betas, f, g, rest, s);
 }
 
 /// [`with_jacobian`] forced onto the baseline build (to test it on machines that have AVX2).
@@ -85,14 +95,23 @@ mod avx2 {
         trans: &[f64; 3],
         s: &mut Scratch,
         vertices: &mut [[f64; 3]],
+        rest: &mut [[Lane; 3]],
     ) {
         #[target_feature(enable = "avx2,fma")]
-        fn run(blocks: &Blocks, betas: &[f64; NUM_BETAS], f: &Flat, trans: &[f64; 3], s: &mut Scratch, vertices: &mut [[f64; 3]]) {
-            forward_blocks::<Fused>(blocks, betas, f, trans, s, vertices);
+        fn run(
+            blocks: &Blocks,
+            betas: &[f64; NUM_BETAS],
+            f: &Flat,
+            trans: &[f64; 3],
+            s: &mut Scratch,
+            vertices: &mut [[f64; 3]],
+            rest: &mut [[Lane; 3]],
+        ) {
+            forward_blocks::<Fused>(blocks, betas, f, trans, s, vertices, rest);
         }
         debug_assert!(has_avx2_fma());
         // SAFETY: only called after `has_avx2_fma()` returned true.
-        unsafe { run(blocks, betas, f, trans, s, vertices) }
+        unsafe { run(blocks, betas, f, trans, s, vertices, rest) }
     }
 
     pub(super) fn with_jacobian(
@@ -121,14 +140,14 @@ mod avx2 {
         unsafe { run(blocks, betas, f, trans, s, vertices, jac) }
     }
 
-    pub(super) fn vjp_sums(blocks: &Blocks, betas: &[f64; NUM_BETAS], f: &Flat, g: &[[f64; 3]], s: &mut Sums) {
+    pub(super) fn vjp_sums(blocks: &Blocks, betas: &[f64; NUM_BETAS], f: &Flat, g: &[[f64; 3]], rest: Option<&[[Lane; 3]]>, s: &mut Sums) {
         #[target_feature(enable = "avx2,fma")]
-        fn run(blocks: &Blocks, betas: &[f64; NUM_BETAS], f: &Flat, g: &[[f64; 3]], s: &mut Sums) {
-            sums_blocks::<Fused>(blocks, betas, f, g, s);
+        fn run(blocks: &Blocks, betas: &[f64; NUM_BETAS], f: &Flat, g: &[[f64; 3]], rest: Option<&[[Lane; 3]]>, s: &mut Sums) {
+            sums_blocks::<Fused>(blocks, betas, f, g, rest, s);
         }
         debug_assert!(has_avx2_fma());
         // SAFETY: only called after `has_avx2_fma()` returned true.
-        unsafe { run(blocks, betas, f, g, s) }
+        unsafe { run(blocks, betas, f, g, rest, s) }
     }
 }
 
@@ -141,10 +160,12 @@ fn forward_blocks<M: Madd>(
     trans: &[f64; 3],
     s: &mut Scratch,
     vertices: &mut [[f64; 3]],
+    rest: &mut [[Lane; 3]],
 ) {
-    for (b, out) in vertices.chunks_mut(LANES).enumerate() {
+    for ((b, out), vp) in vertices.chunks_mut(LANES).enumerate().zip(rest.iter_mut()) {
         let (pattern, data, _) = blocks.block(b);
         let v = block_forward::<M>(pattern, data, betas, f, s);
+        *vp = s.vp;
         store_vertices(&v, trans, out);
     }
 }
@@ -285,6 +306,13 @@ pub(crate) struct Parts<'d> {
     pub(crate) w: &'d [Lane],
     /// Corrective blocks `[n_b·27]`.
     pub(crate) pd: &'d [Lane],
+}
+
+/// [`Parts`] of one block whose v_p is known.
+#[inline(always)]
+pub(crate) fn block_parts_given<'d>(g: &Pattern, data: &'d [Lane], vp: [Lane; 3]) -> Parts<'d> {
+    let (_, sd, w, pd) = split(g, data);
+    Parts { vp, sd, w, pd }
 }
 
 /// [`Parts`] of one block.

@@ -16,12 +16,16 @@
 
 use crate::blocks::{Blocks, Lane, LANES};
 use crate::forward::Flat;
-use crate::kernels::{block_vertex_parts, transformed, Madd};
+use crate::forward::HandOutput;
+use crate::kernels::{block_parts_given, block_vertex_parts, transformed, Madd};
 use crate::model::{HandModel, NUM_BETAS, NUM_JOINTS};
 use crate::params::{HandParams, BETAS, GLOBAL_ORIENT, NUM_PARAMS, TRANS};
 
 /// The block-sum kernel (the dispatched or the baseline build).
-type SumsKernel = fn(&Blocks, &[f64; NUM_BETAS], &Flat, &[[f64; 3]], &mut Sums);
+type SumsKernel = fn(&Blocks, &[f64; NUM_BETAS], &Flat, &[[f64; 3]], Option<&[Lane3]>, &mut Sums);
+
+/// A block's v_p, as the forward pass keeps it.
+type Lane3 = [Lane; 3];
 
 /// Lane-wise sums over the blocks (summed across lanes once at the end).
 pub(crate) struct Sums {
@@ -42,11 +46,23 @@ impl HandModel {
     /// [`crate::HandJacobian::vertex_vjp`] of this model's Jacobian at `p` without computing it
     /// (the module doc gives the sums).
     pub fn vertex_vjp(&self, p: &HandParams, g: &[[f64; 3]]) -> [f64; NUM_PARAMS] {
-        self.vertex_vjp_with(p, g, crate::kernels::vjp_sums)
+        self.vertex_vjp_with(p, g, None, crate::kernels::vjp_sums)
     }
 
-    /// [`Self::vertex_vjp`] with the block sums of `kernel` (the dispatched or the baseline build).
-    fn vertex_vjp_with(&self, p: &HandParams, g: &[[f64; 3]], kernel: SumsKernel) -> [f64; NUM_PARAMS] {
+    /// [`Self::vertex_vjp`] at the φ = `p` of a forward pass `out` ([`HandModel::forward_into`]
+    /// of this model), which keeps each vertex's shaped and pose-corrected rest position v_p:
+    /// the product then skips recomputing it (the shape blend and the pose correctives, a
+    /// third of the product's work on the built-in hand, half on a dense MANO file). The same
+    /// result bit for bit; an `out` of other parameters, of another model or from
+    /// [`HandModel::forward_with_jacobian_into`] falls back to [`Self::vertex_vjp`].
+    pub fn vertex_vjp_at(&self, out: &HandOutput, p: &HandParams, g: &[[f64; 3]]) -> [f64; NUM_PARAMS] {
+        let rest = out.rest_for(self.id(), p);
+        self.vertex_vjp_with(p, g, rest, crate::kernels::vjp_sums)
+    }
+
+    /// [`Self::vertex_vjp`] with the block sums of `kernel` (the dispatched or the baseline
+    /// build), with the blocks' v_p given or not.
+    fn vertex_vjp_with(&self, p: &HandParams, g: &[[f64; 3]], rest: Option<&[Lane3]>, kernel: SumsKernel) -> [f64; NUM_PARAMS] {
         assert_eq!(g.len(), self.n_vertices, "one gradient per vertex");
         let kin = self.kinematics(p, true);
         let flat = Flat::new(&kin, &self.parents);
@@ -58,7 +74,7 @@ impl HandModel {
             shape: [z; NUM_BETAS],
             trans: [z; 3],
         });
-        kernel(&self.derived.blocks, &p.betas, &flat, g, &mut s);
+        kernel(&self.derived.blocks, &p.betas, &flat, g, rest, &mut s);
         let total = |l: &Lane| l.iter().sum::<f64>();
         let mut out = [0.0; NUM_PARAMS];
         for a in 0..3 {
@@ -108,7 +124,14 @@ impl HandModel {
 
 /// The lane sums of every block with a non-zero g.
 #[inline(always)]
-pub(crate) fn sums_blocks<M: Madd>(blocks: &Blocks, betas: &[f64; NUM_BETAS], f: &Flat, g: &[[f64; 3]], s: &mut Sums) {
+pub(crate) fn sums_blocks<M: Madd>(
+    blocks: &Blocks,
+    betas: &[f64; NUM_BETAS],
+    f: &Flat,
+    g: &[[f64; 3]],
+    rest: Option<&[Lane3]>,
+    s: &mut Sums,
+) {
     for (b, gb) in g.chunks(LANES).enumerate() {
         let mut gl = [[0.0f64; LANES]; 3];
         for (l, v) in gb.iter().enumerate() {
@@ -120,7 +143,10 @@ pub(crate) fn sums_blocks<M: Madd>(blocks: &Blocks, betas: &[f64; NUM_BETAS], f:
             continue;
         }
         let (pattern, data, _) = blocks.block(b);
-        let parts = block_vertex_parts::<M>(pattern, data, betas, f);
+        let parts = match rest {
+            Some(r) => block_parts_given(pattern, data, r[b]),
+            None => block_vertex_parts::<M>(pattern, data, betas, f),
+        };
         // Σ g, and per weighted joint Z_j += w (y × g), b_j += w g; M = Σ w R^w_j.
         let mut m = [[0.0; LANES]; 9];
         for a in 0..3 {
@@ -213,12 +239,45 @@ mod tests {
                 let want = jac.vertex_vjp(&g);
                 let scale = want.iter().fold(0.0f64, |m, x| m.max(x.abs()));
                 // The dispatched build (AVX2 + FMA where the CPU has them) and the baseline one.
-                let baseline = model.vertex_vjp_with(&p, &g, super::sums_blocks::<crate::kernels::Separate>);
+                let baseline = model.vertex_vjp_with(&p, &g, None, super::sums_blocks::<crate::kernels::Separate>);
                 for got in [model.vertex_vjp(&p, &g), baseline] {
                     for c in 0..NUM_PARAMS {
                         assert!((got[c] - want[c]).abs() <= 1e-12 * scale.max(1.0), "column {c}: {} vs {}", got[c], want[c]);
                     }
                 }
+            }
+        }
+    }
+
+    /// The product at a forward pass (its kept v_p) equals the one that recomputes it, bit for
+    /// bit; an output of other parameters, of another model or with a Jacobian is not used.
+    #[test]
+    fn the_vjp_at_a_forward_pass_equals_the_vjp() {
+        let mut rng = XorShift::new(0x2545_f491_4f6c_dd1d);
+        let models = models();
+        let mut out = HandOutput::default();
+        for (m, model) in models.iter().enumerate() {
+            for t in 0..3 {
+                let p = random_params(&mut rng);
+                let g: Vec<[f64; 3]> = (0..model.n_vertices)
+                    .map(|i| if t == 1 && i % 5 != 0 { [0.0; 3] } else { [rng.symmetric(), rng.symmetric(), rng.symmetric()] })
+                    .collect();
+                let want = model.vertex_vjp(&p, &g);
+                model.forward_into(&p, &mut out);
+                assert!(out.rest_for(model.id(), &p).is_some());
+                assert_eq!(model.vertex_vjp_at(&out, &p, &g), want, "model {m}, trial {t}");
+                // Other parameters: the kept v_p is not theirs.
+                let q = random_params(&mut rng);
+                assert!(out.rest_for(model.id(), &q).is_none());
+                assert_eq!(model.vertex_vjp_at(&out, &q, &g), model.vertex_vjp(&q, &g));
+                // Another model (with as many vertices) or a pass with the Jacobian: not used.
+                for other in models.iter().filter(|o| o.id() != model.id() && o.n_vertices == model.n_vertices) {
+                    assert!(out.rest_for(other.id(), &p).is_none());
+                }
+                let mut jac = crate::HandJacobian::default();
+                model.forward_with_jacobian_into(&p, &mut out, &mut jac);
+                assert!(out.rest_for(model.id(), &p).is_none());
+                assert_eq!(model.vertex_vjp_at(&out, &p, &g), want);
             }
         }
     }

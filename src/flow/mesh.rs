@@ -49,7 +49,8 @@ type Rows2 = [[f64; NUM_PARAMS]; 2];
 struct Sample {
     c: f64,
     interp: InterpJacobian,
-    vertices: Vec<[f64; 3]>,
+    /// The forward pass at φ(c_k): its vertices, and what [`HandModel::vertex_vjp_at`] reuses.
+    out: HandOutput,
     /// φ(c_k), where the adjoint takes the hand model's vector–Jacobian product.
     params: HandParams,
     /// The raster over the mesh's box (current when `dense`).
@@ -57,7 +58,7 @@ struct Sample {
     /// The raster at the pixel set's pixels (current when not `dense`).
     points: PointRaster,
     dense: bool,
-    /// What `vertices` and the raster were computed from: (model id, φ(c_k),
+    /// What `out` and the raster were computed from: (model id, φ(c_k),
     /// camera, pixel set generation or `None` for the dense raster).
     key: Option<(u64, HandParams, Camera, Option<u64>)>,
 }
@@ -198,7 +199,7 @@ impl MeshFlow {
                 self.samples.push(Sample {
                     c,
                     interp: interp.clone(),
-                    vertices: vec![],
+                    out: HandOutput::default(),
                     params: p,
                     raster: Raster::default(),
                     points: PointRaster::default(),
@@ -216,13 +217,13 @@ impl MeshFlow {
             if s.key != key {
                 model.forward_into(&p, &mut self.out);
                 s.params = p;
-                // The forward pass's vertices become the sample's; its buffer gets the old
-                // ones, which the next forward pass overwrites.
-                std::mem::swap(&mut s.vertices, &mut self.out.vertices);
+                // The forward pass becomes the sample's; its buffers get the old one's, which
+                // the next forward pass overwrites.
+                std::mem::swap(&mut s.out, &mut self.out);
                 if dense {
-                    rasterize_into(cam, &s.vertices, &model.faces, SIDES, &mut s.raster);
+                    rasterize_into(cam, &s.out.vertices, &model.faces, SIDES, &mut s.raster);
                 } else {
-                    rasterize_at_into(cam, &s.vertices, &model.faces, SIDES, &self.set, &mut s.points);
+                    rasterize_at_into(cam, &s.out.vertices, &model.faces, SIDES, &self.set, &mut s.points);
                 }
                 s.dense = dense;
                 s.key = key;
@@ -283,7 +284,7 @@ impl MeshFlow {
         self.speeds.resize_with(n, Vec::new);
         for (s, p) in self.samples.iter().zip(&mut self.proj) {
             p.clear();
-            p.extend(s.vertices.iter().map(|x| cam.pinhole_project(x)));
+            p.extend(s.out.vertices.iter().map(|x| cam.pinhole_project(x)));
         }
         if n == 0 {
             return;
@@ -352,7 +353,7 @@ impl MeshFlow {
         let mut copy = self.clone();
         for s in copy.samples.iter_mut() {
             let p = crate::interp::interpolate(model, p0, p1, s.c, cfg.space);
-            s.vertices = model.forward(&p).vertices;
+            s.out = model.forward(&p);
         }
         copy.update_speeds();
         copy.clear_field();
@@ -393,7 +394,7 @@ impl MeshFlow {
     pub fn adjoint_sparse_with(&self, model: &HandModel, grad: &[(u32, [f64; 2])], phi0: bool) -> ([f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
         let faces = &model.faces;
         let n = self.samples.len();
-        let nv = self.samples.first().map_or(0, |s| s.vertices.len());
+        let nv = self.samples.first().map_or(0, |s| s.out.vertices.len());
         let w = self.field.width.max(1);
         // ∂L/∂S_k[v] = Σ_x (m_k b_j / M)(x) G(x), sample k's vertices at k·nv.. in one buffer
         // kept between calls.
@@ -450,11 +451,11 @@ impl MeshFlow {
                 // φ(0) = φ₀: nothing of this sample reaches φ₁.
                 continue;
             }
-            for ((o, x), g) in gx.iter_mut().zip(&s.vertices).zip(&gs[k * nv..(k + 1) * nv]) {
+            for ((o, x), g) in gx.iter_mut().zip(&s.out.vertices).zip(&gs[k * nv..(k + 1) * nv]) {
                 let (_, j) = self.camera.pinhole_project_with_jacobian(x);
                 *o = std::array::from_fn(|a| j[0][a] * g[0] + j[1][a] * g[1]);
             }
-            let gphi = model.vertex_vjp(&s.params, gx);
+            let gphi = model.vertex_vjp_at(&s.out, &s.params, gx);
             let (a, b) = s.interp.vjp(&gphi);
             for i in 0..NUM_PARAMS {
                 g0[i] += a[i];
@@ -476,7 +477,7 @@ impl MeshFlow {
         let n = self.samples.len();
         // The sample meshes' vertex Jacobians (the flow itself keeps only their vertices).
         let jacobians: Vec<_> = self.samples.iter().map(|s| model.forward_with_jacobian(&s.params).1).collect();
-        let nv = self.samples.first().map_or(0, |s| s.vertices.len());
+        let nv = self.samples.first().map_or(0, |s| s.out.vertices.len());
         let w = self.field.width.max(1);
         // ∂P_k[v]/∂φ₁, computed on first use.
         let mut dp: Vec<Vec<Option<Box<Rows2>>>> = vec![vec![None; nv]; n];
@@ -485,7 +486,7 @@ impl MeshFlow {
                 return **d;
             }
             let s = &self.samples[k];
-            let (_, j) = self.camera.pinhole_project_with_jacobian(&s.vertices[v]);
+            let (_, j) = self.camera.pinhole_project_with_jacobian(&s.out.vertices[v]);
             let rows = jacobians[k].vertex_rows(v);
             let d: Rows2 = std::array::from_fn(|a| {
                 let g: [f64; NUM_PARAMS] = std::array::from_fn(|c| j[a][0] * rows[0][c] + j[a][1] * rows[1][c] + j[a][2] * rows[2][c]);
@@ -548,11 +549,11 @@ impl MeshFlow {
         self.samples[k].interp.vjp(g)
     }
 
-    /// Sample k's c, vertices, parameters φ(c_k) and raster (see [`MeshFlow::raster`] for when
-    /// it is current).
-    pub fn sample(&self, k: usize) -> (f64, &[[f64; 3]], &HandParams, &Raster) {
+    /// Sample k's c, forward pass (vertices), parameters φ(c_k) and raster (see
+    /// [`MeshFlow::raster`] for when it is current).
+    pub fn sample(&self, k: usize) -> (f64, &HandOutput, &HandParams, &Raster) {
         let s = &self.samples[k];
-        (s.c, &s.vertices, &s.params, &s.raster)
+        (s.c, &s.out, &s.params, &s.raster)
     }
 }
 

@@ -314,19 +314,20 @@ pub fn edge_loss_with_gradient(
 ) -> (f64, [f64; NUM_PARAMS]) {
     let mut out = HandOutput::default();
     model.forward_into(p1, &mut out);
-    edge_loss_from(model, cam, &out.vertices, p1, corr, form)
+    edge_loss_from(model, cam, &out, p1, corr, form)
 }
 
-/// [`edge_loss_with_gradient`] from φ₁'s vertices, when the caller has them (the gradient is
-/// the hand model's vector–Jacobian product at φ₁).
+/// [`edge_loss_with_gradient`] from φ₁'s forward pass `out1`, when the caller has it (the
+/// gradient is the hand model's vector–Jacobian product at φ₁, [`HandModel::vertex_vjp_at`]).
 pub fn edge_loss_from(
     model: &HandModel,
     cam: &Camera,
-    vertices: &[[f64; 3]],
+    out1: &HandOutput,
     p1: &HandParams,
     corr: &[Correspondence],
     form: EdgeForm,
 ) -> (f64, [f64; NUM_PARAMS]) {
+    let vertices = &out1.vertices;
     let wsum: f64 = corr.iter().map(|c| c.weight).sum();
     let mut gx = vec![[0.0f64; 3]; vertices.len()];
     if corr.is_empty() || wsum <= 0.0 {
@@ -349,7 +350,7 @@ pub fn edge_loss_from(
             gx[c.vertex][a] += c.weight / wsum * (dl[0] * j[0][a] + dl[1] * j[1][a]);
         }
     }
-    (loss, model.vertex_vjp(p1, &gx))
+    (loss, model.vertex_vjp_at(out1, p1, &gx))
 }
 
 /// L_edge as a least-squares residual vector at φ₁, with the rows ∂r/∂φ₁ (correspondences
@@ -459,7 +460,7 @@ mod tests {
             assert!(corr.len() > 20, "{form:?}");
             let (out, jac) = model.forward_with_jacobian(&q1);
             let (r, rows) = edge_residuals(&cfg.camera, &out.vertices, &jac, &corr, form);
-            let (l, g) = edge_loss_from(&model, &cfg.camera, &out.vertices, &q1, &corr, form);
+            let (l, g) = edge_loss_from(&model, &cfg.camera, &out, &q1, &corr, form);
             let l2: f64 = r.iter().map(|x| x * x).sum();
             assert!((l - l2).abs() < 1e-9 * l.max(1.0), "{form:?}: {l} vs {l2}");
             let g2: Vec<f64> = (0..NUM_PARAMS).map(|k| 2.0 * r.iter().zip(&rows).map(|(ri, row)| ri * row[k]).sum::<f64>()).collect();

@@ -7,7 +7,7 @@
 //! 0.05, 0.2, unsquared edge distances, the code's smoothness). Events beyond `event_cap` are
 //! subsampled uniformly with a seed (the reference code caps at 10 000).
 
-use hand_model::{HandModel, HandOutput, HandParams, NUM_PARAMS};
+use hand_model::{HandModel, HandParams, NUM_PARAMS};
 
 use super::cm::{cm_in, CmScratch, CmValue};
 use super::edge::{
@@ -158,7 +158,6 @@ pub struct ObjectiveScratch {
     edge_iwe: SparseIwe,
     tt: Vec<f64>,
     event_flow: Vec<[f64; 2]>,
-    out1: HandOutput,
     /// The last evaluation's edge correspondences.
     corr: Vec<Correspondence>,
     /// The last evaluation's λ_CM ∂L_CM/∂φ₁.
@@ -188,7 +187,6 @@ impl Default for ObjectiveScratch {
             edge_iwe: SparseIwe::default(),
             tt: vec![],
             event_flow: vec![],
-            out1: HandOutput::default(),
             corr: vec![],
             cm_grad1: [0.0; NUM_PARAMS],
             frozen: false,
@@ -394,15 +392,13 @@ pub fn objective_with_gradient_in(
         // include both ends): reuse their vertices (and, with a dense flow, φ₁'s raster).
         let (first, last) = (mf.sample(0), mf.sample(mf.n_samples() - 1));
         let (corr, (v, b)) = if first.0 == 0.0 && last.0 == 1.0 {
-            sc.out1.vertices.clear();
-            sc.out1.vertices.extend_from_slice(last.1);
             let depth = if sc.dense_flow {
                 DepthAt::Raster(last.3)
             } else {
-                sc.vertex_depth.compute(cam, last.1, &model.faces);
+                sc.vertex_depth.compute(cam, &last.1.vertices, &model.faces);
                 DepthAt::Points(&sc.vertex_depth)
             };
-            let corr = correspondences_sparse(model, cam, first.1, &sc.out1, &depth, iwe, &cfg.edge);
+            let corr = correspondences_sparse(model, cam, &first.1.vertices, last.1, &depth, iwe, &cfg.edge);
             // ∂L/∂φ(1) → ∂L/∂φ₁ through the interpolation (the identity unless a rotation
             // vector was re-canonicalised).
             let (l, g) = edge_loss_from(model, cam, last.1, last.2, &corr, cfg.edge.form);
