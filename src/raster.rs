@@ -346,60 +346,61 @@ impl PixelSet {
     /// instead of by a walk over its box's rows; a dense set's walk stops at its first row.
     pub fn new(width: usize, height: usize, pixels: &[u32]) -> Self {
         let mut set = Self::default();
-        let mut member = Vec::new();
-        set.rebuild(width, height, pixels, &mut member);
+        set.rebuild(width, height, pixels);
         if set.pixels.len() * 8 < set.bw * set.bh {
-            let bw = set.bw;
+            // Per cell (r + 1, c + 1) its pixel's membership, then the 2-D prefix sums.
+            let (bw, x0, y0) = (set.bw, set.x0, set.y0);
             set.area.resize((bw + 1) * (set.bh + 1), 0);
-            for (r, row) in member.chunks_exact(bw).enumerate() {
+            for &k in &set.pixels {
+                let (x, y) = (k as usize % width, k as usize / width);
+                set.area[(y - y0 + 1) * (bw + 1) + x - x0 + 1] = 1;
+            }
+            for r in 1..=set.bh {
                 let mut in_row = 0;
-                for (c, &m) in row.iter().enumerate() {
-                    in_row += m as u32;
-                    set.area[(r + 1) * (bw + 1) + c + 1] = set.area[r * (bw + 1) + c + 1] + in_row;
+                for c in 1..=bw {
+                    in_row += set.area[r * (bw + 1) + c];
+                    set.area[r * (bw + 1) + c] = set.area[(r - 1) * (bw + 1) + c] + in_row;
                 }
             }
         }
         set
     }
 
-    /// [`PixelSet::new`] into this set's buffers (`member`: a reused scratch), for a set built
-    /// at every evaluation; without the summed-area table, whose building would cost more than
-    /// it saves there.
-    pub fn rebuild(&mut self, width: usize, height: usize, pixels: &[u32], member: &mut Vec<bool>) {
+    /// [`PixelSet::new`] into this set's buffers, for a set built at every evaluation; without
+    /// the summed-area table, whose building would cost more than it saves there. O(pixels ·
+    /// log pixels) for the sorted list, plus one fill of the box's `next` entries.
+    pub fn rebuild(&mut self, width: usize, height: usize, pixels: &[u32]) {
         let n = width * height;
-        let inside = || pixels.iter().map(|&k| k as usize).filter(|&k| k < n);
-        let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
-        for k in inside() {
-            let (x, y) = (k % width, k / width);
-            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
-        }
         self.width = width;
         self.pixels.clear();
+        self.pixels.extend(pixels.iter().copied().filter(|&k| (k as usize) < n));
+        self.pixels.sort_unstable();
+        self.pixels.dedup();
         self.columns.clear();
         self.next.clear();
-        if x0 > x1 {
+        self.area.clear();
+        let (Some(&first), Some(&last)) = (self.pixels.first(), self.pixels.last()) else {
             (self.x0, self.y0, self.bw, self.bh) = (0, 0, 0, 0);
             self.next.push(0);
-            self.area.clear();
             return;
+        };
+        let (y0, y1) = (first as usize / width, last as usize / width);
+        let (mut x0, mut x1) = (usize::MAX, 0);
+        for &k in &self.pixels {
+            let x = k as usize % width;
+            (x0, x1) = (x0.min(x), x1.max(x));
         }
         let (bw, bh) = (x1 + 1 - x0, y1 + 1 - y0);
         (self.x0, self.y0, self.bw, self.bh) = (x0, y0, bw, bh);
-        member.clear();
-        member.resize(bw * bh, false);
-        inside().for_each(|k| member[(k / width - y0) * bw + (k % width - x0)] = true);
+        self.columns.extend(self.pixels.iter().map(|&k| (k as usize % width) as f64));
+        // next[j] = the number of set pixels before box pixel j: filled run by run between
+        // consecutive set pixels (the flat order is the box's row-major order).
         self.next.reserve(bw * bh + 1);
-        for (r, row) in member.chunks_exact(bw).enumerate() {
-            for (c, &m) in row.iter().enumerate() {
-                self.next.push(self.pixels.len() as u32);
-                if m {
-                    self.pixels.push(((y0 + r) * width + x0 + c) as u32);
-                    self.columns.push((x0 + c) as f64);
-                }
-            }
+        for (i, &k) in self.pixels.iter().enumerate() {
+            let (x, y) = (k as usize % width, k as usize / width);
+            self.next.resize((y - y0) * bw + (x - x0) + 1, i as u32);
         }
-        self.next.push(self.pixels.len() as u32);
-        self.area.clear();
+        self.next.resize(bw * bh + 1, self.pixels.len() as u32);
     }
 
     /// Whether the box x[0]..=x[1] × y[0]..=y[1] (inside the set's box) holds a set pixel: from
@@ -649,7 +650,7 @@ mod tests {
             // The sparse set culls triangles with its summed-area table; the same set without
             // it (rebuilt: row by row) rasterises the same.
             let mut by_rows = set.clone();
-            by_rows.rebuild(346, 260, &pixels, &mut vec![]);
+            by_rows.rebuild(346, 260, &pixels);
             assert!(!set.area.is_empty() && by_rows.area.is_empty() && by_rows.pixels() == set.pixels());
             let mut rows_out = PointRaster::default();
             rasterize_at_into(&cam, &v, &model.faces, sides, &by_rows, &mut rows_out);
@@ -675,8 +676,8 @@ mod tests {
             let small = PixelSet::new(346, 260, &at_vertices);
             // Rebuilt in the buffers of a larger set it holds the same pixels and rasterises
             // the same.
-            let (mut reused, mut member) = (set.clone(), vec![true; 3]);
-            reused.rebuild(346, 260, &at_vertices, &mut member);
+            let mut reused = set.clone();
+            reused.rebuild(346, 260, &at_vertices);
             assert_eq!(reused.pixels(), small.pixels());
             let mut again = PointRaster::default();
             rasterize_at_into(&cam, &v, &model.faces, sides, &reused, &mut again);
@@ -689,6 +690,11 @@ mod tests {
             }
             // Pixels outside its box, or in it but not in the set, have no slot.
             assert_eq!(small.slot(0), None);
+            // Rebuilt from nothing inside the image: empty, and rasterises nothing.
+            reused.rebuild(346, 260, &[n as u32, n as u32 + 1]);
+            assert!(reused.pixels().is_empty() && reused.slot(0).is_none());
+            rasterize_at_into(&cam, &v, &model.faces, sides, &reused, &mut again);
+            assert_eq!(again.coverage(), 0);
             assert!((0..n as u32).filter(|k| !small.pixels().contains(k)).step_by(97).all(|k| small.slot(k).is_none()));
         }
     }

@@ -83,7 +83,6 @@ pub enum DepthAt<'a> {
 #[derive(Debug, Clone, Default)]
 pub struct VertexDepth {
     pixels: Vec<u32>,
-    member: Vec<bool>,
     set: PixelSet,
     points: PointRaster,
 }
@@ -98,7 +97,7 @@ impl VertexDepth {
             let (px, py) = (p[0].round(), p[1].round());
             (px >= 0.0 && py >= 0.0 && px < w as f64 && py < h as f64).then(|| py as u32 * w as u32 + px as u32)
         }));
-        self.set.rebuild(w, h, &self.pixels, &mut self.member);
+        self.set.rebuild(w, h, &self.pixels);
         rasterize_at_into(cam, vertices, faces, SIDES, &self.set, &mut self.points);
     }
 }
