@@ -242,15 +242,17 @@ fn correspondences_impl(
             // Key pixels. Paper: the M largest summed IWE values. Reference code: per polarity,
             // the pixels above the channel's 99.9 % quantile (0.1 % of the pixels, ≈ 90 at
             // 346×260). Ties by index (deterministic).
+            // (The values are read once into the list, so the selection compares adjacent
+            // memory instead of reading the image at random.)
             let top = |cand: Vec<usize>, value: &dyn Fn(usize) -> f64, m: usize| {
-                let mut idx: Vec<usize> = cand.into_iter().filter(|&k| value(k) > 0.0).collect();
-                let order = |a: &usize, b: &usize| value(*b).total_cmp(&value(*a)).then(a.cmp(b));
+                let mut idx: Vec<(f64, usize)> = cand.into_iter().map(|k| (value(k), k)).filter(|&(v, _)| v > 0.0).collect();
+                let order = |a: &(f64, usize), b: &(f64, usize)| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1));
                 if idx.len() > m && m > 0 {
                     idx.select_nth_unstable_by(m - 1, order);
                 }
                 idx.truncate(m);
                 idx.sort_by(order);
-                idx
+                idx.into_iter().map(|(_, k)| k).collect::<Vec<usize>>()
             };
             let idx: Vec<usize> = if cfg.form == EdgeForm::IweToVertexReference {
                 let m = (plane as f64 * 0.001).ceil() as usize;
