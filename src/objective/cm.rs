@@ -306,6 +306,18 @@ mod tests {
     use crate::sim::{simulate, Gesture, Motion, SimConfig};
     use hand_model::testing::XorShift;
 
+    /// The 66.67 ms window the tests read, µs.
+    const WINDOW: (i64, i64) = (100_000, 166_667);
+
+    /// 0.3 s of a gesture simulated with the built-in hand at 0.4 m (seed 4).
+    fn simulated(gesture: Gesture) -> (HandModel, Motion, SimConfig, crate::sim::Simulation) {
+        let model = hand_model::builtin::load().unwrap();
+        let motion = Motion::new(&model, gesture, 1.0, 0.4, 0.3, 4);
+        let cfg = SimConfig::default();
+        let sim = simulate(&model, &motion, &cfg, 0.3, 4);
+        (model, motion, cfg, sim)
+    }
+
     /// The gradient of L_CM (frozen rasters and voting cells, as documented) against central
     /// differences (h = 1e-7) in random directions of (φ₀, φ₁). Bound: 1e-6 relative to
     /// |∇L|·|direction|. (Without frozen cells the comparison fails for motions with a zero
@@ -324,11 +336,8 @@ mod tests {
     /// events dithered (its second difference ≪ its first).
     #[test]
     fn zero_motion_is_a_cusp_of_the_contrast_unless_the_events_are_dithered() {
-        let model = hand_model::builtin::load().unwrap();
-        let motion = Motion::new(&model, Gesture::Grab, 1.0, 0.4, 0.3, 4);
-        let cfg = SimConfig::default();
-        let sim = simulate(&model, &motion, &cfg, 0.3, 4);
-        let (t0, t1) = (100_000, 166_667);
+        let (_, _, cfg, sim) = simulated(Gesture::Grab);
+        let (t0, t1) = WINDOW;
         let w = sim.events.window(t0, t1);
         assert!(w.len() > 1000, "{}", w.len());
         let (width, height) = (cfg.camera.width as usize, cfg.camera.height as usize);
@@ -354,11 +363,8 @@ mod tests {
     /// reversed) give the same loss and ∂L/∂F, to rounding (the sums run in another order).
     #[test]
     fn the_order_of_the_events_does_not_matter() {
-        let model = hand_model::builtin::load().unwrap();
-        let motion = Motion::new(&model, Gesture::SwipeRight, 1.0, 0.4, 0.3, 4);
-        let cfg = SimConfig::default();
-        let sim = simulate(&model, &motion, &cfg, 0.3, 4);
-        let (t0, t1) = (100_000, 166_667);
+        let (model, motion, cfg, sim) = simulated(Gesture::SwipeRight);
+        let (t0, t1) = WINDOW;
         let w = sim.events.window(t0, t1);
         let reversed = w.to_stream().select((0..w.len()).rev());
         let mf = MeshFlow::compute(&model, &cfg.camera, &motion.params_at(0.1), &motion.params_at(0.166667), &MeshFlowConfig::default());
@@ -373,11 +379,8 @@ mod tests {
     }
 
     fn cm_gradient_matches_central_differences_with(seed: Option<u64>) {
-        let model = hand_model::builtin::load().unwrap();
-        let motion = Motion::new(&model, Gesture::SwipeRight, 1.0, 0.4, 0.3, 4);
-        let cfg = SimConfig::default();
-        let sim = simulate(&model, &motion, &cfg, 0.3, 4);
-        let (t0, t1) = (100_000, 166_667);
+        let (model, motion, cfg, sim) = simulated(Gesture::SwipeRight);
+        let (t0, t1) = WINDOW;
         let w = sim.events.window(t0, t1);
         assert!(w.len() > 2000);
         let (p0, p1) = (motion.params_at(0.1), motion.params_at(0.166667));
