@@ -60,14 +60,19 @@ fn forward_with_jacobian_and_keypoints(b: Bencher, name: &str) {
     });
 }
 
+/// A dense g = ∂L/∂v (xorshift, in [−1, 1)), the same for every VJP bench.
+fn dense_grad(m: &HandModel) -> Vec<[f64; 3]> {
+    let mut g = XorShift::new(99);
+    (0..m.n_vertices).map(|_| [g.symmetric(), g.symmetric(), g.symmetric()]).collect()
+}
+
 /// ∂L/∂φ for a dense g = ∂L/∂v without the Jacobian (`HandModel::vertex_vjp`), against the
 /// Jacobian route it replaces (forward + Jacobian, then `HandJacobian::vertex_vjp`).
 #[divan::bench(args = ["builtin", "dense"])]
 fn vertex_vjp(b: Bencher, name: &str) {
     let m = model(name);
     let p = params(4);
-    let mut g = XorShift::new(99);
-    let grad: Vec<[f64; 3]> = (0..m.n_vertices).map(|_| [g.symmetric(), g.symmetric(), g.symmetric()]).collect();
+    let grad = dense_grad(&m);
     b.bench(|| black_box(m.vertex_vjp(black_box(&p), &grad)));
 }
 
@@ -77,8 +82,7 @@ fn vertex_vjp(b: Bencher, name: &str) {
 fn vertex_vjp_at_a_forward_pass(b: Bencher, name: &str) {
     let m = model(name);
     let p = params(4);
-    let mut g = XorShift::new(99);
-    let grad: Vec<[f64; 3]> = (0..m.n_vertices).map(|_| [g.symmetric(), g.symmetric(), g.symmetric()]).collect();
+    let grad = dense_grad(&m);
     let mut out = HandOutput::default();
     m.forward_into(&p, &mut out);
     b.bench(|| black_box(m.vertex_vjp_at(&out, black_box(&p), &grad)));
@@ -88,8 +92,7 @@ fn vertex_vjp_at_a_forward_pass(b: Bencher, name: &str) {
 fn vertex_vjp_through_the_jacobian(b: Bencher, name: &str) {
     let m = model(name);
     let p = params(4);
-    let mut g = XorShift::new(99);
-    let grad: Vec<[f64; 3]> = (0..m.n_vertices).map(|_| [g.symmetric(), g.symmetric(), g.symmetric()]).collect();
+    let grad = dense_grad(&m);
     let (mut out, mut jac) = (HandOutput::default(), HandJacobian::default());
     b.bench_local(|| {
         m.forward_with_jacobian_into(black_box(&p), &mut out, &mut jac);

@@ -475,7 +475,7 @@ impl MeshFlow {
     pub fn jacobian_phi1(&self, model: &HandModel, pixels: &[u32]) -> Vec<[[f64; NUM_PARAMS]; 2]> {
         let faces = &model.faces;
         let n = self.samples.len();
-        // The sample meshes' vertex Jacobians (the flow itself keeps only their vertices).
+        // The sample meshes' vertex Jacobians (the flow itself keeps only their forward passes).
         let jacobians: Vec<_> = self.samples.iter().map(|s| model.forward_with_jacobian(&s.params).1).collect();
         let nv = self.samples.first().map_or(0, |s| s.out.vertices.len());
         let w = self.field.width.max(1);
