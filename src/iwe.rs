@@ -155,6 +155,117 @@ impl Default for SparseIwe {
     }
 }
 
+/// One image's vote in progress ([`SparseIwe::begin`]): its buffers, the written-pixel count
+/// and the running Σ I, Σ I² per channel.
+struct Voter<'a> {
+    data: &'a mut [f64],
+    cell: &'a mut [[i64; 2]],
+    frac: &'a mut [[f64; 2]],
+    voted: &'a mut [(Voted, u32)],
+    touched: &'a mut [u32],
+    nt: usize,
+    s1: [f64; 2],
+    s2: [f64; 2],
+    width: usize,
+    plane: usize,
+    wi: i64,
+    hi: i64,
+}
+
+impl Voter<'_> {
+    /// Votes event i, warped to `[u, v]`, into channel ON (`on`) or OFF, in the cell `given`
+    /// (`None`: the cell its position falls in); keeps its cell, fraction and vote kind.
+    #[inline(always)]
+    fn event(&mut self, i: usize, [u, v]: [f64; 2], given: Option<[f64; 2]>, on: bool) {
+        let (width, wi, hi) = (self.width, self.wi, self.hi);
+        if !(u.is_finite() && v.is_finite()) {
+            self.cell[i] = [i64::MIN; 2];
+            self.frac[i] = [0.0; 2];
+            self.voted[i] = (Voted::Nothing, 0);
+            return;
+        }
+        let [u0, v0] = given.map_or([floor_i(u) as i64, floor_i(v) as i64], |c| [c[0] as i64, c[1] as i64]);
+        let (fu, fv) = (u - u0 as f64, v - v0 as f64);
+        self.cell[i] = [u0, v0];
+        self.frac[i] = [fu, fv];
+        let base = if on { 0 } else { self.plane };
+        let data = &mut *self.data;
+        let touched = &mut *self.touched;
+        let nt = &mut self.nt;
+        // Appends pixel k if it holds 0 (before its write): a store and an add, no branch.
+        let mut touch = |k: usize, a: f64| {
+            touched[*nt] = k as u32;
+            *nt += (a == 0.0) as usize;
+        };
+        let (e1, e2);
+        if fu == 0.0 && fv == 0.0 {
+            // On the cell's corner (an event that does not move): all the weight on one
+            // pixel, the other three weights are exactly 0.
+            if u0 >= 0 && v0 >= 0 && u0 < wi && v0 < hi {
+                let k = base + v0 as usize * width + u0 as usize;
+                let a = &mut data[k];
+                touch(k, *a);
+                (e1, e2) = (1.0, 2.0 * *a + 1.0);
+                *a += 1.0;
+                self.voted[i] = (Voted::One, k as u32);
+            } else {
+                // Outside: no vote, but its neighbours inside still get the adjoint's reads.
+                self.voted[i] = (Voted::Nothing, base as u32);
+                return;
+            }
+        } else {
+            let weights = [(1.0 - fu) * (1.0 - fv), fu * (1.0 - fv), (1.0 - fu) * fv, fu * fv];
+            if u0 >= 0 && v0 >= 0 && u0 + 1 < wi && v0 + 1 < hi {
+                // All four neighbours inside.
+                let k = base + v0 as usize * width + u0 as usize;
+                let q = &mut data[k..k + width + 2];
+                let (a, b) = q.split_at_mut(width);
+                let [w00, w10, w01, w11] = weights;
+                let [a00, a10, a01, a11] = [a[0], a[1], b[0], b[1]];
+                touch(k, a00);
+                touch(k + 1, a10);
+                touch(k + width, a01);
+                touch(k + width + 1, a11);
+                e1 = (w00 + w10) + (w01 + w11);
+                e2 = (w00 * (2.0 * a00 + w00) + w10 * (2.0 * a10 + w10)) + (w01 * (2.0 * a01 + w01) + w11 * (2.0 * a11 + w11));
+                a[0] = a00 + w00;
+                a[1] = a10 + w10;
+                b[0] = a01 + w01;
+                b[1] = a11 + w11;
+                self.voted[i] = (Voted::Four, k as u32);
+            } else {
+                self.voted[i] = (Voted::Border, base as u32);
+                let (mut a1, mut a2) = (0.0, 0.0);
+                for ((du, dv), wt) in [(0, 0), (1, 0), (0, 1), (1, 1)].into_iter().zip(weights) {
+                    let (x, y) = (u0 + du, v0 + dv);
+                    if x >= 0 && y >= 0 && x < wi && y < hi {
+                        let k = base + y as usize * width + x as usize;
+                        let a = &mut data[k];
+                        touch(k, *a);
+                        a1 += wt;
+                        a2 += wt * (2.0 * *a + wt);
+                        *a += wt;
+                    }
+                }
+                (e1, e2) = (a1, a2);
+            }
+        }
+        // Σ I and Σ I² per channel, accumulated without branching on the channel: the event's
+        // contributions e₁ = Σ w, e₂ = Σ w(2a + w) go to the ON sums times m and to the OFF sums
+        // times 1 − m (m = 1 for ON).
+        let m = on as u8 as f64;
+        self.s1[0] += m * e1;
+        self.s2[0] += m * e2;
+        self.s1[1] += (1.0 - m) * e1;
+        self.s2[1] += (1.0 - m) * e2;
+    }
+
+    /// The vote's per-channel [Σ I, Σ I²] and its written-pixel count.
+    fn result(&self) -> ([[f64; 2]; 2], usize) {
+        ([[self.s1[0], self.s2[0]], [self.s1[1], self.s2[1]]], self.nt)
+    }
+}
+
 impl SparseIwe {
     /// Votes the events, replacing the previous image. `cells` gives each event's voting cell
     /// (`None`: the cell its warped position falls in). With given cells the weights are the
@@ -181,6 +292,47 @@ impl SparseIwe {
         }
     }
 
+    /// Votes the events into two images in one pass over them: the forward IWE (t_ref = 1)
+    /// into `imgs[0]` and the backward one (t_ref = 0) into `imgs[1]`, as two calls of
+    /// [`SparseIwe::vote`] would (the same sums in the same order), reading each event and
+    /// its flow once; `cells`: each image's given voting cells, as in [`SparseIwe::vote`].
+    #[allow(clippy::too_many_arguments)]
+    pub fn vote_pair(
+        imgs: &mut [SparseIwe; 2],
+        w: &Window<'_>,
+        tt: &[f64],
+        flow: &[[f64; 2]],
+        width: usize,
+        height: usize,
+        cells: Option<[&[[f64; 2]]; 2]>,
+        offset: Option<&[[f64; 2]]>,
+    ) {
+        let n = w.len();
+        let [fw, bw] = imgs;
+        let (mut a, mut b) = (fw.begin(n, width, height), bw.begin(n, width, height));
+        let (xs, ys, ps, tt, flow) = (&w.x[..n], &w.y[..n], &w.p[..n], &tt[..n], &flow[..n]);
+        let given = |c: Option<&[[f64; 2]]>, i: usize| c.map(|c| c[i]);
+        let (c0, c1) = (cells.map(|c| c[0]), cells.map(|c| c[1]));
+        // One loop per case, so that the loop without a dither has no per-event test for it.
+        match offset {
+            Some(o) => {
+                for i in 0..n {
+                    a.event(i, warped(xs[i], ys[i], o[i], tt[i], flow[i], 1.0), given(c0, i), ps[i]);
+                    b.event(i, warped(xs[i], ys[i], o[i], tt[i], flow[i], 0.0), given(c1, i), ps[i]);
+                }
+            }
+            None => {
+                for i in 0..n {
+                    a.event(i, warped(xs[i], ys[i], [0.0; 2], tt[i], flow[i], 1.0), given(c0, i), ps[i]);
+                    b.event(i, warped(xs[i], ys[i], [0.0; 2], tt[i], flow[i], 0.0), given(c1, i), ps[i]);
+                }
+            }
+        }
+        let (ra, rb) = (a.result(), b.result());
+        fw.finish(ra);
+        bw.finish(rb);
+    }
+
     /// [`SparseIwe::vote`] with event i's dither δ = `delta(i)`.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
@@ -195,111 +347,51 @@ impl SparseIwe {
         cells: Option<&[[f64; 2]]>,
         delta: impl Fn(usize) -> [f64; 2],
     ) {
+        let n = w.len();
+        let mut voter = self.begin(n, width, height);
+        let (xs, ys, ps, tt, flow) = (&w.x[..n], &w.y[..n], &w.p[..n], &tt[..n], &flow[..n]);
+        for i in 0..n {
+            voter.event(i, warped(xs[i], ys[i], delta(i), tt[i], flow[i], t_ref), cells.map(|c| c[i]), ps[i]);
+        }
+        let r = voter.result();
+        self.finish(r);
+    }
+
+    /// Clears the last vote and sizes the buffers for `n` events on a `width`×`height` image.
+    fn begin(&mut self, n: usize, width: usize, height: usize) -> Voter<'_> {
         if self.iwe.width != width || self.iwe.height != height {
             self.iwe = Iwe::zeros(width, height);
             self.voted.clear();
             self.n_touched = 0;
         }
         self.clear();
-        // Every event gets its cell, fraction and vote written below.
-        let n = w.len();
+        // Every event gets its cell, fraction and vote written by `Voter::event`.
         self.cell.resize(n, [0; 2]);
         self.frac.resize(n, [0.0; 2]);
         self.voted.resize(n, (Voted::Nothing, 0));
         if self.touched.len() < 4 * n {
             self.touched.resize(4 * n, 0);
         }
-        let plane = width * height;
-        let (wi, hi) = (width as i64, height as i64);
-        let data = &mut self.iwe.data[..];
-        let (xs, ys, ps, tt, flow) = (&w.x[..n], &w.y[..n], &w.p[..n], &tt[..n], &flow[..n]);
-        let (cell, frac, voted) = (&mut self.cell[..n], &mut self.frac[..n], &mut self.voted[..n]);
-        let touched = &mut self.touched[..4 * n];
-        let mut nt = 0;
-        // Appends pixel k if it holds 0 (before its write): a store and an add, no branch.
-        let mut touch = |k: usize, a: f64| {
-            touched[nt] = k as u32;
-            nt += (a == 0.0) as usize;
-        };
-        // Σ I and Σ I² per channel, accumulated without branching on the channel: each event's
-        // contributions e₁ = Σ w, e₂ = Σ w(2a + w) go to the ON sums times m and to the OFF sums
-        // times 1 − m (m = 1 for ON).
-        let (mut s1, mut s2) = ([0.0f64; 2], [0.0f64; 2]);
-        for i in 0..n {
-            let [u, v] = warped(xs[i], ys[i], delta(i), tt[i], flow[i], t_ref);
-            if !(u.is_finite() && v.is_finite()) {
-                cell[i] = [i64::MIN; 2];
-                frac[i] = [0.0; 2];
-                voted[i] = (Voted::Nothing, 0);
-                continue;
-            }
-            let [u0, v0] = cells.map_or([floor_i(u) as i64, floor_i(v) as i64], |c| [c[i][0] as i64, c[i][1] as i64]);
-            let (fu, fv) = (u - u0 as f64, v - v0 as f64);
-            cell[i] = [u0, v0];
-            frac[i] = [fu, fv];
-            let on = ps[i];
-            let base = if on { 0 } else { plane };
-            let (e1, e2);
-            if fu == 0.0 && fv == 0.0 {
-                // On the cell's corner (an event that does not move): all the weight on one
-                // pixel, the other three weights are exactly 0.
-                if u0 >= 0 && v0 >= 0 && u0 < wi && v0 < hi {
-                    let k = base + v0 as usize * width + u0 as usize;
-                    let a = &mut data[k];
-                    touch(k, *a);
-                    (e1, e2) = (1.0, 2.0 * *a + 1.0);
-                    *a += 1.0;
-                    voted[i] = (Voted::One, k as u32);
-                } else {
-                    // Outside: no vote, but its neighbours inside still get the adjoint's reads.
-                    voted[i] = (Voted::Nothing, base as u32);
-                    continue;
-                }
-            } else {
-                let weights = [(1.0 - fu) * (1.0 - fv), fu * (1.0 - fv), (1.0 - fu) * fv, fu * fv];
-                if u0 >= 0 && v0 >= 0 && u0 + 1 < wi && v0 + 1 < hi {
-                    // All four neighbours inside.
-                    let k = base + v0 as usize * width + u0 as usize;
-                    let q = &mut data[k..k + width + 2];
-                    let (a, b) = q.split_at_mut(width);
-                    let [w00, w10, w01, w11] = weights;
-                    let [a00, a10, a01, a11] = [a[0], a[1], b[0], b[1]];
-                    touch(k, a00);
-                    touch(k + 1, a10);
-                    touch(k + width, a01);
-                    touch(k + width + 1, a11);
-                    e1 = (w00 + w10) + (w01 + w11);
-                    e2 = (w00 * (2.0 * a00 + w00) + w10 * (2.0 * a10 + w10)) + (w01 * (2.0 * a01 + w01) + w11 * (2.0 * a11 + w11));
-                    a[0] = a00 + w00;
-                    a[1] = a10 + w10;
-                    b[0] = a01 + w01;
-                    b[1] = a11 + w11;
-                    voted[i] = (Voted::Four, k as u32);
-                } else {
-                    voted[i] = (Voted::Border, base as u32);
-                    let (mut a1, mut a2) = (0.0, 0.0);
-                    for ((du, dv), wt) in [(0, 0), (1, 0), (0, 1), (1, 1)].into_iter().zip(weights) {
-                        let (x, y) = (u0 + du, v0 + dv);
-                        if x >= 0 && y >= 0 && x < wi && y < hi {
-                            let k = base + y as usize * width + x as usize;
-                            let a = &mut data[k];
-                            touch(k, *a);
-                            a1 += wt;
-                            a2 += wt * (2.0 * *a + wt);
-                            *a += wt;
-                        }
-                    }
-                    (e1, e2) = (a1, a2);
-                }
-            }
-            let m = on as u8 as f64;
-            s1[0] += m * e1;
-            s2[0] += m * e2;
-            s1[1] += (1.0 - m) * e1;
-            s2[1] += (1.0 - m) * e2;
+        Voter {
+            data: &mut self.iwe.data[..],
+            cell: &mut self.cell[..n],
+            frac: &mut self.frac[..n],
+            voted: &mut self.voted[..n],
+            touched: &mut self.touched[..4 * n],
+            nt: 0,
+            s1: [0.0; 2],
+            s2: [0.0; 2],
+            width,
+            plane: width * height,
+            wi: width as i64,
+            hi: height as i64,
         }
-        self.sums = [[s1[0], s2[0]], [s1[1], s2[1]]];
-        self.n_touched = nt;
+    }
+
+    /// Keeps a finished vote's sums and written-pixel count.
+    fn finish(&mut self, (sums, n_touched): ([[f64; 2]; 2], usize)) {
+        self.sums = sums;
+        self.n_touched = n_touched;
     }
 
     /// Zeroes the pixels the last vote wrote.

@@ -18,6 +18,7 @@
 //! - [`preview`]: a small software renderer for pictures of the hand (PNG);
 //! - `cli` (binary): the `evhandfit` commands.
 
+pub mod ascending;
 pub mod camera;
 pub mod dataset;
 pub mod events;

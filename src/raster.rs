@@ -24,6 +24,7 @@ use parry3d_f64::math::Vector as PVec;
 use parry3d_f64::query::{Ray, RayCast};
 use parry3d_f64::shape::TriMesh;
 
+use crate::ascending::for_each_ascending_unique;
 use crate::camera::Camera;
 
 /// Nearest depth rasterised (m).
@@ -346,36 +347,42 @@ impl PixelSet {
     /// instead of by a walk over its box's rows; a dense set's walk stops at its first row.
     pub fn new(width: usize, height: usize, pixels: &[u32]) -> Self {
         let mut set = Self::default();
-        set.rebuild(width, height, pixels);
-        if set.pixels.len() * 8 < set.bw * set.bh {
-            // Per cell (r + 1, c + 1) its pixel's membership, then the 2-D prefix sums.
-            let (bw, x0, y0) = (set.bw, set.x0, set.y0);
-            set.area.resize((bw + 1) * (set.bh + 1), 0);
-            for &k in &set.pixels {
-                let (x, y) = (k as usize % width, k as usize / width);
-                set.area[(y - y0 + 1) * (bw + 1) + x - x0 + 1] = 1;
-            }
-            for r in 1..=set.bh {
-                let mut in_row = 0;
-                for c in 1..=bw {
-                    in_row += set.area[r * (bw + 1) + c];
-                    set.area[r * (bw + 1) + c] = set.area[(r - 1) * (bw + 1) + c] + in_row;
-                }
-            }
-        }
+        set.rebuild_with_table(width, height, pixels);
         set
     }
 
+    /// [`PixelSet::new`] into this set's buffers (a set built once per window, e.g. the events'
+    /// pixels, which a solver rebuilds for each window of a sequence).
+    pub fn rebuild_with_table(&mut self, width: usize, height: usize, pixels: &[u32]) {
+        self.rebuild(width, height, pixels);
+        if self.pixels.len() * 8 < self.bw * self.bh {
+            // Per cell (r + 1, c + 1) its pixel's membership, then the 2-D prefix sums.
+            let (bw, x0, y0) = (self.bw, self.x0, self.y0);
+            let area = &mut self.area;
+            area.resize((bw + 1) * (self.bh + 1), 0);
+            for &k in &self.pixels {
+                let (x, y) = (k as usize % width, k as usize / width);
+                area[(y - y0 + 1) * (bw + 1) + x - x0 + 1] = 1;
+            }
+            for r in 1..=self.bh {
+                let mut in_row = 0;
+                for c in 1..=bw {
+                    in_row += area[r * (bw + 1) + c];
+                    area[r * (bw + 1) + c] = area[(r - 1) * (bw + 1) + c] + in_row;
+                }
+            }
+        }
+    }
+
     /// [`PixelSet::new`] into this set's buffers, for a set built at every evaluation; without
-    /// the summed-area table, whose building would cost more than it saves there. O(pixels ·
-    /// log pixels) for the sorted list, plus one fill of the box's `next` entries.
+    /// the summed-area table, whose building would cost more than it saves there. O(pixels +
+    /// W·H/64) for the sorted list (a bitset), plus one fill of the box's `next` entries.
     pub fn rebuild(&mut self, width: usize, height: usize, pixels: &[u32]) {
         let n = width * height;
         self.width = width;
         self.pixels.clear();
-        self.pixels.extend(pixels.iter().copied().filter(|&k| (k as usize) < n));
-        self.pixels.sort_unstable();
-        self.pixels.dedup();
+        let out = &mut self.pixels;
+        for_each_ascending_unique(pixels.iter().map(|&k| k as usize).filter(|&k| k < n), n, |k| out.push(k as u32));
         self.columns.clear();
         self.next.clear();
         self.area.clear();

@@ -10,7 +10,8 @@
 
 use rand::SeedableRng;
 
-use super::EventStream;
+use super::{EventStream, Window};
+use crate::ascending::for_each_ascending_unique;
 
 /// Background-activity filter settings.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -93,13 +94,25 @@ impl HotPixels {
 /// At most `cap` events chosen uniformly at random (seeded), in time order. The whole stream
 /// when it has no more than `cap`.
 pub fn subsample(s: &EventStream, cap: usize, seed: u64) -> EventStream {
-    if s.len() <= cap {
-        return s.clone();
+    subsample_window(&s.as_window(), cap, seed)
+}
+
+/// [`subsample`] of a borrowed window: only the chosen events are copied.
+pub fn subsample_window(w: &Window<'_>, cap: usize, seed: u64) -> EventStream {
+    if w.len() <= cap {
+        return w.to_stream();
     }
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
-    let mut idx = rand::seq::index::sample(&mut rng, s.len(), cap).into_vec();
-    idx.sort_unstable();
-    s.select(idx)
+    let mut idx = Vec::with_capacity(cap);
+    for_each_ascending_unique(rand::seq::index::sample(&mut rng, w.len(), cap), w.len(), |i| idx.push(i));
+    EventStream {
+        t: idx.iter().map(|&i| w.t[i]).collect(),
+        x: idx.iter().map(|&i| w.x[i]).collect(),
+        y: idx.iter().map(|&i| w.y[i]).collect(),
+        p: idx.iter().map(|&i| w.p[i]).collect(),
+        width: w.width,
+        height: w.height,
+    }
 }
 
 #[cfg(test)]

@@ -172,7 +172,7 @@ impl MeshFlow {
         if self.set_input != pixels || self.field.width != w || self.field.height != h {
             self.set_input.clear();
             self.set_input.extend_from_slice(pixels);
-            self.set = PixelSet::new(w, h, pixels);
+            self.set.rebuild_with_table(w, h, pixels);
             self.set_generation += 1;
         }
         self.prepare(model, cam, p0, p1, cfg, true);

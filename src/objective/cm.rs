@@ -9,6 +9,7 @@
 
 use hand_model::{HandModel, HandParams, NUM_PARAMS};
 
+use crate::ascending::for_each_ascending_unique;
 use crate::camera::Camera;
 use crate::events::Window;
 use crate::flow::mesh::{MeshFlow, MeshFlowConfig};
@@ -122,8 +123,9 @@ impl CmScratch {
             return;
         }
         // Slots in ascending pixel order (the order of the gradient list, and of the mesh
-        // flow's pixel set, whose rasters the adjoint then reads front to back), through a
-        // per-pixel map (entry W·H for the pixels outside the image), reset afterwards.
+        // flow's pixel set, whose rasters the adjoint then reads front to back): the distinct
+        // pixels read off a bitset, then a per-pixel map to their slots (entry W·H for the
+        // pixels outside the image), reset afterwards.
         let plane = width * height;
         self.slot_map.resize(plane + 1, u32::MAX);
         self.slot_pixel.clear();
@@ -136,14 +138,8 @@ impl CmScratch {
                 plane
             }
         };
-        for i in 0..w.len() {
-            let k = pixel(i);
-            if self.slot_map[k] == u32::MAX {
-                self.slot_map[k] = 0;
-                self.slot_pixel.push(if k < plane { k as u32 } else { u32::MAX });
-            }
-        }
-        self.slot_pixel.sort_unstable();
+        let slot_pixel = &mut self.slot_pixel;
+        for_each_ascending_unique((0..w.len()).map(pixel), plane + 1, |k| slot_pixel.push(if k < plane { k as u32 } else { u32::MAX }));
         for (j, &k) in self.slot_pixel.iter().enumerate() {
             self.slot_map[if k == u32::MAX { plane } else { k as usize }] = j as u32;
         }
@@ -242,13 +238,17 @@ pub fn cm_in(
             v
         })
     });
+    {
+        // Both IWEs in one pass over the events.
+        let CmScratch { ev_t, ev_x, ev_y, ev_p, tt, offset, flow, iwe, .. } = &mut *sc;
+        let ordered = Window { t: ev_t, x: ev_x, y: ev_y, p: ev_p, width: w.width, height: w.height };
+        let offset = (!offset.is_empty()).then_some(&offset[..]);
+        SparseIwe::vote_pair(iwe, &ordered, tt, flow, width, height, cells.as_ref().map(|c| [&c[0][..], &c[1][..]]), offset);
+    }
     let mut f = [0.0; 2];
     for (slot, t_ref) in [(0usize, 1.0), (1, 0.0)] {
-        let CmScratch { ev_t, ev_x, ev_y, ev_p, tt, offset, flow, iwe, event_slot, slot_covered, slot_grad, .. } = &mut *sc;
-        let ordered = Window { t: ev_t, x: ev_x, y: ev_y, p: ev_p, width: w.width, height: w.height };
+        let CmScratch { tt, iwe, event_slot, slot_covered, slot_grad, .. } = &mut *sc;
         let img = &mut iwe[slot];
-        let offset = (!offset.is_empty()).then_some(&offset[..]);
-        img.vote(&ordered, tt, flow, t_ref, width, height, cells.as_ref().map(|c| &c[slot][..]), offset);
         // ∂f/∂I: the variance's (I − μ_c)/N is evaluated where events voted, the other
         // measures give an image.
         let (value, gradient) = if focus == Focus::Variance {

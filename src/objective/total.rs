@@ -241,6 +241,11 @@ impl ObjectiveScratch {
         self.frozen = true;
     }
 
+    /// Whether correspondences are held ([`Self::hold_correspondences`]) until a release.
+    pub fn holds_correspondences(&self) -> bool {
+        self.frozen
+    }
+
     /// Lets the following evaluations choose their correspondences again.
     pub fn release(&mut self) {
         self.frozen = false;
@@ -314,7 +319,7 @@ pub fn objective_with_gradient_in(
 ) -> (Terms, [f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
     let capped: EventStream;
     let w = if events.len() > cfg.event_cap {
-        capped = filters::subsample(&events.to_stream(), cfg.event_cap, cfg.seed);
+        capped = filters::subsample_window(events, cfg.event_cap, cfg.seed);
         capped.as_window()
     } else {
         *events
@@ -515,7 +520,7 @@ mod tests {
                 assert_eq!((&c.0, c.1, c.2), (&a.0, [0.0; NUM_PARAMS], a.2), "{gesture:?}");
                 let (fs, fd) = (&sparse.images().unwrap().2, &dense.images().unwrap().2);
                 // The events the objective sees (capped with its seed).
-                let seen = filters::subsample(&w.to_stream(), cfg.event_cap, cfg.seed);
+                let seen = filters::subsample_window(&w, cfg.event_cap, cfg.seed);
                 let mut at_event = vec![false; fs.flow.len()];
                 (0..seen.len()).for_each(|i| at_event[seen.y[i] as usize * fs.width + seen.x[i] as usize] = true);
                 assert!(fd.covered.iter().filter(|&&c| c).count() > fs.covered.iter().filter(|&&c| c).count());

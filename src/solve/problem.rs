@@ -2,7 +2,7 @@
 //! objective of [`crate::objective::total`] as `CostFunction` + `Gradient`, and the
 //! Gauss–Newton matrix of its least-squares terms (edge, smoothness) as `Hessian`.
 //!
-//! Evaluations are cached by parameter vector (the last few points), so a solver that asks for
+//! Evaluations are cached by parameter vector (the last 6 points), so a solver that asks for
 //! the cost, then the gradient, then the Gauss–Newton matrix at the same point pays for one
 //! objective evaluation.
 
@@ -63,6 +63,10 @@ thread_local! {
     static SPARE_SCRATCH: RefCell<Option<ObjectiveScratch>> = const { RefCell::new(None) };
 }
 
+/// Evaluations kept: the trust region's last accepted point survives the rejected steps that
+/// end a fit (radius 1 → below 0.05 takes 3), so the result's evaluation finds it.
+const CACHED: usize = 6;
+
 /// One cached evaluation.
 #[derive(Debug, Clone)]
 pub struct Evaluation {
@@ -108,8 +112,7 @@ impl<'a> FitProblem<'a> {
         cfg: &ObjectiveConfig,
         bounds: Bounds,
     ) -> Self {
-        let stream = events.to_stream();
-        let events = if stream.len() > cfg.event_cap { filters::subsample(&stream, cfg.event_cap, cfg.seed) } else { stream };
+        let events = filters::subsample_window(events, cfg.event_cap, cfg.seed);
         Self {
             model,
             camera: *camera,
@@ -166,7 +169,7 @@ impl<'a> FitProblem<'a> {
         self.evaluations.set(self.evaluations.get() + 1);
         let e = Evaluation { x: x.to_vec(), terms, grad, cm_grad: *sc.cm_gradient_1(), corr: sc.correspondences().to_vec() };
         let mut cache = self.cache.borrow_mut();
-        if cache.len() >= 3 {
+        if cache.len() >= CACHED {
             cache.remove(0);
         }
         cache.push(e.clone());
@@ -187,10 +190,16 @@ impl<'a> FitProblem<'a> {
         Ok(e)
     }
 
-    /// Lets every evaluation choose its own correspondences (the paper's protocol).
+    /// Lets every evaluation choose its own correspondences (the paper's protocol). The cached
+    /// evaluations are dropped only if they were made with held correspondences: otherwise they
+    /// are what an evaluation would compute again (the start, evaluated before the solver
+    /// runs and again as its first iterate, and the last iterate, evaluated for the result).
     pub fn release(&self) {
-        self.scratch.borrow_mut().release();
-        self.cache.borrow_mut().clear();
+        let mut sc = self.scratch.borrow_mut();
+        if sc.holds_correspondences() {
+            sc.release();
+            self.cache.borrow_mut().clear();
+        }
     }
 
     /// The Gauss–Newton matrix (edge + smoothness) at x, with x's correspondences.
@@ -280,5 +289,49 @@ impl Gradient for Projected<'_, '_> {
         let p = self.inner.bounds.clamp(x.as_slice());
         let g = self.inner.evaluate(&p)?.grad;
         Ok(DVector::from_iterator(NUM_PARAMS, (0..NUM_PARAMS).map(|i| if x[i] == p[i] { g[i] } else { self.kappa * (x[i] - p[i]) })))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::{simulate, Gesture, Motion, SimConfig};
+
+    /// A release keeps the cached evaluations made without held correspondences (a fit
+    /// evaluates its start before the solver runs and its last iterate after it, and neither
+    /// is computed twice), and drops those made with held ones, which a free evaluation at the
+    /// same point would not reproduce.
+    #[test]
+    fn release_drops_only_the_evaluations_made_with_held_correspondences() {
+        let model = hand_model::builtin::load().unwrap();
+        let sc = SimConfig::default();
+        let motion = Motion::new(&model, Gesture::Grab, 0.5, 0.45, 0.5, 4);
+        let sim = simulate(&model, &motion, &sc, 0.2, 4);
+        let (t0, t1) = (66_667, 133_334);
+        let (p0, p1) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
+        let mut cfg = ObjectiveConfig::preset("fit").unwrap();
+        cfg.lambda_edge = 0.2;
+        let w = sim.events.window(t0, t1);
+        let problem = |p1: &HandParams| {
+            let bounds = Bounds::anatomical(&model, p1, 0.05, 3.0, false);
+            FitProblem::new(&model, &sc.camera, &w, t0, t1, &p0, &cfg, bounds)
+        };
+        let fit = problem(&p1);
+        let x = p1.to_vec();
+        let free = fit.evaluate(&x).unwrap();
+        fit.release();
+        assert_eq!(fit.evaluate(&x).unwrap().terms, free.terms);
+        assert_eq!(fit.evaluations(), 1, "a free evaluation is kept across a release");
+        // Correspondences held at x, then a point elsewhere.
+        fit.anchor(&x).unwrap();
+        let mut y = x.clone();
+        y[3] += 0.05;
+        y[10] -= 0.1;
+        fit.evaluate(&y).unwrap();
+        assert_eq!(fit.evaluations(), 3);
+        fit.release();
+        let again = fit.evaluate(&y).unwrap();
+        assert_eq!(fit.evaluations(), 4, "an evaluation with held correspondences is dropped by a release");
+        assert_eq!(again.terms, problem(&p1).evaluate(&y).unwrap().terms, "y evaluated with its own correspondences");
     }
 }
