@@ -16,7 +16,6 @@
 //! - gradient magnitude (1/2N) Σ_c Σ_p |∇I_c(p)|², forward differences inside the image.
 
 use crate::events::Window;
-use crate::raster::floor_i;
 
 /// A two-channel image `[channel][row][column]`, f64.
 #[derive(Debug, Clone, PartialEq)]
@@ -52,6 +51,15 @@ pub fn normalised_times(w: &Window<'_>, t0: i64, t1: i64) -> Vec<f64> {
 #[inline]
 fn warped(x: u16, y: u16, d: [f64; 2], tt: f64, f: [f64; 2], t_ref: f64) -> [f64; 2] {
     [x as f64 + d[0] + (t_ref - tt) * f[0], y as f64 + d[1] + (t_ref - tt) * f[1]]
+}
+
+/// ⌊x⌋ as a voting cell, through an `i32` (whose conversion the compiler vectorises, unlike an
+/// `i64`'s): exact for |x| < 2³¹; beyond, a cell outside any image, and for a non-finite x a
+/// non-finite fraction x − ⌊x⌋ (no vote).
+#[inline(always)]
+fn floor_cell(x: f64) -> i64 {
+    let i = x as i32;
+    i as i64 - ((i as f64) > x) as i64
 }
 
 /// The sub-pixel dither of an event: an offset δ uniform in [−½, ½)² drawn from a hash of
@@ -173,21 +181,41 @@ struct Voter<'a> {
 }
 
 impl Voter<'_> {
-    /// Votes event i, warped to `[u, v]`, into channel ON (`on`) or OFF, in the cell `given`
-    /// (`None`: the cell its position falls in); keeps its cell, fraction and vote kind.
+    /// Writes every event's voting cell (⌊x′⌋, ⌊y′⌋ of its warped position `pos(i)`, or the
+    /// cell `given`) and its fraction x′ − cell, in a loop without branches (which the compiler
+    /// vectorises) before the votes' scattered writes.
     #[inline(always)]
-    fn event(&mut self, i: usize, [u, v]: [f64; 2], given: Option<[f64; 2]>, on: bool) {
+    fn place(&mut self, given: Option<&[[f64; 2]]>, pos: impl Fn(usize) -> [f64; 2]) {
+        let cells = self.cell.iter_mut().zip(self.frac.iter_mut()).enumerate();
+        match given {
+            None => cells.for_each(|(i, (c, f))| {
+                let [u, v] = pos(i);
+                let (u0, v0) = (floor_cell(u), floor_cell(v));
+                *c = [u0, v0];
+                *f = [u - u0 as f64, v - v0 as f64];
+            }),
+            Some(g) => cells.zip(g).for_each(|((i, (c, f)), g)| {
+                let [u, v] = pos(i);
+                let (u0, v0) = (g[0] as i64, g[1] as i64);
+                *c = [u0, v0];
+                *f = [u - u0 as f64, v - v0 as f64];
+            }),
+        }
+    }
+
+    /// Votes event i, whose cell and fraction [`Voter::place`] wrote, into channel ON (`on`)
+    /// or OFF; keeps its vote kind. A non-finite position (fraction) votes nothing.
+    #[inline(always)]
+    fn event(&mut self, i: usize, on: bool) {
         let (width, wi, hi) = (self.width, self.wi, self.hi);
-        if !(u.is_finite() && v.is_finite()) {
+        let [fu, fv] = self.frac[i];
+        if !(fu.is_finite() && fv.is_finite()) {
             self.cell[i] = [i64::MIN; 2];
             self.frac[i] = [0.0; 2];
             self.voted[i] = (Voted::Nothing, 0);
             return;
         }
-        let [u0, v0] = given.map_or([floor_i(u) as i64, floor_i(v) as i64], |c| [c[0] as i64, c[1] as i64]);
-        let (fu, fv) = (u - u0 as f64, v - v0 as f64);
-        self.cell[i] = [u0, v0];
-        self.frac[i] = [fu, fv];
+        let [u0, v0] = self.cell[i];
         let base = if on { 0 } else { self.plane };
         let data = &mut *self.data;
         let touched = &mut *self.touched;
@@ -311,22 +339,21 @@ impl SparseIwe {
         let [fw, bw] = imgs;
         let (mut a, mut b) = (fw.begin(n, width, height), bw.begin(n, width, height));
         let (xs, ys, ps, tt, flow) = (&w.x[..n], &w.y[..n], &w.p[..n], &tt[..n], &flow[..n]);
-        let given = |c: Option<&[[f64; 2]]>, i: usize| c.map(|c| c[i]);
         let (c0, c1) = (cells.map(|c| c[0]), cells.map(|c| c[1]));
         // One loop per case, so that the loop without a dither has no per-event test for it.
         match offset {
             Some(o) => {
-                for i in 0..n {
-                    a.event(i, warped(xs[i], ys[i], o[i], tt[i], flow[i], 1.0), given(c0, i), ps[i]);
-                    b.event(i, warped(xs[i], ys[i], o[i], tt[i], flow[i], 0.0), given(c1, i), ps[i]);
-                }
+                a.place(c0, |i| warped(xs[i], ys[i], o[i], tt[i], flow[i], 1.0));
+                b.place(c1, |i| warped(xs[i], ys[i], o[i], tt[i], flow[i], 0.0));
             }
             None => {
-                for i in 0..n {
-                    a.event(i, warped(xs[i], ys[i], [0.0; 2], tt[i], flow[i], 1.0), given(c0, i), ps[i]);
-                    b.event(i, warped(xs[i], ys[i], [0.0; 2], tt[i], flow[i], 0.0), given(c1, i), ps[i]);
-                }
+                a.place(c0, |i| warped(xs[i], ys[i], [0.0; 2], tt[i], flow[i], 1.0));
+                b.place(c1, |i| warped(xs[i], ys[i], [0.0; 2], tt[i], flow[i], 0.0));
             }
+        }
+        for (i, &on) in ps.iter().enumerate() {
+            a.event(i, on);
+            b.event(i, on);
         }
         let (ra, rb) = (a.result(), b.result());
         fw.finish(ra);
@@ -350,8 +377,9 @@ impl SparseIwe {
         let n = w.len();
         let mut voter = self.begin(n, width, height);
         let (xs, ys, ps, tt, flow) = (&w.x[..n], &w.y[..n], &w.p[..n], &tt[..n], &flow[..n]);
-        for i in 0..n {
-            voter.event(i, warped(xs[i], ys[i], delta(i), tt[i], flow[i], t_ref), cells.map(|c| c[i]), ps[i]);
+        voter.place(cells, |i| warped(xs[i], ys[i], delta(i), tt[i], flow[i], t_ref));
+        for (i, &on) in ps.iter().enumerate() {
+            voter.event(i, on);
         }
         let r = voter.result();
         self.finish(r);
@@ -721,6 +749,36 @@ mod tests {
         assert_ne!(dither(5, 1, 2, true, 5), dither(5, 1, 2, true, 6));
         assert_ne!(dither(5, 1, 2, true, 5), dither(5, 1, 2, false, 5));
         assert_ne!(dither(5, 1, 2, true, 5), dither(6, 1, 2, true, 5));
+    }
+
+    #[test]
+    fn positions_that_are_not_finite_or_far_outside_vote_nothing() {
+        let mut s = EventStream::new(32, 24);
+        for i in 0..8 {
+            s.push(100 * i, 10 + i as u16, 12, i % 2 == 0);
+        }
+        let w = s.as_window();
+        let tt = vec![0.5; 8];
+        // The last two move inside the image; the others land nowhere (non-finite, or beyond
+        // the i32 range of the voting cells, on either side).
+        let flow = [
+            [f64::NAN, 0.0],
+            [0.0, f64::INFINITY],
+            [f64::NEG_INFINITY, 1.0],
+            [1e12, 0.0],
+            [0.0, -6e9],
+            [-5e9, 3e9],
+            [1.5, -2.25],
+            [-0.5, 0.75],
+        ];
+        let mut iwe = SparseIwe::default();
+        iwe.vote(&w, &tt, &flow, 1.0, 32, 24, None, None);
+        assert!((iwe.iwe.data.iter().sum::<f64>() - 2.0).abs() < 1e-12, "only the last two vote");
+        assert_eq!(iwe.iwe, warp_and_vote(&w.slice_from(6), &tt[6..], &flow[6..], 1.0, 32, 24));
+        let mut out = vec![];
+        iwe.adjoint_with(&w, &tt, 1.0, |k| k as f64, &mut out);
+        assert!(out[..6].iter().all(|g| *g == [0.0; 2]), "{out:?}");
+        assert!(out[6..].iter().all(|g| g[0].is_finite() && g[1].is_finite() && *g != [0.0; 2]), "{out:?}");
     }
 
     #[test]
