@@ -320,10 +320,10 @@ impl SparseIwe {
         }
     }
 
-    /// Votes the events into two images in one pass over them: the forward IWE (t_ref = 1)
-    /// into `imgs[0]` and the backward one (t_ref = 0) into `imgs[1]`, as two calls of
-    /// [`SparseIwe::vote`] would (the same sums in the same order), reading each event and
-    /// its flow once; `cells`: each image's given voting cells, as in [`SparseIwe::vote`].
+    /// Votes the events into two images: the forward IWE (t_ref = 1) into `imgs[0]` and the
+    /// backward one (t_ref = 0) into `imgs[1]`, as two calls of [`SparseIwe::vote`] would (the
+    /// same sums in the same order), with the two images' writes interleaved event by event;
+    /// `cells`: each image's given voting cells, as in [`SparseIwe::vote`].
     #[allow(clippy::too_many_arguments)]
     pub fn vote_pair(
         imgs: &mut [SparseIwe; 2],
@@ -393,7 +393,8 @@ impl SparseIwe {
             self.n_touched = 0;
         }
         self.clear();
-        // Every event gets its cell, fraction and vote written by `Voter::event`.
+        // Every event gets its cell and fraction written by `Voter::place`, its vote by
+        // `Voter::event`.
         self.cell.resize(n, [0; 2]);
         self.frac.resize(n, [0.0; 2]);
         self.voted.resize(n, (Voted::Nothing, 0));

@@ -239,7 +239,7 @@ pub fn cm_in(
         })
     });
     {
-        // Both IWEs in one pass over the events.
+        // Both IWEs, their writes interleaved event by event.
         let CmScratch { ev_t, ev_x, ev_y, ev_p, tt, offset, flow, iwe, .. } = &mut *sc;
         let ordered = Window { t: ev_t, x: ev_x, y: ev_y, p: ev_p, width: w.width, height: w.height };
         let offset = (!offset.is_empty()).then_some(&offset[..]);
