@@ -360,8 +360,7 @@ impl PixelSet {
             let (bw, x0, y0) = (self.bw, self.x0, self.y0);
             let area = &mut self.area;
             area.resize((bw + 1) * (self.bh + 1), 0);
-            for &k in &self.pixels {
-                let (x, y) = (k as usize % width, k as usize / width);
+            for (x, y) in coords(&self.pixels, width) {
                 area[(y - y0 + 1) * (bw + 1) + x - x0 + 1] = 1;
             }
             for r in 1..=self.bh {
@@ -393,18 +392,16 @@ impl PixelSet {
         };
         let (y0, y1) = (first as usize / width, last as usize / width);
         let (mut x0, mut x1) = (usize::MAX, 0);
-        for &k in &self.pixels {
-            let x = k as usize % width;
+        for (x, _) in coords(&self.pixels, width) {
             (x0, x1) = (x0.min(x), x1.max(x));
+            self.columns.push(x as f64);
         }
         let (bw, bh) = (x1 + 1 - x0, y1 + 1 - y0);
         (self.x0, self.y0, self.bw, self.bh) = (x0, y0, bw, bh);
-        self.columns.extend(self.pixels.iter().map(|&k| (k as usize % width) as f64));
         // next[j] = the number of set pixels before box pixel j: filled run by run between
         // consecutive set pixels (the flat order is the box's row-major order).
         self.next.reserve(bw * bh + 1);
-        for (i, &k) in self.pixels.iter().enumerate() {
-            let (x, y) = (k as usize % width, k as usize / width);
+        for (i, (x, y)) in coords(&self.pixels, width).enumerate() {
             self.next.resize((y - y0) * bw + (x - x0) + 1, i as u32);
         }
         self.next.resize(bw * bh + 1, self.pixels.len() as u32);
@@ -431,6 +428,22 @@ impl PixelSet {
         &self.pixels
     }
 
+    /// The slot of pixel k (flat y·W + x), if the set holds it, for ascending pixels in turn:
+    /// `cursor` (start at 0) walks the set along with them, so that a slot costs no division;
+    /// a pixel before the cursor is looked up as by [`PixelSet::slot`].
+    #[inline]
+    pub fn slot_walking(&self, cursor: &mut usize, k: u32) -> Option<usize> {
+        let px = &self.pixels;
+        while *cursor < px.len() && px[*cursor] < k {
+            *cursor += 1;
+        }
+        match px.get(*cursor) {
+            Some(&q) if q == k => Some(*cursor),
+            _ if *cursor > 0 && px[*cursor - 1] >= k => self.slot(k),
+            _ => None,
+        }
+    }
+
     /// The slot of pixel k (flat y·W + x), if the set holds it.
     #[inline]
     pub fn slot(&self, k: u32) -> Option<usize> {
@@ -448,6 +461,20 @@ impl PixelSet {
         let r = (y - self.y0) * self.bw;
         (self.next[r + x[0] as usize - self.x0] as usize, self.next[r + x[1] as usize - self.x0 + 1] as usize)
     }
+}
+
+/// (x, y) of ascending flat indices y·W + x: one division per row the indices enter, not one
+/// per index (a 64-bit division costs ≈ 8 ns here, as much as a raster's pixel test).
+fn coords(pixels: &[u32], width: usize) -> impl Iterator<Item = (usize, usize)> + '_ {
+    let (mut y, mut row0) = (0, 0);
+    pixels.iter().map(move |&k| {
+        let k = k as usize;
+        if k < row0 || k >= row0 + width {
+            y = k / width;
+            row0 = y * width;
+        }
+        (k - row0, y)
+    })
 }
 
 /// What the rasteriser saw at the pixels of a [`PixelSet`] (slot i: the set's i-th pixel): the
@@ -672,6 +699,15 @@ mod tests {
             assert!(covered > 50, "trial {trial}: {covered} covered pixels in the set");
             assert_eq!(out.coverage(), covered);
             assert_eq!(set.slot(n as u32 + 7), None);
+            // Walking the slots gives the lookups' answers, in ascending order (every pixel of
+            // the image, in and out of the set) and out of it (from the end backwards, and a
+            // pixel repeated).
+            let mut cursor = 0;
+            assert!((0..n as u32 + 3).all(|k| set.slot_walking(&mut cursor, k) == set.slot(k)));
+            let mut cursor = 0;
+            assert!((0..n as u32).rev().step_by(13).all(|k| set.slot_walking(&mut cursor, k) == set.slot(k)));
+            let mut cursor = 0;
+            assert!(set.pixels().iter().flat_map(|&k| [k, k, k / 2]).all(|k| set.slot_walking(&mut cursor, k) == set.slot(k)));
             // A small clustered set (the vertices' own pixels, as the edge term's visibility
             // reads them): its table covers only its bounding box.
             let at_vertices: Vec<u32> = v

@@ -402,13 +402,14 @@ impl MeshFlow {
         let AdjointScratch { gs, gx, inv } = &mut *scratch;
         gs.clear();
         gs.resize(n * nv, [0.0; 2]);
+        let mut cursor = 0;
         for &(p, g) in grad {
             let m = self.count.get(p as usize).copied().unwrap_or(0);
             if m == 0 {
                 continue;
             }
             let inv = 1.0 / m as f64;
-            let slot = self.slot(p);
+            let slot = self.slot(&mut cursor, p);
             for (s, gk) in self.samples.iter().zip(gs.chunks_exact_mut(nv.max(1))) {
                 if let Some((t, b)) = s.hit(p, w, slot) {
                     let f = faces[t as usize];
@@ -499,13 +500,14 @@ impl MeshFlow {
         if n < 2 {
             return out;
         }
+        let mut cursor = 0;
         for (o, &p) in out.iter_mut().zip(pixels) {
             let m = self.count.get(p as usize).copied().unwrap_or(0);
             if m == 0 {
                 continue;
             }
             let inv = 1.0 / m as f64;
-            let slot = self.slot(p);
+            let slot = self.slot(&mut cursor, p);
             for k in 0..n {
                 let Some((t, b)) = self.samples[k].hit(p, w, slot) else { continue };
                 let src = if k + 1 < n { k } else { n - 2 };
@@ -524,10 +526,11 @@ impl MeshFlow {
         out
     }
 
-    /// Pixel k's slot in the pixel set, when the last call rasterised at it.
-    fn slot(&self, k: u32) -> Option<usize> {
+    /// Pixel k's slot in the pixel set, when the last call rasterised at it, for pixels asked
+    /// for in ascending order ([`PixelSet::slot_walking`]; `cursor` starts at 0).
+    fn slot(&self, cursor: &mut usize, k: u32) -> Option<usize> {
         if self.sparse {
-            self.set.slot(k)
+            self.set.slot_walking(cursor, k)
         } else {
             None
         }
