@@ -61,6 +61,9 @@ fn main() {
         if std::env::var("REF_SAMPLES").is_ok() {
             cfg.objective.samples = evhandfit::interp::samples_reference();
         }
+        if let Ok(v) = std::env::var("SAMPLES") {
+            cfg.objective.samples = v.split(',').map(|x| x.parse().unwrap()).collect();
+        }
         if let Some(v) = env("MAX_ITERS") {
             cfg.max_iters = v as u64;
         }

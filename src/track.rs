@@ -291,10 +291,11 @@ pub fn track(
         let w = events.window(t0, t1);
         let t_init = std::time::Instant::now();
         let mut init_note = None;
+        let prediction = if cfg.init == InitKind::External { external(t1) } else { None };
         let init = match cfg.init {
             InitKind::Previous => prev,
             InitKind::ConstantVelocity => constant_velocity(&prev2, &prev),
-            InitKind::External => external(t1).unwrap_or(prev),
+            InitKind::External => prediction.unwrap_or(prev),
             InitKind::FlowNet if w.len() < cfg.min_events => prev,
             InitKind::FlowNet => match learned.map(|f| f(&w, t0, t1, &prev)) {
                 Some(Ok(p)) => p,
@@ -322,6 +323,7 @@ pub fn track(
             }
             let mut fcfg = cfg.fit.clone();
             fcfg.uncertainty = cfg.uncertainty;
+            fcfg.prior_centre = cfg.fit.prior_centre.resolve(prediction.is_some(), cfg.fit.solver);
             let hook = hook_for(&FrameStart { frame, t0, t1, annotation, p0: &prev, init: &init });
             let r = fit_window_with(model, &cam, &w, t0, t1, &prev, &init, &fcfg, hook)
                 .map_err(|e| TrackError::Solver { frame, message: e.to_string() })?;

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use evhandfit::objective::total::ObjectiveConfig;
-use evhandfit::solve::SolverKind;
+use evhandfit::solve::{PriorCentre, SolverKind};
 use evhandfit::track::{InitKind, TrackConfig};
 
 /// Solver and tracking settings. Precedence: flags, then `--config`, then the defaults.
@@ -55,6 +55,11 @@ pub struct SolveArgs {
     /// Hold the shape at its initial value.
     #[arg(long)]
     pub fix_shape: bool,
+    /// What the motion prior pulls towards: `phi0` (the previous frame), `start` (the fit's
+    /// start, for absolute predictions), `auto` (default: `start` for `--init external` and
+    /// `refine` with the trust region or L-BFGS, else `phi0`).
+    #[arg(long)]
+    pub prior_centre: Option<PriorCentre>,
     /// Window length (ms).
     #[arg(long)]
     pub window_ms: Option<f64>,
@@ -125,6 +130,9 @@ impl SolveArgs {
             c.fit.tr_min_radius = r;
         }
         c.fit.fix_shape |= self.fix_shape;
+        if let Some(p) = self.prior_centre {
+            c.fit.prior_centre = p;
+        }
         c.uncertainty |= self.uncertainty;
         if let Some(w) = self.window_ms {
             c.window_us = (w * 1e3).round() as i64;

@@ -10,7 +10,7 @@ use clap::Args;
 use evhandfit::dataset::Sequence;
 use evhandfit::metrics::{mpjpe_mm, pa_mpjpe_mm, RootInMean};
 use evhandfit::predictions::{self, Format, Prediction};
-use evhandfit::solve::fit_window_with;
+use evhandfit::solve::{fit_window_with, FitConfig};
 use evhandfit::track::gt_keypoints;
 use hand_model::KeypointOrder;
 use indicatif::ProgressBar;
@@ -97,12 +97,13 @@ pub fn run(a: &RefineArgs) -> Result<()> {
         let t0 = t1 - cfg.window_us;
         let w = events.window(t0, t1);
         let p0 = prev.unwrap_or(p.params);
-        let start = match (&learned, prev) {
+        let (start, absolute) = match (&learned, prev) {
             (Some(f), Some(p0)) if w.len() >= cfg.min_events => {
-                f(&w, t0, t1, &p0).map_err(|e| anyhow::anyhow!("frame {:?}: {e}", p.frame))?
+                (f(&w, t0, t1, &p0).map_err(|e| anyhow::anyhow!("frame {:?}: {e}", p.frame))?, false)
             }
-            _ => p.params,
+            _ => (p.params, true),
         };
+        let fit_cfg = FitConfig { prior_centre: cfg.fit.prior_centre.resolve(absolute, cfg.fit.solver), ..cfg.fit.clone() };
         let (out, iterations, ms) = if w.len() < cfg.min_events || cfg.fit.max_iters == 0 {
             (p.params, 0, 0.0)
         } else {
@@ -119,7 +120,7 @@ pub fn run(a: &RefineArgs) -> Result<()> {
                 frame: k as i64,
                 init: &start,
             })?;
-            let r = fit_window_with(&model, &seq.camera, &w, t0, t1, &p0, &start, &cfg.fit, hook)
+            let r = fit_window_with(&model, &seq.camera, &w, t0, t1, &p0, &start, &fit_cfg, hook)
                 .map_err(|e| anyhow::anyhow!("frame {:?}: {e}", p.frame))?;
             (r.params, r.iterations, r.seconds * 1e3)
         };

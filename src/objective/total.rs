@@ -177,6 +177,8 @@ pub struct ObjectiveScratch {
     phi0_gradient: bool,
     /// φ₁'s depth at its vertices' pixels, for the edge term's visibility.
     vertex_depth: VertexDepth,
+    /// The smoothness term's reference, when it is not φ₀ ([`Self::centre_prior_on`]).
+    prior_centre: Option<HandParams>,
 }
 
 impl Default for ObjectiveScratch {
@@ -196,6 +198,7 @@ impl Default for ObjectiveScratch {
             event_pixels: vec![],
             phi0_gradient: true,
             vertex_depth: VertexDepth::default(),
+            prior_centre: None,
         }
     }
 }
@@ -250,15 +253,24 @@ impl ObjectiveScratch {
     pub fn release(&mut self) {
         self.frozen = false;
     }
+
+    /// Centres the smoothness term of the following evaluations on `c` instead of φ₀:
+    /// L_smooth(c, φ₁), which then does not depend on φ₀ (∂L_smooth/∂φ₀ = 0). With `c` an
+    /// absolute prediction of φ₁ (a network's, [`crate::solve::PriorCentre::Start`]) the prior
+    /// pulls towards it rather than towards an estimated φ₀. `None`: φ₀ again.
+    pub fn centre_prior_on(&mut self, c: Option<HandParams>) {
+        self.prior_centre = c;
+    }
 }
 
 /// The Gauss–Newton Hessian w.r.t. φ₁ of λ_edge L_edge + λ_smooth L_smooth at φ₁ with frozen
 /// correspondences: 2 λ_edge J_eᵀJ_e + 2 λ_smooth σ′ diag(w), row-major 61×61 (see
-/// [`edge_residuals`], [`smooth_residuals`]).
+/// [`edge_residuals`], [`smooth_residuals`]); `centre` is the smoothness term's reference
+/// (φ₀, or the centre of [`ObjectiveScratch::centre_prior_on`]).
 pub fn gauss_newton_1(
     model: &HandModel,
     cam: &Camera,
-    p0: &HandParams,
+    centre: &HandParams,
     p1: &HandParams,
     corr: &[Correspondence],
     cfg: &ObjectiveConfig,
@@ -281,7 +293,7 @@ pub fn gauss_newton_1(
         }
     }
     if cfg.lambda_smooth != 0.0 {
-        let (_, jd, outer) = smooth_residuals(p0, p1, cfg.smooth, &cfg.smooth_scale);
+        let (_, jd, outer) = smooth_residuals(centre, p1, cfg.smooth, &cfg.smooth_scale);
         for a in 0..n {
             h[a * n + a] += 2.0 * cfg.lambda_smooth * outer * jd[a] * jd[a];
         }
@@ -422,8 +434,10 @@ pub fn objective_with_gradient_in(
     }
     let mut smooth = 0.0;
     if cfg.lambda_smooth != 0.0 {
-        let (v, a, b) = smooth_with_gradient(p0, p1, cfg.smooth, &cfg.smooth_scale);
-        add(&mut g0, &a, cfg.lambda_smooth);
+        let (v, a, b) = smooth_with_gradient(sc.prior_centre.as_ref().unwrap_or(p0), p1, cfg.smooth, &cfg.smooth_scale);
+        if sc.prior_centre.is_none() {
+            add(&mut g0, &a, cfg.lambda_smooth);
+        }
         add(&mut g1, &b, cfg.lambda_smooth);
         smooth = v;
     }

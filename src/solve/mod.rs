@@ -52,6 +52,49 @@ impl std::str::FromStr for SolverKind {
     }
 }
 
+/// What the smoothness (motion prior) term pulls φ₁ towards.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PriorCentre {
+    /// [`PriorCentre::Start`] when the fit starts from an absolute prediction of φ₁ (`track
+    /// --init external`, `refine`) and its solver converges (trust region, L-BFGS);
+    /// [`PriorCentre::Phi0`] otherwise, and for Adam, the paper's protocol (its bounded steps
+    /// end near the start either way; docs/RESULTS.md, "Tracking from predictions").
+    #[default]
+    Auto,
+    /// φ₀, the previous frame: the prior penalises motion (the paper's smoothness).
+    #[serde(rename = "phi0")]
+    Phi0,
+    /// The fit's start: the prior penalises leaving the prediction, and no longer depends on
+    /// φ₀, whose error a tracked φ₀ would otherwise pass on (docs/RESULTS.md, "Tracking from
+    /// predictions").
+    Start,
+}
+
+impl PriorCentre {
+    /// `Auto` made concrete for a fit by `solver` whose start is (`absolute`) or is not an
+    /// absolute prediction of φ₁.
+    pub fn resolve(self, absolute: bool, solver: SolverKind) -> Self {
+        match self {
+            Self::Auto if absolute && solver != SolverKind::Adam => Self::Start,
+            Self::Auto => Self::Phi0,
+            c => c,
+        }
+    }
+}
+
+impl std::str::FromStr for PriorCentre {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(Self::Auto),
+            "phi0" | "previous" => Ok(Self::Phi0),
+            "start" | "prediction" => Ok(Self::Start),
+            _ => Err(format!("unknown prior centre {s:?} (auto, phi0, start)")),
+        }
+    }
+}
+
 /// Fitting settings (serde: part of the config file).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -72,6 +115,9 @@ pub struct FitConfig {
     pub adam_lr: f64,
     /// Hold the shape at its initial value.
     pub fix_shape: bool,
+    /// What the smoothness term pulls towards (`Auto` is φ₀ for [`fit_window`] itself; `track`
+    /// and `refine` resolve it by their initialiser).
+    pub prior_centre: PriorCentre,
     /// Translation bound around the initial value (m).
     pub trans_bound_m: f64,
     /// Shape bound (±, per β).
@@ -90,6 +136,7 @@ impl Default for FitConfig {
             tr_min_radius: 1e-3,
             adam_lr: 0.005,
             fix_shape: false,
+            prior_centre: PriorCentre::Auto,
             trans_bound_m: 0.05,
             shape_bound: 3.0,
             uncertainty: false,
@@ -243,8 +290,12 @@ pub fn fit_window_with(
     let hook = hook.map(HookObserver::new);
     let start = std::time::Instant::now();
     let bounds = Bounds::anatomical(model, init, cfg.trans_bound_m, cfg.shape_bound, cfg.fix_shape);
-    let problem = FitProblem::new(model, cam, events, t0, t1, p0, &cfg.objective, bounds.clone());
     let x0 = DVector::from_vec(bounds.clamp(&init.to_vec()));
+    let mut problem = FitProblem::new(model, cam, events, t0, t1, p0, &cfg.objective, bounds.clone());
+    if cfg.prior_centre == PriorCentre::Start {
+        let start = HandParams::try_from_slice(x0.as_slice()).unwrap_or(*init);
+        problem = problem.centre_prior_on(&start);
+    }
     let initial = problem.evaluate(x0.as_slice())?.terms;
     problem.release();
     let trace = TraceObserver::default();

@@ -91,6 +91,8 @@ pub struct FitProblem<'a> {
     t0: i64,
     t1: i64,
     p0: HandParams,
+    /// The smoothness term's reference: φ₀ unless [`Self::centre_prior_on`].
+    centre: HandParams,
     cfg: ObjectiveConfig,
     /// The box.
     pub bounds: Bounds,
@@ -113,6 +115,8 @@ impl<'a> FitProblem<'a> {
         bounds: Bounds,
     ) -> Self {
         let events = filters::subsample_window(events, cfg.event_cap, cfg.seed);
+        let mut scratch = SPARE_SCRATCH.with(|s| s.borrow_mut().take()).unwrap_or_else(ObjectiveScratch::holding_phi0);
+        scratch.centre_prior_on(None);
         Self {
             model,
             camera: *camera,
@@ -120,9 +124,10 @@ impl<'a> FitProblem<'a> {
             t0,
             t1,
             p0: *p0,
+            centre: *p0,
             cfg: cfg.clone(),
             bounds,
-            scratch: RefCell::new(SPARE_SCRATCH.with(|s| s.borrow_mut().take()).unwrap_or_else(ObjectiveScratch::holding_phi0)),
+            scratch: RefCell::new(scratch),
             cache: RefCell::new(Vec::new()),
             evaluations: Cell::new(0),
         }
@@ -146,6 +151,15 @@ impl<'a> FitProblem<'a> {
     /// φ₀.
     pub fn p0(&self) -> &HandParams {
         &self.p0
+    }
+
+    /// Centres the smoothness term on `c` instead of φ₀ (an absolute prediction of φ₁, see
+    /// [`ObjectiveScratch::centre_prior_on`]), for every evaluation from now on.
+    pub fn centre_prior_on(mut self, c: &HandParams) -> Self {
+        self.centre = *c;
+        self.scratch.get_mut().centre_prior_on(Some(*c));
+        self.cache.get_mut().clear();
+        self
     }
 
     /// The objective, gradient and correspondences at x (cached).
@@ -206,7 +220,7 @@ impl<'a> FitProblem<'a> {
     pub fn gauss_newton(&self, x: &[f64]) -> Result<DMatrix<f64>, Error> {
         let e = self.evaluate(x)?;
         let p1 = HandParams::try_from_slice(x).map_err(|e| Error::msg(e.to_string()))?;
-        let h = gauss_newton_1(self.model, &self.camera, &self.p0, &p1, &e.corr, &self.cfg);
+        let h = gauss_newton_1(self.model, &self.camera, &self.centre, &p1, &e.corr, &self.cfg);
         Ok(DMatrix::from_row_slice(NUM_PARAMS, NUM_PARAMS, &h))
     }
 }
@@ -333,5 +347,61 @@ mod tests {
         let again = fit.evaluate(&y).unwrap();
         assert_eq!(fit.evaluations(), 4, "an evaluation with held correspondences is dropped by a release");
         assert_eq!(again.terms, problem(&p1).evaluate(&y).unwrap().terms, "y evaluated with its own correspondences");
+    }
+
+    /// A prior centred on c: the value and ∂L/∂φ₁ are the φ₀-centred ones with λ S(φ₀, φ₁)
+    /// replaced by λ S(c, φ₁), the Gauss–Newton matrix is the same diagonal (the weights do not
+    /// depend on the centre), and a problem made afterwards (which reuses the thread's scratch)
+    /// is centred on φ₀ again.
+    #[test]
+    fn a_prior_centred_on_the_start_replaces_the_motion_prior_only() {
+        use crate::objective::smooth::smooth_with_gradient;
+        let model = hand_model::builtin::load().unwrap();
+        let sc = SimConfig::default();
+        let motion = Motion::new(&model, Gesture::Grab, 0.5, 0.45, 0.5, 4);
+        let sim = simulate(&model, &motion, &sc, 0.2, 4);
+        let (t0, t1) = (66_667, 133_334);
+        let (p0, p1) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
+        let cfg = ObjectiveConfig::preset("fit").unwrap();
+        let w = sim.events.window(t0, t1);
+        let problem = || FitProblem::new(&model, &sc.camera, &w, t0, t1, &p0, &cfg, Bounds::anatomical(&model, &p1, 0.05, 3.0, false));
+        let mut c = p1;
+        c.pose[4] += 0.2;
+        c.trans[2] -= 0.01;
+        c.global_orient[0] += 0.1;
+        let x = p1.to_vec();
+        let plain = problem().evaluate(&x).unwrap();
+        let centred_problem = problem().centre_prior_on(&c);
+        let centred = centred_problem.evaluate(&x).unwrap();
+        let (s0, _, g0) = smooth_with_gradient(&p0, &p1, cfg.smooth, &cfg.smooth_scale);
+        let (sc_, _, gc) = smooth_with_gradient(&c, &p1, cfg.smooth, &cfg.smooth_scale);
+        assert!(sc_ > 0.0 && (sc_ - s0).abs() > 1e-3, "the two centres give different priors");
+        assert_eq!(centred.terms.smooth, sc_);
+        assert_eq!(centred.terms.cm, plain.terms.cm);
+        let l = cfg.lambda_smooth;
+        assert!((centred.terms.total - (plain.terms.total - l * s0 + l * sc_)).abs() < 1e-12);
+        for i in 0..NUM_PARAMS {
+            let want = plain.grad[i] - l * g0[i] + l * gc[i];
+            assert!((centred.grad[i] - want).abs() < 1e-9 * (1.0 + want.abs()), "component {i}: {} vs {want}", centred.grad[i]);
+        }
+        assert_eq!(centred_problem.gauss_newton(&x).unwrap(), problem().gauss_newton(&x).unwrap());
+        drop(centred_problem);
+        assert_eq!(problem().evaluate(&x).unwrap().terms, plain.terms, "a new problem is centred on φ₀");
+    }
+
+    /// `Auto` is the start for absolute predictions fitted by a converging solver and φ₀
+    /// otherwise (and for Adam); explicit choices stay.
+    #[test]
+    fn auto_resolves_by_the_kind_of_start_and_the_solver() {
+        use super::super::{PriorCentre, SolverKind};
+        for solver in [SolverKind::TrustRegion, SolverKind::Lbfgs] {
+            assert_eq!(PriorCentre::Auto.resolve(true, solver), PriorCentre::Start);
+            assert_eq!(PriorCentre::Auto.resolve(false, solver), PriorCentre::Phi0);
+        }
+        assert_eq!(PriorCentre::Auto.resolve(true, SolverKind::Adam), PriorCentre::Phi0);
+        assert_eq!(PriorCentre::Phi0.resolve(true, SolverKind::TrustRegion), PriorCentre::Phi0);
+        assert_eq!(PriorCentre::Start.resolve(false, SolverKind::Adam), PriorCentre::Start);
+        assert_eq!("start".parse::<PriorCentre>(), Ok(PriorCentre::Start));
+        assert!("middle".parse::<PriorCentre>().unwrap_err().contains("auto, phi0, start"));
     }
 }
