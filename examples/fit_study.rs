@@ -2,7 +2,8 @@
 //! after, iterations and time: `cargo run --release --example fit_study [sigma] [windows]`
 //! (windows alternate between a wave at 0.4 m and a grab at 0.45 m, half the default speed;
 //! `INIT=previous` starts each fit at φ₀ instead of the perturbed ground truth; `DITHER=1`
-//! dithers the events).
+//! dithers the events; `P0_SIGMA=s` perturbs φ₀ as well; `PRIOR=phi0|start` centres the
+//! motion prior; `SAMPLES=0,0.5,1` sets the mesh-flow samples).
 #![allow(clippy::unwrap_used, clippy::expect_used)] // example scaffolding
 use evhandfit::metrics::{mpjpe_mm, RootInMean};
 use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
@@ -64,6 +65,9 @@ fn main() {
         if let Ok(v) = std::env::var("SAMPLES") {
             cfg.objective.samples = v.split(',').map(|x| x.parse().unwrap()).collect();
         }
+        if let Ok(v) = std::env::var("PRIOR") {
+            cfg.prior_centre = v.parse().unwrap();
+        }
         if let Some(v) = env("MAX_ITERS") {
             cfg.max_iters = v as u64;
         }
@@ -74,7 +78,11 @@ fn main() {
             let (motion, sim) = &scenes[k % 2];
             let k = k / 2;
             let (t0, t1) = (100_000 + k as i64 * 66_667, 166_667 + k as i64 * 66_667);
-            let (p0, gt) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
+            let (mut p0, gt) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
+            // P0_SIGMA=s: φ₀ perturbed too (an estimated previous frame).
+            if let Some(s0) = env("P0_SIGMA") {
+                p0 = perturb(&p0, s0, 7331 + k as u64);
+            }
             // INIT=previous starts at φ₀ (zero motion, as `track --init previous` does).
             let init = if std::env::var("INIT").is_ok_and(|v| v == "previous") { p0 } else { perturb(&gt, sigma, 8840 + k as u64) };
             prev += mpjpe_mm(&kp(&p0), &kp(&gt), 0, RootInMean::Exclude).unwrap();

@@ -323,7 +323,7 @@ pub fn track(
             }
             let mut fcfg = cfg.fit.clone();
             fcfg.uncertainty = cfg.uncertainty;
-            fcfg.prior_centre = cfg.fit.prior_centre.resolve(prediction.is_some(), cfg.fit.solver);
+            fcfg.prior_centre = cfg.fit.prior_centre.resolve(prediction.is_some());
             let hook = hook_for(&FrameStart { frame, t0, t1, annotation, p0: &prev, init: &init });
             let r = fit_window_with(model, &cam, &w, t0, t1, &prev, &init, &fcfg, hook)
                 .map_err(|e| TrackError::Solver { frame, message: e.to_string() })?;

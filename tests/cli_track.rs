@@ -137,7 +137,11 @@ fn fit_track_merge_and_refine_on_a_simulated_folder() {
     assert!(ok, "{err}");
     assert!(out.contains("MPJPE"), "{out}");
     let rep: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
-    assert!(rep["summary"]["after_mpjpe_mm"].as_f64().is_some());
+    // From σ = 0.1 predictions, the refined frames are closer to the truth (the motion prior
+    // pulls halfway between the previous refined frame and the prediction, `--prior-centre auto`).
+    let (before, after) = (rep["summary"]["before_mpjpe_mm"].as_f64().unwrap(), rep["summary"]["after_mpjpe_mm"].as_f64().unwrap());
+    eprintln!("refine: MPJPE {before:.2} -> {after:.2} mm");
+    assert!(after < before, "refine made the predictions worse: {before} -> {after} mm");
     // The input is never the output.
     let (ok, _, err) =
         run(&["refine", "--sequence", sa, "--predictions", input.to_str().unwrap(), "--out", input.to_str().unwrap(), "--force"]);
@@ -164,6 +168,8 @@ fn bad_inputs_answer_with_one_line_errors() {
         (vec!["fit", "--sequence", sa, "--frame", "2", "--smooth-scale", "1,2"], "takes 4 values"),
         (vec!["fit", "--sequence", sa, "--frame", "2", "--smooth-scale", "1,1,inf,1"], "finite and ≥ 0"),
         (vec!["fit", "--sequence", sa, "--frame", "2", "--tr-min-radius", "0"], "--tr-min-radius must be"),
+        (vec!["fit", "--sequence", sa, "--frame", "2", "--prior-start-weight", "1.5"], "start weight must be in [0, 1]"),
+        (vec!["fit", "--sequence", sa, "--frame", "2", "--prior-centre", "middle"], "unknown prior centre"),
     ];
     for (args, expect) in cases {
         let (ok, _, err) = run(&args);

@@ -55,11 +55,15 @@ pub struct SolveArgs {
     /// Hold the shape at its initial value.
     #[arg(long)]
     pub fix_shape: bool,
-    /// What the motion prior pulls towards: `phi0` (the previous frame), `start` (the fit's
-    /// start, for absolute predictions), `auto` (default: `start` for `--init external` and
-    /// `refine` with the trust region or L-BFGS, else `phi0`).
+    /// What the motion prior pulls towards: `phi0` (the previous frame), `start` (between φ₀
+    /// and the fit's start, see --prior-start-weight; for absolute predictions), `auto`
+    /// (default: `start` for `--init external` and `refine`, else `phi0`).
     #[arg(long)]
     pub prior_centre: Option<PriorCentre>,
+    /// The start's weight w in the prior's centre φ₀ + w·(start − φ₀) (default 0.5; 1: the
+    /// start alone).
+    #[arg(long)]
+    pub prior_start_weight: Option<f64>,
     /// Window length (ms).
     #[arg(long)]
     pub window_ms: Option<f64>,
@@ -132,6 +136,12 @@ impl SolveArgs {
         c.fit.fix_shape |= self.fix_shape;
         if let Some(p) = self.prior_centre {
             c.fit.prior_centre = p;
+        }
+        if let Some(w) = self.prior_start_weight {
+            c.fit.prior_start_weight = w;
+        }
+        if !(0.0..=1.0).contains(&c.fit.prior_start_weight) {
+            bail!("the prior's start weight must be in [0, 1] (got {})", c.fit.prior_start_weight);
         }
         c.uncertainty |= self.uncertainty;
         if let Some(w) = self.window_ms {

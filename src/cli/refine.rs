@@ -103,7 +103,7 @@ pub fn run(a: &RefineArgs) -> Result<()> {
             }
             _ => (p.params, true),
         };
-        let fit_cfg = FitConfig { prior_centre: cfg.fit.prior_centre.resolve(absolute, cfg.fit.solver), ..cfg.fit.clone() };
+        let fit_cfg = FitConfig { prior_centre: cfg.fit.prior_centre.resolve(absolute), ..cfg.fit.clone() };
         let (out, iterations, ms) = if w.len() < cfg.min_events || cfg.fit.max_iters == 0 {
             (p.params, 0, 0.0)
         } else {

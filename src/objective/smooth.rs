@@ -81,6 +81,23 @@ pub fn smooth_residuals(
     (r, w.map(f64::sqrt), outer)
 }
 
+/// The centre φ₀ + w·(s − φ₀) of a motion prior that pulls towards both φ₀ and a prediction s
+/// of φ₁, with weights 1 − w and w: for the quadratic form,
+/// (1 − w)·S(φ₀, φ₁) + w·S(s, φ₁) = S(c, φ₁) + w(1 − w)·S(φ₀, s), so centring on c is the
+/// weighted pair up to a constant (w = 0: φ₀, w = 1: s).
+pub fn blended_centre(p0: &HandParams, s: &HandParams, w: f64) -> HandParams {
+    // The ends exactly (a + 1·(b − a) need not round to b).
+    if w == 0.0 {
+        return *p0;
+    }
+    if w == 1.0 {
+        return *s;
+    }
+    let (a, b) = (p0.to_vec(), s.to_vec());
+    let c: Vec<f64> = a.iter().zip(&b).map(|(a, b)| a + w * (b - a)).collect();
+    HandParams::try_from_slice(&c).unwrap_or(*s)
+}
+
 /// L_smooth(φ₀, φ₁) and (∂L/∂φ₀, ∂L/∂φ₁).
 pub fn smooth_with_gradient(
     p0: &HandParams,
@@ -186,6 +203,27 @@ mod tests {
             let value = if form == SmoothForm::Quadratic { z + 0.5 } else { sigmoid(z) };
             assert!(z > 0.0 && (value - v).abs() < 1e-12);
             assert!((0..NUM_PARAMS).all(|i| (2.0 * outer * jd[i] * r[i] - g1[i]).abs() < 1e-12));
+        }
+    }
+
+    /// The blended centre is the weighted pair of quadratic priors up to a constant, in value
+    /// and in ∂/∂φ₁, and its ends are φ₀ and the prediction.
+    #[test]
+    fn the_blended_centre_is_the_weighted_pair_of_priors() {
+        let mut g = XorShift::new(14);
+        let mut random =
+            |scale: f64| HandParams::try_from_slice(&(0..NUM_PARAMS).map(|_| scale * g.symmetric()).collect::<Vec<_>>()).unwrap();
+        let (p0, s, p1) = (random(0.5), random(0.5), random(0.5));
+        let gs: GroupScale = [0.1, 1.0, 2.0, 1.0];
+        let q = |a: &HandParams, b: &HandParams| smooth_with_gradient(a, b, SmoothForm::Quadratic, &gs);
+        assert_eq!(blended_centre(&p0, &s, 0.0), p0);
+        assert_eq!(blended_centre(&p0, &s, 1.0), s);
+        for w in [0.25, 0.5, 0.8] {
+            let c = blended_centre(&p0, &s, w);
+            let ((v0, _, g0), (vs, _, gs_), (vc, _, gc)) = (q(&p0, &p1), q(&s, &p1), q(&c, &p1));
+            let pair = (1.0 - w) * v0 + w * vs;
+            assert!((pair - (vc + w * (1.0 - w) * q(&p0, &s).0)).abs() < 1e-12 * pair.max(1.0), "w {w}");
+            assert!((0..NUM_PARAMS).all(|i| ((1.0 - w) * g0[i] + w * gs_[i] - gc[i]).abs() < 1e-12 * (1.0 + gc[i].abs())));
         }
     }
 }

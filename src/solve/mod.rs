@@ -24,6 +24,7 @@ use nalgebra::DVector;
 
 use crate::camera::Camera;
 use crate::events::Window;
+use crate::objective::smooth::blended_centre;
 use crate::objective::total::{ObjectiveConfig, Terms};
 use problem::{Bounds, FitProblem, Projected};
 
@@ -57,26 +58,26 @@ impl std::str::FromStr for SolverKind {
 #[serde(rename_all = "kebab-case")]
 pub enum PriorCentre {
     /// [`PriorCentre::Start`] when the fit starts from an absolute prediction of φ₁ (`track
-    /// --init external`, `refine`) and its solver converges (trust region, L-BFGS);
-    /// [`PriorCentre::Phi0`] otherwise, and for Adam, the paper's protocol (its bounded steps
-    /// end near the start either way; docs/RESULTS.md, "Tracking from predictions").
+    /// --init external`, `refine`), [`PriorCentre::Phi0`] otherwise (docs/RESULTS.md,
+    /// "Tracking from predictions").
     #[default]
     Auto,
     /// φ₀, the previous frame: the prior penalises motion (the paper's smoothness).
     #[serde(rename = "phi0")]
     Phi0,
-    /// The fit's start: the prior penalises leaving the prediction, and no longer depends on
-    /// φ₀, whose error a tracked φ₀ would otherwise pass on (docs/RESULTS.md, "Tracking from
-    /// predictions").
+    /// Between φ₀ and the fit's start: φ₀ + w·(start − φ₀), w = `prior_start_weight`. For the
+    /// quadratic prior this is a pull towards φ₀ with weight 1 − w and towards the prediction
+    /// with weight w ([`crate::objective::smooth::blended_centre`]); w = 1 no longer depends on
+    /// φ₀, whose error a tracked φ₀ passes on.
     Start,
 }
 
 impl PriorCentre {
-    /// `Auto` made concrete for a fit by `solver` whose start is (`absolute`) or is not an
-    /// absolute prediction of φ₁.
-    pub fn resolve(self, absolute: bool, solver: SolverKind) -> Self {
+    /// `Auto` made concrete for a fit whose start is (`absolute`) or is not an absolute
+    /// prediction of φ₁.
+    pub fn resolve(self, absolute: bool) -> Self {
         match self {
-            Self::Auto if absolute && solver != SolverKind::Adam => Self::Start,
+            Self::Auto if absolute => Self::Start,
             Self::Auto => Self::Phi0,
             c => c,
         }
@@ -118,6 +119,9 @@ pub struct FitConfig {
     /// What the smoothness term pulls towards (`Auto` is φ₀ for [`fit_window`] itself; `track`
     /// and `refine` resolve it by their initialiser).
     pub prior_centre: PriorCentre,
+    /// With [`PriorCentre::Start`]: the weight w ∈ [0, 1] of the start in the prior's centre
+    /// φ₀ + w·(start − φ₀).
+    pub prior_start_weight: f64,
     /// Translation bound around the initial value (m).
     pub trans_bound_m: f64,
     /// Shape bound (±, per β).
@@ -137,6 +141,7 @@ impl Default for FitConfig {
             adam_lr: 0.005,
             fix_shape: false,
             prior_centre: PriorCentre::Auto,
+            prior_start_weight: 0.5,
             trans_bound_m: 0.05,
             shape_bound: 3.0,
             uncertainty: false,
@@ -294,7 +299,7 @@ pub fn fit_window_with(
     let mut problem = FitProblem::new(model, cam, events, t0, t1, p0, &cfg.objective, bounds.clone());
     if cfg.prior_centre == PriorCentre::Start {
         let start = HandParams::try_from_slice(x0.as_slice()).unwrap_or(*init);
-        problem = problem.centre_prior_on(&start);
+        problem = problem.centre_prior_on(&blended_centre(p0, &start, cfg.prior_start_weight.clamp(0.0, 1.0)));
     }
     let initial = problem.evaluate(x0.as_slice())?.terms;
     problem.release();

@@ -389,18 +389,14 @@ mod tests {
         assert_eq!(problem().evaluate(&x).unwrap().terms, plain.terms, "a new problem is centred on φ₀");
     }
 
-    /// `Auto` is the start for absolute predictions fitted by a converging solver and φ₀
-    /// otherwise (and for Adam); explicit choices stay.
+    /// `Auto` is the start for absolute predictions and φ₀ otherwise; explicit choices stay.
     #[test]
-    fn auto_resolves_by_the_kind_of_start_and_the_solver() {
-        use super::super::{PriorCentre, SolverKind};
-        for solver in [SolverKind::TrustRegion, SolverKind::Lbfgs] {
-            assert_eq!(PriorCentre::Auto.resolve(true, solver), PriorCentre::Start);
-            assert_eq!(PriorCentre::Auto.resolve(false, solver), PriorCentre::Phi0);
-        }
-        assert_eq!(PriorCentre::Auto.resolve(true, SolverKind::Adam), PriorCentre::Phi0);
-        assert_eq!(PriorCentre::Phi0.resolve(true, SolverKind::TrustRegion), PriorCentre::Phi0);
-        assert_eq!(PriorCentre::Start.resolve(false, SolverKind::Adam), PriorCentre::Start);
+    fn auto_resolves_by_the_kind_of_start() {
+        use super::super::PriorCentre;
+        assert_eq!(PriorCentre::Auto.resolve(true), PriorCentre::Start);
+        assert_eq!(PriorCentre::Auto.resolve(false), PriorCentre::Phi0);
+        assert_eq!(PriorCentre::Phi0.resolve(true), PriorCentre::Phi0);
+        assert_eq!(PriorCentre::Start.resolve(false), PriorCentre::Start);
         assert_eq!("start".parse::<PriorCentre>(), Ok(PriorCentre::Start));
         assert!("middle".parse::<PriorCentre>().unwrap_err().contains("auto, phi0, start"));
     }
