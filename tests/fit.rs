@@ -132,3 +132,35 @@ fn a_fit_after_another_equals_a_fit_on_a_fresh_thread() {
     assert_eq!(after.terms, fresh.terms);
     assert_eq!(after.iterations, fresh.iterations);
 }
+
+/// The motion prior's centre: with the start's weight 0 it is φ₀ and the fit is the φ₀-centred
+/// one bit for bit; a weight outside [0, 1] is refused with an error naming it; and the prior
+/// pulled towards a start far from φ₀ ends elsewhere than the φ₀-centred fit.
+#[test]
+fn the_prior_centre_between_phi0_and_the_start() {
+    use evhandfit::solve::PriorCentre;
+    let model = hand_model::builtin::load().unwrap();
+    let sc = SimConfig::default();
+    let motion = Motion::new(&model, Gesture::Grab, 0.5, 0.45, 0.4, 21);
+    let sim = simulate(&model, &motion, &sc, 0.4, 21);
+    let (t0, t1) = (133_334, 200_001);
+    let (p0, gt) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
+    let start = perturb(&gt, 0.16, 9);
+    let w = sim.events.window(t0, t1);
+    let fit = |centre: PriorCentre, weight: f64| {
+        let cfg = FitConfig { max_iters: 6, prior_centre: centre, prior_start_weight: weight, ..FitConfig::default() };
+        fit_window(&model, &sc.camera, &w, t0, t1, &p0, &start, &cfg)
+    };
+    let at_phi0 = fit(PriorCentre::Phi0, 0.5).unwrap();
+    let weight0 = fit(PriorCentre::Start, 0.0).unwrap();
+    assert_eq!((weight0.params, weight0.terms.clone()), (at_phi0.params, at_phi0.terms.clone()));
+    let halfway = fit(PriorCentre::Start, 0.5).unwrap();
+    assert_ne!(halfway.params, at_phi0.params);
+    // At the start the halfway prior is λ S(c, start) with c halfway: a quarter of the φ₀-centred one.
+    let q = halfway.initial.smooth / at_phi0.initial.smooth;
+    assert!((q - 0.25).abs() < 1e-9, "{q}");
+    for bad in [1.5, -0.1, f64::NAN] {
+        let e = fit(PriorCentre::Start, bad).unwrap_err().to_string();
+        assert!(e.contains("start weight must be in [0, 1]"), "{e}");
+    }
+}

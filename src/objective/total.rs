@@ -255,9 +255,9 @@ impl ObjectiveScratch {
     }
 
     /// Centres the smoothness term of the following evaluations on `c` instead of φ₀:
-    /// L_smooth(c, φ₁), which then does not depend on φ₀ (∂L_smooth/∂φ₀ = 0). With `c` an
-    /// absolute prediction of φ₁ (a network's, [`crate::solve::PriorCentre::Start`]) the prior
-    /// pulls towards it rather than towards an estimated φ₀. `None`: φ₀ again.
+    /// L_smooth(c, φ₁) with c held (∂L_smooth/∂φ₀ = 0). With `c` at or towards an absolute
+    /// prediction of φ₁ (a network's, [`crate::solve::PriorCentre::Start`]) the prior pulls
+    /// towards it rather than only towards an estimated φ₀. `None`: φ₀ again.
     pub fn centre_prior_on(&mut self, c: Option<HandParams>) {
         self.prior_centre = c;
     }

@@ -298,8 +298,12 @@ pub fn fit_window_with(
     let x0 = DVector::from_vec(bounds.clamp(&init.to_vec()));
     let mut problem = FitProblem::new(model, cam, events, t0, t1, p0, &cfg.objective, bounds.clone());
     if cfg.prior_centre == PriorCentre::Start {
+        let w = cfg.prior_start_weight;
+        if !(0.0..=1.0).contains(&w) {
+            return Err(argmin::core::Error::msg(format!("the prior's start weight must be in [0, 1] (got {w})")));
+        }
         let start = HandParams::try_from_slice(x0.as_slice()).unwrap_or(*init);
-        problem = problem.centre_prior_on(&blended_centre(p0, &start, cfg.prior_start_weight.clamp(0.0, 1.0)));
+        problem = problem.centre_prior_on(&blended_centre(p0, &start, w));
     }
     let initial = problem.evaluate(x0.as_slice())?.terms;
     problem.release();

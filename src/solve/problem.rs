@@ -153,8 +153,8 @@ impl<'a> FitProblem<'a> {
         &self.p0
     }
 
-    /// Centres the smoothness term on `c` instead of φ₀ (an absolute prediction of φ₁, see
-    /// [`ObjectiveScratch::centre_prior_on`]), for every evaluation from now on.
+    /// Centres the smoothness term on `c` instead of φ₀ (at or towards an absolute prediction
+    /// of φ₁, see [`ObjectiveScratch::centre_prior_on`]), for every evaluation from now on.
     pub fn centre_prior_on(mut self, c: &HandParams) -> Self {
         self.centre = *c;
         self.scratch.get_mut().centre_prior_on(Some(*c));
@@ -309,7 +309,19 @@ impl Gradient for Projected<'_, '_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::{simulate, Gesture, Motion, SimConfig};
+    use crate::sim::{simulate, Gesture, Motion, SimConfig, Simulation};
+
+    /// A simulated grab at half speed: the model, the simulator's settings, its events, the
+    /// window [t0, t1) and the ground truth (φ₀, φ₁) at its ends.
+    fn grab_window() -> (HandModel, SimConfig, Simulation, [i64; 2], [HandParams; 2]) {
+        let model = hand_model::builtin::load().unwrap();
+        let sc = SimConfig::default();
+        let motion = Motion::new(&model, Gesture::Grab, 0.5, 0.45, 0.5, 4);
+        let sim = simulate(&model, &motion, &sc, 0.2, 4);
+        let (t0, t1) = (66_667, 133_334);
+        let ends = [motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6)];
+        (model, sc, sim, [t0, t1], ends)
+    }
 
     /// A release keeps the cached evaluations made without held correspondences (a fit
     /// evaluates its start before the solver runs and its last iterate after it, and neither
@@ -317,12 +329,7 @@ mod tests {
     /// same point would not reproduce.
     #[test]
     fn release_drops_only_the_evaluations_made_with_held_correspondences() {
-        let model = hand_model::builtin::load().unwrap();
-        let sc = SimConfig::default();
-        let motion = Motion::new(&model, Gesture::Grab, 0.5, 0.45, 0.5, 4);
-        let sim = simulate(&model, &motion, &sc, 0.2, 4);
-        let (t0, t1) = (66_667, 133_334);
-        let (p0, p1) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
+        let (model, sc, sim, [t0, t1], [p0, p1]) = grab_window();
         let mut cfg = ObjectiveConfig::preset("fit").unwrap();
         cfg.lambda_edge = 0.2;
         let w = sim.events.window(t0, t1);
@@ -356,12 +363,7 @@ mod tests {
     #[test]
     fn a_prior_centred_on_the_start_replaces_the_motion_prior_only() {
         use crate::objective::smooth::smooth_with_gradient;
-        let model = hand_model::builtin::load().unwrap();
-        let sc = SimConfig::default();
-        let motion = Motion::new(&model, Gesture::Grab, 0.5, 0.45, 0.5, 4);
-        let sim = simulate(&model, &motion, &sc, 0.2, 4);
-        let (t0, t1) = (66_667, 133_334);
-        let (p0, p1) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
+        let (model, sc, sim, [t0, t1], [p0, p1]) = grab_window();
         let cfg = ObjectiveConfig::preset("fit").unwrap();
         let w = sim.events.window(t0, t1);
         let problem = || FitProblem::new(&model, &sc.camera, &w, t0, t1, &p0, &cfg, Bounds::anatomical(&model, &p1, 0.05, 3.0, false));
