@@ -261,6 +261,11 @@ impl ObjectiveScratch {
     pub fn centre_prior_on(&mut self, c: Option<HandParams>) {
         self.prior_centre = c;
     }
+
+    /// The smoothness term's centre when it is not φ₀ ([`Self::centre_prior_on`]).
+    pub fn prior_centre(&self) -> Option<HandParams> {
+        self.prior_centre
+    }
 }
 
 /// The Gauss–Newton Hessian w.r.t. φ₁ of λ_edge L_edge + λ_smooth L_smooth at φ₁ with frozen

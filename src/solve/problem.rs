@@ -91,8 +91,6 @@ pub struct FitProblem<'a> {
     t0: i64,
     t1: i64,
     p0: HandParams,
-    /// The smoothness term's reference: φ₀ unless [`Self::centre_prior_on`].
-    centre: HandParams,
     cfg: ObjectiveConfig,
     /// The box.
     pub bounds: Bounds,
@@ -124,7 +122,6 @@ impl<'a> FitProblem<'a> {
             t0,
             t1,
             p0: *p0,
-            centre: *p0,
             cfg: cfg.clone(),
             bounds,
             scratch: RefCell::new(scratch),
@@ -156,7 +153,6 @@ impl<'a> FitProblem<'a> {
     /// Centres the smoothness term on `c` instead of φ₀ (at or towards an absolute prediction
     /// of φ₁, see [`ObjectiveScratch::centre_prior_on`]), for every evaluation from now on.
     pub fn centre_prior_on(mut self, c: &HandParams) -> Self {
-        self.centre = *c;
         self.scratch.get_mut().centre_prior_on(Some(*c));
         self.cache.get_mut().clear();
         self
@@ -220,7 +216,8 @@ impl<'a> FitProblem<'a> {
     pub fn gauss_newton(&self, x: &[f64]) -> Result<DMatrix<f64>, Error> {
         let e = self.evaluate(x)?;
         let p1 = HandParams::try_from_slice(x).map_err(|e| Error::msg(e.to_string()))?;
-        let h = gauss_newton_1(self.model, &self.camera, &self.centre, &p1, &e.corr, &self.cfg);
+        let centre = self.scratch.borrow().prior_centre().unwrap_or(self.p0);
+        let h = gauss_newton_1(self.model, &self.camera, &centre, &p1, &e.corr, &self.cfg);
         Ok(DMatrix::from_row_slice(NUM_PARAMS, NUM_PARAMS, &h))
     }
 }
