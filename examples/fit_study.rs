@@ -3,7 +3,8 @@
 //! (windows alternate between a wave at 0.4 m and a grab at 0.45 m, half the default speed;
 //! `INIT=previous` starts each fit at φ₀ instead of the perturbed ground truth; `DITHER=1`
 //! dithers the events; `P0_SIGMA=s` perturbs φ₀ as well; `PRIOR=phi0|start` centres the
-//! motion prior; `SAMPLES=0,0.5,1` sets the mesh-flow samples).
+//! motion prior, `PRIOR_WEIGHT=w` gives its start weight; `SAMPLES=0,0.5,1` sets the mesh-flow
+//! samples).
 #![allow(clippy::unwrap_used, clippy::expect_used)] // example scaffolding
 use evhandfit::metrics::{mpjpe_mm, RootInMean};
 use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
@@ -67,6 +68,9 @@ fn main() {
         }
         if let Ok(v) = std::env::var("PRIOR") {
             cfg.prior_centre = v.parse().unwrap();
+        }
+        if let Some(v) = env("PRIOR_WEIGHT") {
+            cfg.prior_start_weight = v;
         }
         if let Some(v) = env("MAX_ITERS") {
             cfg.max_iters = v as u64;
