@@ -92,7 +92,6 @@ fn fit_track_merge_and_refine_on_a_simulated_folder() {
         .skip(1)
         .map(|f| Prediction { frame: Some(f.id), t_us: None, params: evhandfit::solve::perturb(&f.params.unwrap(), 0.1, f.id as u64) })
         .collect();
-    let _ = &model;
     for ext in ["json", "csv", "npz"] {
         let (input, output) = (root.join(format!("pred.{ext}")), root.join(format!("refined.{ext}")));
         std::fs::write(&input, predictions::encode(&preds, Format::of(&input).unwrap()).unwrap()).unwrap();
@@ -117,31 +116,35 @@ fn fit_track_merge_and_refine_on_a_simulated_folder() {
             );
         }
     }
-    // … and with iterations, the report has before/after MPJPE.
-    let (input, output, report) = (root.join("pred.json"), root.join("refined2.json"), root.join("report.json"));
-    let (ok, out, err) = run(&[
-        &[
-            "refine",
-            "--sequence",
-            sa,
-            "--predictions",
-            input.to_str().unwrap(),
-            "--out",
-            output.to_str().unwrap(),
-            "--report",
-            report.to_str().unwrap(),
-        ][..],
-        &fast,
-    ]
-    .concat());
-    assert!(ok, "{err}");
-    assert!(out.contains("MPJPE"), "{out}");
-    let rep: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    // … and with iterations, the report has before/after MPJPE, for each way of passing.
+    let input = root.join("pred.json");
+    let refine = |passes: &str| {
+        let (output, report) = (root.join(format!("refined_{passes}.json")), root.join(format!("report_{passes}.json")));
+        let args = ["refine", "--sequence", sa, "--predictions", input.to_str().unwrap(), "--out", output.to_str().unwrap()];
+        let (ok, out, err) = run(&[&args[..], &["--report", report.to_str().unwrap(), "--passes", passes][..], &fast].concat());
+        assert!(ok, "{passes}: {err}");
+        assert!(out.contains("MPJPE") && out.contains(&format!("{passes} passes")), "{out}");
+        let rep: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+        let mpjpe = |k: &str| rep["summary"][k].as_f64().unwrap();
+        (predictions::read(&output).unwrap(), mpjpe("before_mpjpe_mm"), mpjpe("after_mpjpe_mm"))
+    };
+    let (fw, before, after_fw) = refine("forward");
+    let (bw, _, after_bw) = refine("backward");
+    let (both, _, after_both) = refine("both");
+    eprintln!("refine: MPJPE {before:.2} -> forward {after_fw:.2}, backward {after_bw:.2}, both {after_both:.2} mm");
     // From σ = 0.1 predictions, the refined frames are closer to the truth (the motion prior
-    // pulls halfway between the previous refined frame and the prediction, `--prior-centre auto`).
-    let (before, after) = (rep["summary"]["before_mpjpe_mm"].as_f64().unwrap(), rep["summary"]["after_mpjpe_mm"].as_f64().unwrap());
-    eprintln!("refine: MPJPE {before:.2} -> {after:.2} mm");
-    assert!(after < before, "refine made the predictions worse: {before} -> {after} mm");
+    // pulls halfway between the previous refined frame and the prediction, `--prior-centre
+    // auto`), whichever way the fits run.
+    for (name, after) in [("forward", after_fw), ("backward", after_bw), ("both", after_both)] {
+        assert!(after < before, "refine ({name}) made the predictions worse: {before} -> {after} mm");
+    }
+    // `both` is the per-frame midpoint of the other two, which are different fits.
+    assert!(fw.iter().zip(&bw).any(|(f, b)| f.params != b.params));
+    for ((f, b), m) in fw.iter().zip(&bw).zip(&both) {
+        let mid = evhandfit::interp::interpolate(&model, &f.params, &b.params, 0.5, evhandfit::interp::RotationSpace::Full);
+        assert_eq!(m.frame, f.frame);
+        assert!(mid.to_vec().iter().zip(m.params.to_vec()).all(|(x, y)| (x - y).abs() <= 1e-12), "frame {:?}", f.frame);
+    }
     // The input is never the output.
     let (ok, _, err) =
         run(&["refine", "--sequence", sa, "--predictions", input.to_str().unwrap(), "--out", input.to_str().unwrap(), "--force"]);
@@ -170,6 +173,10 @@ fn bad_inputs_answer_with_one_line_errors() {
         (vec!["fit", "--sequence", sa, "--frame", "2", "--tr-min-radius", "0"], "--tr-min-radius must be"),
         (vec!["fit", "--sequence", sa, "--frame", "2", "--prior-start-weight", "1.5"], "start weight must be in [0, 1]"),
         (vec!["fit", "--sequence", sa, "--frame", "2", "--prior-centre", "middle"], "unknown prior centre"),
+        (
+            vec!["refine", "--sequence", sa, "--predictions", "/tmp/p.json", "--out", "/tmp/r.json", "--passes", "sideways"],
+            "unknown passes",
+        ),
     ];
     for (args, expect) in cases {
         let (ok, _, err) = run(&args);

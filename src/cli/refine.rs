@@ -2,17 +2,26 @@
 //! fitted on the window ending at its time, from the prediction, with φ₀ = the previous frame's
 //! refined result; the output has the input's format and layout (EvHandPose 61 values, camera
 //! frame), and a before/after report where the folder has ground truth.
+//!
+//! `--passes backward` runs the same fits the other way in time: frame k is the end of the
+//! time-reversed window [t_k, t_k + window] ([`reversed`]) from φ₀ = the next frame's refined
+//! result, so each fit sees the events after its frame instead of before. `--passes both` runs
+//! both and keeps, per frame, the midpoint of the two results (per-joint slerp at ½, shape and
+//! translation averaged): the two passes pull towards different neighbours' predictions, so
+//! their errors partly cancel.
 
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use evhandfit::dataset::Sequence;
+use evhandfit::events::{reversed, EventStream};
+use evhandfit::interp::interpolate;
 use evhandfit::metrics::{mpjpe_mm, pa_mpjpe_mm, RootInMean};
 use evhandfit::predictions::{self, Format, Prediction};
 use evhandfit::solve::{fit_window_with, FitConfig};
 use evhandfit::track::gt_keypoints;
-use hand_model::KeypointOrder;
+use hand_model::{HandParams, KeypointOrder};
 use indicatif::ProgressBar;
 
 use super::common::{check_not_input, write_atomic, SolveArgs, VizArgs};
@@ -23,7 +32,7 @@ pub struct RefineArgs {
     /// The sequence folder (events and camera; ground truth optional).
     #[arg(long)]
     pub sequence: PathBuf,
-    /// Predictions: `.json`, `.csv` or `.npz` (EvHandPose layout, docs/CLI.md).
+    /// Predictions: `.json`, `.csv` or `.npz` (the EvHandPose 61-value layout, `evhandfit::predictions`).
     #[arg(long)]
     pub predictions: PathBuf,
     /// Refined predictions, same format as the input.
@@ -38,6 +47,10 @@ pub struct RefineArgs {
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,
+    /// `both` (the midpoint of a forward and a backward pass, twice the time), `forward` (each
+    /// frame from the events before it, as `track` fits) or `backward` (from the events after it).
+    #[arg(long, default_value = "both")]
+    pub passes: Passes,
     #[command(flatten)]
     pub model: super::model::ModelArgs,
     #[command(flatten)]
@@ -46,6 +59,49 @@ pub struct RefineArgs {
     pub viz: VizArgs,
 }
 
+/// Which way in time the fits run (module doc).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Passes {
+    /// From the first frame to the last.
+    Forward,
+    /// From the last frame to the first.
+    Backward,
+    /// Both, averaged per frame.
+    Both,
+}
+
+impl std::str::FromStr for Passes {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "forward" => Ok(Self::Forward),
+            "backward" => Ok(Self::Backward),
+            "both" => Ok(Self::Both),
+            _ => Err(format!("unknown passes {s:?} (forward, backward, both)")),
+        }
+    }
+}
+
+/// The midpoint of two results of one frame: per-joint slerp at ½, shape and translation
+/// averaged; exactly `a` when the two are equal (frames neither pass fitted).
+fn midpoint(model: &hand_model::HandModel, a: &HandParams, b: &HandParams, space: evhandfit::interp::RotationSpace) -> HandParams {
+    if a == b {
+        *a
+    } else {
+        interpolate(model, a, b, 0.5, space)
+    }
+}
+
+/// One frame's fit in one pass.
+#[derive(Debug, Clone, Copy)]
+struct Fitted {
+    params: HandParams,
+    iterations: u64,
+    ms: f64,
+    events: usize,
+}
+
+/// One frame of the report (`events`, `iterations` and `ms` summed over the passes).
 #[derive(Debug, serde::Serialize)]
 struct Row {
     frame: Option<usize>,
@@ -83,7 +139,6 @@ pub fn run(a: &RefineArgs) -> Result<()> {
     let bar = if a.json { ProgressBar::hidden() } else { ProgressBar::new(preds.len() as u64) };
     let mut refined = preds.clone();
     let mut rows = vec![];
-    let mut prev = None;
     // `--init flownet`: each fit starts from the FlowNet initialiser from φ₀ (the previous
     // refined frame) instead of the prediction (the first frame still starts from its prediction).
     let learned = match cfg.init {
@@ -92,40 +147,82 @@ pub fn run(a: &RefineArgs) -> Result<()> {
         }
         evhandfit::track::InitKind::Previous | evhandfit::track::InitKind::ConstantVelocity | evhandfit::track::InitKind::External => None,
     };
+    // One pass over the frames in `steps` order (indices into `order`); `backward`: each fit on
+    // the reversed window after its frame. The Rerun log shows the first pass.
+    let pass = |steps: &mut dyn Iterator<Item = usize>, backward: bool, log: bool| -> Result<Vec<Option<Fitted>>> {
+        let mut fitted = vec![None; order.len()];
+        let mut prev: Option<HandParams> = None;
+        for k in steps {
+            let (i, tk) = order[k];
+            let p = &preds[i];
+            let rev: EventStream;
+            let (w, t0, t1) = if backward {
+                rev = reversed(&events.window(tk, tk + cfg.window_us), tk, tk + cfg.window_us);
+                (rev.as_window(), tk, tk + cfg.window_us)
+            } else {
+                (events.window(tk - cfg.window_us, tk), tk - cfg.window_us, tk)
+            };
+            let p0 = prev.unwrap_or(p.params);
+            let (start, absolute) = match (&learned, prev) {
+                (Some(f), Some(p0)) if w.len() >= cfg.min_events => {
+                    (f(&w, t0, t1, &p0).map_err(|e| anyhow::anyhow!("frame {:?}: {e}", p.frame))?, false)
+                }
+                _ => (p.params, true),
+            };
+            let fit_cfg = FitConfig { prior_centre: cfg.fit.prior_centre.resolve(absolute), ..cfg.fit.clone() };
+            let f = if w.len() < cfg.min_events || cfg.fit.max_iters == 0 {
+                Fitted { params: p.params, iterations: 0, ms: 0.0, events: w.len() }
+            } else {
+                let gt = p.frame.and_then(|id| seq.frames.iter().find(|f| f.id == id).and_then(|f| f.params));
+                let hook = if log {
+                    logger.begin_frame(&FrameLog {
+                        model: &model,
+                        camera: &seq.camera,
+                        events: w,
+                        t0,
+                        t1,
+                        p0: &p0,
+                        gt: gt.as_ref(),
+                        objective: &cfg.fit.objective,
+                        frame: k as i64,
+                        init: &start,
+                    })?
+                } else {
+                    None
+                };
+                let r = fit_window_with(&model, &seq.camera, &w, t0, t1, &p0, &start, &fit_cfg, hook)
+                    .map_err(|e| anyhow::anyhow!("frame {:?}: {e}", p.frame))?;
+                Fitted { params: r.params, iterations: r.iterations, ms: r.seconds * 1e3, events: w.len() }
+            };
+            prev = Some(f.params);
+            fitted[k] = Some(f);
+            bar.inc(1);
+        }
+        Ok(fitted)
+    };
+    let n = order.len();
+    let (fw, bw) = match a.passes {
+        Passes::Forward => (Some(pass(&mut (0..n), false, true)?), None),
+        Passes::Backward => (None, Some(pass(&mut (0..n).rev(), true, true)?)),
+        Passes::Both => {
+            bar.set_length(2 * n as u64);
+            (Some(pass(&mut (0..n), false, true)?), Some(pass(&mut (0..n).rev(), true, false)?))
+        }
+    };
     for (k, &(i, t1)) in order.iter().enumerate() {
         let p = &preds[i];
-        let t0 = t1 - cfg.window_us;
-        let w = events.window(t0, t1);
-        let p0 = prev.unwrap_or(p.params);
-        let (start, absolute) = match (&learned, prev) {
-            (Some(f), Some(p0)) if w.len() >= cfg.min_events => {
-                (f(&w, t0, t1, &p0).map_err(|e| anyhow::anyhow!("frame {:?}: {e}", p.frame))?, false)
-            }
-            _ => (p.params, true),
-        };
-        let fit_cfg = FitConfig { prior_centre: cfg.fit.prior_centre.resolve(absolute), ..cfg.fit.clone() };
-        let (out, iterations, ms) = if w.len() < cfg.min_events || cfg.fit.max_iters == 0 {
-            (p.params, 0, 0.0)
-        } else {
-            let gt = p.frame.and_then(|id| seq.frames.iter().find(|f| f.id == id).and_then(|f| f.params));
-            let hook = logger.begin_frame(&FrameLog {
-                model: &model,
-                camera: &seq.camera,
-                events: w,
-                t0,
-                t1,
-                p0: &p0,
-                gt: gt.as_ref(),
-                objective: &cfg.fit.objective,
-                frame: k as i64,
-                init: &start,
-            })?;
-            let r = fit_window_with(&model, &seq.camera, &w, t0, t1, &p0, &start, &fit_cfg, hook)
-                .map_err(|e| anyhow::anyhow!("frame {:?}: {e}", p.frame))?;
-            (r.params, r.iterations, r.seconds * 1e3)
+        let (f, b) = (fw.as_ref().and_then(|v| v[k]), bw.as_ref().and_then(|v| v[k]));
+        let (out, iterations, ms, n_events) = match (f, b) {
+            (Some(f), Some(b)) => (
+                midpoint(&model, &f.params, &b.params, cfg.fit.objective.rotation_space),
+                f.iterations + b.iterations,
+                f.ms + b.ms,
+                f.events + b.events,
+            ),
+            (Some(x), None) | (None, Some(x)) => (x.params, x.iterations, x.ms, x.events),
+            (None, None) => bail!("frame {:?} was not fitted", p.frame),
         };
         refined[i].params = out;
-        prev = Some(out);
         let gt = p.frame.and_then(|id| gt_keypoints(&model, &seq, id));
         let kp = |q: &hand_model::HandParams| model.forward(q).keypoints(KeypointOrder::OpenPose);
         let m = |q: &hand_model::HandParams| gt.and_then(|g| mpjpe_mm(&kp(q), &g, 0, RootInMean::Exclude).ok());
@@ -133,7 +230,7 @@ pub fn run(a: &RefineArgs) -> Result<()> {
         rows.push(Row {
             frame: p.frame,
             t_us: t1,
-            events: w.len(),
+            events: n_events,
             iterations,
             ms,
             before_mpjpe_mm: m(&p.params),
@@ -141,14 +238,15 @@ pub fn run(a: &RefineArgs) -> Result<()> {
             before_pa_mpjpe_mm: pa(&p.params),
             after_pa_mpjpe_mm: pa(&out),
         });
-        bar.inc(1);
     }
     bar.finish_and_clear();
     logger.flush()?;
     write_atomic(&a.out, &predictions::encode(&refined, Format::of(&a.out)?)?, a.force)?;
     let with: Vec<&Row> = rows.iter().filter(|r| r.before_mpjpe_mm.is_some()).collect();
     let mean = |g: &dyn Fn(&Row) -> Option<f64>| with.iter().filter_map(|r| g(r)).sum::<f64>() / with.len().max(1) as f64;
+    let passes = format!("{:?}", a.passes).to_lowercase();
     let summary = serde_json::json!({
+        "passes": passes,
         "frames": rows.len(),
         "frames_with_ground_truth": with.len(),
         "before_mpjpe_mm": mean(&|r| r.before_mpjpe_mm),
@@ -163,7 +261,7 @@ pub fn run(a: &RefineArgs) -> Result<()> {
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        println!("refined {} frames → {}", rows.len(), a.out.display());
+        println!("refined {} frames ({passes} passes) → {}", rows.len(), a.out.display());
         if !with.is_empty() {
             println!(
                 "{} with ground truth: MPJPE {:.2} → {:.2} mm, PA-MPJPE {:.2} → {:.2} mm",

@@ -11,7 +11,7 @@ mod transform;
 
 use std::ops::Range;
 
-pub use transform::{CropBox, Undistorter};
+pub use transform::{reversed, CropBox, Undistorter};
 
 /// Event-stream errors (construction and transforms; file errors are [`io::EventIoError`]).
 #[derive(Debug, thiserror::Error, PartialEq)]

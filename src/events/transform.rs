@@ -1,9 +1,19 @@
-//! Geometric transforms of event streams: crop, undistortion, left-hand mirroring.
+//! Transforms of event streams: crop, undistortion, left-hand mirroring, time reversal.
 
 use nalgebra::Vector2;
 
-use super::{EventError, EventStream};
+use super::{EventError, EventStream, Window};
 use crate::camera::Camera;
+
+/// The window reversed in time: event times t ↦ t0 + t1 − t (in increasing order again) and
+/// polarities flipped (a brightening seen backwards is a darkening).
+pub fn reversed(w: &Window<'_>, t0: i64, t1: i64) -> EventStream {
+    let mut s = EventStream::new(w.width, w.height);
+    for i in (0..w.len()).rev() {
+        s.push(t0 + t1 - w.t[i], w.x[i], w.y[i], !w.p[i]);
+    }
+    s
+}
 
 /// A pixel box `[x0, x0 + width) × [y0, y0 + height)`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -114,6 +124,19 @@ mod tests {
     use super::*;
     use crate::camera::Distortion;
     use nalgebra::Vector3;
+
+    #[test]
+    fn reversing_twice_gives_the_window_back() {
+        let mut s = EventStream::new(10, 10);
+        for (t, x, p) in [(5, 1, true), (7, 2, false), (9, 3, true)] {
+            s.push(t, x, 4, p);
+        }
+        let r = reversed(&s.as_window(), 0, 10);
+        assert_eq!(r.t, vec![1, 3, 5]);
+        assert_eq!(r.p, vec![false, true, false]);
+        let back = reversed(&r.as_window(), 0, 10);
+        assert_eq!((back.t, back.x, back.p), (s.t.clone(), s.x.clone(), s.p.clone()));
+    }
 
     #[test]
     fn crop_shifts_and_clips() {

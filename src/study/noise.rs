@@ -25,15 +25,7 @@ use crate::objective::total::ObjectiveConfig;
 use crate::sim::{simulate, Gesture, Motion, SimConfig};
 use crate::solve::{fit_window, perturb, FitConfig, SolverKind};
 
-/// The window reversed in time: event times t ↦ t0 + t1 − t (in increasing order again) and
-/// polarities flipped (a brightening seen backwards is a darkening).
-pub fn reversed(w: &Window<'_>, t0: i64, t1: i64) -> EventStream {
-    let mut s = EventStream::new(w.width, w.height);
-    for i in (0..w.len()).rev() {
-        s.push(t0 + t1 - w.t[i], w.x[i], w.y[i], !w.p[i]);
-    }
-    s
-}
+pub use crate::events::reversed;
 
 /// The paper's published table (REFERENCE.md §9, EvRealHands): σ, initial MPJPE, IWE-to-vertex
 /// ΔMPJPE, vertex-to-event ΔMPJPE (mm).
@@ -444,19 +436,6 @@ pub fn markdown(cells: &[Cell], rows: &[Row]) -> String {
 mod tests {
     use super::*;
     use crate::study::journal::Shard;
-
-    #[test]
-    fn reversing_twice_gives_the_window_back() {
-        let mut s = EventStream::new(10, 10);
-        for (t, x, p) in [(5, 1, true), (7, 2, false), (9, 3, true)] {
-            s.push(t, x, 4, p);
-        }
-        let r = reversed(&s.as_window(), 0, 10);
-        assert_eq!(r.t, vec![1, 3, 5]);
-        assert_eq!(r.p, vec![false, true, false]);
-        let back = reversed(&r.as_window(), 0, 10);
-        assert_eq!((back.t, back.x, back.p), (s.t.clone(), s.x.clone(), s.p.clone()));
-    }
 
     /// The tiny study (1 σ, 2 samples, the paper's first row and ours at 5 iterations): the
     /// table has one line per σ and a column per row, a second run on one thread gives the same
