@@ -4,7 +4,8 @@
 //! `INIT=previous` starts each fit at φ₀ instead of the perturbed ground truth; `DITHER=1`
 //! dithers the events; `P0_SIGMA=s` perturbs φ₀ as well; `PRIOR=phi0|start` centres the
 //! motion prior, `PRIOR_WEIGHT=w` gives its start weight; `SAMPLES=0,0.5,1` sets the mesh-flow
-//! samples).
+//! samples; `GESTURES=wave,grab,pinch,…` the scenes, at 0.4 and 0.45 m in turn;
+//! `PERTURB_SEED` the starts' noise).
 #![allow(clippy::unwrap_used, clippy::expect_used)] // example scaffolding
 use evhandfit::metrics::{mpjpe_mm, RootInMean};
 use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
@@ -17,12 +18,22 @@ fn main() {
     let model = hand_model::builtin::load().unwrap();
     let sc = SimConfig::default();
     let speed: f64 = std::env::var("SPEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0.5);
-    let scenes: Vec<(Motion, evhandfit::sim::Simulation)> = [(Gesture::Wave, 0.4), (Gesture::Grab, 0.45)]
-        .into_iter()
+    // GESTURES=a,b,…: the scenes (default wave at 0.4 m and grab at 0.45 m), windows taken from
+    // them in turn; each simulated long enough for its share of the windows.
+    let gestures: Vec<Gesture> = std::env::var("GESTURES")
+        .map(|v| v.split(',').map(|g| <Gesture as clap::ValueEnum>::from_str(g, true).expect("GESTURES")).collect())
+        .unwrap_or(vec![Gesture::Wave, Gesture::Grab]);
+    let per_scene = n.div_ceil(gestures.len());
+    // PERTURB_SEED=s: the starts' noise seeds s + window (default 8840).
+    let perturb_seed: u64 = std::env::var("PERTURB_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(8840);
+    let seconds = (0.15 + (per_scene + 1) as f64 * 0.066_667).max(1.0);
+    let scenes: Vec<(Motion, evhandfit::sim::Simulation)> = gestures
+        .iter()
         .enumerate()
-        .map(|(g, (gesture, dist))| {
-            let motion = Motion::new(&model, gesture, speed, dist, 1.0, 20 + g as u64);
-            let sim = simulate(&model, &motion, &sc, 1.0, 20 + g as u64);
+        .map(|(g, &gesture)| {
+            let dist = if g % 2 == 0 { 0.4 } else { 0.45 };
+            let motion = Motion::new(&model, gesture, speed, dist, seconds, 20 + g as u64);
+            let sim = simulate(&model, &motion, &sc, seconds, 20 + g as u64);
             (motion, sim)
         })
         .collect();
@@ -79,8 +90,8 @@ fn main() {
         let mut per_eval = vec![];
         let mut per_window = vec![];
         for k in 0..n {
-            let (motion, sim) = &scenes[k % 2];
-            let k = k / 2;
+            let (motion, sim) = &scenes[k % scenes.len()];
+            let k = k / scenes.len();
             let (t0, t1) = (100_000 + k as i64 * 66_667, 166_667 + k as i64 * 66_667);
             let (mut p0, gt) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
             // P0_SIGMA=s: φ₀ perturbed too (an estimated previous frame).
@@ -88,7 +99,7 @@ fn main() {
                 p0 = perturb(&p0, s0, 7331 + k as u64);
             }
             // INIT=previous starts at φ₀ (zero motion, as `track --init previous` does).
-            let init = if std::env::var("INIT").is_ok_and(|v| v == "previous") { p0 } else { perturb(&gt, sigma, 8840 + k as u64) };
+            let init = if std::env::var("INIT").is_ok_and(|v| v == "previous") { p0 } else { perturb(&gt, sigma, perturb_seed + k as u64) };
             prev += mpjpe_mm(&kp(&p0), &kp(&gt), 0, RootInMean::Exclude).unwrap();
             let w = sim.events.window(t0, t1);
             let r = fit_window(&model, &sc.camera, &w, t0, t1, &p0, &init, &cfg).unwrap();
