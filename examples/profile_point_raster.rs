@@ -14,7 +14,7 @@ fn main() {
     let sim = simulate(&model, &motion, &cfg, 0.4, 1);
     let cap = std::env::var("EVENTS").ok().and_then(|s| s.parse().ok()).unwrap_or(2500);
     let ev = filters::subsample(&sim.events.window(200_000, 266_667).to_stream(), cap, 0);
-    let w = cfg.camera.width as u32;
+    let w = cfg.camera.width;
     let px: Vec<u32> = (0..ev.len()).map(|i| ev.y[i] as u32 * w + ev.x[i] as u32).collect();
     let set = PixelSet::new(cfg.camera.width as usize, cfg.camera.height as usize, &px);
     let v = model.forward(&motion.params_at(0.266667)).vertices;
