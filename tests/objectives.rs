@@ -115,3 +115,49 @@ fn mesh_flow_gives_higher_contrast_than_linear_and_vertex_flow() {
     eprintln!("mean IWE contrast over {n} windows: mesh flow {:.5}, linear flow {:.5}, vertex flow {:.5}", mean[0], mean[1], mean[2]);
     assert!(mean[0] > mean[1] && mean[0] > mean[2], "{mean:?}");
 }
+
+/// The backward fits (`refine --passes backward`, the σ-noise study's frame k − 1) rest on the
+/// objective's time symmetry: on the window reversed in time (`events::reversed`: t ↦ t0 + t1 − t,
+/// polarities flipped) with its ends swapped, the forward IWE of one is the backward IWE of the
+/// other, the interpolation runs the other way and the quadratic prior is symmetric. The mesh
+/// flow's vertex speeds are chords to the window's end, S_k = (P_L − P_k)/(1 − c_k), so they
+/// are mirrored exactly only with the samples {0, 1}: there the `fit` objective and its
+/// gradients agree to 1e−9 (relative; the normalised times and the slerp round differently).
+/// With the default 4 samples the reversed window measures the chords towards the other end,
+/// and L_CM differs by a few per cent (bound 5 %).
+#[test]
+fn the_reversed_window_with_its_ends_swapped_gives_the_same_objective() {
+    use evhandfit::objective::total::{objective_with_gradient, ObjectiveConfig};
+    let model = builtin::load().unwrap();
+    let cfg = SimConfig::default();
+    let motion = Motion::new(&model, Gesture::Random, 1.0, 0.4, 0.6, 5);
+    let sim = simulate(&model, &motion, &cfg, 0.6, 5);
+    // Every event (a cap would subsample the two windows' events differently).
+    let four = ObjectiveConfig { event_cap: 1_000_000, ..ObjectiveConfig::fit() };
+    let two = ObjectiveConfig { samples: vec![0.0, 1.0], ..four.clone() };
+    let (mut checked, mut worst) = (0, 0.0f64);
+    for k in 1..7i64 {
+        let (t0, t1) = (k * 66_667, (k + 1) * 66_667);
+        let w = sim.events.window(t0, t1);
+        let rev = evhandfit::events::reversed(&w, t0, t1);
+        let p0 = motion.params_at(t0 as f64 * 1e-6);
+        let p1 = evhandfit::solve::perturb(&motion.params_at(t1 as f64 * 1e-6), 0.05, k as u64);
+        let (a, ga0, ga1) = objective_with_gradient(&model, &cfg.camera, &w, t0, t1, &p0, &p1, &two);
+        let (b, gb0, gb1) = objective_with_gradient(&model, &cfg.camera, &rev.as_window(), t0, t1, &p1, &p0, &two);
+        assert!(a.cm.abs() > 0.0 && w.len() > 500 && w.len() < two.event_cap, "window {k}: {} events", w.len());
+        let close = |x: f64, y: f64, scale: f64| (x - y).abs() <= 1e-9 * scale;
+        assert!(close(a.cm, b.cm, a.cm.abs()) && close(a.total, b.total, a.total.abs()), "window {k}: {a:?} vs {b:?}");
+        assert!(close(a.focus_fw, b.focus_bw, a.focus_fw) && close(a.focus_bw, b.focus_fw, a.focus_bw), "window {k}");
+        let norm = ga0.iter().chain(&ga1).map(|g| g * g).sum::<f64>().sqrt();
+        for i in 0..ga0.len() {
+            assert!(close(ga0[i], gb1[i], norm) && close(ga1[i], gb0[i], norm), "window {k}, parameter {i}");
+        }
+        let a = objective_with_gradient(&model, &cfg.camera, &w, t0, t1, &p0, &p1, &four).0.cm;
+        let b = objective_with_gradient(&model, &cfg.camera, &rev.as_window(), t0, t1, &p1, &p0, &four).0.cm;
+        worst = worst.max((a - b).abs() / a.abs());
+        checked += 1;
+    }
+    eprintln!("4 samples: L_CM of the reversed window within {:.2} % of the original's", 100.0 * worst);
+    assert!(worst < 0.05, "{worst}");
+    assert_eq!(checked, 6);
+}

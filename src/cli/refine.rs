@@ -5,7 +5,9 @@
 //!
 //! `--passes backward` runs the same fits the other way in time: frame k is the end of the
 //! time-reversed window [t_k, t_k + window] ([`reversed`]) from φ₀ = the next frame's refined
-//! result, so each fit sees the events after its frame instead of before. `--passes both` runs
+//! result, so each fit sees the events after its frame instead of before (its objective is the
+//! forward one's mirror, up to the mesh flow's speeds, chords to the window's end; see
+//! [`evhandfit::study::noise`]). `--passes both` runs
 //! both and keeps, per frame, the midpoint of the two results (per-joint slerp at ½, shape and
 //! translation averaged): the two passes pull towards different neighbours' predictions, so
 //! their errors partly cancel.

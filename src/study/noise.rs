@@ -8,7 +8,10 @@
 //! of window [t_k, t_{k+1}] from φ_k; frame k − 1 is the *start* of window [t_{k−1}, t_k], which
 //! is fitted as the end of the time-reversed window ([`reversed`]: t ↦ t_{k−1} + t_k − t,
 //! polarity flipped) from φ_k — a warp to t̃ = 1 of the reversed window is a warp to t̃ = 0 of
-//! the original, so the IWE, edge and smoothness terms are the original's at that frame.
+//! the original, so the IWE, edge and smoothness terms are the original's at that frame, up to
+//! the mesh flow's vertex speeds: they are chords to the window's end, which for the reversed
+//! window is frame k − 1. With the samples {0, 1} the two objectives agree to rounding, with the
+//! reference code's 4 samples to within 2 % (`tests/objectives.rs`).
 
 use std::collections::BTreeMap;
 
