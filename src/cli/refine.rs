@@ -151,7 +151,8 @@ pub fn run(a: &RefineArgs) -> Result<()> {
     };
     // One pass over the frames in `steps` order (indices into `order`); `backward`: each fit on
     // the reversed window after its frame. The Rerun log shows the first pass.
-    let pass = |steps: &mut dyn Iterator<Item = usize>, backward: bool, log: bool| -> Result<Vec<Option<Fitted>>> {
+    type Learned<'l> = Option<&'l evhandfit::track::LearnedInit<'l>>;
+    let pass = |steps: &mut dyn Iterator<Item = usize>, backward: bool, log: bool, learned: Learned<'_>| -> Result<Vec<Option<Fitted>>> {
         let mut fitted = vec![None; order.len()];
         let mut prev: Option<HandParams> = None;
         for k in steps {
@@ -165,7 +166,7 @@ pub fn run(a: &RefineArgs) -> Result<()> {
                 (events.window(tk - cfg.window_us, tk), tk - cfg.window_us, tk)
             };
             let p0 = prev.unwrap_or(p.params);
-            let (start, absolute) = match (&learned, prev) {
+            let (start, absolute) = match (learned, prev) {
                 (Some(f), Some(p0)) if w.len() >= cfg.min_events => {
                     (f(&w, t0, t1, &p0).map_err(|e| anyhow::anyhow!("frame {:?}: {e}", p.frame))?, false)
                 }
@@ -204,11 +205,17 @@ pub fn run(a: &RefineArgs) -> Result<()> {
     };
     let n = order.len();
     let (fw, bw) = match a.passes {
-        Passes::Forward => (Some(pass(&mut (0..n), false, true)?), None),
-        Passes::Backward => (None, Some(pass(&mut (0..n).rev(), true, true)?)),
+        Passes::Forward => (Some(pass(&mut (0..n), false, true, learned.as_deref())?), None),
+        Passes::Backward => (None, Some(pass(&mut (0..n).rev(), true, true, learned.as_deref())?)),
         Passes::Both => {
             bar.set_length(2 * n as u64);
-            (Some(pass(&mut (0..n), false, true)?), Some(pass(&mut (0..n).rev(), true, false)?))
+            // The two passes are independent: on two threads when there are (the same results;
+            // the FlowNet initialiser is not shared between threads, so with it they take turns).
+            let (f, b) = match learned.as_deref() {
+                None => rayon::join(|| pass(&mut (0..n), false, true, None), || pass(&mut (0..n).rev(), true, false, None)),
+                Some(l) => (pass(&mut (0..n), false, true, Some(l)), pass(&mut (0..n).rev(), true, false, Some(l))),
+            };
+            (Some(f?), Some(b?))
         }
     };
     for (k, &(i, t1)) in order.iter().enumerate() {
