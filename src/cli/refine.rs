@@ -7,10 +7,10 @@
 //! time-reversed window [t_k, t_k + window] ([`reversed`]) from φ₀ = the next frame's refined
 //! result, so each fit sees the events after its frame instead of before (its objective is the
 //! forward one's mirror, up to the mesh flow's speeds, chords to the window's end; see
-//! [`evhandfit::study::noise`]). `--passes both` runs
-//! both and keeps, per frame, the midpoint of the two results (per-joint slerp at ½, shape and
-//! translation averaged): the two passes pull towards different neighbours' predictions, so
-//! their errors partly cancel.
+//! [`evhandfit::study::noise`]). `--passes both` (the default) runs both, on two threads, and
+//! keeps per frame the midpoint of the two results (per-joint slerp at ½, shape and translation
+//! averaged): the two passes pull towards different neighbours' predictions, so their errors
+//! partly cancel.
 
 use std::path::PathBuf;
 
@@ -150,7 +150,7 @@ pub fn run(a: &RefineArgs) -> Result<()> {
         evhandfit::track::InitKind::Previous | evhandfit::track::InitKind::ConstantVelocity | evhandfit::track::InitKind::External => None,
     };
     // One pass over the frames in `steps` order (indices into `order`); `backward`: each fit on
-    // the reversed window after its frame. The Rerun log shows the first pass.
+    // the reversed window after its frame; `log`: this pass is the one the Rerun log shows.
     type Learned<'l> = Option<&'l evhandfit::track::LearnedInit<'l>>;
     let pass = |steps: &mut dyn Iterator<Item = usize>, backward: bool, log: bool, learned: Learned<'_>| -> Result<Vec<Option<Fitted>>> {
         let mut fitted = vec![None; order.len()];
