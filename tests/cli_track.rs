@@ -175,7 +175,7 @@ fn bad_inputs_answer_with_one_line_errors() {
         (vec!["fit", "--sequence", sa, "--frame", "2", "--prior-centre", "middle"], "unknown prior centre"),
         (
             vec!["refine", "--sequence", sa, "--predictions", "/tmp/p.json", "--out", "/tmp/r.json", "--passes", "sideways"],
-            "unknown passes",
+            "possible values: forward, backward, both",
         ),
     ];
     for (args, expect) in cases {

@@ -51,7 +51,7 @@ pub struct RefineArgs {
     pub json: bool,
     /// `both` (the midpoint of a forward and a backward pass, twice the time), `forward` (each
     /// frame from the events before it, as `track` fits) or `backward` (from the events after it).
-    #[arg(long, default_value = "both")]
+    #[arg(long, value_enum, default_value_t = Passes::Both)]
     pub passes: Passes,
     #[command(flatten)]
     pub model: super::model::ModelArgs,
@@ -62,7 +62,7 @@ pub struct RefineArgs {
 }
 
 /// Which way in time the fits run (module doc).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Passes {
     /// From the first frame to the last.
     Forward,
@@ -70,18 +70,6 @@ pub enum Passes {
     Backward,
     /// Both, averaged per frame.
     Both,
-}
-
-impl std::str::FromStr for Passes {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "forward" => Ok(Self::Forward),
-            "backward" => Ok(Self::Backward),
-            "both" => Ok(Self::Both),
-            _ => Err(format!("unknown passes {s:?} (forward, backward, both)")),
-        }
-    }
 }
 
 /// The midpoint of two results of one frame: per-joint slerp at ½, shape and translation
