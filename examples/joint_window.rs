@@ -94,7 +94,8 @@ impl Hessian for &Joint<'_> {
     type Param = DVector<f64>;
     type Hessian = DMatrix<f64>;
     fn hessian(&self, _x: &DVector<f64>) -> Result<DMatrix<f64>, Error> {
-        // Quadratic prior λ Σ w (φ₁ − φ₀)² and anchor λ_a Σ w (φ₀ − φ̂₀)².
+        // Gauss–Newton of the quadratic prior λ Σ w (φ₁ − φ₀)² and the anchor λ_a Σ w (φ₀ − φ̂₀)²
+        // (the CM term's curvature is the trust region's own estimate); w_i = S(0, e_i).
         let mut unit = HandParams::zeros().to_vec();
         let mut w = [0.0; N];
         for i in 0..N {
@@ -119,6 +120,7 @@ impl Hessian for &Joint<'_> {
         Ok(h)
     }
 }
+
 impl Anchor for &Joint<'_> {
     fn anchor(&self, x: &DVector<f64>) -> Result<f64, Error> {
         Ok(self.eval(x.as_slice()).0)
