@@ -34,6 +34,57 @@ pub enum RotationSpace {
     Offsets,
 }
 
+/// Why a list of mesh-flow samples c_k cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SamplesError {
+    /// Fewer than the two meshes a vertex speed needs.
+    #[error("the mesh flow needs at least 2 samples c_k (got {0})")]
+    TooFew(usize),
+    /// A sample outside [0, 1] (or not a number).
+    #[error("sample {index} is {value}: the samples c_k must lie in [0, 1]")]
+    OutOfRange {
+        /// Its position in the list.
+        index: usize,
+        /// Its value.
+        value: f64,
+    },
+    /// A sample not above the one before it.
+    #[error("the samples c_k must be strictly ascending (sample {index}: {value} after {previous})")]
+    NotAscending {
+        /// Its position in the list.
+        index: usize,
+        /// Its value.
+        value: f64,
+        /// The sample before it.
+        previous: f64,
+    },
+    /// The last sample is not φ₁'s mesh.
+    #[error("the last sample must be 1, the mesh at φ₁ (got {0})")]
+    LastNotOne(f64),
+}
+
+/// Checks mesh-flow samples: at least two, in [0, 1], strictly ascending, the last 1 (the
+/// vertex speeds are chords to the mesh at φ₁, S_k = (P_L − P_k)/(1 − c_k)).
+pub fn check_samples(c: &[f64]) -> Result<(), SamplesError> {
+    if c.len() < 2 {
+        return Err(SamplesError::TooFew(c.len()));
+    }
+    for (index, &value) in c.iter().enumerate() {
+        if !(0.0..=1.0).contains(&value) {
+            return Err(SamplesError::OutOfRange { index, value });
+        }
+        if index > 0 && value <= c[index - 1] {
+            return Err(SamplesError::NotAscending { index, value, previous: c[index - 1] });
+        }
+    }
+    let last = c[c.len() - 1];
+    if last == 1.0 {
+        Ok(())
+    } else {
+        Err(SamplesError::LastNotOne(last))
+    }
+}
+
 /// The paper's samples c_k = k/K, k = 0..K.
 pub fn samples_paper(k: usize) -> Vec<f64> {
     let k = k.max(1);
@@ -190,6 +241,28 @@ pub fn interpolate(model: &HandModel, p0: &HandParams, p1: &HandParams, c: f64, 
 mod tests {
     use super::*;
     use hand_model::testing::XorShift;
+
+    /// Each way a sample list can be wrong gets its own error; the presets' lists and the
+    /// two- and three-mesh lists pass.
+    #[test]
+    fn bad_sample_lists_are_refused_by_name() {
+        for ok in [samples_paper(4), samples_paper(2), samples_paper(1), samples_reference()] {
+            assert_eq!(check_samples(&ok), Ok(()), "{ok:?}");
+        }
+        let cases: [(&[f64], SamplesError); 6] = [
+            (&[], SamplesError::TooFew(0)),
+            (&[1.0], SamplesError::TooFew(1)),
+            (&[0.0, 1.5], SamplesError::OutOfRange { index: 1, value: 1.5 }),
+            (&[-0.5, 1.0], SamplesError::OutOfRange { index: 0, value: -0.5 }),
+            (&[0.0, 0.6, 0.3, 1.0], SamplesError::NotAscending { index: 2, value: 0.3, previous: 0.6 }),
+            (&[0.0, 0.5], SamplesError::LastNotOne(0.5)),
+        ];
+        for (c, e) in cases {
+            assert_eq!(check_samples(c), Err(e), "{c:?}");
+        }
+        assert!(matches!(check_samples(&[0.0, f64::NAN, 1.0]), Err(SamplesError::OutOfRange { index: 1, .. })));
+        assert!(matches!(check_samples(&[0.0, 1.0, 1.0]), Err(SamplesError::NotAscending { index: 2, .. })));
+    }
 
     fn random_params(g: &mut XorShift, scale: f64) -> HandParams {
         let phi: Vec<f64> = (0..NUM_PARAMS).map(|i| if i < 3 { 0.1 * g.symmetric() } else { scale * g.symmetric() }).collect();

@@ -173,6 +173,8 @@ fn bad_inputs_answer_with_one_line_errors() {
         (vec!["fit", "--sequence", sa, "--frame", "2", "--tr-min-radius", "0"], "--tr-min-radius must be"),
         (vec!["fit", "--sequence", sa, "--frame", "2", "--prior-start-weight", "1.5"], "start weight must be in [0, 1]"),
         (vec!["fit", "--sequence", sa, "--frame", "2", "--prior-centre", "middle"], "unknown prior centre"),
+        (vec!["fit", "--sequence", sa, "--frame", "2", "--samples", "0,0.6,0.3,1"], "strictly ascending (sample 2: 0.3 after 0.6)"),
+        (vec!["fit", "--sequence", sa, "--frame", "2", "--samples", "0,0.5"], "the last sample must be 1"),
         (
             vec!["refine", "--sequence", sa, "--predictions", "/tmp/p.json", "--out", "/tmp/r.json", "--passes", "sideways"],
             "possible values: forward, backward, both",

@@ -17,49 +17,74 @@ fn mpjpe(model: &HandModel, a: &HandParams, b: &HandParams) -> f64 {
 /// Windows of two gestures at two distances, half the simulator's default speed (the mesh flow
 /// interpolates φ₀ → φ₁ linearly; at full speed the wave turns ≈ 0.45 rad within a window and
 /// the flow is no longer straight), σ = 0.16 (REFERENCE.md §9), φ₀ = the previous frame's
-/// ground truth, the `fit` objective preset.
+/// ground truth, the `fit` objective preset; the trust region at its defaults and at the fast
+/// setting (3 mesh-flow samples, ≤ 1 500 events, radius ≥ 0.05).
 #[test]
 fn trust_region_lowers_mpjpe_on_at_least_90_percent_of_windows_inside_the_limits() {
     let model = hand_model::builtin::load().unwrap();
     let sc = SimConfig::default();
     let limits = JointLimits::anatomical();
-    let cfg = FitConfig { solver: SolverKind::TrustRegion, max_iters: 40, ..FitConfig::default() };
-    let (mut better, mut total, mut before, mut after, mut prev_total) = (0, 0, 0.0, 0.0, 0.0);
-    for (g, (gesture, dist)) in [(Gesture::Wave, 0.4), (Gesture::Grab, 0.45)].into_iter().enumerate() {
-        let motion = Motion::new(&model, gesture, 0.5, dist, 0.5, 20 + g as u64);
-        let sim = simulate(&model, &motion, &sc, 0.5, 20 + g as u64);
-        for k in 0..5 {
-            let (t0, t1) = (66_667 + k * 66_667, 133_334 + k * 66_667);
-            let (p0, gt) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
-            let init = perturb(&gt, 0.16, 8840 + 10 * g as u64 + k as u64);
-            let r = fit_window(&model, &sc.camera, &sim.events.window(t0, t1), t0, t1, &p0, &init, &cfg).unwrap();
-            let bounds = Bounds::anatomical(&model, &init, cfg.trans_bound_m, cfg.shape_bound, cfg.fix_shape);
-            assert!(bounds.contains(&r.params.to_vec()), "the result left the bounds");
-            let mut full = r.params.pose;
-            if !model.flat_hand_mean {
-                full.iter_mut().zip(&model.hands_mean).for_each(|(p, m)| *p += m);
+    let default = FitConfig { solver: SolverKind::TrustRegion, max_iters: 40, ..FitConfig::default() };
+    let mut fast = FitConfig { solver: SolverKind::TrustRegion, tr_min_radius: 0.05, ..FitConfig::default() };
+    fast.objective.samples = vec![0.0, 0.5, 1.0];
+    fast.objective.event_cap = 1500;
+    let scenes: Vec<_> = [(Gesture::Wave, 0.4), (Gesture::Grab, 0.45)]
+        .into_iter()
+        .enumerate()
+        .map(|(g, (gesture, dist))| {
+            let motion = Motion::new(&model, gesture, 0.5, dist, 0.5, 20 + g as u64);
+            let sim = simulate(&model, &motion, &sc, 0.5, 20 + g as u64);
+            (gesture, motion, sim)
+        })
+        .collect();
+    for (name, cfg) in [("defaults", default), ("fast setting", fast)] {
+        let (mut better, mut total, mut before, mut after, mut prev_total) = (0, 0, 0.0, 0.0, 0.0);
+        for (g, (gesture, motion, sim)) in scenes.iter().enumerate() {
+            for k in 0..5 {
+                let (t0, t1) = (66_667 + k * 66_667, 133_334 + k * 66_667);
+                let (p0, gt) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
+                let init = perturb(&gt, 0.16, 8840 + 10 * g as u64 + k as u64);
+                let r = fit_window(&model, &sc.camera, &sim.events.window(t0, t1), t0, t1, &p0, &init, &cfg).unwrap();
+                let bounds = Bounds::anatomical(&model, &init, cfg.trans_bound_m, cfg.shape_bound, cfg.fix_shape);
+                assert!(bounds.contains(&r.params.to_vec()), "{name}: the result left the bounds");
+                let mut full = r.params.pose;
+                if !model.flat_hand_mean {
+                    full.iter_mut().zip(&model.hands_mean).for_each(|(p, m)| *p += m);
+                }
+                assert!(limits.contains(&full), "{name}: joint limits violated");
+                let (b, a) = (mpjpe(&model, &init, &gt), mpjpe(&model, &r.params, &gt));
+                let prev = mpjpe(&model, &p0, &gt);
+                eprintln!(
+                    "{name}, {gesture:?} window {k}: MPJPE {b:.2} -> {a:.2} mm in {} iterations (previous frame: {prev:.2})",
+                    r.iterations
+                );
+                prev_total += prev;
+                better += (a < b) as usize;
+                total += 1;
+                before += b;
+                after += a;
             }
-            assert!(limits.contains(&full), "joint limits violated");
-            let (b, a) = (mpjpe(&model, &init, &gt), mpjpe(&model, &r.params, &gt));
-            let prev = mpjpe(&model, &p0, &gt);
-            eprintln!("{gesture:?} window {k}: MPJPE {b:.2} -> {a:.2} mm in {} iterations (previous frame: {prev:.2})", r.iterations);
-            prev_total += prev;
-            better += (a < b) as usize;
-            total += 1;
-            before += b;
-            after += a;
+        }
+        eprintln!(
+            "{name}: improved {better}/{total}, mean MPJPE {:.2} -> {:.2} mm (previous frame {:.2})",
+            before / total as f64,
+            after / total as f64,
+            prev_total / total as f64
+        );
+        if name == "defaults" {
+            assert!(better * 10 >= total * 9, "{name}: improved {better}/{total}");
+            // The events carry information beyond the motion prior: the fits also beat
+            // holding the previous frame (what the prior alone would give).
+            assert!(after < prev_total, "fits {after:.1} vs previous frame {prev_total:.1} (sums, mm)");
+        } else {
+            // The fast setting trades accuracy for time and is held to less: 9 of these 10
+            // windows improve (mean 23.7 → 8.7 mm; 85–100 % of the 60-window study's at full
+            // and half speed), and it stays behind the previous frame on windows with large
+            // motion (docs/PERFORMANCE.md, "Three mesh-flow samples").
+            assert!(better * 10 >= total * 8, "{name}: improved {better}/{total}");
+            assert!(after * 2.0 < before, "{name}: mean MPJPE {before:.1} -> {after:.1} (sums, mm)");
         }
     }
-    eprintln!(
-        "improved {better}/{total}, mean MPJPE {:.2} -> {:.2} mm (previous frame {:.2})",
-        before / total as f64,
-        after / total as f64,
-        prev_total / total as f64
-    );
-    assert!(better * 10 >= total * 9, "improved {better}/{total}");
-    // The events carry information beyond the motion prior: the fits also beat holding the
-    // previous frame (what the prior alone would give).
-    assert!(after < prev_total, "fits {after:.1} vs previous frame {prev_total:.1} (sums, mm)");
 }
 
 /// Adam with the paper's protocol stops at the first iteration whose |ΔL| ≤ 8e−5 (or at 100):

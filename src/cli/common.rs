@@ -48,6 +48,11 @@ pub struct SolveArgs {
     /// Events per window at most (seeded subsample beyond).
     #[arg(long)]
     pub event_cap: Option<usize>,
+    /// The mesh-flow samples c_k (ascending, ending at 1): `0,0.5,1` gives 3 meshes (the
+    /// paper's K = 2), a cheaper evaluation than the default 4 (`0,0.3333,0.6667,1`); with
+    /// `--event-cap 1500 --tr-min-radius 0.05` the fast setting (docs/PERFORMANCE.md).
+    #[arg(long, value_delimiter = ',')]
+    pub samples: Option<Vec<f64>>,
     /// Warp each event from a seeded position within its pixel (sub-pixel dither): lets fits
     /// started at zero motion (`--init previous`) move (docs/RESULTS.md).
     #[arg(long)]
@@ -117,6 +122,10 @@ impl SolveArgs {
         if let Some(n) = self.event_cap {
             o.event_cap = n.max(1);
         }
+        if let Some(c) = &self.samples {
+            o.samples.clone_from(c);
+        }
+        evhandfit::interp::check_samples(&o.samples).map_err(|e| anyhow::anyhow!("mesh-flow samples: {e}"))?;
         o.dither |= self.dither;
         if let Some(s) = self.solver {
             c.fit.solver = s;

@@ -292,6 +292,7 @@ pub fn fit_window_with(
     cfg: &FitConfig,
     hook: Option<IterationHook>,
 ) -> Result<FitResult, argmin::core::Error> {
+    crate::interp::check_samples(&cfg.objective.samples).map_err(|e| argmin::core::Error::msg(e.to_string()))?;
     let hook = hook.map(HookObserver::new);
     let start = std::time::Instant::now();
     let bounds = Bounds::anatomical(model, init, cfg.trans_bound_m, cfg.shape_bound, cfg.fix_shape);
