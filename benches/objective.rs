@@ -6,7 +6,7 @@
 use divan::{black_box, Bencher};
 use evhandfit::events::{filters, EventStream};
 use evhandfit::flow::mesh::{MeshFlow, MeshFlowConfig};
-use evhandfit::interp::{samples_reference, RotationSpace};
+use evhandfit::interp::{samples_paper, samples_reference, RotationSpace};
 use evhandfit::iwe::Focus;
 use evhandfit::objective::cm::{cm_in, CmScratch};
 use evhandfit::objective::edge::{correspondences_sparse, edge_loss_with_gradient, DepthAt, EdgeConfig};
@@ -100,23 +100,30 @@ fn edge_value_and_gradient(b: Bencher) {
 
 #[divan::bench(args = [2_500, 10_000, 20_000])]
 fn full_objective_and_gradient(b: Bencher, n: usize) {
-    full_objective(b, n, 1.0, false);
+    full_objective(b, n, 1.0, false, 4);
+}
+
+/// 10 000 events with 2, 3, 4 or 5 sample meshes c_k = k/K (K + 1 meshes; 4 is the reference
+/// code's, the default elsewhere; 3 the fast setting's): how the cost grows with the meshes.
+#[divan::bench(args = [2, 3, 4, 5])]
+fn full_objective_and_gradient_by_meshes(b: Bencher, meshes: usize) {
+    full_objective(b, 10_000, 1.0, false, meshes);
 }
 
 /// The same window seen by a 2× larger sensor (692×520, f doubled: the same events at twice the
 /// coordinates), 10 000 events: how the cost grows with image size.
 #[divan::bench]
 fn full_objective_and_gradient_2x_image(b: Bencher) {
-    full_objective(b, 10_000, 2.0, false);
+    full_objective(b, 10_000, 2.0, false, 4);
 }
 
 /// Both ends new at every call (nothing reused: the cost outside a fit).
 #[divan::bench]
 fn full_objective_and_gradient_both_ends_new(b: Bencher) {
-    full_objective(b, 10_000, 1.0, true);
+    full_objective(b, 10_000, 1.0, true, 4);
 }
 
-fn full_objective(b: Bencher, n: usize, scale: f64, both: bool) {
+fn full_objective(b: Bencher, n: usize, scale: f64, both: bool, meshes: usize) {
     let mut s = setup(n);
     if scale != 1.0 {
         let c = &mut s.cfg.camera;
@@ -129,7 +136,7 @@ fn full_objective(b: Bencher, n: usize, scale: f64, both: bool) {
         s.events = e;
     }
     let mut cfg = ObjectiveConfig::paper();
-    cfg.samples = samples_reference();
+    cfg.samples = samples_paper(meshes - 1);
     cfg.event_cap = n;
     let w = s.events.as_window();
     let mut sc = ObjectiveScratch::default();
