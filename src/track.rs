@@ -419,4 +419,21 @@ mod tests {
         assert!(toml::from_str::<TrackConfig>("windw_us = 5000\n").is_err());
         assert!(toml::from_str::<TrackConfig>("[fit.objective]\nlamda_cm = 1.0\n").is_err());
     }
+
+    /// docs/CONFIG.md's blocks parse to what it says they are: the defaults, and the fast
+    /// setting (the defaults with 3 mesh-flow samples, ≤ 1 500 events and radius ≥ 0.05).
+    #[test]
+    fn the_config_docs_blocks_are_the_defaults_and_the_fast_setting() {
+        let doc = include_str!("../docs/CONFIG.md");
+        let blocks: Vec<&str> = doc.split("```toml\n").skip(1).map(|b| b.split("```").next().unwrap_or("")).collect();
+        assert_eq!(blocks.len(), 2, "docs/CONFIG.md's TOML blocks");
+        let shown: TrackConfig = toml::from_str(blocks[0]).unwrap();
+        assert_eq!(shown, TrackConfig::default());
+        let fast: TrackConfig = toml::from_str(blocks[1]).unwrap();
+        let mut expect = TrackConfig::default();
+        expect.fit.tr_min_radius = 0.05;
+        expect.fit.objective.samples = vec![0.0, 0.5, 1.0];
+        expect.fit.objective.event_cap = 1500;
+        assert_eq!(fast, expect);
+    }
 }

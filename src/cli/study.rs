@@ -79,7 +79,7 @@ pub struct NoiseArgs {
     /// Per-group multipliers of our rows' motion prior: translation,rotation,articulation,shape.
     #[arg(long, value_delimiter = ',')]
     pub smooth_scale: Option<Vec<f64>>,
-    /// Our rows' trust-region smallest radius (default 0.001; 0.05: the fast setting).
+    /// Our rows' trust-region smallest radius (default 0.001; 0.05: about half the iterations).
     #[arg(long)]
     pub tr_min_radius: Option<f64>,
     /// Our rows' event cap per window (default: the `fit` preset's 10 000).
@@ -117,7 +117,7 @@ pub struct FlowArgs {
     /// Per-group multipliers of the fit's motion prior: translation,rotation,articulation,shape.
     #[arg(long, value_delimiter = ',')]
     pub smooth_scale: Option<Vec<f64>>,
-    /// The fit's trust-region smallest radius (default 0.001; 0.05: the fast setting).
+    /// The fit's trust-region smallest radius (default 0.001; 0.05: about half the iterations).
     #[arg(long)]
     pub tr_min_radius: Option<f64>,
     /// The fit's event cap per window (default: the `fit` preset's 10 000).
