@@ -1,8 +1,8 @@
 //! Per-frame tracking time of each solver (divan), single thread: one 66.67 ms window of a
 //! simulated grab at 0.45 m (half speed), fitted from the ground truth perturbed at σ = 0.16,
 //! φ₀ = the previous frame's ground truth, the `fit` preset; `trust-region-fast` is the trust
-//! region with `tr_min_radius` 0.05, `trust-region-fast3` the fast setting (that, 3 mesh-flow
-//! samples {0, ½, 1} and ≤ 1 500 events). Run:
+//! region with `tr_min_radius` 0.05, `fast-setting` the trust region's fast setting
+//! (`FitConfig::fast`: that, 3 mesh-flow samples, ≤ 1 500 events, the dither). Run:
 //! `cargo bench --bench track -- --sample-count 10`.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // bench scaffolding
 
@@ -17,7 +17,7 @@ fn main() {
     divan::main();
 }
 
-#[divan::bench(args = ["trust-region", "trust-region-fast", "trust-region-fast3", "adam", "lbfgs"], sample_count = 10)]
+#[divan::bench(args = ["trust-region", "trust-region-fast", "fast-setting", "adam", "lbfgs"], sample_count = 10)]
 fn fit_one_frame(b: Bencher, solver: &str) {
     let s = track_window::track_window();
     let w = s.sim.events.window(s.t0, s.t1);

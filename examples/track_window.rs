@@ -16,7 +16,7 @@ fn main() {
     let kp = |p: &hand_model::HandParams| s.model.forward(p).keypoints(KeypointOrder::Native);
     let start = mpjpe_mm(&kp(&s.init), &kp(&s.gt), 0, RootInMean::Exclude).unwrap();
     println!("{} events, MPJPE at the start {start:.2} mm", w.len());
-    for solver in ["trust-region", "trust-region-fast", "trust-region-fast3", "adam", "lbfgs"] {
+    for solver in ["trust-region", "trust-region-fast", "fast-setting", "adam", "lbfgs"] {
         let cfg = track_window::solver_config(solver);
         let r = fit_window(&s.model, &s.sim_cfg.camera, &w, s.t0, s.t1, &s.p0, &s.init, &cfg).unwrap();
         let after = mpjpe_mm(&kp(&r.params), &kp(&s.gt), 0, RootInMean::Exclude).unwrap();

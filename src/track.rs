@@ -421,7 +421,7 @@ mod tests {
     }
 
     /// docs/CONFIG.md's blocks parse to what it says they are: the defaults, and the fast
-    /// setting (the defaults with 3 mesh-flow samples, ≤ 1 500 events and radius ≥ 0.05).
+    /// setting (`FitConfig::fast`, what `--fast` sets).
     #[test]
     fn the_config_docs_blocks_are_the_defaults_and_the_fast_setting() {
         let doc = include_str!("../docs/CONFIG.md");
@@ -430,10 +430,7 @@ mod tests {
         let shown: TrackConfig = toml::from_str(blocks[0]).unwrap();
         assert_eq!(shown, TrackConfig::default());
         let fast: TrackConfig = toml::from_str(blocks[1]).unwrap();
-        let mut expect = TrackConfig::default();
-        expect.fit.tr_min_radius = 0.05;
-        expect.fit.objective.samples = vec![0.0, 0.5, 1.0];
-        expect.fit.objective.event_cap = 1500;
+        let expect = TrackConfig { fit: TrackConfig::default().fit.fast(), ..TrackConfig::default() };
         assert_eq!(fast, expect);
     }
 }

@@ -18,16 +18,14 @@ fn mpjpe(model: &HandModel, a: &HandParams, b: &HandParams) -> f64 {
 /// interpolates φ₀ → φ₁ linearly; at full speed the wave turns ≈ 0.45 rad within a window and
 /// the flow is no longer straight), σ = 0.16 (REFERENCE.md §9), φ₀ = the previous frame's
 /// ground truth, the `fit` objective preset; the trust region at its defaults and at the fast
-/// setting (3 mesh-flow samples, ≤ 1 500 events, radius ≥ 0.05).
+/// setting (`FitConfig::fast`: 3 mesh-flow samples, ≤ 1 500 events, radius ≥ 0.05, dither).
 #[test]
 fn trust_region_lowers_mpjpe_on_at_least_90_percent_of_windows_inside_the_limits() {
     let model = hand_model::builtin::load().unwrap();
     let sc = SimConfig::default();
     let limits = JointLimits::anatomical();
     let default = FitConfig { solver: SolverKind::TrustRegion, max_iters: 40, ..FitConfig::default() };
-    let mut fast = FitConfig { solver: SolverKind::TrustRegion, tr_min_radius: 0.05, ..FitConfig::default() };
-    fast.objective.samples = vec![0.0, 0.5, 1.0];
-    fast.objective.event_cap = 1500;
+    let fast = FitConfig::default().fast();
     let scenes: Vec<_> = [(Gesture::Wave, 0.4), (Gesture::Grab, 0.45)]
         .into_iter()
         .enumerate()
@@ -71,19 +69,10 @@ fn trust_region_lowers_mpjpe_on_at_least_90_percent_of_windows_inside_the_limits
             after / total as f64,
             prev_total / total as f64
         );
-        if name == "defaults" {
-            assert!(better * 10 >= total * 9, "{name}: improved {better}/{total}");
-            // The events carry information beyond the motion prior: the fits also beat
-            // holding the previous frame (what the prior alone would give).
-            assert!(after < prev_total, "fits {after:.1} vs previous frame {prev_total:.1} (sums, mm)");
-        } else {
-            // The fast setting trades accuracy for time and is held to less: 9 of these 10
-            // windows improve (mean 23.7 → 8.7 mm; 85–100 % of the 60-window study's at full
-            // and half speed), and it stays behind the previous frame on windows with large
-            // motion (docs/PERFORMANCE.md, "Three mesh-flow samples").
-            assert!(better * 10 >= total * 8, "{name}: improved {better}/{total}");
-            assert!(after * 2.0 < before, "{name}: mean MPJPE {before:.1} -> {after:.1} (sums, mm)");
-        }
+        assert!(better * 10 >= total * 9, "{name}: improved {better}/{total}");
+        // The events carry information beyond the motion prior: the fits also beat holding
+        // the previous frame (what the prior alone would give).
+        assert!(after < prev_total, "{name}: fits {after:.1} vs previous frame {prev_total:.1} (sums, mm)");
     }
 }
 

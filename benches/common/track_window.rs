@@ -2,7 +2,7 @@
 //! simulated grab at 0.45 m (half speed), 133.3–200 ms, fitted from the ground truth perturbed
 //! at σ = 0.16 with φ₀ = the previous frame's ground truth; solvers named as the bench's
 //! arguments (`trust-region-fast`: the trust region with `tr_min_radius` 0.05;
-//! `trust-region-fast3`: the fast setting, that and 3 mesh-flow samples {0, ½, 1}, ≤ 1 500 events).
+//! `fast-setting`: `FitConfig::fast`, the trust region's fast setting).
 
 use evhandfit::sim::{simulate, Gesture, Motion, SimConfig, Simulation};
 use evhandfit::solve::{perturb, FitConfig, SolverKind};
@@ -33,14 +33,12 @@ pub fn track_window() -> TrackWindow {
 
 /// The fit settings of a solver named as the bench's arguments.
 pub fn solver_config(solver: &str) -> FitConfig {
-    let kind = solver.trim_end_matches("-fast3").trim_end_matches("-fast");
-    let mut cfg = FitConfig { solver: kind.parse::<SolverKind>().unwrap(), ..FitConfig::default() };
-    if solver.ends_with("-fast") || solver.ends_with("-fast3") {
-        cfg.tr_min_radius = 0.05;
+    if solver == "fast-setting" {
+        return FitConfig::default().fast();
     }
-    if solver.ends_with("-fast3") {
-        cfg.objective.samples = vec![0.0, 0.5, 1.0];
-        cfg.objective.event_cap = 1500;
+    let mut cfg = FitConfig { solver: solver.trim_end_matches("-fast").parse::<SolverKind>().unwrap(), ..FitConfig::default() };
+    if solver.ends_with("-fast") {
+        cfg.tr_min_radius = 0.05;
     }
     cfg
 }

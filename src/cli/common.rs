@@ -22,6 +22,11 @@ pub struct SolveArgs {
     /// Solver: `trust-region` (default), `adam`, `lbfgs`.
     #[arg(long)]
     pub solver: Option<SolverKind>,
+    /// The fast setting, ≤ 8.3 ms per frame: `--samples 0,0.5,1 --event-cap 1500
+    /// --tr-min-radius 0.05 --dither` (those flags, given as well, override it;
+    /// docs/PERFORMANCE.md).
+    #[arg(long)]
+    pub fast: bool,
     /// Iteration cap per window.
     #[arg(long)]
     pub max_iters: Option<u64>,
@@ -49,8 +54,8 @@ pub struct SolveArgs {
     #[arg(long)]
     pub event_cap: Option<usize>,
     /// The mesh-flow samples c_k (ascending, ending at 1): `0,0.5,1` gives 3 meshes (the
-    /// paper's K = 2), a cheaper evaluation than the default 4 (`0,0.3333,0.6667,1`); with
-    /// `--event-cap 1500 --tr-min-radius 0.05` the fast setting (docs/PERFORMANCE.md).
+    /// paper's K = 2, as `--fast`), a cheaper evaluation than the default 4
+    /// (`0,0.3333,0.6667,1`).
     #[arg(long, value_delimiter = ',')]
     pub samples: Option<Vec<f64>>,
     /// Warp each event from a seeded position within its pixel (sub-pixel dither): lets fits
@@ -104,6 +109,9 @@ impl SolveArgs {
         if let Some(name) = &self.preset {
             c.fit.objective =
                 ObjectiveConfig::preset(name).with_context(|| format!("unknown preset `{name}` (fit, paper, reference-code)"))?;
+        }
+        if self.fast {
+            c.fit = c.fit.fast();
         }
         let o = &mut c.fit.objective;
         for (v, slot) in
@@ -268,4 +276,27 @@ pub fn check_not_input(out: &Path, inputs: &[&Path]) -> Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use evhandfit::solve::FitConfig;
+
+    /// `--fast` sets `FitConfig::fast` over the config file and preset; a flag given with it
+    /// overrides it; a bad sample list from a flag is refused.
+    #[test]
+    fn the_fast_setting_and_what_overrides_it() {
+        let fast = SolveArgs { fast: true, ..SolveArgs::default() }.track_config().unwrap();
+        assert_eq!(fast.fit, FitConfig::default().fast());
+        assert_ne!(fast.fit, FitConfig::default());
+        let over =
+            SolveArgs { fast: true, event_cap: Some(4000), samples: Some(vec![0.0, 1.0]), ..SolveArgs::default() }.track_config().unwrap();
+        assert_eq!((over.fit.objective.event_cap, &over.fit.objective.samples[..]), (4000, &[0.0, 1.0][..]));
+        assert_eq!((over.fit.tr_min_radius, over.fit.objective.dither), (0.05, true));
+        let paper = SolveArgs { fast: true, preset: Some("paper".into()), ..SolveArgs::default() }.track_config().unwrap();
+        assert_eq!((paper.fit.objective.lambda_edge, paper.fit.objective.event_cap), (0.2, 1500));
+        let bad = SolveArgs { samples: Some(vec![0.0, 0.7, 0.7, 1.0]), ..SolveArgs::default() }.track_config().unwrap_err();
+        assert!(format!("{bad:#}").contains("strictly ascending"), "{bad:#}");
+    }
 }

@@ -149,6 +149,20 @@ impl Default for FitConfig {
     }
 }
 
+impl FitConfig {
+    /// The fast setting (`--fast`; docs/PERFORMANCE.md, "Three mesh-flow samples: the fast
+    /// setting"): these settings with 3 mesh-flow samples {0, ½, 1}, at most 1 500 events, the
+    /// trust region stopped at radius 0.05 and the events dithered within their pixels (without
+    /// the dither, starts without motion stay where they are at this event cap).
+    pub fn fast(mut self) -> Self {
+        self.objective.samples = vec![0.0, 0.5, 1.0];
+        self.objective.event_cap = 1500;
+        self.objective.dither = true;
+        self.tr_min_radius = 0.05;
+        self
+    }
+}
+
 /// One recorded iteration.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct TraceEntry {
