@@ -48,6 +48,9 @@ pub struct DemoArgs {
     /// Size of each pose view (px).
     #[arg(long, default_value_t = 320)]
     pub size: usize,
+    /// Fit with the fast setting (`FitConfig::fast`, as `fit --fast`) instead of the defaults.
+    #[arg(long)]
+    pub fast: bool,
 }
 
 /// Named demo poses as full (not offset) axis-angle poses, MANO joint order 1..15.
@@ -138,11 +141,13 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         VizArgs::default()
     };
     let logger = Logger::open(&viz, &model, &sc.camera)?;
-    let cfg = FitConfig::default();
+    let cfg = if a.fast { FitConfig::default().fast() } else { FitConfig::default() };
     let kp = |p: &HandParams| model.forward(p).keypoints(KeypointOrder::OpenPose);
     println!(
-        "fitting {} windows of 66.67 ms from the ground truth + N(0, {}) (σ/20 m on translation), trust region, `fit` preset:",
-        a.frames, a.sigma
+        "fitting {} windows of 66.67 ms from the ground truth + N(0, {}) (σ/20 m on translation), trust region{}, `fit` preset:",
+        a.frames,
+        a.sigma,
+        if a.fast { " (fast setting)" } else { "" }
     );
     println!("{:>6} {:>7} {:>12} {:>12} {:>6} {:>9}", "window", "events", "MPJPE start", "MPJPE fit", "iters", "time");
     let (mut before, mut after, mut better, mut ms) = (0.0, 0.0, 0, vec![]);
