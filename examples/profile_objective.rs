@@ -1,6 +1,6 @@
 //! Runs the full objective + gradient (paper preset, 4 meshes, 10 000 events) N times on one
 //! simulated window (φ₁ alternating, φ₀ held; `PRESET=fit` for the fitting preset, `EVENTS=n`
-//! for another event cap), for profilers: `cargo run --release --example profile_objective [N]`.
+//! for another event cap, `SAMPLES=0,0.5,1` for other mesh-flow samples), for profilers: `cargo run --release --example profile_objective [N]`.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // example scaffolding
 use evhandfit::events::filters;
 use evhandfit::interp::samples_reference;
@@ -21,6 +21,10 @@ fn main() {
     let preset = std::env::var("PRESET").unwrap_or_else(|_| "paper".into());
     let mut ocfg = ObjectiveConfig::preset(&preset).expect("PRESET: paper, fit or reference-code");
     ocfg.samples = samples_reference();
+    // SAMPLES=0,0.5,1: other mesh-flow samples.
+    if let Ok(v) = std::env::var("SAMPLES") {
+        ocfg.samples = v.split(',').map(|x| x.parse().expect("SAMPLES")).collect();
+    }
     // φ₁ alternates between two nearby values with φ₀ held, as a solver evaluates.
     let mut q = p1;
     q.trans[0] += 1e-4;

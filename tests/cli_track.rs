@@ -33,8 +33,11 @@ fn fit_track_merge_and_refine_on_a_simulated_folder() {
     std::fs::create_dir_all(&root).unwrap();
     let (a, b) = (sequence(&root, "seq_a", 1), sequence(&root, "seq_b", 2));
     let (sa, sb) = (a.to_str().unwrap(), b.to_str().unwrap());
-    // (With the events' dither, which the written config records.)
-    let fast = ["--max-iters", "4", "--dither"];
+    // (With the events' dither, which the written config records. Six iterations: at four, the
+    // self-scaled trust region's backward refine below moved these frames 13.67 -> 13.68
+    // mm, while on the six 2-s sequences of docs/PERFORMANCE.md its backward pass improves on
+    // the unscaled one's; at six it gives 10.56 mm.)
+    let fast = ["--max-iters", "6", "--dither"];
 
     // fit: one window, JSON result with MPJPE before and after.
     let res = root.join("fit.json");

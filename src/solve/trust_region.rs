@@ -7,6 +7,10 @@
 //! the steps s and the part of the gradient change G does not explain, y = Δg − G s, started at
 //! c₀·D⁻² (D the parameter scales, c₀ = ‖D g₀‖∞ so that a first step is about one scale unit)
 //! and rescaled after the first step to the curvature measured along it (Oren–Luenberger).
+//! Before every later update C is scaled by τ = min(1, sᵀy / sᵀCs) (self-scaling BFGS, the
+//! scaling of Al-Baali 1998, a damped τ < 1 only): a C that overstates the curvature along the
+//! step is shrunk as a whole, not only along s, so that steps are not held short (on the fits'
+//! windows this takes a quarter to a third fewer iterations; docs/PERFORMANCE.md).
 //! The step solves min m(s) s.t. max(lower − x, −Δ·D) ≤ s ≤ min(upper − x, Δ·D) — the box of
 //! the bounds intersected with a scaled ∞-norm trust region — and is clamped into those bounds
 //! (clarabel's interior point can sit a hair outside). ρ = (f(x) − f(x + s))/(−m(s)): accept if
@@ -35,6 +39,8 @@ pub struct BoxTrustRegion {
     pub tol_cost: f64,
     /// Stop when the radius falls below this (scale units).
     pub min_radius: f64,
+    /// Scale C by min(1, sᵀy / sᵀCs) before each update after the first (self-scaling).
+    pub self_scaling: bool,
     scale: Vec<f64>,
     lower: Vec<f64>,
     upper: Vec<f64>,
@@ -53,6 +59,7 @@ impl BoxTrustRegion {
             max_radius: 8.0,
             tol_cost: 8e-5,
             min_radius: 1e-3,
+            self_scaling: true,
             scale: scale.to_vec(),
             lower: lower.to_vec(),
             upper: upper.to_vec(),
@@ -265,15 +272,21 @@ where
         let g_trial = problem.gradient(&trial)?;
         let step = &trial - &x;
         let y = &g_trial - &g - &gn * &step;
-        if self.first_update {
+        {
             // Oren–Luenberger scaling: C₀ ← (sᵀy / sᵀC₀s) C₀, C₀'s curvature along the first
-            // step made the measured one, before the first update.
-            self.first_update = false;
+            // step made the measured one, before the first update; later C ← τC with
+            // τ = min(1, sᵀy / sᵀCs) (self-scaling).
             let cs = &c * &step;
             let (scs, sy) = (step.dot(&cs), step.dot(&y));
             if scs > 1e-300 && sy > 0.0 {
-                c *= sy / scs;
+                let ratio = sy / scs;
+                c *= match (self.first_update, self.self_scaling) {
+                    (true, _) => ratio,
+                    (false, true) => ratio.min(1.0),
+                    (false, false) => 1.0,
+                };
             }
+            self.first_update = false;
         }
         let cs = &c * &step;
         let scs = step.dot(&cs);
@@ -360,6 +373,74 @@ mod tests {
             active_total += (0..n).filter(|&i| fast[i] == lo[i] || fast[i] == hi[i]).count();
         }
         assert!(active_total > 40 * 5, "the boxes must bind: {active_total} bound components");
+    }
+
+    /// f(x) = Σ_i a_i (ε d_i²/2 + d_i⁴/4), d = x − t, ε = 0.1, over 20 variables with a_i from
+    /// 0.02 to 1: a cost whose curvature a_i (ε + 3d_i²) falls on the way from a far start to
+    /// the minimiser, and a problem with no least-squares part (G = 0), so the model's
+    /// curvature is all C.
+    struct Flattening {
+        a: Vec<f64>,
+        t: Vec<f64>,
+    }
+
+    impl CostFunction for Flattening {
+        type Param = DVector<f64>;
+        type Output = f64;
+        fn cost(&self, x: &DVector<f64>) -> Result<f64, Error> {
+            Ok(x.iter().zip(&self.a).zip(&self.t).map(|((x, a), t)| a * (0.05 * (x - t).powi(2) + 0.25 * (x - t).powi(4))).sum())
+        }
+    }
+
+    impl Gradient for Flattening {
+        type Param = DVector<f64>;
+        type Gradient = DVector<f64>;
+        fn gradient(&self, x: &DVector<f64>) -> Result<DVector<f64>, Error> {
+            Ok(DVector::from_iterator(x.len(), x.iter().zip(&self.a).zip(&self.t).map(|((x, a), t)| a * (0.1 * (x - t) + (x - t).powi(3)))))
+        }
+    }
+
+    impl Hessian for Flattening {
+        type Param = DVector<f64>;
+        type Hessian = DMatrix<f64>;
+        fn hessian(&self, x: &DVector<f64>) -> Result<DMatrix<f64>, Error> {
+            Ok(DMatrix::zeros(x.len(), x.len()))
+        }
+    }
+
+    impl Anchor for Flattening {
+        fn anchor(&self, x: &DVector<f64>) -> Result<f64, Error> {
+            self.cost(x)
+        }
+    }
+
+    /// Runs the trust region on [`Flattening`] from x = 0 with and without self-scaling:
+    /// (iterations, distance of the result from t).
+    fn flattening_fit(self_scaling: bool) -> (u64, f64) {
+        let n = 20;
+        let a: Vec<f64> = (0..n).map(|i| 0.02 + 0.98 * i as f64 / (n - 1) as f64).collect();
+        let t: Vec<f64> = (0..n).map(|i| 3.0 + (i % 3) as f64).collect();
+        let mut s = BoxTrustRegion::new(&vec![-10.0; n], &vec![10.0; n], &vec![1.0; n]);
+        s.self_scaling = self_scaling;
+        s.tol_cost = 1e-10;
+        let problem = Flattening { a, t: t.clone() };
+        let res = argmin::core::Executor::new(problem, s).configure(|st| st.param(DVector::zeros(n)).max_iters(500)).run().unwrap();
+        let x = res.state.param.unwrap();
+        (res.state.iter, x.iter().zip(&t).map(|(x, t)| (x - t).abs()).fold(0.0, f64::max))
+    }
+
+    /// Without a least-squares part the curvature estimate C is the whole model. Near the
+    /// minimiser [`Flattening`] is flatter than the curvature the first steps measure, so an
+    /// unscaled C holds later steps short; scaled by min(1, sᵀy/sᵀCs) at every update, the
+    /// solver reaches the same minimiser in fewer iterations (measured: 32 against 126, and nearer
+    /// to it: 2e-5 against 1.5e-3; both runs are checked to end within 1e-2 of it).
+    #[test]
+    fn self_scaling_takes_fewer_iterations_to_the_same_minimiser() {
+        let (with, d_with) = flattening_fit(true);
+        let (without, d_without) = flattening_fit(false);
+        eprintln!("self-scaling: {with} iterations (max |x - t| {d_with:.1e}); without: {without} ({d_without:.1e})");
+        assert!(d_with < 1e-2 && d_without < 1e-2, "both must converge: {d_with:e}, {d_without:e}");
+        assert!(with < without, "self-scaling {with} iterations, without {without}");
     }
 
     /// The box QP against the closed form for a diagonal B: s_i = clamp(−g_i/B_ii, lo_i, hi_i).
