@@ -5,7 +5,8 @@
 //! dithers the events; `P0_SIGMA=s` perturbs φ₀ as well; `PRIOR=phi0|start` centres the
 //! motion prior, `PRIOR_WEIGHT=w` gives its start weight; `SAMPLES=0,0.5,1` sets the mesh-flow
 //! samples; `GESTURES=wave,grab,pinch,…` the scenes, at 0.4 and 0.45 m in turn;
-//! `PERTURB_SEED` the starts' noise).
+//! `PERTURB_SEED` the starts' noise; `NO_SELF_SCALING=1` the trust region without its
+//! curvature's self-scaling).
 #![allow(clippy::unwrap_used, clippy::expect_used)] // example scaffolding
 use evhandfit::metrics::{mpjpe_mm, RootInMean};
 use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
@@ -83,6 +84,8 @@ fn main() {
         if let Some(v) = env("PRIOR_WEIGHT") {
             cfg.prior_start_weight = v;
         }
+        // NO_SELF_SCALING=1: the trust region's curvature estimate unscaled (stop 21's fits).
+        cfg.tr_self_scaling = std::env::var("NO_SELF_SCALING").is_err();
         if let Some(v) = env("MAX_ITERS") {
             cfg.max_iters = v as u64;
         }

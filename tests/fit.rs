@@ -18,7 +18,8 @@ fn mpjpe(model: &HandModel, a: &HandParams, b: &HandParams) -> f64 {
 /// interpolates φ₀ → φ₁ linearly; at full speed the wave turns ≈ 0.45 rad within a window and
 /// the flow is no longer straight), σ = 0.16 (REFERENCE.md §9), φ₀ = the previous frame's
 /// ground truth, the `fit` objective preset; the trust region at its defaults and at the fast
-/// setting (`FitConfig::fast`: 3 mesh-flow samples, ≤ 1 500 events, radius ≥ 0.05, dither).
+/// setting (`FitConfig::fast`: 3 mesh-flow samples, ≤ 1 500 events, radius ≥ 0.05, dither),
+/// and at the fast setting without the self-scaling of the curvature estimate.
 #[test]
 fn trust_region_lowers_mpjpe_on_at_least_90_percent_of_windows_inside_the_limits() {
     let model = hand_model::builtin::load().unwrap();
@@ -35,8 +36,10 @@ fn trust_region_lowers_mpjpe_on_at_least_90_percent_of_windows_inside_the_limits
             (gesture, motion, sim)
         })
         .collect();
-    for (name, cfg) in [("defaults", default), ("fast setting", fast)] {
-        let (mut better, mut total, mut before, mut after, mut prev_total) = (0, 0, 0.0, 0.0, 0.0);
+    let unscaled = FitConfig { tr_self_scaling: false, ..fast.clone() };
+    let mut iterations = vec![];
+    for (name, cfg) in [("defaults", default), ("fast setting", fast), ("fast setting, unscaled curvature", unscaled)] {
+        let (mut better, mut total, mut before, mut after, mut prev_total, mut iters) = (0, 0, 0.0, 0.0, 0.0, 0);
         for (g, (gesture, motion, sim)) in scenes.iter().enumerate() {
             for k in 0..5 {
                 let (t0, t1) = (66_667 + k * 66_667, 133_334 + k * 66_667);
@@ -57,6 +60,7 @@ fn trust_region_lowers_mpjpe_on_at_least_90_percent_of_windows_inside_the_limits
                     r.iterations
                 );
                 prev_total += prev;
+                iters += r.iterations;
                 better += (a < b) as usize;
                 total += 1;
                 before += b;
@@ -64,16 +68,20 @@ fn trust_region_lowers_mpjpe_on_at_least_90_percent_of_windows_inside_the_limits
             }
         }
         eprintln!(
-            "{name}: improved {better}/{total}, mean MPJPE {:.2} -> {:.2} mm (previous frame {:.2})",
+            "{name}: improved {better}/{total}, mean MPJPE {:.2} -> {:.2} mm (previous frame {:.2}), {iters} iterations",
             before / total as f64,
             after / total as f64,
             prev_total / total as f64
         );
+        iterations.push(iters);
         assert!(better * 10 >= total * 9, "{name}: improved {better}/{total}");
         // The events carry information beyond the motion prior: the fits also beat holding
         // the previous frame (what the prior alone would give).
         assert!(after < prev_total, "{name}: fits {after:.1} vs previous frame {prev_total:.1} (sums, mm)");
     }
+    // The self-scaled curvature estimate (`tr_self_scaling`, the default) takes fewer
+    // iterations than the unscaled one over these windows.
+    assert!(iterations[1] < iterations[2], "iterations: self-scaled {}, unscaled {}", iterations[1], iterations[2]);
 }
 
 /// Adam with the paper's protocol stops at the first iteration whose |ΔL| ≤ 8e−5 (or at 100):

@@ -37,6 +37,10 @@ pub struct SolveArgs {
     /// 0.001, 0.05 for about half the iterations at some accuracy).
     #[arg(long)]
     pub tr_min_radius: Option<f64>,
+    /// The trust region without the self-scaling of its curvature estimate (the fits of stop
+    /// 21 and before; docs/PERFORMANCE.md, "Self-scaled curvature").
+    #[arg(long)]
+    pub tr_no_self_scaling: bool,
     /// λ_CM.
     #[arg(long)]
     pub lambda_cm: Option<f64>,
@@ -150,6 +154,7 @@ impl SolveArgs {
             }
             c.fit.tr_min_radius = r;
         }
+        c.fit.tr_self_scaling &= !self.tr_no_self_scaling;
         c.fit.fix_shape |= self.fix_shape;
         if let Some(p) = self.prior_centre {
             c.fit.prior_centre = p;
@@ -298,5 +303,9 @@ mod tests {
         assert_eq!((paper.fit.objective.lambda_edge, paper.fit.objective.event_cap), (0.2, 1500));
         let bad = SolveArgs { samples: Some(vec![0.0, 0.7, 0.7, 1.0]), ..SolveArgs::default() }.track_config().unwrap_err();
         assert!(format!("{bad:#}").contains("strictly ascending"), "{bad:#}");
+        // Self-scaling is on unless turned off, with or without --fast.
+        assert!(fast.fit.tr_self_scaling && FitConfig::default().tr_self_scaling);
+        let off = SolveArgs { fast: true, tr_no_self_scaling: true, ..SolveArgs::default() }.track_config().unwrap();
+        assert_eq!(off.fit, FitConfig { tr_self_scaling: false, ..FitConfig::default().fast() });
     }
 }

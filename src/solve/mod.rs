@@ -112,6 +112,9 @@ pub struct FitConfig {
     /// ([`parameter_scales`]: 0.001 = 10 µm of translation, 0.1 mrad of rotation). 0.05 stops
     /// at half the iterations, for 1–6 mm of accuracy (docs/PERFORMANCE.md, "Fitting").
     pub tr_min_radius: f64,
+    /// The trust region scales its curvature estimate by min(1, sᵀy/sᵀCs) before each update
+    /// ([`trust_region::BoxTrustRegion::self_scaling`]; off: the fits of stop 21 and before).
+    pub tr_self_scaling: bool,
     /// Adam's step size.
     pub adam_lr: f64,
     /// Hold the shape at its initial value.
@@ -138,6 +141,7 @@ impl Default for FitConfig {
             max_iters: 100,
             tol_cost: 8e-5,
             tr_min_radius: 1e-3,
+            tr_self_scaling: true,
             adam_lr: 0.005,
             fix_shape: false,
             prior_centre: PriorCentre::Auto,
@@ -365,6 +369,7 @@ pub fn fit_window_with(
             let mut s = trust_region::BoxTrustRegion::new(&bounds.lower, &bounds.upper, &parameter_scales());
             s.tol_cost = cfg.tol_cost;
             s.min_radius = cfg.tr_min_radius;
+            s.self_scaling = cfg.tr_self_scaling;
             let res = Executor::new(&problem, s)
                 .configure(|st| st.param(x0.clone()).max_iters(cfg.max_iters))
                 .add_observer(trace.clone(), ObserverMode::Always)
