@@ -82,6 +82,9 @@ pub struct NoiseArgs {
     /// Our rows' trust-region smallest radius (default 0.001; 0.05: about half the iterations).
     #[arg(long)]
     pub tr_min_radius: Option<f64>,
+    /// Our rows' trust region without the self-scaling of its curvature estimate (stop 21's).
+    #[arg(long)]
+    pub tr_no_self_scaling: bool,
     /// Our rows' event cap per window (default: the `fit` preset's 10 000).
     #[arg(long)]
     pub event_cap: Option<usize>,
@@ -120,6 +123,9 @@ pub struct FlowArgs {
     /// The fit's trust-region smallest radius (default 0.001; 0.05: about half the iterations).
     #[arg(long)]
     pub tr_min_radius: Option<f64>,
+    /// The fit's trust region without the self-scaling of its curvature estimate (stop 21's).
+    #[arg(long)]
+    pub tr_no_self_scaling: bool,
     /// The fit's event cap per window (default: the `fit` preset's 10 000).
     #[arg(long)]
     pub event_cap: Option<usize>,
@@ -212,6 +218,12 @@ fn noise_config(a: &NoiseArgs, study: &str) -> Result<NoiseConfig> {
         for r in cfg.rows.iter_mut().filter(|r| r.name.starts_with("ours")) {
             r.fit.tr_min_radius = m;
             r.name += &format!(" [radius ≥ {m}]");
+        }
+    }
+    if a.tr_no_self_scaling {
+        for r in cfg.rows.iter_mut().filter(|r| r.name.starts_with("ours")) {
+            r.fit.tr_self_scaling = false;
+            r.name += " [unscaled curvature]";
         }
     }
     if let Some(n) = a.event_cap {
@@ -369,6 +381,7 @@ fn run_flow(a: &FlowArgs) -> Result<()> {
     if let Some(m) = a.tr_min_radius {
         cfg.fit.tr_min_radius = min_radius(m)?;
     }
+    cfg.fit.tr_self_scaling &= !a.tr_no_self_scaling;
     if let Some(n) = a.event_cap {
         cfg.fit.objective.event_cap = event_cap(n)?;
     }
