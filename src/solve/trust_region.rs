@@ -7,10 +7,11 @@
 //! the steps s and the part of the gradient change G does not explain, y = Δg − G s, started at
 //! c₀·D⁻² (D the parameter scales, c₀ = ‖D g₀‖∞ so that a first step is about one scale unit)
 //! and rescaled after the first step to the curvature measured along it (Oren–Luenberger).
-//! Before every later update C is scaled by τ = min(1, sᵀy / sᵀCs) (self-scaling BFGS, the
-//! scaling of Al-Baali 1998, a damped τ < 1 only): a C that overstates the curvature along the
-//! step is shrunk as a whole, not only along s, so that steps are not held short (on the fits'
-//! windows this takes a quarter to a third fewer iterations; docs/PERFORMANCE.md).
+//! Before every later update C is scaled by τ = min(1, sᵀy / sᵀCs) (self-scaling BFGS with
+//! Al-Baali's 1998 τ, which only shrinks C): a C that overstates the curvature along the step
+//! is shrunk as a whole, not only along s, so that steps are not held short. With the fast
+//! setting this takes a quarter to a third fewer iterations, 6–35 % across the studies
+//! (docs/PERFORMANCE.md, "Self-scaled curvature", also where it is less accurate).
 //! The step solves min m(s) s.t. max(lower − x, −Δ·D) ≤ s ≤ min(upper − x, Δ·D) — the box of
 //! the bounds intersected with a scaled ∞-norm trust region — and is clamped into those bounds
 //! (clarabel's interior point can sit a hair outside). ρ = (f(x) − f(x + s))/(−m(s)): accept if
