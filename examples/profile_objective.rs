@@ -1,6 +1,7 @@
 //! Runs the full objective + gradient (paper preset, 4 meshes, 10 000 events) N times on one
 //! simulated window (φ₁ alternating, φ₀ held; `PRESET=fit` for the fitting preset, `EVENTS=n`
-//! for another event cap, `SAMPLES=0,0.5,1` for other mesh-flow samples), for profilers: `cargo run --release --example profile_objective [N]`.
+//! for another event cap, `SAMPLES=0,0.5,1` for other mesh-flow samples), for profilers:
+//! `cargo run --release --example profile_objective [N]`.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // example scaffolding
 use evhandfit::events::filters;
 use evhandfit::interp::samples_reference;
