@@ -52,7 +52,7 @@ fn mesh_flow_and_adjoint(b: Bencher) {
     let w = s.events.as_window();
     let mut mf = MeshFlow::compute(&s.model, &s.cfg.camera, &s.p0, &s.p1, &flow_cfg());
     let mut sc = CmScratch::default();
-    cm_in(&w, s.t0, s.t1, &mf.field, Focus::Variance, None, None, &mut sc);
+    cm_in(&w, s.t0, s.t1, &mf.field, Focus::Variance, None, None, 1, &mut sc);
     let grad = sc.grad.clone();
     let ends = alternating(&s.p1);
     let mut k = 0;

@@ -5,7 +5,8 @@
 //! dithers the events; `P0_SIGMA=s` perturbs φ₀ as well; `PRIOR=phi0|start` centres the
 //! motion prior, `PRIOR_WEIGHT=w` gives its start weight; `SAMPLES=0,0.5,1` sets the mesh-flow
 //! samples; `GESTURES=wave,grab,pinch,…` the scenes, at 0.4 and 0.45 m in turn;
-//! `PERTURB_SEED` the starts' noise; `NO_SELF_SCALING=1` the trust region without its
+//! `IWE_SCALE=s` the CM term's IWE grid (s × s-pixel cells); `PERTURB_SEED` the starts' noise; `SCENE_SEED` the scenes' motion and events (default 20:
+//! scene g is seeded SCENE_SEED + g); `NO_SELF_SCALING=1` the trust region without its
 //! curvature's self-scaling).
 #![allow(clippy::unwrap_used, clippy::expect_used)] // example scaffolding
 use evhandfit::metrics::{mpjpe_mm, RootInMean};
@@ -27,14 +28,16 @@ fn main() {
     let per_scene = n.div_ceil(gestures.len());
     // PERTURB_SEED=s: the starts' noise seeds s + window (default 8840).
     let perturb_seed: u64 = std::env::var("PERTURB_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(8840);
+    // SCENE_SEED=s: scene g's motion and simulation seeded s + g (default 20).
+    let scene_seed: u64 = std::env::var("SCENE_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(20);
     let seconds = (0.15 + (per_scene + 1) as f64 * 0.066_667).max(1.0);
     let scenes: Vec<(Motion, evhandfit::sim::Simulation)> = gestures
         .iter()
         .enumerate()
         .map(|(g, &gesture)| {
             let dist = if g % 2 == 0 { 0.4 } else { 0.45 };
-            let motion = Motion::new(&model, gesture, speed, dist, seconds, 20 + g as u64);
-            let sim = simulate(&model, &motion, &sc, seconds, 20 + g as u64);
+            let motion = Motion::new(&model, gesture, speed, dist, seconds, scene_seed + g as u64);
+            let sim = simulate(&model, &motion, &sc, seconds, scene_seed + g as u64);
             (motion, sim)
         })
         .collect();
@@ -74,6 +77,9 @@ fn main() {
         }
         if std::env::var("REF_SAMPLES").is_ok() {
             cfg.objective.samples = evhandfit::interp::samples_reference();
+        }
+        if let Some(v) = env("IWE_SCALE") {
+            cfg.objective.iwe_scale = v as usize;
         }
         if let Ok(v) = std::env::var("SAMPLES") {
             cfg.objective.samples = v.split(',').map(|x| x.parse().unwrap()).collect();

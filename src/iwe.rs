@@ -93,8 +93,22 @@ pub fn warp_and_vote(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64, 
 /// The voting cell (⌊x′⌋, ⌊y′⌋) of every event: what one evaluation freezes.
 /// `offset`: each event's dither δ ([`dither`]), or `None`.
 pub fn voting_cells(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64, offset: Option<&[[f64; 2]]>) -> Vec<[f64; 2]> {
+    voting_cells_scaled(w, tt, flow, t_ref, offset, 1)
+}
+
+/// [`voting_cells`] on a grid of `scale` × `scale` pixel cells ([`SparseIwe::vote_pair_scaled`]):
+/// (⌊x′/s⌋, ⌊y′/s⌋).
+pub fn voting_cells_scaled(
+    w: &Window<'_>,
+    tt: &[f64],
+    flow: &[[f64; 2]],
+    t_ref: f64,
+    offset: Option<&[[f64; 2]]>,
+    scale: usize,
+) -> Vec<[f64; 2]> {
     let d = |i: usize| offset.map_or([0.0; 2], |o| o[i]);
-    (0..w.len()).map(|i| warped(w.x[i], w.y[i], d(i), tt[i], flow[i], t_ref).map(f64::floor)).collect()
+    let k = 1.0 / scale.max(1) as f64;
+    (0..w.len()).map(|i| warped(w.x[i], w.y[i], d(i), tt[i], flow[i], t_ref).map(|u| (u * k).floor())).collect()
 }
 
 /// How an event voted (see [`SparseIwe`]).
@@ -133,6 +147,8 @@ pub struct SparseIwe {
     frac: Vec<[f64; 2]>,
     /// Per channel: Σ I, Σ I² of the last vote.
     sums: [[f64; 2]; 2],
+    /// 1/s of the last vote: positions voted at x′/s on a grid s times coarser.
+    inv_scale: f64,
     /// `touched[..n_touched]`: the flat index of every pixel the last vote wrote while it held
     /// 0, in the order of the writes: each pixel it wrote is there (a pixel written a 0
     /// weight, or back at 0 after a write, may be there more than once), so clearing, the
@@ -155,6 +171,7 @@ impl Default for SparseIwe {
             cell: vec![],
             frac: vec![],
             sums: [[0.0; 2]; 2],
+            inv_scale: 1.0,
             touched: vec![],
             n_touched: 0,
             support: Default::default(),
@@ -335,20 +352,43 @@ impl SparseIwe {
         cells: Option<[&[[f64; 2]]; 2]>,
         offset: Option<&[[f64; 2]]>,
     ) {
+        Self::vote_pair_scaled(imgs, w, tt, flow, width, height, cells, offset, 1)
+    }
+
+    /// [`SparseIwe::vote_pair`] on a grid `scale` times coarser: each warped position x′ votes
+    /// at x′/s into a ⌈W/s⌉×⌈H/s⌉ image (s = 1: the pixel grid).
+    #[allow(clippy::too_many_arguments)]
+    pub fn vote_pair_scaled(
+        imgs: &mut [SparseIwe; 2],
+        w: &Window<'_>,
+        tt: &[f64],
+        flow: &[[f64; 2]],
+        width: usize,
+        height: usize,
+        cells: Option<[&[[f64; 2]]; 2]>,
+        offset: Option<&[[f64; 2]]>,
+        scale: usize,
+    ) {
         let n = w.len();
         let [fw, bw] = imgs;
-        let (mut a, mut b) = (fw.begin(n, width, height), bw.begin(n, width, height));
+        let s = scale.max(1);
+        let (gw, gh) = (width.div_ceil(s), height.div_ceil(s));
+        let k = 1.0 / s as f64;
+        fw.inv_scale = k;
+        bw.inv_scale = k;
+        let (mut a, mut b) = (fw.begin(n, gw, gh), bw.begin(n, gw, gh));
         let (xs, ys, ps, tt, flow) = (&w.x[..n], &w.y[..n], &w.p[..n], &tt[..n], &flow[..n]);
         let (c0, c1) = (cells.map(|c| c[0]), cells.map(|c| c[1]));
+        let sc = |p: [f64; 2]| [p[0] * k, p[1] * k];
         // One loop per case, so that the loop without a dither has no per-event test for it.
         match offset {
             Some(o) => {
-                a.place(c0, |i| warped(xs[i], ys[i], o[i], tt[i], flow[i], 1.0));
-                b.place(c1, |i| warped(xs[i], ys[i], o[i], tt[i], flow[i], 0.0));
+                a.place(c0, |i| sc(warped(xs[i], ys[i], o[i], tt[i], flow[i], 1.0)));
+                b.place(c1, |i| sc(warped(xs[i], ys[i], o[i], tt[i], flow[i], 0.0)));
             }
             None => {
-                a.place(c0, |i| warped(xs[i], ys[i], [0.0; 2], tt[i], flow[i], 1.0));
-                b.place(c1, |i| warped(xs[i], ys[i], [0.0; 2], tt[i], flow[i], 0.0));
+                a.place(c0, |i| sc(warped(xs[i], ys[i], [0.0; 2], tt[i], flow[i], 1.0)));
+                b.place(c1, |i| sc(warped(xs[i], ys[i], [0.0; 2], tt[i], flow[i], 0.0)));
             }
         }
         for (i, &on) in ps.iter().enumerate() {
@@ -375,6 +415,7 @@ impl SparseIwe {
         delta: impl Fn(usize) -> [f64; 2],
     ) {
         let n = w.len();
+        self.inv_scale = 1.0;
         let mut voter = self.begin(n, width, height);
         let (xs, ys, ps, tt, flow) = (&w.x[..n], &w.y[..n], &w.p[..n], &tt[..n], &flow[..n]);
         voter.place(cells, |i| warped(xs[i], ys[i], delta(i), tt[i], flow[i], t_ref));
@@ -554,7 +595,7 @@ impl SparseIwe {
         let [fu, fv] = self.frac[i];
         let du = (1.0 - fv) * d[0] + fv * d[1];
         let dv = (1.0 - fu) * d[2] + fu * d[3];
-        let s = t_ref - tt;
+        let s = (t_ref - tt) * self.inv_scale;
         [s * du, s * dv]
     }
 }

@@ -22,8 +22,8 @@ pub struct SolveArgs {
     /// Solver: `trust-region` (default), `adam`, `lbfgs`.
     #[arg(long)]
     pub solver: Option<SolverKind>,
-    /// The fast setting, ≤ 8.3 ms per frame: `--samples 0,0.5,1 --event-cap 1500
-    /// --tr-min-radius 0.05 --dither` (those flags, given as well, override it;
+    /// The fast setting, for ≤ 8.3 ms per frame: `--samples 0,0.5,1 --event-cap 1500
+    /// --tr-min-radius 0.05 --dither --iwe-scale 3` (those flags, given as well, override it;
     /// docs/PERFORMANCE.md).
     #[arg(long)]
     pub fast: bool,
@@ -62,6 +62,11 @@ pub struct SolveArgs {
     /// (`0,0.3333,0.6667,1`).
     #[arg(long, value_delimiter = ',')]
     pub samples: Option<Vec<f64>>,
+    /// The CM term's IWE grid in pixels per cell side (default 1, the pixel grid): `3` votes the
+    /// warped events into 3 × 3-pixel cells, which fits capped windows of fast motion better
+    /// (docs/PERFORMANCE.md, "A coarser IWE grid").
+    #[arg(long)]
+    pub iwe_scale: Option<usize>,
     /// Warp each event from a seeded position within its pixel (sub-pixel dither): lets fits
     /// started at zero motion (`--init previous`) move (docs/RESULTS.md).
     #[arg(long)]
@@ -136,6 +141,12 @@ impl SolveArgs {
         }
         if let Some(c) = &self.samples {
             o.samples.clone_from(c);
+        }
+        if let Some(s) = self.iwe_scale {
+            o.iwe_scale = s;
+        }
+        if o.iwe_scale == 0 {
+            bail!("iwe_scale must be ≥ 1 (pixels per IWE cell side)");
         }
         evhandfit::interp::check_samples(&o.samples).map_err(|e| anyhow::anyhow!("mesh-flow samples: {e}"))?;
         o.dither |= self.dither;
@@ -307,5 +318,15 @@ mod tests {
         assert!(fast.fit.tr_self_scaling && FitConfig::default().tr_self_scaling);
         let off = SolveArgs { fast: true, tr_no_self_scaling: true, ..SolveArgs::default() }.track_config().unwrap();
         assert_eq!(off.fit, FitConfig { tr_self_scaling: false, ..FitConfig::default().fast() });
+        // The IWE grid: 3 × 3 cells with --fast, 1 by default, a flag overrides both; 0 is
+        // refused with the setting's name.
+        assert_eq!((fast.fit.objective.iwe_scale, FitConfig::default().objective.iwe_scale), (3, 1));
+        let fine = SolveArgs { fast: true, iwe_scale: Some(1), ..SolveArgs::default() }.track_config().unwrap();
+        assert_eq!(
+            fine.fit.objective,
+            evhandfit::objective::total::ObjectiveConfig { iwe_scale: 1, ..FitConfig::default().fast().objective }
+        );
+        let zero = SolveArgs { iwe_scale: Some(0), ..SolveArgs::default() }.track_config().unwrap_err();
+        assert!(format!("{zero:#}").contains("iwe_scale"), "{zero:#}");
     }
 }

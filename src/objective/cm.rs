@@ -29,7 +29,7 @@ pub struct CmValue {
 
 /// L_CM of the events under a given flow field, and ∂L/∂F(x) per pixel.
 pub fn cm_from_field(w: &Window<'_>, t0: i64, t1: i64, field: &FlowField, focus: Focus) -> (CmValue, Vec<[f64; 2]>) {
-    cm_from_field_in(w, t0, t1, field, focus, None, None)
+    cm_from_field_in(w, t0, t1, field, focus, None, None, 1)
 }
 
 /// The per-event flow: the field at each event's pixel.
@@ -38,8 +38,9 @@ pub fn event_flow(w: &Window<'_>, field: &FlowField) -> Vec<[f64; 2]> {
 }
 
 /// [`cm_from_field`] with the voting cells of the forward and backward IWE given (see
-/// [`crate::iwe::SparseIwe::vote`]), and the events dithered with this seed ([`dither`]) or
-/// not.
+/// [`crate::iwe::SparseIwe::vote`]), the events dithered with this seed ([`dither`]) or
+/// not, on an IWE grid of `scale` × `scale` pixel cells ([`cm_in`]).
+#[allow(clippy::too_many_arguments)]
 pub fn cm_from_field_in(
     w: &Window<'_>,
     t0: i64,
@@ -48,9 +49,10 @@ pub fn cm_from_field_in(
     focus: Focus,
     cells: Option<&[Vec<[f64; 2]>; 2]>,
     dither_seed: Option<u64>,
+    scale: usize,
 ) -> (CmValue, Vec<[f64; 2]>) {
     let mut sc = CmScratch::default();
-    let v = cm_in(w, t0, t1, field, focus, cells, dither_seed, &mut sc);
+    let v = cm_in(w, t0, t1, field, focus, cells, dither_seed, scale, &mut sc);
     let mut grad = vec![[0.0f64; 2]; field.flow.len()];
     for &(k, g) in &sc.grad {
         grad[k as usize] = g;
@@ -201,8 +203,10 @@ enum FocusGradient {
 
 /// L_CM of the events under a given flow field, with ∂L/∂F left in `sc.grad` (sparse) and the
 /// two IWEs in `sc.iwe`; the events warped from their pixel centres, or from their dithered
-/// positions with `dither_seed` ([`dither`]). O(events) for the variance; the other focus
-/// measures sweep the image.
+/// positions with `dither_seed` ([`dither`]), voted on a grid of `scale` × `scale` pixel cells
+/// (1: the pixels; x′ votes at x′/s, and the focus f_s of the coarse image enters as
+/// f_s·N_s/N, N_s its cells, N the image's pixels). O(events) for the variance; the other
+/// focus measures sweep the image.
 #[allow(clippy::too_many_arguments)]
 pub fn cm_in(
     w: &Window<'_>,
@@ -212,6 +216,7 @@ pub fn cm_in(
     focus: Focus,
     cells: Option<&[Vec<[f64; 2]>; 2]>,
     dither_seed: Option<u64>,
+    scale: usize,
     sc: &mut CmScratch,
 ) -> CmValue {
     let (width, height) = (field.width, field.height);
@@ -243,7 +248,7 @@ pub fn cm_in(
         let CmScratch { ev_t, ev_x, ev_y, ev_p, tt, offset, flow, iwe, .. } = &mut *sc;
         let ordered = Window { t: ev_t, x: ev_x, y: ev_y, p: ev_p, width: w.width, height: w.height };
         let offset = (!offset.is_empty()).then_some(&offset[..]);
-        SparseIwe::vote_pair(iwe, &ordered, tt, flow, width, height, cells.as_ref().map(|c| [&c[0][..], &c[1][..]]), offset);
+        SparseIwe::vote_pair_scaled(iwe, &ordered, tt, flow, width, height, cells.as_ref().map(|c| [&c[0][..], &c[1][..]]), offset, scale);
     }
     let mut f = [0.0; 2];
     for (slot, t_ref) in [(0usize, 1.0), (1, 0.0)] {
@@ -258,7 +263,11 @@ pub fn cm_in(
             let (value, gi) = focus_with_gradient(&img.iwe, focus);
             (value, FocusGradient::Image(gi))
         };
-        f[slot] = value;
+        // A coarser grid's focus is weighted by r = N_s/N, so that its balance with the prior
+        // stays that of the pixel grid's (for the variance, r·∂Var_s/∂I = (I − μ)/N).
+        let np = img.iwe.width * img.iwe.height;
+        let r = if np == plane { 1.0 } else { np as f64 / plane as f64 };
+        f[slot] = if np == plane { value } else { value * r };
         let inv_n = 1.0 / plane as f64;
         // L = −f: ∂L/∂F_i = −∂f/∂F_i, accumulated at the event's pixel; only events on the
         // hand (where the flow has a derivative) need the voting adjoint.
@@ -267,7 +276,7 @@ pub fn cm_in(
             if slot_covered[j] {
                 let g = match &gradient {
                     FocusGradient::Variance(mu) => img.variance_event_adjoint(i, tt[i], t_ref, *mu, inv_n),
-                    FocusGradient::Image(gi) => img.event_adjoint(i, tt[i], t_ref, &|q| gi.data[q]),
+                    FocusGradient::Image(gi) => img.event_adjoint(i, tt[i], t_ref, &|q| r * gi.data[q]),
                 };
                 slot_grad[j][0] -= g[0];
                 slot_grad[j][1] -= g[1];
@@ -322,11 +331,12 @@ mod tests {
     /// differences (h = 1e-7) in random directions of (φ₀, φ₁). Bound: 1e-6 relative to
     /// |∇L|·|direction|. (Without frozen cells the comparison fails for motions with a zero
     /// flow component: every event then sits on a cell boundary in that axis, where the
-    /// IWE's derivative is one-sided.) With and without the events' dither.
+    /// IWE's derivative is one-sided.) With and without the events' dither, on the pixel grid
+    /// and on a grid of 3 × 3 pixel cells.
     #[test]
     fn cm_gradient_matches_central_differences() {
-        for seed in [None, Some(7)] {
-            cm_gradient_matches_central_differences_with(seed);
+        for (seed, scale) in [(None, 1), (Some(7), 1), (None, 3), (Some(7), 3)] {
+            cm_gradient_matches_central_differences_with(seed, scale);
         }
     }
 
@@ -345,7 +355,7 @@ mod tests {
             let mut field = FlowField::zeros(width, height);
             field.flow.iter_mut().for_each(|f| *f = [eps, 0.5 * eps]);
             field.covered.iter_mut().for_each(|c| *c = true);
-            cm_from_field_in(&w, t0, t1, &field, Focus::Variance, None, seed).0.loss
+            cm_from_field_in(&w, t0, t1, &field, Focus::Variance, None, seed, 1).0.loss
         };
         const H: f64 = 1e-3;
         for seed in [None, Some(3)] {
@@ -369,8 +379,8 @@ mod tests {
         let reversed = w.to_stream().select((0..w.len()).rev());
         let mf = MeshFlow::compute(&model, &cfg.camera, &motion.params_at(0.1), &motion.params_at(0.166667), &MeshFlowConfig::default());
         for seed in [None, Some(5)] {
-            let (a, ga) = cm_from_field_in(&w, t0, t1, &mf.field, Focus::Variance, None, seed);
-            let (b, gb) = cm_from_field_in(&reversed.as_window(), t0, t1, &mf.field, Focus::Variance, None, seed);
+            let (a, ga) = cm_from_field_in(&w, t0, t1, &mf.field, Focus::Variance, None, seed, 1);
+            let (b, gb) = cm_from_field_in(&reversed.as_window(), t0, t1, &mf.field, Focus::Variance, None, seed, 1);
             assert!((a.loss - b.loss).abs() <= 1e-12 * a.loss.abs(), "{seed:?}: {} vs {}", a.loss, b.loss);
             let scale = ga.iter().flatten().fold(0.0f64, |m, x| m.max(x.abs()));
             assert!(scale > 0.0);
@@ -378,7 +388,7 @@ mod tests {
         }
     }
 
-    fn cm_gradient_matches_central_differences_with(seed: Option<u64>) {
+    fn cm_gradient_matches_central_differences_with(seed: Option<u64>, scale: usize) {
         let (model, motion, cfg, sim) = simulated(Gesture::SwipeRight);
         let (t0, t1) = WINDOW;
         let w = sim.events.window(t0, t1);
@@ -386,7 +396,7 @@ mod tests {
         let (p0, p1) = (motion.params_at(0.1), motion.params_at(0.166667));
         let fcfg = MeshFlowConfig::default();
         let mf = MeshFlow::compute(&model, &cfg.camera, &p0, &p1, &fcfg);
-        let (value, gf) = cm_from_field_in(&w, t0, t1, &mf.field, Focus::Variance, None, seed);
+        let (value, gf) = cm_from_field_in(&w, t0, t1, &mf.field, Focus::Variance, None, seed, scale);
         let (g0, g1) = mf.adjoint(&model, &gf);
         let norm = g0.iter().chain(&g1).map(|x| x * x).sum::<f64>().sqrt();
         assert!(value.loss < 0.0 && norm > 0.0);
@@ -394,7 +404,7 @@ mod tests {
         let tt = normalised_times(&w, t0, t1);
         let flow = event_flow(&w, &mf.field);
         let offset: Option<Vec<[f64; 2]>> = seed.map(|s| (0..w.len()).map(|i| dither(w.t[i], w.x[i], w.y[i], w.p[i], s)).collect());
-        let cells = [1.0, 0.0].map(|t_ref| crate::iwe::voting_cells(&w, &tt, &flow, t_ref, offset.as_deref()));
+        let cells = [1.0, 0.0].map(|t_ref| crate::iwe::voting_cells_scaled(&w, &tt, &flow, t_ref, offset.as_deref(), scale));
         let mut g = XorShift::new(9);
         const H: f64 = 1e-7;
         for trial in 0..6 {
@@ -404,11 +414,14 @@ mod tests {
                 let a: Vec<f64> = p0.to_vec().iter().zip(&dir[..NUM_PARAMS]).map(|(x, d)| x + s * d).collect();
                 let b: Vec<f64> = p1.to_vec().iter().zip(&dir[NUM_PARAMS..]).map(|(x, d)| x + s * d).collect();
                 let field = mf.frozen(&model, &HandParams::try_from_slice(&a).unwrap(), &HandParams::try_from_slice(&b).unwrap(), &fcfg);
-                cm_from_field_in(&w, t0, t1, &field, Focus::Variance, Some(&cells), seed).0.loss
+                cm_from_field_in(&w, t0, t1, &field, Focus::Variance, Some(&cells), seed, scale).0.loss
             };
             let fd = (at(H) - at(-H)) / (2.0 * H);
             let an: f64 = g0.iter().chain(&g1).zip(&dir).map(|(a, b)| a * b).sum();
-            assert!((fd - an).abs() < 1e-6 * norm * dn, "{seed:?}, trial {trial}: analytic {an:e} fd {fd:e} (|∇L| {norm:e})");
+            assert!(
+                (fd - an).abs() < 1e-6 * norm * dn,
+                "{seed:?}, scale {scale}, trial {trial}: analytic {an:e} fd {fd:e} (|∇L| {norm:e})"
+            );
         }
     }
 }

@@ -57,6 +57,12 @@ pub struct ObjectiveConfig {
     /// the CM term's forward IWE). Off in every preset (the paper's objective); it removes the
     /// objective's cusp at zero motion, where fits from a held start stop (docs/RESULTS.md).
     pub dither: bool,
+    /// The CM term's IWE grid: cells of s × s pixels (1: the pixel grid, every preset). Each
+    /// warped position x′ votes at x′/s, and the focus is taken over the coarse image, weighted
+    /// by its cell count over the image's pixel count. A coarser grid gathers the votes of few
+    /// events (a capped window) into fewer, fuller cells: a smoother contrast with a wider basin
+    /// (docs/PERFORMANCE.md, "A coarser IWE grid").
+    pub iwe_scale: usize,
 }
 
 /// The default is the `fit` preset (what `fit`, `track` and `refine` use); a config file's
@@ -84,6 +90,7 @@ impl ObjectiveConfig {
             event_cap: 10_000,
             seed: 0,
             dither: false,
+            iwe_scale: 1,
         }
     }
 
@@ -361,11 +368,11 @@ pub fn objective_with_gradient_in(
     sc.baseline = None;
     if cfg.lambda_cm != 0.0 {
         let (a, b) = if cfg.flow == FlowRepr::Mesh {
-            cm = cm_in(&w, t0, t1, &mf.field, cfg.focus, None, cfg.dither.then_some(cfg.seed), &mut sc.cm);
+            cm = cm_in(&w, t0, t1, &mf.field, cfg.focus, None, cfg.dither.then_some(cfg.seed), cfg.iwe_scale, &mut sc.cm);
             mf.adjoint_sparse_with(model, &sc.cm.grad, sc.phi0_gradient)
         } else {
             let bf = BaselineFlow::compute(model, cam, p0, p1, cfg.flow, &cfg.samples);
-            cm = cm_in(&w, t0, t1, &bf.field, cfg.focus, None, cfg.dither.then_some(cfg.seed), &mut sc.cm);
+            cm = cm_in(&w, t0, t1, &bf.field, cfg.focus, None, cfg.dither.then_some(cfg.seed), cfg.iwe_scale, &mut sc.cm);
             let g = bf.adjoint_sparse(&model.faces, &sc.cm.grad);
             sc.baseline = Some(bf);
             g
@@ -397,8 +404,9 @@ pub fn objective_with_gradient_in(
     } else if needs_flow && cfg.lambda_edge != 0.0 {
         sc.corr.clear();
         // The edge IWE is the forward IWE of the window's events (the CM term's, when it ran);
-        // the reference code builds it from the latest 30 % of them.
-        let iwe: &SparseIwe = if cfg.edge.form != EdgeForm::IweToVertexReference && cfg.lambda_cm != 0.0 {
+        // the reference code builds it from the latest 30 % of them, and on the pixel grid
+        // when the CM term's is coarser.
+        let iwe: &SparseIwe = if cfg.edge.form != EdgeForm::IweToVertexReference && cfg.lambda_cm != 0.0 && cfg.iwe_scale <= 1 {
             &sc.cm.iwe[0]
         } else {
             let we = if cfg.edge.form == EdgeForm::IweToVertexReference { w.slice_from(w.len() - w.len() * 3 / 10) } else { w };

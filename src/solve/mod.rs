@@ -156,12 +156,15 @@ impl Default for FitConfig {
 impl FitConfig {
     /// The fast setting (`--fast`; docs/PERFORMANCE.md, "Three mesh-flow samples: the fast
     /// setting"): these settings with 3 mesh-flow samples {0, ½, 1}, at most 1 500 events, the
-    /// trust region stopped at radius 0.05 and the events dithered within their pixels (without
-    /// the dither, starts without motion stay where they are at this event cap).
+    /// trust region stopped at radius 0.05, the events dithered within their pixels (without
+    /// the dither, starts without motion stay where they are at this event cap) and voted into
+    /// 3 × 3-pixel IWE cells (the capped events of fast windows fill the pixel grid too thinly;
+    /// "A coarser IWE grid").
     pub fn fast(mut self) -> Self {
         self.objective.samples = vec![0.0, 0.5, 1.0];
         self.objective.event_cap = 1500;
         self.objective.dither = true;
+        self.objective.iwe_scale = 3;
         self.tr_min_radius = 0.05;
         self
     }
