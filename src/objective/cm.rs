@@ -265,9 +265,8 @@ pub fn cm_in(
         };
         // A coarser grid's focus is weighted by r = N_s/N, so that its balance with the prior
         // stays that of the pixel grid's (for the variance, r·∂Var_s/∂I = (I − μ)/N).
-        let np = img.iwe.width * img.iwe.height;
-        let r = if np == plane { 1.0 } else { np as f64 / plane as f64 };
-        f[slot] = if np == plane { value } else { value * r };
+        let r = (img.iwe.width * img.iwe.height) as f64 / plane as f64;
+        f[slot] = value * r;
         let inv_n = 1.0 / plane as f64;
         // L = −f: ∂L/∂F_i = −∂f/∂F_i, accumulated at the event's pixel; only events on the
         // hand (where the flow has a derivative) need the voting adjoint.
