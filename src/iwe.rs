@@ -96,7 +96,7 @@ pub fn voting_cells(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64, o
     voting_cells_scaled(w, tt, flow, t_ref, offset, 1)
 }
 
-/// [`voting_cells`] on a grid of `scale` × `scale` pixel cells ([`SparseIwe::vote_pair_scaled`]):
+/// [`voting_cells`] on a grid of `scale` × `scale` pixel cells ([`SparseIwe::vote_pair`]):
 /// (⌊x′/s⌋, ⌊y′/s⌋).
 pub fn voting_cells_scaled(
     w: &Window<'_>,
@@ -340,25 +340,11 @@ impl SparseIwe {
     /// Votes the events into two images: the forward IWE (t_ref = 1) into `imgs[0]` and the
     /// backward one (t_ref = 0) into `imgs[1]`, as two calls of [`SparseIwe::vote`] would (the
     /// same sums in the same order), with the two images' writes interleaved event by event;
-    /// `cells`: each image's given voting cells, as in [`SparseIwe::vote`].
+    /// `cells`: each image's given voting cells, as in [`SparseIwe::vote`]. With `scale` s > 1
+    /// the grid is s times coarser: each warped position x′ votes at x′/s into a ⌈W/s⌉×⌈H/s⌉
+    /// image (s = 1: the pixel grid).
     #[allow(clippy::too_many_arguments)]
     pub fn vote_pair(
-        imgs: &mut [SparseIwe; 2],
-        w: &Window<'_>,
-        tt: &[f64],
-        flow: &[[f64; 2]],
-        width: usize,
-        height: usize,
-        cells: Option<[&[[f64; 2]]; 2]>,
-        offset: Option<&[[f64; 2]]>,
-    ) {
-        Self::vote_pair_scaled(imgs, w, tt, flow, width, height, cells, offset, 1)
-    }
-
-    /// [`SparseIwe::vote_pair`] on a grid `scale` times coarser: each warped position x′ votes
-    /// at x′/s into a ⌈W/s⌉×⌈H/s⌉ image (s = 1: the pixel grid).
-    #[allow(clippy::too_many_arguments)]
-    pub fn vote_pair_scaled(
         imgs: &mut [SparseIwe; 2],
         w: &Window<'_>,
         tt: &[f64],

@@ -248,7 +248,7 @@ pub fn cm_in(
         let CmScratch { ev_t, ev_x, ev_y, ev_p, tt, offset, flow, iwe, .. } = &mut *sc;
         let ordered = Window { t: ev_t, x: ev_x, y: ev_y, p: ev_p, width: w.width, height: w.height };
         let offset = (!offset.is_empty()).then_some(&offset[..]);
-        SparseIwe::vote_pair_scaled(iwe, &ordered, tt, flow, width, height, cells.as_ref().map(|c| [&c[0][..], &c[1][..]]), offset, scale);
+        SparseIwe::vote_pair(iwe, &ordered, tt, flow, width, height, cells.as_ref().map(|c| [&c[0][..], &c[1][..]]), offset, scale);
     }
     let mut f = [0.0; 2];
     for (slot, t_ref) in [(0usize, 1.0), (1, 0.0)] {
