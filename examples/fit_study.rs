@@ -5,8 +5,9 @@
 //! dithers the events; `P0_SIGMA=s` perturbs φ₀ as well; `PRIOR=phi0|start` centres the
 //! motion prior, `PRIOR_WEIGHT=w` gives its start weight; `SAMPLES=0,0.5,1` sets the mesh-flow
 //! samples; `GESTURES=wave,grab,pinch,…` the scenes, at 0.4 and 0.45 m in turn;
-//! `IWE_SCALE=s` the CM term's IWE grid (s × s-pixel cells); `PERTURB_SEED` the starts' noise; `SCENE_SEED` the scenes' motion and events (default 20:
-//! scene g is seeded SCENE_SEED + g); `NO_SELF_SCALING=1` the trust region without its
+//! `IWE_SCALE=s` the CM term's IWE grid (s × s-pixel cells); `PERTURB_SEED` the starts'
+//! noise; `SCENE_SEED` the scenes' motion and events (default 20: scene g is seeded
+//! SCENE_SEED + g); `NO_SELF_SCALING=1` the trust region without its
 //! curvature's self-scaling).
 #![allow(clippy::unwrap_used, clippy::expect_used)] // example scaffolding
 use evhandfit::metrics::{mpjpe_mm, RootInMean};
