@@ -1,8 +1,8 @@
 //! `evhandfit demo`, the README's main command: simulate a short sequence with the built-in
 //! hand, perturb each window's ground truth with the paper's noise (σ = 0.16), fit it with the
 //! trust-region solver, print the MPJPE before and after with timings, log every iteration to
-//! `demo.rrd` (Rerun) and write `demo_iwe.png` (the first window's forward IWE at the start, the
-//! fit and the ground truth). `--poses` also writes the built-in hand in five poses.
+//! `demo.rrd` (Rerun) and write `demo_iwe.png` (the forward IWE of the window the fit improved
+//! most, at the start, the fit and the ground truth). `--poses` also writes the built-in hand in five poses.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -151,7 +151,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     );
     println!("{:>6} {:>7} {:>12} {:>12} {:>6} {:>9}", "window", "events", "MPJPE start", "MPJPE fit", "iters", "time");
     let (mut before, mut after, mut better, mut ms) = (0.0, 0.0, 0, vec![]);
-    let mut picture: Option<(f64, RgbImage)> = None;
+    let mut picture: Option<((bool, f64), RgbImage)> = None;
     let mut picture_window = 0;
     for k in 1..=a.frames {
         let (t0, t1) = (((k - 1) as f64 * 1e6 / 15.0).round() as i64, (k as f64 * 1e6 / 15.0).round() as i64);
@@ -178,9 +178,10 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         after += af;
         better += (af < b) as usize;
         ms.push(r.seconds * 1e3);
-        // The picture: the window with ≥ 2 000 events whose MPJPE improved most.
-        let gain = b - af;
-        if w.len() >= 2000 && picture.as_ref().is_none_or(|(g, _): &(f64, RgbImage)| gain > *g) {
+        // The picture: the window whose MPJPE improved most among those with ≥ 2 000 events
+        // (a well-filled IWE), or among all when none has that many.
+        let rank = (w.len() >= 2000, b - af);
+        if picture.as_ref().is_none_or(|(best, _)| rank > *best) {
             let iwe_at = |p1: &HandParams| {
                 let mf = MeshFlow::compute(
                     &model,
@@ -222,7 +223,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
                 img.blit(t, x, 0);
                 x += t.width + 4;
             }
-            picture = Some((gain, img));
+            picture = Some((rank, img));
             picture_window = k;
         }
     }
