@@ -5,6 +5,10 @@
 
 use std::process::Command;
 
+#[cfg(feature = "viz")]
+#[path = "common/rrd.rs"]
+mod rrd;
+
 /// The two figures of the summary line `MPJPE A mm → B mm (mean over …`.
 fn before_after(stdout: &str) -> (f64, f64) {
     let line = stdout.lines().find(|l| l.starts_with("MPJPE ")).unwrap_or_else(|| panic!("no summary line in:\n{stdout}"));
@@ -28,17 +32,7 @@ fn the_demo_prints_mpjpe_before_and_after_and_writes_its_files() {
     assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG\r\n\x1a\n"), "{} is not a PNG", png.display());
     #[cfg(feature = "viz")]
     {
-        use re_log_encoding::rrd::DecoderApp;
-        use re_log_types::LogMsg;
-        let bytes = std::fs::read(&rrd).unwrap();
-        let (mut entities, mut timelines) = (std::collections::BTreeSet::new(), std::collections::BTreeSet::new());
-        for msg in DecoderApp::decode_lazy(bytes.as_slice()) {
-            if let LogMsg::ArrowMsg(_, arrow) = msg.expect("the .rrd decodes") {
-                let chunk = re_chunk::Chunk::from_arrow_msg(&arrow).unwrap();
-                entities.insert(chunk.entity_path().to_string().trim_start_matches('/').to_owned());
-                timelines.extend(chunk.timelines().keys().map(|t| t.as_str().to_owned()));
-            }
-        }
+        let (entities, timelines, _) = rrd::entities_and_timelines(&std::fs::read(&rrd).unwrap());
         assert!(entities.contains(evhandfit::viz::paths::MESH), "no fitted mesh; found {entities:?}");
         for t in ["frame", "iteration"] {
             assert!(timelines.contains(t), "missing timeline {t}; found {timelines:?}");

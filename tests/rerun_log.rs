@@ -3,14 +3,13 @@
 #![cfg(feature = "viz")]
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test scaffolding
 
-use std::collections::BTreeSet;
-
 use evhandfit::objective::total::{objective_with_gradient_in, ObjectiveScratch};
 use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
 use evhandfit::solve::{fit_window, perturb, FitConfig};
 use evhandfit::viz::{paths, FrameContext, Recorder};
-use re_log_encoding::rrd::DecoderApp;
-use re_log_types::LogMsg;
+
+#[path = "common/rrd.rs"]
+mod rrd;
 
 #[test]
 fn a_fit_log_decodes_with_the_documented_entities_and_timelines() {
@@ -52,16 +51,7 @@ fn a_fit_log_decodes_with_the_documented_entities_and_timelines() {
     }
     let bytes = std::fs::read(&path).unwrap();
     std::fs::remove_file(&path).ok();
-    let (mut entities, mut timelines) = (BTreeSet::new(), BTreeSet::new());
-    let mut chunks = 0;
-    for msg in DecoderApp::decode_lazy(bytes.as_slice()) {
-        if let LogMsg::ArrowMsg(_, arrow) = msg.expect("the .rrd decodes") {
-            let chunk = re_chunk::Chunk::from_arrow_msg(&arrow).unwrap();
-            entities.insert(chunk.entity_path().to_string().trim_start_matches('/').to_owned());
-            timelines.extend(chunk.timelines().keys().map(|t| t.as_str().to_owned()));
-            chunks += 1;
-        }
-    }
+    let (entities, timelines, chunks) = rrd::entities_and_timelines(&bytes);
     assert!(chunks > 10, "{chunks} chunks");
     for e in [
         paths::CAMERA,

@@ -2,17 +2,20 @@
 //! hand, perturb each window's ground truth with the paper's noise (σ = 0.16), fit it with the
 //! trust-region solver, print the MPJPE before and after with timings, log every iteration to
 //! `demo.rrd` (Rerun) and write `demo_iwe.png` (the forward IWE of the window the fit improved
-//! most, at the start, the fit and the ground truth). `--poses` also writes the built-in hand in five poses.
+//! most, at the start, the fit and the ground truth). `--poses` also writes the built-in hand
+//! in five poses.
 
 use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Args;
+use evhandfit::events::Window;
 use evhandfit::flow::mesh::{MeshFlow, MeshFlowConfig};
 use evhandfit::iwe::{normalised_times, warp_and_vote};
 use evhandfit::metrics::{mpjpe_mm, RootInMean};
 use evhandfit::objective::cm::event_flow;
+use evhandfit::objective::total::ObjectiveConfig;
 use evhandfit::preview::{iwe_image, render_mesh, RgbImage, View};
 use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
 use evhandfit::solve::{fit_window_with, perturb, FitConfig};
@@ -151,8 +154,8 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     );
     println!("{:>6} {:>7} {:>12} {:>12} {:>6} {:>9}", "window", "events", "MPJPE start", "MPJPE fit", "iters", "time");
     let (mut before, mut after, mut better, mut ms) = (0.0, 0.0, 0, vec![]);
-    let mut picture: Option<((bool, f64), RgbImage)> = None;
-    let mut picture_window = 0;
+    // (rank, window, (t0, t1), [φ₀, start, fit, ground truth]) of the window to draw.
+    let mut best: Option<((bool, f64), usize, (i64, i64), [HandParams; 4])> = None;
     for k in 1..=a.frames {
         let (t0, t1) = (((k - 1) as f64 * 1e6 / 15.0).round() as i64, (k as f64 * 1e6 / 15.0).round() as i64);
         let (p0, gt) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
@@ -179,52 +182,10 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         better += (af < b) as usize;
         ms.push(r.seconds * 1e3);
         // The picture: the window whose MPJPE improved most among those with ≥ 2 000 events
-        // (a well-filled IWE), or among all when none has that many.
+        // (a well-filled IWE), or among all when none has that many; drawn after the loop.
         let rank = (w.len() >= 2000, b - af);
-        if picture.as_ref().is_none_or(|(best, _)| rank > *best) {
-            let iwe_at = |p1: &HandParams| {
-                let mf = MeshFlow::compute(
-                    &model,
-                    &sc.camera,
-                    &p0,
-                    p1,
-                    &MeshFlowConfig { samples: cfg.objective.samples.clone(), space: cfg.objective.rotation_space },
-                );
-                iwe_image(&warp_and_vote(
-                    &w,
-                    &normalised_times(&w, t0, t1),
-                    &event_flow(&w, &mf.field),
-                    1.0,
-                    mf.field.width,
-                    mf.field.height,
-                ))
-            };
-            // Crop around the hand (ground truth's projection, 12 px margin), 2× nearest.
-            let proj: Vec<[f64; 2]> = model.forward(&gt).vertices.iter().map(|v| sc.camera.pinhole_project(v)).collect();
-            let (iw, ih) = (sc.camera.width as f64, sc.camera.height as f64);
-            let lo = |d: usize, m: f64| (proj.iter().map(|p| p[d]).fold(f64::INFINITY, f64::min) - 12.0).clamp(0.0, m - 1.0) as usize;
-            let hi = |d: usize, m: f64| (proj.iter().map(|p| p[d]).fold(f64::NEG_INFINITY, f64::max) + 12.0).clamp(1.0, m) as usize;
-            let (x0, x1, y0, y1) = (lo(0, iw), hi(0, iw), lo(1, ih), hi(1, ih));
-            let crop = |img: &RgbImage| {
-                let (cw, ch) = (2 * (x1 - x0), 2 * (y1 - y0));
-                let mut out = RgbImage::new(cw, ch, [0, 0, 0]);
-                for y in 0..ch {
-                    for x in 0..cw {
-                        let src = 3 * ((y0 + y / 2) * img.width + x0 + x / 2);
-                        out.data[3 * (y * cw + x)..3 * (y * cw + x) + 3].copy_from_slice(&img.data[src..src + 3]);
-                    }
-                }
-                out
-            };
-            let tiles = [crop(&iwe_at(&init)), crop(&iwe_at(&r.params)), crop(&iwe_at(&gt))];
-            let mut img = RgbImage::new(tiles.iter().map(|t| t.width).sum::<usize>() + 8, tiles[0].height, [255, 255, 255]);
-            let mut x = 0;
-            for t in &tiles {
-                img.blit(t, x, 0);
-                x += t.width + 4;
-            }
-            picture = Some((rank, img));
-            picture_window = k;
+        if best.as_ref().is_none_or(|(r, ..)| rank > *r) {
+            best = Some((rank, k, (t0, t1), [p0, init, r.params, gt]));
         }
     }
     logger.flush()?;
@@ -237,14 +198,58 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         a.frames,
         ms.get(ms.len() / 2).copied().unwrap_or(0.0)
     );
-    if let Some((_, img)) = picture {
+    if let Some((_, k, (t0, t1), [p0, init, fit, gt])) = best {
+        let img = iwe_picture(&model, &sc.camera, &cfg.objective, &sim.events.window(t0, t1), (t0, t1), &p0, [&init, &fit, &gt]);
         img.write_png(&a.iwe_png)?;
-        println!("wrote {} (forward IWE of window {picture_window}: start | fit | ground truth; red ON, green OFF)", a.iwe_png.display());
+        println!("wrote {} (forward IWE of window {k}: start | fit | ground truth; red ON, green OFF)", a.iwe_png.display());
     }
     if logger.active() {
         println!("wrote {} (open with `rerun {}`; entities in docs/RERUN.md)", a.rrd.display(), a.rrd.display());
     }
     Ok(())
+}
+
+/// The forward IWEs of window [t0, t1) under the mesh flow from φ₀ to each of `p1s` (the
+/// start, the fit, the ground truth — the last also places the crop: its projection with a
+/// 12 px margin), side by side, 2× nearest.
+fn iwe_picture(
+    model: &HandModel,
+    cam: &evhandfit::camera::Camera,
+    objective: &ObjectiveConfig,
+    w: &Window<'_>,
+    (t0, t1): (i64, i64),
+    p0: &HandParams,
+    p1s: [&HandParams; 3],
+) -> RgbImage {
+    let iwe_at = |p1: &HandParams| {
+        let mf =
+            MeshFlow::compute(model, cam, p0, p1, &MeshFlowConfig { samples: objective.samples.clone(), space: objective.rotation_space });
+        iwe_image(&warp_and_vote(w, &normalised_times(w, t0, t1), &event_flow(w, &mf.field), 1.0, mf.field.width, mf.field.height))
+    };
+    let proj: Vec<[f64; 2]> = model.forward(p1s[2]).vertices.iter().map(|v| cam.pinhole_project(v)).collect();
+    let (iw, ih) = (cam.width as f64, cam.height as f64);
+    let lo = |d: usize, m: f64| (proj.iter().map(|p| p[d]).fold(f64::INFINITY, f64::min) - 12.0).clamp(0.0, m - 1.0) as usize;
+    let hi = |d: usize, m: f64| (proj.iter().map(|p| p[d]).fold(f64::NEG_INFINITY, f64::max) + 12.0).clamp(1.0, m) as usize;
+    let (x0, x1, y0, y1) = (lo(0, iw), hi(0, iw), lo(1, ih), hi(1, ih));
+    let crop = |img: &RgbImage| {
+        let (cw, ch) = (2 * (x1 - x0), 2 * (y1 - y0));
+        let mut out = RgbImage::new(cw, ch, [0, 0, 0]);
+        for y in 0..ch {
+            for x in 0..cw {
+                let src = 3 * ((y0 + y / 2) * img.width + x0 + x / 2);
+                out.data[3 * (y * cw + x)..3 * (y * cw + x) + 3].copy_from_slice(&img.data[src..src + 3]);
+            }
+        }
+        out
+    };
+    let tiles = p1s.map(|p| crop(&iwe_at(p)));
+    let mut img = RgbImage::new(tiles.iter().map(|t| t.width).sum::<usize>() + 8, tiles[0].height, [255, 255, 255]);
+    let mut x = 0;
+    for t in &tiles {
+        img.blit(t, x, 0);
+        x += t.width + 4;
+    }
+    img
 }
 
 /// The built-in hand in five poses, with forward + Jacobian timings.
