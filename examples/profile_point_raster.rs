@@ -1,6 +1,7 @@
 //! The point raster of the objective bench's φ₁ mesh at its window's event pixels, N times, for
 //! profilers: `cargo run --release --example profile_point_raster [N]` (`EVENTS=n`: the event
-//! cap whose pixels form the set, default 2 500).
+//! cap whose pixels form the set, default 2 500; `MESHES=k`: k different meshes in turn, k ≥ 10
+//! for the cost a raster has in a fit, where no two meshes are alike).
 #![allow(clippy::unwrap_used, clippy::expect_used)] // example scaffolding
 use evhandfit::events::filters;
 use evhandfit::raster::{rasterize_at_into, PixelSet, PointRaster, Sides};
@@ -17,12 +18,15 @@ fn main() {
     let w = cfg.camera.width;
     let px: Vec<u32> = (0..ev.len()).map(|i| ev.y[i] as u32 * w + ev.x[i] as u32).collect();
     let set = PixelSet::new(cfg.camera.width as usize, cfg.camera.height as usize, &px);
-    let v = model.forward(&motion.params_at(0.266667)).vertices;
+    // MESHES=k: k meshes of the window's motion in turn (φ at k times in its last 66.7 ms),
+    // so that the branch predictor cannot learn one mesh's branches, as it cannot in a fit.
+    let k = std::env::var("MESHES").ok().and_then(|s| s.parse().ok()).unwrap_or(1usize).max(1);
+    let vs: Vec<_> = (0..k).map(|j| model.forward(&motion.params_at(0.266667 - 0.0667 * j as f64 / k as f64)).vertices).collect();
     let mut out = PointRaster::default();
     let t = std::time::Instant::now();
     let mut c = 0;
-    for _ in 0..n {
-        rasterize_at_into(&cfg.camera, &v, &model.faces, Sides::Front, &set, &mut out);
+    for i in 0..n {
+        rasterize_at_into(&cfg.camera, &vs[i % k], &model.faces, Sides::Front, &set, &mut out);
         c += out.coverage();
     }
     println!("{:.1} µs per point raster, {} set pixels, {} covered", t.elapsed().as_secs_f64() * 1e6 / n as f64, set.pixels().len(), c / n);

@@ -53,13 +53,19 @@ fn warped(x: u16, y: u16, d: [f64; 2], tt: f64, f: [f64; 2], t_ref: f64) -> [f64
     [x as f64 + d[0] + (t_ref - tt) * f[0], y as f64 + d[1] + (t_ref - tt) * f[1]]
 }
 
-/// ⌊x⌋ as a voting cell, through an `i32` (whose conversion the compiler vectorises, unlike an
-/// `i64`'s): exact for |x| < 2³¹; beyond, a cell outside any image, and for a non-finite x a
-/// non-finite fraction x − ⌊x⌋ (no vote).
+/// ⌊x⌋ of a voting position as a cell and as an f64, without a float-to-integer conversion
+/// (which baseline x86-64 cannot vectorise at 64 bits, and which Rust's saturating `as` pads
+/// with fix-ups): adding M = 1.5·2⁵² rounds x to the nearest integer r and leaves r in the low
+/// bits of the sum, read off by an integer subtraction of the bit patterns; ⌊x⌋ = r − [r > x].
+/// Exact for |x| < 2⁵¹; beyond, a cell of magnitude ≥ 2⁵⁰ (outside any image), and for a
+/// non-finite x a non-finite fraction x − ⌊x⌋ (no vote).
 #[inline(always)]
-fn floor_cell(x: f64) -> i64 {
-    let i = x as i32;
-    i as i64 - ((i as f64) > x) as i64
+fn floor_cell(x: f64) -> (i64, f64) {
+    const M: f64 = 6_755_399_441_055_744.0;
+    let t = x + M;
+    let r = t - M;
+    let down = (r > x) as i64;
+    ((t.to_bits() as i64).wrapping_sub(M.to_bits() as i64).wrapping_sub(down), r - down as f64)
 }
 
 /// The sub-pixel dither of an event: an offset δ uniform in [−½, ½)² drawn from a hash of
@@ -207,9 +213,9 @@ impl Voter<'_> {
         match given {
             None => cells.for_each(|(i, (c, f))| {
                 let [u, v] = pos(i);
-                let (u0, v0) = (floor_cell(u), floor_cell(v));
+                let ((u0, fu), (v0, fv)) = (floor_cell(u), floor_cell(v));
                 *c = [u0, v0];
-                *f = [u - u0 as f64, v - v0 as f64];
+                *f = [u - fu, v - fv];
             }),
             Some(g) => cells.zip(g).for_each(|((i, (c, f)), g)| {
                 let [u, v] = pos(i);
@@ -779,6 +785,34 @@ mod tests {
         assert_ne!(dither(5, 1, 2, true, 5), dither(6, 1, 2, true, 5));
     }
 
+    /// The voting cell is ⌊x⌋ (as an integer and as the f64 of that integer) wherever it is
+    /// exact: at and around integers and half-integers of either sign, near ±2⁵¹ and at random
+    /// positions of every magnitude; beyond, a cell outside any image, and no finite fraction
+    /// for non-finite positions.
+    #[test]
+    fn voting_cells_are_the_floor() {
+        let mut g = XorShift::new(8);
+        let mut xs: Vec<f64> = vec![0.0, -0.0, 0.5, -0.5, 1.5, -1.5, 2.5, -2.5, 1e-300, -1e-300, 345.999_999_999_999_9];
+        for e in [1.0, 1e3, 1e9, 1e15, 2f64.powi(51) - 1.0] {
+            for k in [e, -e, e + 0.5, -e - 0.5] {
+                xs.extend([k, k.next_up(), k.next_down()]);
+            }
+        }
+        xs.extend((0..5000).map(|_| (g.uniform() - 0.5) * 2f64.powi((g.uniform() * 70.0) as i32 - 20)));
+        for x in xs.into_iter().filter(|x| x.abs() < 2f64.powi(51)) {
+            let (c, f) = floor_cell(x);
+            // (⌊−0⌋ as the integer's f64, +0, as the vote's x − ⌊x⌋ always took it.)
+            assert_eq!((c, f.to_bits()), (x.floor() as i64, (x.floor() as i64 as f64).to_bits()), "x = {x:e}");
+        }
+        for x in [2f64.powi(51), -2f64.powi(51) - 1.0, 3e15, -7e15, 1e300, f64::MAX, f64::MIN, -2f64.powi(53), -1.5 * 2f64.powi(52)] {
+            assert!(floor_cell(x).0.unsigned_abs() >= 1 << 50, "x = {x:e}: {:?}", floor_cell(x));
+        }
+        for x in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let (c, f) = floor_cell(x);
+            assert!(!(x - f).is_finite() && c.unsigned_abs() >= 1 << 50, "x = {x}");
+        }
+    }
+
     #[test]
     fn positions_that_are_not_finite_or_far_outside_vote_nothing() {
         let mut s = EventStream::new(32, 24);
@@ -787,8 +821,8 @@ mod tests {
         }
         let w = s.as_window();
         let tt = vec![0.5; 8];
-        // The last two move inside the image; the others land nowhere (non-finite, or beyond
-        // the i32 range of the voting cells, on either side).
+        // The last two move inside the image; the others land nowhere (non-finite, or far
+        // outside, on either side).
         let flow = [
             [f64::NAN, 0.0],
             [0.0, f64::INFINITY],

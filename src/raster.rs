@@ -234,7 +234,9 @@ impl Setup {
         }
     }
 
-    /// The row weights at x = 0: (ka_y y + ka_0, kb_y y + kb_0).
+    /// The row weights at x = 0: (ka_y y + ka_0, kb_y y + kb_0). (Callers convert the row
+    /// index through `isize`: a signed conversion is one instruction, an unsigned one on
+    /// baseline x86-64 a sequence of six.)
     #[inline(always)]
     fn row(&self, y: f64) -> (f64, f64) {
         (self.ka[1] * y + self.ka[2], self.kb[1] * y + self.kb[2])
@@ -293,7 +295,7 @@ pub fn rasterize_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], s
             let tri = *tri;
             let (sx0, sx1) = (tri.x[0] as usize - x0, tri.x[1] as usize - x0 + 1);
             for py in tri.y[0] as usize..tri.y[1] as usize + 1 {
-                let (ra, rb) = tri.row(py as f64);
+                let (ra, rb) = tri.row(py as isize as f64);
                 let row = (py - y0) * w;
                 let mut x = tri.x[0] as f64;
                 // A row crosses a triangle in one run: stop at its end.
@@ -522,7 +524,7 @@ pub fn rasterize_at_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]]
             if first == end {
                 continue;
             }
-            let (ra, rb) = tri.row(py as f64);
+            let (ra, rb) = tri.row(py as isize as f64);
             let mut entered = false;
             for (&x, cell) in set.columns[first..end].iter().zip(&mut cells[first..end]) {
                 if tri.cover(cell, x, ra, rb) {

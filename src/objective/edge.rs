@@ -25,7 +25,7 @@ use hand_model::{HandJacobian, HandModel, HandOutput, HandParams, NUM_PARAMS};
 use crate::camera::Camera;
 use crate::flow::mesh::SIDES;
 use crate::iwe::{Iwe, SparseIwe};
-use crate::raster::{rasterize, rasterize_at_into, PixelSet, PointRaster, Raster};
+use crate::raster::{floor_i, rasterize, rasterize_at_into, PixelSet, PointRaster, Raster};
 
 /// Which edge term.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -190,31 +190,105 @@ pub fn correspondences_sparse(
 
 /// For each key pixel k (flat y·W + x, W = `w`), the visible vertex j within its window
 /// (|π(X_j) − x_k|∞ ≤ hw) of largest weight_j / (d² + 4), ties to the smaller index; `None`
-/// when the window holds no visible vertex. The vertices are bucketed by cells of side 2·hw, so
-/// a window meets at most 2×2 cells and only their vertices are looked at (the same candidates
-/// as a scan over all vertices; the choice does not depend on their order).
+/// when the window holds no visible vertex. The vertices are binned into a grid of cells of
+/// side 2·hw over the key pixels' windows (a counting sort), so a window reads the vertex
+/// lists of at most 2×2 cells, one contiguous run per cell row (the same candidates as a scan
+/// over all vertices; the choice does not depend on their order).
 fn best_vertices(idx: &[usize], w: usize, proj1: &[[f64; 2]], vis: &[bool], weight: &[f64], hw: f64) -> Vec<Option<usize>> {
     let side = (2.0 * hw).max(1.0);
-    let cell_of = |p: [f64; 2]| ((p[1] / side).floor() as i64, (p[0] / side).floor() as i64);
-    let mut buckets: Vec<((i64, i64), usize)> = (0..proj1.len()).filter(|&j| vis[j]).map(|j| (cell_of(proj1[j]), j)).collect();
-    buckets.sort_unstable();
+    let cell = |v: f64| floor_i(v / side);
+    let (Some(y_min), Some(y_max)) = (idx.iter().map(|&k| k / w).min(), idx.iter().map(|&k| k / w).max()) else {
+        return vec![];
+    };
+    // The cells the windows meet: key pixels have 0 ≤ x ≤ W − 1 and y_min ≤ y ≤ y_max, so a
+    // vertex outside them is in no window.
+    let (cx0, cx1) = (cell(-hw), cell((w - 1) as f64 + hw));
+    let (cy0, cy1) = (cell(y_min as f64 - hw), cell(y_max as f64 + hw));
+    let nx = (cx1 - cx0 + 1) as usize;
+    let bin = |p: [f64; 2]| -> Option<usize> {
+        let (cx, cy) = (cell(p[0]), cell(p[1]));
+        (p[0].is_finite() && p[1].is_finite() && (cx0..=cx1).contains(&cx) && (cy0..=cy1).contains(&cy))
+            .then(|| (cy - cy0) as usize * nx + (cx - cx0) as usize)
+    };
+    let binned: Vec<(usize, u32)> = (0..proj1.len()).filter(|&j| vis[j]).filter_map(|j| Some((bin(proj1[j])?, j as u32))).collect();
+    // start[c]..start[c + 1]: cell c's vertices in `ids`.
+    let mut start = vec![0u32; nx * (cy1 - cy0 + 1) as usize + 1];
+    binned.iter().for_each(|&(c, _)| start[c + 1] += 1);
+    for c in 1..start.len() {
+        start[c] += start[c - 1];
+    }
+    let mut next = start.clone();
+    let mut ids = vec![0u32; binned.len()];
+    for &(c, j) in &binned {
+        ids[next[c] as usize] = j;
+        next[c] += 1;
+    }
     idx.iter()
         .map(|&k| {
             let e = [(k % w) as f64, (k / w) as f64];
-            let (lo, hi) = (cell_of([e[0] - hw, e[1] - hw]), cell_of([e[0] + hw, e[1] + hw]));
-            let buckets = &buckets;
-            (lo.0..=hi.0)
-                .flat_map(move |cy| {
-                    let from = buckets.partition_point(|b| b.0 < (cy, lo.1));
-                    let to = buckets.partition_point(|b| b.0 <= (cy, hi.1));
-                    buckets[from..to.max(from)].iter().map(|b| b.1)
-                })
-                .filter(|&j| (proj1[j][0] - e[0]).abs() <= hw && (proj1[j][1] - e[1]).abs() <= hw)
-                .map(|j| (j, weight[j] / ((proj1[j][0] - e[0]).powi(2) + (proj1[j][1] - e[1]).powi(2) + 4.0)))
-                .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)))
-                .map(|(j, _)| j)
+            let (xa, xb) = (cell(e[0] - hw).max(cx0), cell(e[0] + hw).min(cx1));
+            let mut best: Option<(usize, f64)> = None;
+            for cy in cell(e[1] - hw).max(cy0)..=cell(e[1] + hw).min(cy1) {
+                let row = (cy - cy0) as usize * nx;
+                let run = start[row + (xa - cx0) as usize] as usize..start[row + (xb - cx0) as usize + 1] as usize;
+                for &j in &ids[run] {
+                    let (j, p) = (j as usize, proj1[j as usize]);
+                    if (p[0] - e[0]).abs() > hw || (p[1] - e[1]).abs() > hw {
+                        continue;
+                    }
+                    let score = weight[j] / ((p[0] - e[0]).powi(2) + (p[1] - e[1]).powi(2) + 4.0);
+                    // Larger score, ties to the smaller index.
+                    if best.is_none_or(|(bj, bs)| score.total_cmp(&bs).then(bj.cmp(&j)).is_gt()) {
+                        best = Some((j, score));
+                    }
+                }
+            }
+            best.map(|(j, _)| j)
         })
         .collect()
+}
+
+/// A candidate key pixel (value, flat index), ordered by value, then by the smaller index: the
+/// greater of two is the better one.
+#[derive(Clone, Copy, PartialEq)]
+struct Ranked(f64, usize);
+
+impl Eq for Ranked {}
+
+impl PartialOrd for Ranked {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl Ord for Ranked {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        self.0.total_cmp(&other.0).then(other.1.cmp(&self.1))
+    }
+}
+
+/// The `m` best of the candidates (value, pixel) with a value > 0, best first (larger value,
+/// ties to the smaller pixel index): the key pixels. A min-heap of the m best so far, so that a
+/// candidate is rejected by one comparison with the worst kept one — O(n + m log m log(n/m))
+/// instead of a selection over all n (which reorders them).
+fn top_pixels(candidates: impl Iterator<Item = (f64, usize)>, m: usize) -> Vec<usize> {
+    use std::cmp::Reverse;
+    let mut kept: std::collections::BinaryHeap<Reverse<Ranked>> = std::collections::BinaryHeap::with_capacity(m + 1);
+    if m == 0 {
+        return vec![];
+    }
+    for (v, k) in candidates.filter(|&(v, _)| v > 0.0) {
+        let r = Ranked(v, k);
+        if kept.len() < m {
+            kept.push(Reverse(r));
+        } else if let Some(mut worst) = kept.peek_mut() {
+            if r > worst.0 {
+                *worst = Reverse(r);
+            }
+        }
+    }
+    // Ascending Reverse order = best first.
+    kept.into_sorted_vec().into_iter().map(|Reverse(r)| r.1).collect()
 }
 
 /// The correspondences, key pixels looked for among `candidates(Some(c))` (pixel indices of
@@ -244,16 +318,7 @@ fn correspondences_impl(
             // 346×260). Ties by index (deterministic).
             // (The values are read once into the list, so the selection compares adjacent
             // memory instead of reading the image at random.)
-            let top = |cand: Vec<usize>, value: &dyn Fn(usize) -> f64, m: usize| {
-                let mut idx: Vec<(f64, usize)> = cand.into_iter().map(|k| (value(k), k)).filter(|&(v, _)| v > 0.0).collect();
-                let order = |a: &(f64, usize), b: &(f64, usize)| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1));
-                if idx.len() > m && m > 0 {
-                    idx.select_nth_unstable_by(m - 1, order);
-                }
-                idx.truncate(m);
-                idx.sort_by(order);
-                idx.into_iter().map(|(_, k)| k).collect::<Vec<usize>>()
-            };
+            let top = |cand: Vec<usize>, value: &dyn Fn(usize) -> f64, m: usize| top_pixels(cand.into_iter().map(|k| (value(k), k)), m);
             let idx: Vec<usize> = if cfg.form == EdgeForm::IweToVertexReference {
                 let m = (plane as f64 * 0.001).ceil() as usize;
                 let mut both = top(candidates(Some(0)), &|k| iwe_fw.data[k], m);
@@ -430,6 +495,27 @@ mod tests {
                 found += want.is_some() as usize;
             }
             assert!(found > if hw < 1.0 { 3 } else { 20 }, "hw {hw}: {found}");
+        }
+    }
+
+    /// The key pixels from the heap are the sort's: the m largest values with a value > 0,
+    /// best first, ties to the smaller pixel (random values with many ties and zeros; m from 0
+    /// to beyond the candidates).
+    #[test]
+    fn the_heaps_key_pixels_equal_a_full_sort() {
+        let mut g = hand_model::testing::XorShift::new(21);
+        for (n, m) in [(0, 5), (10, 0), (10, 3), (50, 50), (50, 80), (2000, 180), (2000, 1)] {
+            let mut pixels: Vec<usize> = (0..n).map(|i| i * 7 % 5003).collect();
+            // Candidates in any order (the IWE's pixels come in voting order).
+            for i in (1..pixels.len()).rev() {
+                pixels.swap(i, (g.uniform() * (i + 1) as f64) as usize);
+            }
+            let cand: Vec<(f64, usize)> = pixels.iter().map(|&k| ((g.uniform() * 6.0).floor() - 1.0, k)).collect();
+            let mut want: Vec<(f64, usize)> = cand.iter().copied().filter(|c| c.0 > 0.0).collect();
+            want.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            want.truncate(m);
+            let want: Vec<usize> = want.into_iter().map(|c| c.1).collect();
+            assert_eq!(top_pixels(cand.into_iter(), m), want, "n {n}, m {m}");
         }
     }
 
