@@ -57,15 +57,17 @@ fn warped(x: u16, y: u16, d: [f64; 2], tt: f64, f: [f64; 2], t_ref: f64) -> [f64
 /// (which baseline x86-64 cannot vectorise at 64 bits, and which Rust's saturating `as` pads
 /// with fix-ups): adding M = 1.5·2⁵² rounds x to the nearest integer r and leaves r in the low
 /// bits of the sum, read off by an integer subtraction of the bit patterns; ⌊x⌋ = r − [r > x].
-/// Exact for |x| < 2⁵¹; beyond, a cell of magnitude ≥ 2⁵⁰ (outside any image), and for a
+/// Exact for |x| < 2⁵¹; beyond (and for NaN), the cell 2⁶⁰, outside any image, and for a
 /// non-finite x a non-finite fraction x − ⌊x⌋ (no vote).
 #[inline(always)]
 fn floor_cell(x: f64) -> (i64, f64) {
     const M: f64 = 6_755_399_441_055_744.0;
+    const EXACT: f64 = 2_251_799_813_685_248.0;
     let t = x + M;
     let r = t - M;
     let down = (r > x) as i64;
-    ((t.to_bits() as i64).wrapping_sub(M.to_bits() as i64).wrapping_sub(down), r - down as f64)
+    let cell = (t.to_bits() as i64).wrapping_sub(M.to_bits() as i64).wrapping_sub(down);
+    (if x.abs() < EXACT { cell } else { 1 << 60 }, r - down as f64)
 }
 
 /// The sub-pixel dither of an event: an offset δ uniform in [−½, ½)² drawn from a hash of
@@ -269,20 +271,23 @@ impl Voter<'_> {
             if u0 >= 0 && v0 >= 0 && u0 + 1 < wi && v0 + 1 < hi {
                 // All four neighbours inside.
                 let k = base + v0 as usize * width + u0 as usize;
-                let q = &mut data[k..k + width + 2];
-                let (a, b) = q.split_at_mut(width);
+                let ks = [k, k + 1, k + width, k + width + 1];
                 let [w00, w10, w01, w11] = weights;
-                let [a00, a10, a01, a11] = [a[0], a[1], b[0], b[1]];
-                touch(k, a00);
-                touch(k + 1, a10);
-                touch(k + width, a01);
-                touch(k + width + 1, a11);
+                let [a00, a10, a01, a11] = ks.map(|k| data[k]);
+                // The four appends into a window of four entries (one bounds check): entry j
+                // takes pixel j, and the end advances past it if the pixel held 0.
+                let t = &mut touched[*nt..*nt + 4];
+                let mut o = 0;
+                for (&k, a) in ks.iter().zip([a00, a10, a01, a11]) {
+                    t[o] = k as u32;
+                    o += (a == 0.0) as usize;
+                }
+                *nt += o;
                 e1 = (w00 + w10) + (w01 + w11);
                 e2 = (w00 * (2.0 * a00 + w00) + w10 * (2.0 * a10 + w10)) + (w01 * (2.0 * a01 + w01) + w11 * (2.0 * a11 + w11));
-                a[0] = a00 + w00;
-                a[1] = a10 + w10;
-                b[0] = a01 + w01;
-                b[1] = a11 + w11;
+                for (k, v) in ks.into_iter().zip([a00 + w00, a10 + w10, a01 + w01, a11 + w11]) {
+                    data[k] = v;
+                }
                 self.voted[i] = (Voted::Four, k as u32);
             } else {
                 self.voted[i] = (Voted::Border, base as u32);
@@ -804,12 +809,16 @@ mod tests {
             // (⌊−0⌋ as the integer's f64, +0, as the vote's x − ⌊x⌋ always took it.)
             assert_eq!((c, f.to_bits()), (x.floor() as i64, (x.floor() as i64 as f64).to_bits()), "x = {x:e}");
         }
-        for x in [2f64.powi(51), -2f64.powi(51) - 1.0, 3e15, -7e15, 1e300, f64::MAX, f64::MIN, -2f64.powi(53), -1.5 * 2f64.powi(52)] {
-            assert!(floor_cell(x).0.unsigned_abs() >= 1 << 50, "x = {x:e}: {:?}", floor_cell(x));
-        }
-        for x in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+        // Beyond: far outside, with room for the neighbours' +1 (no overflow).
+        let far = |c: i64| (1 << 50..=1 << 61).contains(&c.unsigned_abs());
+        let mut big: Vec<f64> = vec![2f64.powi(51), 1e300, f64::MAX, f64::MIN, f64::INFINITY, f64::NEG_INFINITY, f64::NAN];
+        big.extend((51..1024).flat_map(|e| [2f64.powi(e), -2f64.powi(e), -3.0 * 2f64.powi(e.min(1022)), 1.5 * 2f64.powi(e.min(1022))]));
+        for x in big {
             let (c, f) = floor_cell(x);
-            assert!(!(x - f).is_finite() && c.unsigned_abs() >= 1 << 50, "x = {x}");
+            assert!(far(c), "x = {x:e}: {c}");
+            if !x.is_finite() {
+                assert!(!(x - f).is_finite(), "x = {x}");
+            }
         }
     }
 
