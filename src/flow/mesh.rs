@@ -255,11 +255,11 @@ impl MeshFlow {
     /// F(x) at the pixel set's pixels only (the same sums in the same order as
     /// [`Self::splat`]).
     fn splat_at(&mut self, faces: &[[u32; 3]]) {
-        let w = self.field.width.max(1);
+        // (Every sample holds a point raster at the set here.)
         for (slot, &p) in self.set.pixels().iter().enumerate() {
             let (mut q, mut m) = ([0.0f64; 2], 0u16);
             for (s, speed) in self.samples.iter().zip(&self.speeds) {
-                if let Some((t, b)) = s.hit(p, w, Some(slot)) {
+                if let Some((t, b, _)) = s.points.hit(slot) {
                     let f = faces[t as usize];
                     let (a, bb, c) = (speed[f[0] as usize], speed[f[1] as usize], speed[f[2] as usize]);
                     q[0] += b[0] * a[0] + b[1] * bb[0] + b[2] * c[0];
