@@ -236,7 +236,7 @@ impl Setup {
 
     /// The row weights at x = 0: (ka_y y + ka_0, kb_y y + kb_0). (Callers convert the row
     /// index through `isize`: a signed conversion is one instruction, an unsigned one on
-    /// baseline x86-64 a sequence of six.)
+    /// baseline x86-64 a sequence of them.)
     #[inline(always)]
     fn row(&self, y: f64) -> (f64, f64) {
         (self.ka[1] * y + self.ka[2], self.kb[1] * y + self.kb[2])

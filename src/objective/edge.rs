@@ -269,14 +269,14 @@ impl Ord for Ranked {
 
 /// The `m` best of the candidates (value, pixel) with a value > 0, best first (larger value,
 /// ties to the smaller pixel index): the key pixels. A min-heap of the m best so far, so that a
-/// candidate is rejected by one comparison with the worst kept one — O(n + m log m log(n/m))
-/// instead of a selection over all n (which reorders them).
+/// candidate is rejected by one comparison with the worst kept one (for candidates in no
+/// particular order, O(n + m log m · log(n/m)) instead of a selection that reorders all n).
 fn top_pixels(candidates: impl Iterator<Item = (f64, usize)>, m: usize) -> Vec<usize> {
     use std::cmp::Reverse;
-    let mut kept: std::collections::BinaryHeap<Reverse<Ranked>> = std::collections::BinaryHeap::with_capacity(m + 1);
     if m == 0 {
         return vec![];
     }
+    let mut kept: std::collections::BinaryHeap<Reverse<Ranked>> = std::collections::BinaryHeap::with_capacity(m);
     for (v, k) in candidates.filter(|&(v, _)| v > 0.0) {
         let r = Ranked(v, k);
         if kept.len() < m {
@@ -315,9 +315,8 @@ fn correspondences_impl(
         EdgeForm::IweToVertex | EdgeForm::IweToVertexReference => {
             // Key pixels. Paper: the M largest summed IWE values. Reference code: per polarity,
             // the pixels above the channel's 99.9 % quantile (0.1 % of the pixels, ≈ 90 at
-            // 346×260). Ties by index (deterministic).
-            // (The values are read once into the list, so the selection compares adjacent
-            // memory instead of reading the image at random.)
+            // 346×260). Ties by index (deterministic). (Each candidate's value is read once,
+            // as it streams into the selection.)
             let top = |cand: Vec<usize>, value: &dyn Fn(usize) -> f64, m: usize| top_pixels(cand.into_iter().map(|k| (value(k), k)), m);
             let idx: Vec<usize> = if cfg.form == EdgeForm::IweToVertexReference {
                 let m = (plane as f64 * 0.001).ceil() as usize;
