@@ -20,6 +20,8 @@
 //! [`reference()`] computes the same quantities by casting the ray through each pixel centre with
 //! parry3d (f64), the exact but slow path the rasteriser is tested against.
 
+use std::hint::select_unpredictable;
+
 use parry3d_f64::math::Vector as PVec;
 use parry3d_f64::query::{Ray, RayCast};
 use parry3d_f64::shape::TriMesh;
@@ -181,6 +183,7 @@ struct Setup {
 /// Calls `scan` for every usable triangle (all vertices beyond [`NEAR_M`], not degenerate,
 /// drawn by `sides`) whose pixel box meets `clip` = [x0, x1, y0, y1] (inclusive) and for which
 /// `wants(x, y)` holds for its clipped box; records each such triangle's vertex 1/z in `tri_iz`.
+#[inline(always)]
 fn for_each_triangle(
     proj: &[[f64; 4]],
     faces: &[[u32; 3]],
@@ -407,6 +410,8 @@ impl PixelSet {
             self.next.resize((y - y0) * bw + (x - x0) + 1, i as u32);
         }
         self.next.resize(bw * bh + 1, self.pixels.len() as u32);
+        // Padding for the scan's last group of set pixels (never covered).
+        self.columns.extend([0.0; LANES]);
     }
 
     /// Whether the box x[0]..=x[1] × y[0]..=y[1] (inside the set's box) holds a set pixel: from
@@ -479,12 +484,22 @@ fn coords(pixels: &[u32], width: usize) -> impl Iterator<Item = (usize, usize)> 
     })
 }
 
+/// Set pixels one triangle row tests at a time in [`rasterize_at_into`]: fixed-width groups
+/// tested without branches, so that a row costs the same work whatever its pixels' outcomes.
+const LANES: usize = 4;
+
 /// What the rasteriser saw at the pixels of a [`PixelSet`] (slot i: the set's i-th pixel): the
 /// same triangle, barycentrics and depth as a [`Raster`] of the mesh has there, bit for bit,
-/// for the cost of testing those pixels only.
+/// for the cost of testing those pixels only. The cells' fields are kept in separate arrays
+/// ([`LANES`] entries longer than the set), which the scan reads and writes a group at a time.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct PointRaster {
-    cells: Vec<Cell>,
+    /// Per slot: 1/z of the nearest hit (0: none), its screen weights λ_a, λ_b and triangle
+    /// (64 bits wide like the others, so that a group's selects are one kind of lane).
+    s: Vec<f64>,
+    la: Vec<f64>,
+    lb: Vec<f64>,
+    tri: Vec<u64>,
     tri_iz: Vec<[f64; 3]>,
     proj: Vec<[f64; 4]>,
 }
@@ -493,48 +508,219 @@ impl PointRaster {
     /// Triangle, barycentrics and depth at slot i, if the mesh covers that pixel.
     #[inline]
     pub fn hit(&self, i: usize) -> Option<(u32, [f64; 3], f64)> {
-        self.cells.get(i)?.resolve(&self.tri_iz)
+        let tri = *self.tri.get(i)? as u32;
+        Cell { s: self.s[i], la: self.la[i], lb: self.lb[i], tri }.resolve(&self.tri_iz)
     }
 
     /// Number of covered pixels of the set.
     pub fn coverage(&self) -> usize {
-        self.cells.iter().filter(|c| c.tri != NONE).count()
+        self.tri.iter().filter(|&&t| t != NONE as u64).count()
+    }
+
+    /// Empties the cells for a set of n pixels (plus the [`LANES`] padding).
+    fn reset(&mut self, n: usize) {
+        let len = if n == 0 { 0 } else { n + LANES };
+        for v in [&mut self.s, &mut self.la, &mut self.lb] {
+            v.clear();
+            v.resize(len, 0.0);
+        }
+        self.tri.clear();
+        self.tri.resize(len, NONE as u64);
+    }
+}
+
+impl Setup {
+    /// [`Setup::cover`] for the group of [`LANES`] set pixels at columns `xs` of a row whose
+    /// weights at x = 0 are (ra, rb), of which the first `n` are the row's: each lane is covered
+    /// if its centre lies inside (edges included) and nearer than its hit, selected without a
+    /// branch. The same arithmetic as [`Setup::cover`], so the two agree bit for bit.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn cover_lanes(
+        &self,
+        xs: &[f64; LANES],
+        ra: f64,
+        rb: f64,
+        n: usize,
+        s: &mut [f64; LANES],
+        la: &mut [f64; LANES],
+        lb: &mut [f64; LANES],
+        tri: &mut [u64; LANES],
+    ) {
+        // Lane l is the row's if l < n, tested in f64 like the rest of the mask.
+        let n = n as f64;
+        for l in 0..LANES {
+            let a = self.ka[0] * xs[l] + ra;
+            let b = self.kb[0] * xs[l] + rb;
+            let c = 1.0 - a - b;
+            let z = a * self.iz[0] + b * self.iz[1] + c * self.iz[2];
+            let m = ((l as f64) < n) & (a >= 0.0) & (b >= 0.0) & (c >= 0.0) & (z > s[l]);
+            s[l] = select_unpredictable(m, z, s[l]);
+            la[l] = select_unpredictable(m, a, la[l]);
+            lb[l] = select_unpredictable(m, b, lb[l]);
+            tri[l] = select_unpredictable(m, self.t as u64, tri[l]);
+        }
     }
 }
 
 /// Rasterises `vertices` with `faces` (the triangles `sides` draws) at the pixels of `set`
-/// only, into `out` (buffers reused): each triangle's rows visit the set's pixels inside its
-/// box instead of every pixel of it.
+/// only, into `out` (buffers reused): each triangle's rows test the set's pixels inside its
+/// box, [`LANES`] at a time, instead of every pixel of it. On x86-64 CPUs with AVX2 (detected
+/// at run time) a group is one 4-wide register; the raster is the same bit for bit.
 pub fn rasterize_at_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]], sides: Sides, set: &PixelSet, out: &mut PointRaster) {
+    rasterize_at_with(cam, vertices, faces, sides, set, out, has_avx2());
+}
+
+/// Whether the AVX2 groups can run here (std caches the detection).
+fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return std::arch::is_x86_feature_detected!("avx2");
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// [`rasterize_at_into`], with the AVX2 groups if `simd` (which the CPU must have) or the
+/// baseline build's.
+fn rasterize_at_with(
+    cam: &Camera,
+    vertices: &[[f64; 3]],
+    faces: &[[u32; 3]],
+    sides: Sides,
+    set: &PixelSet,
+    out: &mut PointRaster,
+    simd: bool,
+) {
     out.proj.clear();
     out.proj.extend(vertices.iter().map(|p| project(cam, p)));
-    out.cells.clear();
-    out.cells.resize(set.pixels.len(), Cell { s: 0.0, la: 0.0, lb: 0.0, tri: NONE });
+    out.reset(set.pixels.len());
     out.tri_iz.resize(faces.len(), [0.0; 3]);
     if set.pixels.is_empty() {
         return;
     }
     let clip = [set.x0 as isize, (set.x0 + set.bw) as isize - 1, set.y0 as isize, (set.y0 + set.bh) as isize - 1];
-    let PointRaster { cells, tri_iz, proj } = out;
+    let PointRaster { s, la, lb, tri: tris, tri_iz, proj } = out;
+    let mut cells = Groups { s, la, lb, tri: tris };
     // Triangles whose box holds no set pixel are skipped before their edge functions.
     let wants = |x: [isize; 2], y: [isize; 2]| set.holds_any(x, y);
     for_each_triangle(proj, faces, sides, clip, tri_iz, wants, |tri| {
+        #[cfg(target_arch = "x86_64")]
+        if simd {
+            avx2::scan_rows(tri, set, &mut cells);
+            return;
+        }
+        let _ = simd;
+        scan_rows(tri, set, &mut cells);
+    });
+}
+
+/// The cell arrays of a [`PointRaster`], for the scan.
+struct Groups<'a> {
+    s: &'a mut [f64],
+    la: &'a mut [f64],
+    lb: &'a mut [f64],
+    tri: &'a mut [u64],
+}
+
+/// The rows of triangle `tri` at the pixels of `set`, [`LANES`] set pixels at a time.
+#[inline(always)]
+fn scan_rows(tri: &Setup, set: &PixelSet, c: &mut Groups<'_>) {
+    for py in tri.y[0] as usize..tri.y[1] as usize + 1 {
+        let (mut j, end) = set.span(py, tri.x);
+        let (ra, rb) = tri.row(py as isize as f64);
+        while j < end {
+            // (The arrays hold LANES entries of padding after the set's pixels.)
+            let (Some(xs), Some(s), Some(la), Some(lb), Some(t)) = (
+                set.columns[j..].first_chunk::<LANES>(),
+                c.s[j..].first_chunk_mut::<LANES>(),
+                c.la[j..].first_chunk_mut::<LANES>(),
+                c.lb[j..].first_chunk_mut::<LANES>(),
+                c.tri[j..].first_chunk_mut::<LANES>(),
+            ) else {
+                break;
+            };
+            tri.cover_lanes(xs, ra, rb, end - j, s, la, lb, t);
+            j += LANES;
+        }
+    }
+}
+
+/// [`scan_rows`] with AVX2 (detected at run time): a group of [`LANES`] pixels is one 4-wide
+/// register, and its cells are blended and stored whole (the compiler would store them with
+/// masked stores, slow on AMD cores). The same operations in the same order as
+/// [`Setup::cover_lanes`], without FMA: the raster is the baseline build's bit for bit.
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod avx2 {
+    use super::*;
+    use std::arch::x86_64::*;
+
+    const _: () = assert!(LANES == 4);
+
+    /// Stores the lanes of `new` where `m` is set and those of `old` elsewhere, as one full
+    /// store. (The empty `asm!` hides the blend from the optimiser, which would otherwise turn
+    /// it into a masked store.)
+    ///
+    /// # Safety
+    /// `p` must be valid for an unaligned 32-byte write.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn blend_store(p: *mut f64, old: __m256d, new: __m256d, m: __m256d) {
+        let mut v = _mm256_blendv_pd(old, new, m);
+        // SAFETY: an empty instruction sequence that leaves the register as it is.
+        unsafe { std::arch::asm!("/* {0} */", inout(ymm_reg) v, options(pure, nomem, nostack, preserves_flags)) };
+        // SAFETY: the caller's guarantee.
+        unsafe { _mm256_storeu_pd(p, v) }
+    }
+
+    pub(super) fn scan_rows(tri: &Setup, set: &PixelSet, c: &mut Groups<'_>) {
+        assert!(has_avx2());
+        // SAFETY: the CPU has AVX2 (the assert above; std caches the detection).
+        unsafe { run(tri, set, c) }
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn run(tri: &Setup, set: &PixelSet, c: &mut Groups<'_>) {
+        let n = c.s.len();
+        assert!(c.la.len() == n && c.lb.len() == n && c.tri.len() == n && set.columns.len() == n);
+        let (ka0, kb0) = (_mm256_set1_pd(tri.ka[0]), _mm256_set1_pd(tri.kb[0]));
+        let iz = tri.iz.map(|v| _mm256_set1_pd(v));
+        let (one, zero) = (_mm256_set1_pd(1.0), _mm256_setzero_pd());
+        let lane = _mm256_set_pd(3.0, 2.0, 1.0, 0.0);
+        let t = _mm256_castsi256_pd(_mm256_set1_epi64x(tri.t as i64));
         for py in tri.y[0] as usize..tri.y[1] as usize + 1 {
-            let (first, end) = set.span(py, tri.x);
-            if first == end {
-                continue;
-            }
+            let (mut j, end) = set.span(py, tri.x);
             let (ra, rb) = tri.row(py as isize as f64);
-            let mut entered = false;
-            for (&x, cell) in set.columns[first..end].iter().zip(&mut cells[first..end]) {
-                if tri.cover(cell, x, ra, rb) {
-                    entered = true;
-                } else if entered {
-                    break;
+            let (ra, rb) = (_mm256_set1_pd(ra), _mm256_set1_pd(rb));
+            while j < end {
+                // j < end ≤ n − LANES: the group's LANES entries lie inside every array.
+                assert!(j + LANES <= n);
+                // SAFETY: in bounds (the assert above); unaligned loads and stores.
+                unsafe {
+                    let x = _mm256_loadu_pd(set.columns.as_ptr().add(j));
+                    let a = _mm256_add_pd(_mm256_mul_pd(ka0, x), ra);
+                    let b = _mm256_add_pd(_mm256_mul_pd(kb0, x), rb);
+                    let cc = _mm256_sub_pd(_mm256_sub_pd(one, a), b);
+                    let z = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(a, iz[0]), _mm256_mul_pd(b, iz[1])), _mm256_mul_pd(cc, iz[2]));
+                    let sp = c.s.as_mut_ptr().add(j);
+                    let s_old = _mm256_loadu_pd(sp);
+                    let valid = _mm256_cmp_pd::<_CMP_LT_OQ>(lane, _mm256_set1_pd((end - j) as isize as f64));
+                    let inside = _mm256_and_pd(
+                        _mm256_and_pd(_mm256_cmp_pd::<_CMP_GE_OQ>(a, zero), _mm256_cmp_pd::<_CMP_GE_OQ>(b, zero)),
+                        _mm256_cmp_pd::<_CMP_GE_OQ>(cc, zero),
+                    );
+                    let m = _mm256_and_pd(_mm256_and_pd(valid, inside), _mm256_cmp_pd::<_CMP_GT_OQ>(z, s_old));
+                    blend_store(sp, s_old, z, m);
+                    let lap = c.la.as_mut_ptr().add(j);
+                    blend_store(lap, _mm256_loadu_pd(lap), a, m);
+                    let lbp = c.lb.as_mut_ptr().add(j);
+                    blend_store(lbp, _mm256_loadu_pd(lbp), b, m);
+                    let tp = c.tri.as_mut_ptr().add(j) as *mut f64;
+                    blend_store(tp, _mm256_loadu_pd(tp), t, m);
                 }
+                j += LANES;
             }
         }
-    });
+    }
 }
 
 /// Rasterises into a new [`Raster`].
@@ -700,6 +886,18 @@ mod tests {
             }
             assert!(covered > 50, "trial {trial}: {covered} covered pixels in the set");
             assert_eq!(out.coverage(), covered);
+            // Every pixel of the image: rows of many set pixels, several groups per triangle
+            // row; the baseline build's groups rasterise the same as the dispatched ones.
+            let all: Vec<u32> = (0..n as u32).collect();
+            let full = PixelSet::new(346, 260, &all);
+            for simd in [false, has_avx2()] {
+                let mut full_out = PointRaster::default();
+                rasterize_at_with(&cam, &v, &model.faces, sides, &full, &mut full_out, simd);
+                assert!((0..n).all(|k| full_out.hit(k) == dense.at(k % 346, k / 346)), "trial {trial}, simd {simd}");
+                let mut set_out = PointRaster::default();
+                rasterize_at_with(&cam, &v, &model.faces, sides, &set, &mut set_out, simd);
+                assert!((0..set.pixels().len()).all(|i| set_out.hit(i) == out.hit(i)), "trial {trial}, simd {simd}");
+            }
             assert_eq!(set.slot(n as u32 + 7), None);
             // Walking the slots gives the lookups' answers, in ascending order (every pixel of
             // the image, in and out of the set) and out of it (from the end backwards, and a

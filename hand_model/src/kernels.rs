@@ -81,7 +81,8 @@ pub(crate) fn with_jacobian_baseline(
     jacobian_blocks::<Separate>(blocks, betas, f, trans, s, vertices, jac);
 }
 
-/// The AVX2 + FMA builds. The only `unsafe` of the workspace: calling a `#[target_feature]`
+/// The AVX2 + FMA builds. One of the two `unsafe` places of the workspace (the other: the point
+/// raster's AVX2 groups in `evhandfit::raster`): calling a `#[target_feature]`
 /// function, whose one requirement is that the CPU has the features.
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
