@@ -416,7 +416,7 @@ impl PixelSet {
 
     /// Whether the box x[0]..=x[1] × y[0]..=y[1] (inside the set's box) holds a set pixel: from
     /// the summed-area table when the set has one, else row by row.
-    #[inline]
+    #[inline(always)]
     fn holds_any(&self, x: [isize; 2], y: [isize; 2]) -> bool {
         if self.area.is_empty() {
             return (y[0] as usize..y[1] as usize + 1).any(|py| {
@@ -600,17 +600,15 @@ fn rasterize_at_with(
     let clip = [set.x0 as isize, (set.x0 + set.bw) as isize - 1, set.y0 as isize, (set.y0 + set.bh) as isize - 1];
     let PointRaster { s, la, lb, tri: tris, tri_iz, proj } = out;
     let mut cells = Groups { s, la, lb, tri: tris };
+    #[cfg(target_arch = "x86_64")]
+    if simd {
+        avx2::scan(proj, faces, sides, clip, tri_iz, set, &mut cells);
+        return;
+    }
+    let _ = simd;
     // Triangles whose box holds no set pixel are skipped before their edge functions.
     let wants = |x: [isize; 2], y: [isize; 2]| set.holds_any(x, y);
-    for_each_triangle(proj, faces, sides, clip, tri_iz, wants, |tri| {
-        #[cfg(target_arch = "x86_64")]
-        if simd {
-            avx2::scan_rows(tri, set, &mut cells);
-            return;
-        }
-        let _ = simd;
-        scan_rows(tri, set, &mut cells);
-    });
+    for_each_triangle(proj, faces, sides, clip, tri_iz, wants, |tri| scan_rows(tri, set, &mut cells));
 }
 
 /// The cell arrays of a [`PointRaster`], for the scan.
@@ -672,14 +670,38 @@ mod avx2 {
         unsafe { _mm256_storeu_pd(p, v) }
     }
 
-    pub(super) fn scan_rows(tri: &Setup, set: &PixelSet, c: &mut Groups<'_>) {
+    /// The triangle loop of [`rasterize_at_with`], compiled with AVX2 as a whole.
+    pub(super) fn scan(
+        proj: &[[f64; 4]],
+        faces: &[[u32; 3]],
+        sides: Sides,
+        clip: [isize; 4],
+        tri_iz: &mut [[f64; 3]],
+        set: &PixelSet,
+        c: &mut Groups<'_>,
+    ) {
+        #[target_feature(enable = "avx2")]
+        fn run(
+            proj: &[[f64; 4]],
+            faces: &[[u32; 3]],
+            sides: Sides,
+            clip: [isize; 4],
+            tri_iz: &mut [[f64; 3]],
+            set: &PixelSet,
+            c: &mut Groups<'_>,
+        ) {
+            let wants = |x: [isize; 2], y: [isize; 2]| set.holds_any(x, y);
+            for_each_triangle(proj, faces, sides, clip, tri_iz, wants, |tri| rows(tri, set, c));
+        }
         assert!(has_avx2());
-        // SAFETY: the CPU has AVX2 (the assert above; std caches the detection).
-        unsafe { run(tri, set, c) }
+        // SAFETY: the CPU has AVX2 (the assert above).
+        unsafe { run(proj, faces, sides, clip, tri_iz, set, c) }
     }
 
+    /// [`scan_rows`] on 4-wide registers.
     #[target_feature(enable = "avx2")]
-    fn run(tri: &Setup, set: &PixelSet, c: &mut Groups<'_>) {
+    #[inline]
+    fn rows(tri: &Setup, set: &PixelSet, c: &mut Groups<'_>) {
         let n = c.s.len();
         assert!(c.la.len() == n && c.lb.len() == n && c.tri.len() == n && set.columns.len() == n);
         let (ka0, kb0) = (_mm256_set1_pd(tri.ka[0]), _mm256_set1_pd(tri.kb[0]));
