@@ -597,18 +597,31 @@ fn rasterize_at_with(
     if set.pixels.is_empty() {
         return;
     }
-    let clip = [set.x0 as isize, (set.x0 + set.bw) as isize - 1, set.y0 as isize, (set.y0 + set.bh) as isize - 1];
-    let PointRaster { s, la, lb, tri: tris, tri_iz, proj } = out;
-    let mut cells = Groups { s, la, lb, tri: tris };
     #[cfg(target_arch = "x86_64")]
     if simd {
-        avx2::scan(proj, faces, sides, clip, tri_iz, set, &mut cells);
+        avx2::scan(faces, sides, set, out);
         return;
     }
     let _ = simd;
+    scan_at(faces, sides, set, out, scan_rows);
+}
+
+/// The triangle loop of [`rasterize_at_with`] (vertices projected into `out`, its cells reset),
+/// each triangle's rows scanned by `rows`.
+#[inline(always)]
+fn scan_at(
+    faces: &[[u32; 3]],
+    sides: Sides,
+    set: &PixelSet,
+    out: &mut PointRaster,
+    mut rows: impl FnMut(&Setup, &PixelSet, &mut Groups<'_>),
+) {
+    let clip = [set.x0 as isize, (set.x0 + set.bw) as isize - 1, set.y0 as isize, (set.y0 + set.bh) as isize - 1];
+    let PointRaster { s, la, lb, tri, tri_iz, proj } = out;
+    let mut cells = Groups { s, la, lb, tri };
     // Triangles whose box holds no set pixel are skipped before their edge functions.
     let wants = |x: [isize; 2], y: [isize; 2]| set.holds_any(x, y);
-    for_each_triangle(proj, faces, sides, clip, tri_iz, wants, |tri| scan_rows(tri, set, &mut cells));
+    for_each_triangle(proj, faces, sides, clip, tri_iz, wants, |t| rows(t, set, &mut cells));
 }
 
 /// The cell arrays of a [`PointRaster`], for the scan.
@@ -670,32 +683,15 @@ mod avx2 {
         unsafe { _mm256_storeu_pd(p, v) }
     }
 
-    /// The triangle loop of [`rasterize_at_with`], compiled with AVX2 as a whole.
-    pub(super) fn scan(
-        proj: &[[f64; 4]],
-        faces: &[[u32; 3]],
-        sides: Sides,
-        clip: [isize; 4],
-        tri_iz: &mut [[f64; 3]],
-        set: &PixelSet,
-        c: &mut Groups<'_>,
-    ) {
+    /// [`scan_at`] with [`rows`], the triangle loop compiled with AVX2 as a whole.
+    pub(super) fn scan(faces: &[[u32; 3]], sides: Sides, set: &PixelSet, out: &mut PointRaster) {
         #[target_feature(enable = "avx2")]
-        fn run(
-            proj: &[[f64; 4]],
-            faces: &[[u32; 3]],
-            sides: Sides,
-            clip: [isize; 4],
-            tri_iz: &mut [[f64; 3]],
-            set: &PixelSet,
-            c: &mut Groups<'_>,
-        ) {
-            let wants = |x: [isize; 2], y: [isize; 2]| set.holds_any(x, y);
-            for_each_triangle(proj, faces, sides, clip, tri_iz, wants, |tri| rows(tri, set, c));
+        fn run(faces: &[[u32; 3]], sides: Sides, set: &PixelSet, out: &mut PointRaster) {
+            scan_at(faces, sides, set, out, |t, set, c| rows(t, set, c));
         }
         assert!(has_avx2());
         // SAFETY: the CPU has AVX2 (the assert above).
-        unsafe { run(proj, faces, sides, clip, tri_iz, set, c) }
+        unsafe { run(faces, sides, set, out) }
     }
 
     /// [`scan_rows`] on 4-wide registers.
