@@ -99,9 +99,15 @@ impl Cell {
         if self.tri == NONE {
             return None;
         }
+        Some(self.resolve_covered(tri_iz))
+    }
+
+    /// [`Cell::resolve`] of a cell known to hold a hit.
+    #[inline]
+    fn resolve_covered(&self, tri_iz: &[[f64; 3]]) -> (u32, [f64; 3], f64) {
         let [ia, ib, ic] = tri_iz[self.tri as usize];
         let z = 1.0 / self.s;
-        Some((self.tri, [self.la * ia * z, self.lb * ib * z, (1.0 - self.la - self.lb) * ic * z], z))
+        (self.tri, [self.la * ia * z, self.lb * ib * z, (1.0 - self.la - self.lb) * ic * z], z)
     }
 }
 
@@ -502,6 +508,8 @@ pub struct PointRaster {
     tri: Vec<u64>,
     tri_iz: Vec<[f64; 3]>,
     proj: Vec<[f64; 4]>,
+    /// The covered slots, ascending (listed after the scan).
+    covered: Vec<u32>,
 }
 
 impl PointRaster {
@@ -512,9 +520,35 @@ impl PointRaster {
         Cell { s: self.s[i], la: self.la[i], lb: self.lb[i], tri }.resolve(&self.tri_iz)
     }
 
+    /// [`PointRaster::hit`] at a slot of [`PointRaster::covered`]: the same values, without
+    /// the test for an empty cell.
+    #[inline]
+    pub fn covered_hit(&self, i: usize) -> (u32, [f64; 3], f64) {
+        Cell { s: self.s[i], la: self.la[i], lb: self.lb[i], tri: self.tri[i] as u32 }.resolve_covered(&self.tri_iz)
+    }
+
+    /// The slots the mesh covers, ascending: a reader that visits only those (the splat, the
+    /// adjoint) has no test per slot whose outcome follows the hand's outline.
+    pub fn covered(&self) -> &[u32] {
+        &self.covered
+    }
+
     /// Number of covered pixels of the set.
     pub fn coverage(&self) -> usize {
-        self.tri.iter().filter(|&&t| t != NONE as u64).count()
+        self.covered.len()
+    }
+
+    /// Lists the covered slots of a set of n pixels, without a branch per slot: every slot is
+    /// written at the list's end, which advances past it if the slot is covered.
+    fn list_covered(&mut self, n: usize) {
+        self.covered.clear();
+        self.covered.resize(n + 1, 0);
+        let mut m = 0;
+        for (i, &t) in self.tri[..n].iter().enumerate() {
+            self.covered[m] = i as u32;
+            m += (t != NONE as u64) as usize;
+        }
+        self.covered.truncate(m);
     }
 
     /// Empties the cells for a set of n pixels (plus the [`LANES`] padding).
@@ -595,15 +629,18 @@ fn rasterize_at_with(
     out.reset(set.pixels.len());
     out.tri_iz.resize(faces.len(), [0.0; 3]);
     if set.pixels.is_empty() {
+        out.covered.clear();
         return;
     }
     #[cfg(target_arch = "x86_64")]
     if simd {
         avx2::scan(faces, sides, set, out);
+        out.list_covered(set.pixels.len());
         return;
     }
     let _ = simd;
     scan_at(faces, sides, set, out, scan_rows);
+    out.list_covered(set.pixels.len());
 }
 
 /// The triangle loop of [`rasterize_at_with`] (vertices projected into `out`, its cells reset),
@@ -617,7 +654,7 @@ fn scan_at(
     mut rows: impl FnMut(&Setup, &PixelSet, &mut Groups<'_>),
 ) {
     let clip = [set.x0 as isize, (set.x0 + set.bw) as isize - 1, set.y0 as isize, (set.y0 + set.bh) as isize - 1];
-    let PointRaster { s, la, lb, tri, tri_iz, proj } = out;
+    let PointRaster { s, la, lb, tri, tri_iz, proj, .. } = out;
     let mut cells = Groups { s, la, lb, tri };
     // Triangles whose box holds no set pixel are skipped before their edge functions.
     let wants = |x: [isize; 2], y: [isize; 2]| set.holds_any(x, y);
@@ -904,6 +941,10 @@ mod tests {
             }
             assert!(covered > 50, "trial {trial}: {covered} covered pixels in the set");
             assert_eq!(out.coverage(), covered);
+            // The covered list holds exactly the slots with a hit, ascending, with their hits.
+            let listed: Vec<usize> = (0..set.pixels().len()).filter(|&i| out.hit(i).is_some()).collect();
+            assert_eq!(out.covered().iter().map(|&i| i as usize).collect::<Vec<_>>(), listed, "trial {trial}");
+            assert!(listed.iter().all(|&i| out.hit(i) == Some(out.covered_hit(i))), "trial {trial}");
             // Every pixel of the image: rows of many set pixels, several groups per triangle
             // row; the baseline build's groups rasterise the same as the dispatched ones.
             let all: Vec<u32> = (0..n as u32).collect();
@@ -912,6 +953,7 @@ mod tests {
                 let mut full_out = PointRaster::default();
                 rasterize_at_with(&cam, &v, &model.faces, sides, &full, &mut full_out, simd);
                 assert!((0..n).all(|k| full_out.hit(k) == dense.at(k % 346, k / 346)), "trial {trial}, simd {simd}");
+                assert_eq!(full_out.coverage(), dense.coverage(), "trial {trial}, simd {simd}");
                 let mut set_out = PointRaster::default();
                 rasterize_at_with(&cam, &v, &model.faces, sides, &set, &mut set_out, simd);
                 assert!((0..set.pixels().len()).all(|i| set_out.hit(i) == out.hit(i)), "trial {trial}, simd {simd}");

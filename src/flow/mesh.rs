@@ -87,8 +87,10 @@ pub struct MeshFlow {
     speeds: Vec<Vec<[f64; 2]>>,
     /// Σ_k m_k per pixel (full image; zero outside `bbox`).
     count: Vec<u16>,
-    /// Splat sums over `bbox` (scratch).
+    /// Splat sums over `bbox`, or per slot of the pixel set (scratch).
     sum: Vec<[f64; 2]>,
+    /// Σ_k m_k per slot of the pixel set (current when `sparse`).
+    slot_count: Vec<u16>,
     /// Union of the samples' raster boxes [x0, x1) × [y0, y1): outside it the field is zero.
     bbox: [usize; 4],
     /// Whether the last call computed the field at the pixel set's pixels only.
@@ -109,9 +111,21 @@ pub struct MeshFlow {
 #[derive(Debug, Clone, Default)]
 struct AdjointScratch {
     gs: Vec<[f64; 2]>,
+    /// ∂L/∂F per slot of the pixel set (zero where G is not given).
+    slot_grad: Vec<[f64; 2]>,
     gx: Vec<[f64; 3]>,
     /// 1/(1 − c_k) per sample k < L.
     inv: Vec<f64>,
+}
+
+/// ∂L/∂S at a triangle's vertices from one (pixel, sample): ∂L/∂S[f_j] += (b_j/M) G.
+#[inline(always)]
+fn scatter(gk: &mut [[f64; 2]], f: [u32; 3], b: [f64; 3], inv: f64, g: [f64; 2]) {
+    for j in 0..3 {
+        let wt = b[j] * inv;
+        gk[f[j] as usize][0] += wt * g[0];
+        gk[f[j] as usize][1] += wt * g[1];
+    }
 }
 
 impl Default for MeshFlow {
@@ -123,6 +137,7 @@ impl Default for MeshFlow {
             speeds: vec![],
             count: vec![],
             sum: vec![],
+            slot_count: vec![],
             bbox: [0; 4],
             sparse: false,
             set: PixelSet::default(),
@@ -253,26 +268,34 @@ impl MeshFlow {
     }
 
     /// F(x) at the pixel set's pixels only (the same sums in the same order as
-    /// [`Self::splat`]).
+    /// [`Self::splat`]): each sample adds its speeds at the slots it covers, then every slot
+    /// writes its mean (zero where no sample covers it), without a test per slot.
     fn splat_at(&mut self, faces: &[[u32; 3]]) {
         // (Every sample holds a point raster at the set here.)
-        for (slot, &p) in self.set.pixels().iter().enumerate() {
-            let (mut q, mut m) = ([0.0f64; 2], 0u16);
-            for (s, speed) in self.samples.iter().zip(&self.speeds) {
-                if let Some((t, b, _)) = s.points.hit(slot) {
-                    let f = faces[t as usize];
-                    let (a, bb, c) = (speed[f[0] as usize], speed[f[1] as usize], speed[f[2] as usize]);
-                    q[0] += b[0] * a[0] + b[1] * bb[0] + b[2] * c[0];
-                    q[1] += b[0] * a[1] + b[1] * bb[1] + b[2] * c[1];
-                    m += 1;
-                }
+        let n = self.set.pixels().len();
+        let (sum, count) = (&mut self.sum, &mut self.slot_count);
+        sum.clear();
+        sum.resize(n, [0.0; 2]);
+        count.clear();
+        count.resize(n, 0);
+        for (s, speed) in self.samples.iter().zip(&self.speeds) {
+            for &slot in s.points.covered() {
+                let slot = slot as usize;
+                let (t, b, _) = s.points.covered_hit(slot);
+                let f = faces[t as usize];
+                let (a, bb, c) = (speed[f[0] as usize], speed[f[1] as usize], speed[f[2] as usize]);
+                let q = &mut sum[slot];
+                q[0] += b[0] * a[0] + b[1] * bb[0] + b[2] * c[0];
+                q[1] += b[0] * a[1] + b[1] * bb[1] + b[2] * c[1];
+                count[slot] += 1;
             }
-            if m > 0 {
-                let (p, inv) = (p as usize, 1.0 / m as f64);
-                self.field.flow[p] = [q[0] * inv, q[1] * inv];
-                self.field.covered[p] = true;
-                self.count[p] = m;
-            }
+        }
+        for ((&p, q), &m) in self.set.pixels().iter().zip(&*sum).zip(&*count) {
+            // 1/M where M > 0; an uncovered slot's zero sum stays zero.
+            let (p, inv) = (p as usize, 1.0 / m.max(1) as f64);
+            self.field.flow[p] = [q[0] * inv, q[1] * inv];
+            self.field.covered[p] = m > 0;
+            self.count[p] = m;
         }
     }
 
@@ -399,24 +422,37 @@ impl MeshFlow {
         // ∂L/∂S_k[v] = Σ_x (m_k b_j / M)(x) G(x), sample k's vertices at k·nv.. in one buffer
         // kept between calls.
         let mut scratch = self.adjoint_scratch.borrow_mut();
-        let AdjointScratch { gs, gx, inv } = &mut *scratch;
+        let AdjointScratch { gs, slot_grad, gx, inv } = &mut *scratch;
         gs.clear();
         gs.resize(n * nv, [0.0; 2]);
-        let mut cursor = 0;
-        for &(p, g) in grad {
-            let m = self.count.get(p as usize).copied().unwrap_or(0);
-            if m == 0 {
-                continue;
+        if self.sparse {
+            // G per slot, then each sample's covered slots: no test per (pixel, sample).
+            slot_grad.clear();
+            slot_grad.resize(self.slot_count.len(), [0.0; 2]);
+            let mut cursor = 0;
+            for &(p, g) in grad {
+                if let Some(slot) = self.set.slot_walking(&mut cursor, p) {
+                    slot_grad[slot] = g;
+                }
             }
-            let inv = 1.0 / m as f64;
-            let slot = self.slot(&mut cursor, p);
             for (s, gk) in self.samples.iter().zip(gs.chunks_exact_mut(nv.max(1))) {
-                if let Some((t, b)) = s.hit(p, w, slot) {
-                    let f = faces[t as usize];
-                    for j in 0..3 {
-                        let wt = b[j] * inv;
-                        gk[f[j] as usize][0] += wt * g[0];
-                        gk[f[j] as usize][1] += wt * g[1];
+                for &slot in s.points.covered() {
+                    let slot = slot as usize;
+                    let (t, b, _) = s.points.covered_hit(slot);
+                    let (g, inv) = (slot_grad[slot], 1.0 / self.slot_count[slot] as f64);
+                    scatter(gk, faces[t as usize], b, inv, g);
+                }
+            }
+        } else {
+            for &(p, g) in grad {
+                let m = self.count.get(p as usize).copied().unwrap_or(0);
+                if m == 0 {
+                    continue;
+                }
+                let inv = 1.0 / m as f64;
+                for (s, gk) in self.samples.iter().zip(gs.chunks_exact_mut(nv.max(1))) {
+                    if let Some((t, b)) = s.hit(p, w, None) {
+                        scatter(gk, faces[t as usize], b, inv, g);
                     }
                 }
             }
