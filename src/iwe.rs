@@ -497,15 +497,18 @@ impl SparseIwe {
         let plane = self.iwe.width * self.iwe.height;
         let mut seen = self.seen.borrow_mut();
         seen.resize(self.iwe.data.len(), false);
-        let mut out = Vec::new();
+        // Every written pixel goes to the list's end, which advances past it if it is new: no
+        // branch on whether it was seen.
+        let mut out = vec![0; self.n_touched];
+        let mut n = 0;
         for &k in &self.touched[..self.n_touched] {
             let k = k as usize;
             let p = if k >= plane { k - plane } else { k };
-            if !seen[p] {
-                seen[p] = true;
-                out.push(p);
-            }
+            out[n] = p;
+            n += !seen[p] as usize;
+            seen[p] = true;
         }
+        out.truncate(n);
         out.iter().for_each(|&p| seen[p] = false);
         out
     }
