@@ -224,9 +224,9 @@ impl Recorder {
                 let cfg = MeshFlowConfig { samples: ctx.objective.samples.clone(), space: ctx.objective.rotation_space };
                 let mf = MeshFlow::compute(ctx.model, ctx.camera, ctx.p0, p1, &cfg);
                 let w = &ctx.events;
-                let (tt, flow) = (normalised_times(w, ctx.t0, ctx.t1), event_flow(w, &mf.field));
-                let (wd, ht) = (mf.field.width, mf.field.height);
-                computed = (warp_and_vote(w, &tt, &flow, 1.0, wd, ht), warp_and_vote(w, &tt, &flow, 0.0, wd, ht), mf.field);
+                let (tt, flow) = (normalised_times(w, ctx.t0, ctx.t1), event_flow(w, mf.field()));
+                let (wd, ht) = (mf.field().width, mf.field().height);
+                computed = (warp_and_vote(w, &tt, &flow, 1.0, wd, ht), warp_and_vote(w, &tt, &flow, 0.0, wd, ht), mf.into_field());
                 (&computed.0, &computed.1, &computed.2)
             }
         };

@@ -36,12 +36,12 @@ fn contrast_and_edge_loss_are_best_at_the_ground_truth() {
         let (p0, p1) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
         let contrast = |a: &HandParams, b: &HandParams| {
             let mf = MeshFlow::compute(&model, &cfg.camera, a, b, &fcfg);
-            -cm_from_field(&w, t0, t1, &mf.field, Focus::Variance).0.loss
+            -cm_from_field(&w, t0, t1, mf.field(), Focus::Variance).0.loss
         };
         // IWE-to-vertex edge loss at (a, b): key pixels from the IWE warped by (a, b)'s mesh flow.
         let edge = |a: &HandParams, b: &HandParams| {
             let mf = MeshFlow::compute(&model, &cfg.camera, a, b, &fcfg);
-            let iwe = warp_and_vote(&w, &normalised_times(&w, t0, t1), &event_flow(&w, &mf.field), 1.0, 346, 260);
+            let iwe = warp_and_vote(&w, &normalised_times(&w, t0, t1), &event_flow(&w, mf.field()), 1.0, 346, 260);
             let ecfg = EdgeConfig::default();
             let corr = correspondences(&model, &cfg.camera, a, b, &iwe, &ecfg);
             edge_loss_with_gradient(&model, &cfg.camera, b, &corr, ecfg.form).0
@@ -99,7 +99,7 @@ fn mesh_flow_gives_higher_contrast_than_linear_and_vertex_flow() {
             let w = sim.events.window(t0, t1);
             let (p0, p1) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
             let contrast = |f: &evhandfit::flow::FlowField| -cm_from_field(&w, t0, t1, f, Focus::Variance).0.loss;
-            let mesh = MeshFlow::compute(&model, &cfg.camera, &p0, &p1, &fcfg).field;
+            let mesh = MeshFlow::compute(&model, &cfg.camera, &p0, &p1, &fcfg).into_field();
             let c = [
                 contrast(&mesh),
                 contrast(&linear_flow(&model, &cfg.camera, &p0, &p1)),

@@ -224,7 +224,7 @@ fn iwe_picture(
     let iwe_at = |p1: &HandParams| {
         let mf =
             MeshFlow::compute(model, cam, p0, p1, &MeshFlowConfig { samples: objective.samples.clone(), space: objective.rotation_space });
-        iwe_image(&warp_and_vote(w, &normalised_times(w, t0, t1), &event_flow(w, &mf.field), 1.0, mf.field.width, mf.field.height))
+        iwe_image(&warp_and_vote(w, &normalised_times(w, t0, t1), &event_flow(w, mf.field()), 1.0, mf.field().width, mf.field().height))
     };
     let proj: Vec<[f64; 2]> = model.forward(p1s[2]).vertices.iter().map(|v| cam.pinhole_project(v)).collect();
     let (iw, ih) = (cam.width as f64, cam.height as f64);

@@ -85,20 +85,20 @@ pub fn run(cmd: InspectCommand) -> Result<()> {
     std::fs::create_dir_all(&a.out)?;
     let cam = seq.camera;
     let mf = MeshFlow::compute(&model, &cam, &p0, &p1, &MeshFlowConfig { samples: cfg.samples.clone(), space: cfg.rotation_space });
-    let (w, h) = (mf.field.width, mf.field.height);
-    flow_image(&mf.field).write_png(&a.out.join("flow.png"))?;
+    let (w, h) = (mf.field().width, mf.field().height);
+    flow_image(mf.field()).write_png(&a.out.join("flow.png"))?;
     write_npz(
         &a.out.join("flow.npz"),
         &[
-            ("flow", vec![h, w, 2], mf.field.flow.iter().flatten().copied().collect()),
-            ("covered", vec![h, w], mf.field.covered.iter().map(|&c| c as u8 as f64).collect()),
+            ("flow", vec![h, w, 2], mf.field().flow.iter().flatten().copied().collect()),
+            ("covered", vec![h, w], mf.field().covered.iter().map(|&c| c as u8 as f64).collect()),
         ],
     )?;
     eprintln!(
         "mesh flow of frames {} → {} ({} px covered) → {}",
         a.frame - 1,
         a.frame,
-        mf.field.covered.iter().filter(|&&c| c).count(),
+        mf.field().covered.iter().filter(|&&c| c).count(),
         a.out.display()
     );
     if !iwe_too {
@@ -107,7 +107,7 @@ pub fn run(cmd: InspectCommand) -> Result<()> {
     let all = seq.events()?;
     let win = all.window(t0, t1);
     let tt = normalised_times(&win, t0, t1);
-    let flow = event_flow(&win, &mf.field);
+    let flow = event_flow(&win, mf.field());
     let (fw, bw) = (warp_and_vote(&win, &tt, &flow, 1.0, w, h), warp_and_vote(&win, &tt, &flow, 0.0, w, h));
     iwe_image(&fw).write_png(&a.out.join("iwe_fw.png"))?;
     iwe_image(&bw).write_png(&a.out.join("iwe_bw.png"))?;

@@ -78,8 +78,11 @@ impl Sample {
 /// every image pass is limited to the box the sample meshes cover.
 #[derive(Debug, Clone)]
 pub struct MeshFlow {
-    /// The flow field.
-    pub field: FlowField,
+    /// The flow field of [`MeshFlow::compute_into`] ([`MeshFlow::field`]).
+    field: FlowField,
+    /// The field of [`MeshFlow::compute_at_into`], built from the per-slot flow when first
+    /// asked for.
+    set_field: std::cell::OnceCell<FlowField>,
     samples: Vec<Sample>,
     /// Projected vertices P_k per sample.
     proj: Vec<Vec<[f64; 2]>>,
@@ -87,9 +90,10 @@ pub struct MeshFlow {
     speeds: Vec<Vec<[f64; 2]>>,
     /// Σ_k m_k per pixel (full image; zero outside `bbox`).
     count: Vec<u16>,
-    /// Splat sums over `bbox`, or per slot of the pixel set (scratch).
+    /// Splat sums over `bbox` (scratch).
     sum: Vec<[f64; 2]>,
-    /// Σ_k m_k per slot of the pixel set (current when `sparse`).
+    /// F and Σ_k m_k per slot of the pixel set (current when `sparse`).
+    slot_flow: Vec<[f64; 2]>,
     slot_count: Vec<u16>,
     /// Union of the samples' raster boxes [x0, x1) × [y0, y1): outside it the field is zero.
     bbox: [usize; 4],
@@ -118,6 +122,25 @@ struct AdjointScratch {
     inv: Vec<f64>,
 }
 
+/// ∂L/∂F as an adjoint is given it: (pixel, G) pairs, or the pixels and G in two lists.
+#[derive(Clone, Copy)]
+enum Given<'a> {
+    Pairs(&'a [(u32, [f64; 2])]),
+    Listed(&'a [u32], &'a [[f64; 2]]),
+}
+
+impl<'a> Given<'a> {
+    /// The (pixel, G) pairs.
+    fn pairs(self) -> impl Iterator<Item = (u32, [f64; 2])> + 'a {
+        let (pairs, listed) = match self {
+            Given::Pairs(p) => (p, None),
+            Given::Listed(px, g) => (&[][..], Some((px, g))),
+        };
+        let listed = listed.into_iter().flat_map(|(px, g)| px.iter().copied().zip(g.iter().copied()));
+        pairs.iter().copied().chain(listed)
+    }
+}
+
 /// ∂L/∂S at a triangle's vertices from one (pixel, sample): ∂L/∂S[f_j] += (b_j/M) G.
 #[inline(always)]
 fn scatter(gk: &mut [[f64; 2]], f: [u32; 3], b: [f64; 3], inv: f64, g: [f64; 2]) {
@@ -132,11 +155,13 @@ impl Default for MeshFlow {
     fn default() -> Self {
         Self {
             field: FlowField::zeros(0, 0),
+            set_field: Default::default(),
             samples: vec![],
             proj: vec![],
             speeds: vec![],
             count: vec![],
             sum: vec![],
+            slot_flow: vec![],
             slot_count: vec![],
             bbox: [0; 4],
             sparse: false,
@@ -148,6 +173,21 @@ impl Default for MeshFlow {
             adjoint_scratch: Default::default(),
         }
     }
+}
+
+/// The mesh flow at the slots of its pixel set ([`MeshFlow::at_set`]).
+#[derive(Debug, Clone, Copy)]
+pub struct SetFlow<'a> {
+    /// The image's width (px).
+    pub width: usize,
+    /// The image's height (px).
+    pub height: usize,
+    /// The set's pixels y·W + x, ascending, each once.
+    pub pixels: &'a [u32],
+    /// F per slot ((0, 0) where no sample covers it).
+    pub flow: &'a [[f64; 2]],
+    /// Σ_k m_k per slot (0: not covered).
+    pub count: &'a [u16],
 }
 
 impl MeshFlow {
@@ -247,7 +287,7 @@ impl MeshFlow {
         self.update_speeds();
     }
 
-    /// Zeroes what the last splat wrote (its box or its pixels).
+    /// Zeroes what the last dense splat wrote (its box), and drops a field built from the slots.
     fn clear_field(&mut self) {
         let w = self.field.width;
         let [bx0, by0, bx1, by1] = self.bbox;
@@ -258,24 +298,19 @@ impl MeshFlow {
             self.count[r + bx0..r + bx1].fill(0);
         }
         self.bbox = [0; 4];
-        let listed = if self.sparse { self.set.pixels() } else { &[] };
-        for &p in listed {
-            let p = p as usize;
-            self.field.flow[p] = [0.0; 2];
-            self.field.covered[p] = false;
-            self.count[p] = 0;
-        }
+        self.set_field.take();
     }
 
-    /// F(x) at the pixel set's pixels only (the same sums in the same order as
-    /// [`Self::splat`]): each sample adds its speeds at the slots it covers, then every slot
-    /// writes its mean (zero where no sample covers it), without a test per slot.
+    /// F(x) at the pixel set's slots (the same sums in the same order as [`Self::splat`]):
+    /// each sample adds its speeds at the slots it covers, then every slot takes the mean
+    /// (zero where no sample covers it), without a test per slot. The dense field is not
+    /// written ([`MeshFlow::field`] builds it when asked for).
     fn splat_at(&mut self, faces: &[[u32; 3]]) {
         // (Every sample holds a point raster at the set here.)
         let n = self.set.pixels().len();
-        let (sum, count) = (&mut self.sum, &mut self.slot_count);
-        sum.clear();
-        sum.resize(n, [0.0; 2]);
+        let (flow, count) = (&mut self.slot_flow, &mut self.slot_count);
+        flow.clear();
+        flow.resize(n, [0.0; 2]);
         count.clear();
         count.resize(n, 0);
         for (s, speed) in self.samples.iter().zip(&self.speeds) {
@@ -284,19 +319,65 @@ impl MeshFlow {
                 let (t, b, _) = s.points.covered_hit(slot);
                 let f = faces[t as usize];
                 let (a, bb, c) = (speed[f[0] as usize], speed[f[1] as usize], speed[f[2] as usize]);
-                let q = &mut sum[slot];
+                let q = &mut flow[slot];
                 q[0] += b[0] * a[0] + b[1] * bb[0] + b[2] * c[0];
                 q[1] += b[0] * a[1] + b[1] * bb[1] + b[2] * c[1];
                 count[slot] += 1;
             }
         }
-        for ((&p, q), &m) in self.set.pixels().iter().zip(&*sum).zip(&*count) {
+        for (q, &m) in flow.iter_mut().zip(&*count) {
             // 1/M where M > 0; an uncovered slot's zero sum stays zero.
-            let (p, inv) = (p as usize, 1.0 / m.max(1) as f64);
-            self.field.flow[p] = [q[0] * inv, q[1] * inv];
-            self.field.covered[p] = m > 0;
-            self.count[p] = m;
+            let inv = 1.0 / m.max(1) as f64;
+            *q = [q[0] * inv, q[1] * inv];
         }
+    }
+
+    /// The flow field: over the sample meshes' box after [`MeshFlow::compute_into`], at the
+    /// pixel set's pixels (zero elsewhere) after [`MeshFlow::compute_at_into`].
+    pub fn field(&self) -> &FlowField {
+        if !self.sparse {
+            return &self.field;
+        }
+        self.set_field.get_or_init(|| {
+            let mut f = FlowField::zeros(self.field.width, self.field.height);
+            for ((&p, &q), &m) in self.set.pixels().iter().zip(&self.slot_flow).zip(&self.slot_count) {
+                f.flow[p as usize] = q;
+                f.covered[p as usize] = m > 0;
+            }
+            f
+        })
+    }
+
+    /// F at pixel (x, y), as [`MeshFlow::field`] holds it, without building that field after
+    /// [`MeshFlow::compute_at_into`] (zero outside the image and, then, off the set).
+    pub fn flow_at(&self, x: usize, y: usize) -> [f64; 2] {
+        if !self.sparse {
+            return self.field.at(x, y);
+        }
+        let inside = x < self.field.width && y < self.field.height;
+        let slot = if inside { self.set.slot((y * self.field.width + x) as u32) } else { None };
+        slot.map_or([0.0; 2], |i| self.slot_flow[i])
+    }
+
+    /// The flow field, owned ([`MeshFlow::field`]).
+    pub fn into_field(self) -> FlowField {
+        if self.sparse {
+            self.field().clone()
+        } else {
+            self.field
+        }
+    }
+
+    /// The flow at the pixel set's slots after [`MeshFlow::compute_at_into`] (`None` after
+    /// [`MeshFlow::compute_into`]).
+    pub fn at_set(&self) -> Option<SetFlow<'_>> {
+        self.sparse.then(|| SetFlow {
+            width: self.field.width,
+            height: self.field.height,
+            pixels: self.set.pixels(),
+            flow: &self.slot_flow,
+            count: &self.slot_count,
+        })
     }
 
     /// P_k and S_k from the sample meshes.
@@ -385,7 +466,7 @@ impl MeshFlow {
         } else {
             copy.splat(&model.faces);
         }
-        copy.field
+        copy.into_field()
     }
 
     /// ∂L/∂φ₀ and ∂L/∂φ₁ for G = ∂L/∂F (px per window per pixel, row-major).
@@ -415,6 +496,25 @@ impl MeshFlow {
     /// [`MeshFlow::adjoint_sparse`]; without `phi0` only ∂L/∂φ₁ is computed (∂L/∂φ₀ is returned
     /// as zeros): the c = 0 sample, the mesh at φ₀, then needs no vertex–Jacobian product.
     pub fn adjoint_sparse_with(&self, model: &HandModel, grad: &[(u32, [f64; 2])], phi0: bool) -> ([f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
+        self.adjoint_given(model, Given::Pairs(grad), phi0)
+    }
+
+    /// [`MeshFlow::adjoint_sparse_with`] for G = `grad[i]` at pixel `pixels[i]` (ascending, each
+    /// once; `u32::MAX` entries are ignored). When the pixels begin with the pixel set's (the
+    /// CM term's event pixels after [`MeshFlow::compute_at_into`] at them), each slot reads its
+    /// entry directly, without looking its pixel up.
+    pub fn adjoint_listed_with(
+        &self,
+        model: &HandModel,
+        pixels: &[u32],
+        grad: &[[f64; 2]],
+        phi0: bool,
+    ) -> ([f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
+        self.adjoint_given(model, Given::Listed(pixels, grad), phi0)
+    }
+
+    /// The adjoint for G given either way.
+    fn adjoint_given(&self, model: &HandModel, grad: Given<'_>, phi0: bool) -> ([f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
         let faces = &model.faces;
         let n = self.samples.len();
         let nv = self.samples.first().map_or(0, |s| s.out.vertices.len());
@@ -427,14 +527,21 @@ impl MeshFlow {
         gs.resize(n * nv, [0.0; 2]);
         if self.sparse {
             // G per slot, then each sample's covered slots: no test per (pixel, sample).
-            slot_grad.clear();
-            slot_grad.resize(self.slot_count.len(), [0.0; 2]);
-            let mut cursor = 0;
-            for &(p, g) in grad {
-                if let Some(slot) = self.set.slot_walking(&mut cursor, p) {
-                    slot_grad[slot] = g;
+            let ns = self.slot_count.len();
+            let slot_grad: &[[f64; 2]] = match grad {
+                Given::Listed(px, g) if px.len() >= ns && g.len() >= ns && px[..ns] == *self.set.pixels() => &g[..ns],
+                _ => {
+                    slot_grad.clear();
+                    slot_grad.resize(ns, [0.0; 2]);
+                    let mut cursor = 0;
+                    for (p, g) in grad.pairs() {
+                        if let Some(slot) = self.set.slot_walking(&mut cursor, p) {
+                            slot_grad[slot] = g;
+                        }
+                    }
+                    slot_grad
                 }
-            }
+            };
             for (s, gk) in self.samples.iter().zip(gs.chunks_exact_mut(nv.max(1))) {
                 for &slot in s.points.covered() {
                     let slot = slot as usize;
@@ -444,7 +551,7 @@ impl MeshFlow {
                 }
             }
         } else {
-            for &(p, g) in grad {
+            for (p, g) in grad.pairs() {
                 let m = self.count.get(p as usize).copied().unwrap_or(0);
                 if m == 0 {
                     continue;
@@ -538,12 +645,12 @@ impl MeshFlow {
         }
         let mut cursor = 0;
         for (o, &p) in out.iter_mut().zip(pixels) {
-            let m = self.count.get(p as usize).copied().unwrap_or(0);
+            let slot = self.slot(&mut cursor, p);
+            let m = if self.sparse { slot.map_or(0, |i| self.slot_count[i]) } else { self.count.get(p as usize).copied().unwrap_or(0) };
             if m == 0 {
                 continue;
             }
             let inv = 1.0 / m as f64;
-            let slot = self.slot(&mut cursor, p);
             for k in 0..n {
                 let Some((t, b)) = self.samples[k].hit(p, w, slot) else { continue };
                 let src = if k + 1 < n { k } else { n - 2 };
@@ -614,19 +721,19 @@ mod tests {
         q1.pose[7] += 0.1;
         mf.compute_into(&model, &cam, &p0, &q1, &cfg);
         let fresh = MeshFlow::compute(&model, &cam, &p0, &q1, &cfg);
-        assert_eq!(mf.field, fresh.field);
-        let grad: Vec<[f64; 2]> = (0..fresh.field.flow.len()).map(|i| [(i % 7) as f64 - 3.0, (i % 5) as f64 - 2.0]).collect();
+        assert_eq!(mf.field(), fresh.field());
+        let grad: Vec<[f64; 2]> = (0..fresh.field().flow.len()).map(|i| [(i % 7) as f64 - 3.0, (i % 5) as f64 - 2.0]).collect();
         assert_eq!(mf.adjoint(&model, &grad), fresh.adjoint(&model, &grad));
         // Another model with the same parameters: recomputed (a scaled template).
         let mut other = model.clone();
         other.v_template.iter_mut().for_each(|x| *x *= 1.1);
         other.derive();
         mf.compute_into(&other, &cam, &p0, &q1, &cfg);
-        assert_eq!(mf.field, MeshFlow::compute(&other, &cam, &p0, &q1, &cfg).field);
+        assert_eq!(mf.field(), MeshFlow::compute(&other, &cam, &p0, &q1, &cfg).field());
         let mut cam2 = cam;
         cam2.fx *= 1.2;
         mf.compute_into(&other, &cam2, &p0, &q1, &cfg);
-        assert_eq!(mf.field, MeshFlow::compute(&other, &cam2, &p0, &q1, &cfg).field);
+        assert_eq!(mf.field(), MeshFlow::compute(&other, &cam2, &p0, &q1, &cfg).field());
     }
 
     /// The flow at a pixel set (point rasters) equals the dense flow at those pixels, and the
@@ -638,7 +745,7 @@ mod tests {
         let (model, cam, p0, p1) = setup(0.05);
         let cfg = MeshFlowConfig { samples: crate::interp::samples_reference(), ..MeshFlowConfig::default() };
         let dense = MeshFlow::compute(&model, &cam, &p0, &p1, &cfg);
-        let n = dense.field.flow.len();
+        let n = dense.field().flow.len();
         let mut g = XorShift::new(17);
         let mut mf = MeshFlow::default();
         for trial in 0..3 {
@@ -647,22 +754,39 @@ mod tests {
             let listed: std::collections::HashSet<u32> = pixels.iter().copied().collect();
             let mut covered = 0;
             for k in 0..n {
-                let want = if listed.contains(&(k as u32)) { (dense.field.flow[k], dense.field.covered[k]) } else { ([0.0; 2], false) };
-                assert!((mf.field.flow[k], mf.field.covered[k]) == want, "trial {trial}, pixel {k}");
+                let want = if listed.contains(&(k as u32)) { (dense.field().flow[k], dense.field().covered[k]) } else { ([0.0; 2], false) };
+                assert!((mf.field().flow[k], mf.field().covered[k]) == want, "trial {trial}, pixel {k}");
+                assert_eq!(mf.flow_at(k % cam.width as usize, k / cam.width as usize), want.0, "trial {trial}, pixel {k}");
                 covered += (want.1 && listed.contains(&(k as u32))) as usize;
             }
             assert!(covered > 100, "{covered}");
+            assert_eq!((mf.flow_at(cam.width as usize, 0), mf.flow_at(0, cam.height as usize)), ([0.0; 2], [0.0; 2]));
             let grad: Vec<[f64; 2]> = (0..n)
                 .map(|i| if listed.contains(&(i as u32)) { [(i % 7) as f64 - 3.0, (i % 5) as f64 - 2.0] } else { [0.0; 2] })
                 .collect();
             assert_eq!(mf.adjoint(&model, &grad), dense.adjoint(&model, &grad), "trial {trial}");
-            let some: Vec<u32> = pixels.iter().copied().filter(|&k| dense.field.covered[k as usize]).take(20).collect();
+            // The slots' values are the field's at the set's pixels, and ∂L/∂F handed over per
+            // slot (the set's own pixel list, with an outside entry at its end) or per pixel
+            // of another ascending list (every other pixel) gives the same adjoint.
+            let set = mf.at_set().unwrap();
+            for (i, &k) in set.pixels.iter().enumerate() {
+                assert_eq!((set.flow[i], set.count[i] > 0), (dense.field().flow[k as usize], dense.field().covered[k as usize]));
+            }
+            let mut px = set.pixels.to_vec();
+            px.push(u32::MAX);
+            let per_slot: Vec<[f64; 2]> = px.iter().map(|&k| grad.get(k as usize).copied().unwrap_or([5.0; 2])).collect();
+            assert_eq!(mf.adjoint_listed_with(&model, &px, &per_slot, true), dense.adjoint(&model, &grad), "trial {trial}");
+            let (half, half_grad): (Vec<u32>, Vec<[f64; 2]>) = px.iter().zip(&per_slot).step_by(2).map(|(&k, &g)| (k, g)).unzip();
+            let mut dense_half = vec![[0.0; 2]; n];
+            half.iter().zip(&half_grad).filter(|(&k, _)| k != u32::MAX).for_each(|(&k, &g)| dense_half[k as usize] = g);
+            assert_eq!(mf.adjoint_listed_with(&model, &half, &half_grad, true), dense.adjoint(&model, &dense_half), "trial {trial}");
+            let some: Vec<u32> = pixels.iter().copied().filter(|&k| dense.field().covered[k as usize]).take(20).collect();
             assert_eq!(mf.jacobian_phi1(&model, &some), dense.jacobian_phi1(&model, &some));
         }
         // Back to the dense flow in the same buffers.
         mf.compute_into(&model, &cam, &p0, &p1, &cfg);
-        let differ = (0..n).find(|&k| (mf.field.flow[k], mf.field.covered[k]) != (dense.field.flow[k], dense.field.covered[k]));
-        assert_eq!(differ, None, "{:?}", differ.map(|k| (mf.field.flow[k], dense.field.flow[k])));
+        let differ = (0..n).find(|&k| (mf.field().flow[k], mf.field().covered[k]) != (dense.field().flow[k], dense.field().covered[k]));
+        assert_eq!(differ, None, "{:?}", differ.map(|k| (mf.field().flow[k], dense.field().flow[k])));
     }
 
     fn setup(gap_s: f64) -> (HandModel, Camera, HandParams, HandParams) {
@@ -679,12 +803,12 @@ mod tests {
         let (model, cam, p0, p1) = setup(0.0667);
         let cfg = MeshFlowConfig::default();
         let mf = MeshFlow::compute(&model, &cam, &p0, &p1, &cfg);
-        assert!(mf.field.covered.iter().filter(|&&c| c).count() > 1000);
+        assert!(mf.field().covered.iter().filter(|&&c| c).count() > 1000);
         let mut g = XorShift::new(5);
-        let grad: Vec<[f64; 2]> = (0..mf.field.flow.len()).map(|_| [g.symmetric(), g.symmetric()]).collect();
+        let grad: Vec<[f64; 2]> = (0..mf.field().flow.len()).map(|_| [g.symmetric(), g.symmetric()]).collect();
         let functional = |f: &FlowField| f.flow.iter().zip(&grad).map(|(a, b)| a[0] * b[0] + a[1] * b[1]).sum::<f64>();
         // The frozen flow at the same parameters is the flow itself.
-        assert!((functional(&mf.frozen(&model, &p0, &p1, &cfg)) - functional(&mf.field)).abs() < 1e-9);
+        assert!((functional(&mf.frozen(&model, &p0, &p1, &cfg)) - functional(mf.field())).abs() < 1e-9);
         let (g0, g1) = mf.adjoint(&model, &grad);
         let scale = g0.iter().chain(&g1).fold(0.0f64, |m, x| m.max(x.abs()));
         const H: f64 = 1e-6;
@@ -726,7 +850,7 @@ mod tests {
         let cfg = MeshFlowConfig::default();
         let mf = MeshFlow::compute(&model, &cam, &p0, &p1, &cfg);
         let pixels: Vec<u32> =
-            mf.field.covered.iter().enumerate().filter(|(_, &c)| c).map(|(k, _)| k as u32).step_by(7).take(200).collect();
+            mf.field().covered.iter().enumerate().filter(|(_, &c)| c).map(|(k, _)| k as u32).step_by(7).take(200).collect();
         assert_eq!(pixels.len(), 200);
         let jac = mf.jacobian_phi1(&model, &pixels);
         let scale = jac.iter().flatten().flatten().fold(0.0f64, |m, x| m.max(x.abs()));
@@ -766,7 +890,7 @@ mod tests {
             let point1: [f64; 3] = std::array::from_fn(|a| (0..3).map(|j| b[j] * v1[f[j] as usize][a]).sum());
             let u1 = cam.pinhole_project(&point1);
             let d = [u1[0] - x as f64, u1[1] - y as f64];
-            let fl = mf.field.at(x, y);
+            let fl = mf.field().at(x, y);
             errs.push(((fl[0] - d[0]).powi(2) + (fl[1] - d[1]).powi(2)).sqrt());
             mags.push((d[0] * d[0] + d[1] * d[1]).sqrt());
         }

@@ -226,7 +226,7 @@ pub fn sample(model: &HandModel, cfg: &DataConfig, seed: u64, index: u64) -> Opt
         let c = exact.to_sensor(0.5 * cfg.size as f64 - 0.5, 0.5 * cfg.size as f64 - 0.5);
         let shift = [cfg.jitter * side * (2.0 * rng.random::<f64>() - 1.0), cfg.jitter * side * (2.0 * rng.random::<f64>() - 1.0)];
         let Some(crop) = Crop::square(&sim.camera, [c[0] + shift[0], c[1] + shift[1]], side, cfg.size) else { continue };
-        let field = MeshFlow::compute(model, &sim.camera, &p0, &p1, &MeshFlowConfig::default()).field;
+        let field = MeshFlow::compute(model, &sim.camera, &p0, &p1, &MeshFlowConfig::default()).into_field();
         let (target, mask) = target_of(&field, &crop);
         if mask.iter().sum::<f32>() < 16.0 {
             continue;

@@ -60,7 +60,7 @@ const FREE: usize = BETAS;
 /// Pixels covered by both `mf` and `target` (every `stride`-th, capped).
 fn pixels(mf: &MeshFlow, target: &FlowField, cfg: &FlowInitConfig) -> Vec<u32> {
     let all: Vec<u32> =
-        mf.field.covered.iter().zip(&target.covered).enumerate().filter(|(_, (a, b))| **a && **b).map(|(k, _)| k as u32).collect();
+        mf.field().covered.iter().zip(&target.covered).enumerate().filter(|(_, (a, b))| **a && **b).map(|(k, _)| k as u32).collect();
     let stride = cfg.stride.max(1).max(all.len().div_ceil(cfg.max_pixels.max(1)));
     all.into_iter().step_by(stride).collect()
 }
@@ -73,7 +73,7 @@ fn cost(mf: &MeshFlow, target: &FlowField, px: &[u32], phi: &[f64], phi0: &[f64]
     let data: f64 = px
         .iter()
         .map(|&p| {
-            let (a, b) = (mf.field.flow[p as usize], target.flow[p as usize]);
+            let (a, b) = (mf.field().flow[p as usize], target.flow[p as usize]);
             (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)
         })
         .sum::<f64>()
@@ -108,7 +108,7 @@ pub fn pose_from_flow(
         let mut jtj = DMatrix::<f64>::zeros(FREE, FREE);
         let mut jtr = DVector::<f64>::zeros(FREE);
         for (j, &p) in jac.iter().zip(&px) {
-            let (a, b) = (mf.field.flow[p as usize], target.flow[p as usize]);
+            let (a, b) = (mf.field().flow[p as usize], target.flow[p as usize]);
             let r = [a[0] - b[0], a[1] - b[1]];
             for (ja, ra) in j.iter().zip(r) {
                 for u in 0..FREE {
@@ -183,7 +183,7 @@ mod tests {
         for (gesture, t) in [(Gesture::SwipeLeft, 0.2), (Gesture::Grab, 0.15), (Gesture::RotateZ, 0.1)] {
             let motion = Motion::new(&model, gesture, 1.0, 0.45, 1.0, 4);
             let (p0, p1) = (motion.params_at(t), motion.params_at(t + 0.0667));
-            let exact = MeshFlow::compute(&model, &cam, &p0, &p1, &cfg).field;
+            let exact = MeshFlow::compute(&model, &cam, &p0, &p1, &cfg).into_field();
             let got = pose_from_flow(&model, &cam, &p0, &exact, &cfg, &FlowInitConfig { prior: 1e-3, ..FlowInitConfig::default() });
             // Mean 3-D joint distance in the camera frame (absolute: the motion includes translation).
             let err = |p: &HandParams| {

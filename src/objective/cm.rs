@@ -12,7 +12,7 @@ use hand_model::{HandModel, HandParams, NUM_PARAMS};
 use crate::ascending::for_each_ascending_unique;
 use crate::camera::Camera;
 use crate::events::Window;
-use crate::flow::mesh::{MeshFlow, MeshFlowConfig};
+use crate::flow::mesh::{MeshFlow, MeshFlowConfig, SetFlow};
 use crate::flow::FlowField;
 use crate::iwe::{dither, focus_with_gradient, Focus, Iwe, SparseIwe};
 
@@ -113,6 +113,13 @@ pub struct CmScratch {
 }
 
 impl CmScratch {
+    /// ∂L/∂F of the last evaluation per distinct event pixel: the pixels (y·W + x, ascending,
+    /// `u32::MAX` for events outside the image) and ∂L/∂F there (zero where the flow covers
+    /// nothing), for [`MeshFlow::adjoint_listed_with`].
+    pub fn slot_gradient(&self) -> (&[u32], &[[f64; 2]]) {
+        (&self.slot_pixel, &self.slot_grad)
+    }
+
     /// Builds the per-window buffers (normalised times, each event's pixel slot) unless they
     /// are for this window already (a solver evaluates one window many times).
     fn prepare_window(&mut self, w: &Window<'_>, t0: i64, t1: i64, width: usize, height: usize, seed: Option<u64>) {
@@ -195,41 +202,106 @@ fn gather<T: Copy>(out: &mut Vec<T>, src: &[T], order: &[u32]) {
     out.extend(order.iter().map(|&i| src[i as usize]));
 }
 
+/// Where the CM term reads the flow: a field over the image, or a mesh flow's values at the
+/// slots of its pixel set ([`MeshFlow::at_set`]; zero at pixels the set lacks).
+#[derive(Debug, Clone, Copy)]
+pub enum FlowAt<'a> {
+    /// A dense field.
+    Field(&'a FlowField),
+    /// Per pixel of a set.
+    Set(SetFlow<'a>),
+}
+
+impl<'a> From<&'a FlowField> for FlowAt<'a> {
+    fn from(f: &'a FlowField) -> Self {
+        FlowAt::Field(f)
+    }
+}
+
+impl<'a> From<SetFlow<'a>> for FlowAt<'a> {
+    fn from(s: SetFlow<'a>) -> Self {
+        FlowAt::Set(s)
+    }
+}
+
 /// A focus measure's gradient ∂f/∂I: the variance's from its channel means, or an image.
 enum FocusGradient {
     Variance([f64; 2]),
     Image(Iwe),
 }
 
-/// L_CM of the events under a given flow field, with ∂L/∂F left in `sc.grad` (sparse) and the
-/// two IWEs in `sc.iwe`; the events warped from their pixel centres, or from their dithered
+/// L_CM of the events under a given flow (a field, or values at a pixel set: [`FlowAt`]), with
+/// ∂L/∂F left in `sc.grad` (sparse; also per slot: [`CmScratch::slot_gradient`]) and the two
+/// IWEs in `sc.iwe`; the events warped from their pixel centres, or from their dithered
 /// positions with `dither_seed` ([`dither`]), voted on a grid of `scale` × `scale` pixel cells
 /// (1: the pixels; x′ votes at x′/s, and the focus f_s of the coarse image enters as
 /// f_s·N_s/N, N_s its cells, N the image's pixels). O(events) for the variance; the other
 /// focus measures sweep the image.
 #[allow(clippy::too_many_arguments)]
-pub fn cm_in(
+pub fn cm_in<'f>(
     w: &Window<'_>,
     t0: i64,
     t1: i64,
-    field: &FlowField,
+    flow: impl Into<FlowAt<'f>>,
     focus: Focus,
     cells: Option<&[Vec<[f64; 2]>; 2]>,
     dither_seed: Option<u64>,
     scale: usize,
     sc: &mut CmScratch,
 ) -> CmValue {
-    let (width, height) = (field.width, field.height);
+    cm_at(w, t0, t1, flow.into(), focus, cells, dither_seed, scale, sc)
+}
+
+/// [`cm_in`] (one function for every kind of flow).
+#[allow(clippy::too_many_arguments)]
+fn cm_at(
+    w: &Window<'_>,
+    t0: i64,
+    t1: i64,
+    flow: FlowAt<'_>,
+    focus: Focus,
+    cells: Option<&[Vec<[f64; 2]>; 2]>,
+    dither_seed: Option<u64>,
+    scale: usize,
+    sc: &mut CmScratch,
+) -> CmValue {
+    let (width, height) = match flow {
+        FlowAt::Field(f) => (f.width, f.height),
+        FlowAt::Set(s) => (s.width, s.height),
+    };
     let plane = width * height;
     sc.prepare_window(w, t0, t1, width, height, dither_seed);
     // The flow at each distinct event pixel, then at each event.
-    let at = |k: u32| if k == u32::MAX { ([0.0; 2], false) } else { (field.flow[k as usize], field.covered[k as usize]) };
     sc.slot_flow.clear();
     sc.slot_covered.clear();
-    for &k in &sc.slot_pixel {
-        let (f, c) = at(k);
-        sc.slot_flow.push(f);
-        sc.slot_covered.push(c);
+    match flow {
+        FlowAt::Field(field) => {
+            for &k in &sc.slot_pixel {
+                let (f, c) = if k == u32::MAX { ([0.0; 2], false) } else { (field.flow[k as usize], field.covered[k as usize]) };
+                sc.slot_flow.push(f);
+                sc.slot_covered.push(c);
+            }
+        }
+        FlowAt::Set(set) if sc.slot_pixel.starts_with(set.pixels) && sc.slot_pixel[set.pixels.len()..].iter().all(|&k| k == u32::MAX) => {
+            // The set is the events' pixels (as the objective builds it): a copy.
+            let n = sc.slot_pixel.len();
+            sc.slot_flow.extend_from_slice(set.flow);
+            sc.slot_flow.resize(n, [0.0; 2]);
+            sc.slot_covered.extend(set.count.iter().map(|&m| m > 0));
+            sc.slot_covered.resize(n, false);
+        }
+        FlowAt::Set(set) => {
+            // Both pixel lists ascend: one merge.
+            let mut j = 0;
+            for &k in &sc.slot_pixel {
+                while j < set.pixels.len() && set.pixels[j] < k {
+                    j += 1;
+                }
+                let (f, c) = if set.pixels.get(j) == Some(&k) { (set.flow[j], set.count[j] > 0) } else { ([0.0; 2], false) };
+                sc.slot_flow.push(f);
+                sc.slot_covered.push(c);
+            }
+        }
     }
     sc.slot_grad.clear();
     sc.slot_grad.resize(sc.slot_pixel.len(), [0.0; 2]);
@@ -302,7 +374,7 @@ pub fn cm_with_gradient(
     focus: Focus,
 ) -> (CmValue, [f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
     let mf = MeshFlow::compute(model, cam, p0, p1, flow_cfg);
-    let (value, grad_field) = cm_from_field(w, t0, t1, &mf.field, focus);
+    let (value, grad_field) = cm_from_field(w, t0, t1, mf.field(), focus);
     let (g0, g1) = mf.adjoint(model, &grad_field);
     (value, g0, g1)
 }
@@ -378,8 +450,8 @@ mod tests {
         let reversed = w.to_stream().select((0..w.len()).rev());
         let mf = MeshFlow::compute(&model, &cfg.camera, &motion.params_at(0.1), &motion.params_at(0.166667), &MeshFlowConfig::default());
         for seed in [None, Some(5)] {
-            let (a, ga) = cm_from_field_in(&w, t0, t1, &mf.field, Focus::Variance, None, seed, 1);
-            let (b, gb) = cm_from_field_in(&reversed.as_window(), t0, t1, &mf.field, Focus::Variance, None, seed, 1);
+            let (a, ga) = cm_from_field_in(&w, t0, t1, mf.field(), Focus::Variance, None, seed, 1);
+            let (b, gb) = cm_from_field_in(&reversed.as_window(), t0, t1, mf.field(), Focus::Variance, None, seed, 1);
             assert!((a.loss - b.loss).abs() <= 1e-12 * a.loss.abs(), "{seed:?}: {} vs {}", a.loss, b.loss);
             let scale = ga.iter().flatten().fold(0.0f64, |m, x| m.max(x.abs()));
             assert!(scale > 0.0);
@@ -395,13 +467,13 @@ mod tests {
         let (p0, p1) = (motion.params_at(0.1), motion.params_at(0.166667));
         let fcfg = MeshFlowConfig::default();
         let mf = MeshFlow::compute(&model, &cfg.camera, &p0, &p1, &fcfg);
-        let (value, gf) = cm_from_field_in(&w, t0, t1, &mf.field, Focus::Variance, None, seed, scale);
+        let (value, gf) = cm_from_field_in(&w, t0, t1, mf.field(), Focus::Variance, None, seed, scale);
         let (g0, g1) = mf.adjoint(&model, &gf);
         let norm = g0.iter().chain(&g1).map(|x| x * x).sum::<f64>().sqrt();
         assert!(value.loss < 0.0 && norm > 0.0);
         // Voting cells frozen at the base point (documented): the derivative is then two-sided.
         let tt = normalised_times(&w, t0, t1);
-        let flow = event_flow(&w, &mf.field);
+        let flow = event_flow(&w, mf.field());
         let offset: Option<Vec<[f64; 2]>> = seed.map(|s| (0..w.len()).map(|i| dither(w.t[i], w.x[i], w.y[i], w.p[i], s)).collect());
         let cells = [1.0, 0.0].map(|t_ref| crate::iwe::voting_cells_scaled(&w, &tt, &flow, t_ref, offset.as_deref(), scale));
         let mut g = XorShift::new(9);

@@ -529,7 +529,7 @@ mod tests {
         let (p0, p1) = (motion.params_at(0.1), motion.params_at(0.166667));
         let w = sim.events.window(t0, t1);
         let mf = MeshFlow::compute(&model, &cfg.camera, &p0, &p1, &MeshFlowConfig::default());
-        let iwe = warp_and_vote(&w, &normalised_times(&w, t0, t1), &event_flow(&w, &mf.field), 1.0, 346, 260);
+        let iwe = warp_and_vote(&w, &normalised_times(&w, t0, t1), &event_flow(&w, mf.field()), 1.0, 346, 260);
         (model, cfg, p0, p1, iwe)
     }
 

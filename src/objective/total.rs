@@ -235,7 +235,7 @@ impl ObjectiveScratch {
     /// [`Self::with_dense_flow`], otherwise only at the events' pixels; the images everywhere).
     pub fn images(&self) -> Option<(&Iwe, &Iwe, &FlowField)> {
         let [fw, bw] = &self.cm.iwe;
-        let flow = self.baseline.as_ref().map_or(&self.flow.field, |b| &b.field);
+        let flow = self.baseline.as_ref().map_or(self.flow.field(), |b| &b.field);
         (fw.iwe.width > 0 && self.cm_evaluated).then_some((&fw.iwe, &bw.iwe, flow))
     }
 
@@ -368,8 +368,20 @@ pub fn objective_with_gradient_in(
     sc.baseline = None;
     if cfg.lambda_cm != 0.0 {
         let (a, b) = if cfg.flow == FlowRepr::Mesh {
-            cm = cm_in(&w, t0, t1, &mf.field, cfg.focus, None, cfg.dither.then_some(cfg.seed), cfg.iwe_scale, &mut sc.cm);
-            mf.adjoint_sparse_with(model, &sc.cm.grad, sc.phi0_gradient)
+            // At the events' pixels the CM term reads the mesh flow's slots, and hands ∂L/∂F
+            // back per slot.
+            let seed = cfg.dither.then_some(cfg.seed);
+            match mf.at_set() {
+                Some(set) => {
+                    cm = cm_in(&w, t0, t1, set, cfg.focus, None, seed, cfg.iwe_scale, &mut sc.cm);
+                    let (pixels, grad) = sc.cm.slot_gradient();
+                    mf.adjoint_listed_with(model, pixels, grad, sc.phi0_gradient)
+                }
+                None => {
+                    cm = cm_in(&w, t0, t1, mf.field(), cfg.focus, None, seed, cfg.iwe_scale, &mut sc.cm);
+                    mf.adjoint_sparse_with(model, &sc.cm.grad, sc.phi0_gradient)
+                }
+            }
         } else {
             let bf = BaselineFlow::compute(model, cam, p0, p1, cfg.flow, &cfg.samples);
             cm = cm_in(&w, t0, t1, &bf.field, cfg.focus, None, cfg.dither.then_some(cfg.seed), cfg.iwe_scale, &mut sc.cm);
@@ -414,7 +426,7 @@ pub fn objective_with_gradient_in(
             sc.tt.clear();
             sc.tt.extend(we.t.iter().map(|&t| (t - t0) as f64 / span));
             sc.event_flow.clear();
-            sc.event_flow.extend((0..we.len()).map(|i| mf.field.at(we.x[i] as usize, we.y[i] as usize)));
+            sc.event_flow.extend((0..we.len()).map(|i| mf.flow_at(we.x[i] as usize, we.y[i] as usize)));
             sc.edge_iwe.vote(&we, &sc.tt, &sc.event_flow, 1.0, cam.width as usize, cam.height as usize, None, None);
             &sc.edge_iwe
         };
@@ -483,7 +495,7 @@ mod tests {
         let cfg = ObjectiveConfig { lambda_cm: 0.0, lambda_smooth: 0.0, lambda_edge: 1.0, ..ObjectiveConfig::paper() };
         let (terms, g0, g1) = objective_with_gradient(&model, &sc.camera, &w, t0, t1, &p0, &p1, &cfg);
         let mf = MeshFlow::compute(&model, &sc.camera, &p0, &p1, &cfg.flow_config());
-        let iwe = warp_and_vote(&w, &normalised_times(&w, t0, t1), &event_flow(&w, &mf.field), 1.0, 346, 260);
+        let iwe = warp_and_vote(&w, &normalised_times(&w, t0, t1), &event_flow(&w, mf.field()), 1.0, 346, 260);
         let corr = correspondences(&model, &sc.camera, &p0, &p1, &iwe, &cfg.edge);
         let (l, g) = edge_loss_with_gradient(&model, &sc.camera, &p1, &corr, cfg.edge.form);
         assert_eq!(terms.edge_pairs, corr.len());

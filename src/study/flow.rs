@@ -160,7 +160,7 @@ pub fn run_sample(model: &HandModel, cfg: &FlowStudyConfig, s: &FlowSample, i: u
     let mut fit = cfg.fit.clone();
     fit.objective.flow = flow;
     let field = match flow {
-        FlowRepr::Mesh => MeshFlow::compute(model, &cam, &p0, &p1, &fit.objective.flow_config()).field,
+        FlowRepr::Mesh => MeshFlow::compute(model, &cam, &p0, &p1, &fit.objective.flow_config()).into_field(),
         other => BaselineFlow::compute(model, &cam, &p0, &p1, other, &fit.objective.samples).field,
     };
     let contrast = |f: &FlowField| -cm_from_field(&w, t0, t1, f, fit.objective.focus).0.loss;
