@@ -268,27 +268,40 @@ impl Ord for Ranked {
 }
 
 /// The `m` best of the candidates (value, pixel) with a value > 0, best first (larger value,
-/// ties to the smaller pixel index): the key pixels. A min-heap of the m best so far, so that a
-/// candidate is rejected by one comparison with the worst kept one (for candidates in no
-/// particular order, O(n + m log m · log(n/m)) instead of a selection that reorders all n).
-fn top_pixels(candidates: impl Iterator<Item = (f64, usize)>, m: usize) -> Vec<usize> {
-    use std::cmp::Reverse;
+/// ties to the smaller pixel index): the key pixels. Two passes: a histogram of the values by
+/// their leading bits ([`value_bin`], monotonic in the value) finds the lowest bin that, with
+/// those above it, holds m candidates; only the candidates from that bin up (the m best and
+/// that bin's others) are then sorted. O(n + k log k) for k ≈ m kept, without a heap's
+/// data-dependent sifts.
+fn top_pixels(candidates: impl Iterator<Item = (f64, usize)> + Clone, m: usize) -> Vec<usize> {
     if m == 0 {
         return vec![];
     }
-    let mut kept: std::collections::BinaryHeap<Reverse<Ranked>> = std::collections::BinaryHeap::with_capacity(m);
-    for (v, k) in candidates.filter(|&(v, _)| v > 0.0) {
-        let r = Ranked(v, k);
-        if kept.len() < m {
-            kept.push(Reverse(r));
-        } else if let Some(mut worst) = kept.peek_mut() {
-            if r > worst.0 {
-                *worst = Reverse(r);
-            }
+    let mut hist = [0u32; VALUE_BINS];
+    candidates.clone().filter(|&(v, _)| v > 0.0).for_each(|(v, _)| hist[value_bin(v)] += 1);
+    let (mut above, mut lowest) = (0, 0);
+    for b in (0..VALUE_BINS).rev() {
+        above += hist[b] as usize;
+        if above >= m {
+            lowest = b;
+            break;
         }
     }
-    // Ascending Reverse order = best first.
-    kept.into_sorted_vec().into_iter().map(|Reverse(r)| r.1).collect()
+    let mut kept: Vec<Ranked> = candidates.filter(|&(v, _)| v > 0.0 && value_bin(v) >= lowest).map(|(v, k)| Ranked(v, k)).collect();
+    kept.sort_unstable_by(|a, b| b.cmp(a));
+    kept.truncate(m);
+    kept.into_iter().map(|r| r.1).collect()
+}
+
+/// Bins of [`value_bin`]: 8 per octave over [2⁻³², 2³²), and one below and one above.
+const VALUE_BINS: usize = 64 * 8 + 2;
+
+/// The histogram bin of a value v > 0: its exponent and 3 leading mantissa bits (clamped to
+/// the end bins outside [2⁻³², 2³²)), so that v < w implies bin(v) ≤ bin(w).
+#[inline]
+fn value_bin(v: f64) -> usize {
+    let b = (v.to_bits() >> 49) as i64 - ((1023 - 32) << 3) + 1;
+    b.clamp(0, VALUE_BINS as i64 - 1) as usize
 }
 
 /// The correspondences, key pixels looked for among `candidates(Some(c))` (pixel indices of
@@ -315,18 +328,18 @@ fn correspondences_impl(
         EdgeForm::IweToVertex | EdgeForm::IweToVertexReference => {
             // Key pixels. Paper: the M largest summed IWE values. Reference code: per polarity,
             // the pixels above the channel's 99.9 % quantile (0.1 % of the pixels, ≈ 90 at
-            // 346×260). Ties by index (deterministic). (Each candidate's value is read once,
-            // as it streams into the selection.)
-            let top = |cand: Vec<usize>, value: &dyn Fn(usize) -> f64, m: usize| top_pixels(cand.into_iter().map(|k| (value(k), k)), m);
+            // 346×260). Ties by index (deterministic). (A candidate's value is read as the
+            // selection's passes stream over the candidates.)
             let idx: Vec<usize> = if cfg.form == EdgeForm::IweToVertexReference {
                 let m = (plane as f64 * 0.001).ceil() as usize;
-                let mut both = top(candidates(Some(0)), &|k| iwe_fw.data[k], m);
-                both.extend(top(candidates(Some(1)), &|k| iwe_fw.data[plane + k], m));
+                let (on, off) = (candidates(Some(0)), candidates(Some(1)));
+                let mut both = top_pixels(on.iter().map(|&k| (iwe_fw.data[k], k)), m);
+                both.extend(top_pixels(off.iter().map(|&k| (iwe_fw.data[plane + k], k)), m));
                 both.sort_unstable();
                 both.dedup();
                 both
             } else {
-                top(candidates(None), &summed, cfg.key_pixels)
+                top_pixels(candidates(None).iter().map(|&k| (summed(k), k)), cfg.key_pixels)
             };
             let weight: Vec<f64> = (0..out1.vertices.len())
                 .map(|j| {
@@ -497,19 +510,32 @@ mod tests {
         }
     }
 
-    /// The key pixels from the heap are the sort's: the m largest values with a value > 0,
-    /// best first, ties to the smaller pixel (random values with many ties and zeros; m from 0
-    /// to beyond the candidates).
+    /// The key pixels from the histogram and the partial sort are the full sort's: the m
+    /// largest values with a value > 0, best first, ties to the smaller pixel (random values
+    /// with many ties and zeros, and values over 600 orders of magnitude with infinities and
+    /// NaNs, beyond the histogram's range at both ends; m from 0 to beyond the candidates).
     #[test]
-    fn the_heaps_key_pixels_equal_a_full_sort() {
+    fn the_key_pixels_equal_a_full_sort() {
         let mut g = hand_model::testing::XorShift::new(21);
-        for (n, m) in [(0, 5), (10, 0), (10, 3), (50, 50), (50, 80), (2000, 180), (2000, 1)] {
+        let cases = [(0, 5), (10, 0), (10, 3), (50, 50), (50, 80), (2000, 180), (2000, 1)];
+        for ((n, m), wide) in cases.iter().flat_map(|&c| [(c, false), (c, true)]) {
             let mut pixels: Vec<usize> = (0..n).map(|i| i * 7 % 5003).collect();
             // Candidates in any order (the IWE's pixels come in voting order).
             for i in (1..pixels.len()).rev() {
                 pixels.swap(i, (g.uniform() * (i + 1) as f64) as usize);
             }
-            let cand: Vec<(f64, usize)> = pixels.iter().map(|&k| ((g.uniform() * 6.0).floor() - 1.0, k)).collect();
+            let mut value = || {
+                if !wide {
+                    return (g.uniform() * 6.0).floor() - 1.0;
+                }
+                match (g.uniform() * 20.0) as u32 {
+                    0 => f64::INFINITY,
+                    1 => f64::NAN,
+                    2 => -1.0,
+                    _ => 10f64.powf(g.uniform() * 600.0 - 300.0),
+                }
+            };
+            let cand: Vec<(f64, usize)> = pixels.iter().map(|&k| (value(), k)).collect();
             let mut want: Vec<(f64, usize)> = cand.iter().copied().filter(|c| c.0 > 0.0).collect();
             want.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
             want.truncate(m);
