@@ -52,7 +52,7 @@ fn mesh_flow_and_adjoint(b: Bencher) {
     let w = s.events.as_window();
     let mut mf = MeshFlow::compute(&s.model, &s.cfg.camera, &s.p0, &s.p1, &flow_cfg());
     let mut sc = CmScratch::default();
-    cm_in(&w, s.t0, s.t1, mf.field(), Focus::Variance, None, None, 1, &mut sc);
+    cm_in(&w, s.t0, s.t1, mf.field().into(), Focus::Variance, None, None, 1, &mut sc);
     let grad = sc.grad.clone();
     let ends = alternating(&s.p1);
     let mut k = 0;
@@ -78,7 +78,7 @@ fn cm_value_and_gradient(b: Bencher) {
     let mf = MeshFlow::compute(&s.model, &s.cfg.camera, &s.p0, &s.p1, &flow_cfg());
     let w = s.events.as_window();
     let mut sc = CmScratch::default();
-    b.bench_local(|| black_box(cm_in(&w, s.t0, s.t1, mf.field(), Focus::Variance, None, None, 1, &mut sc)));
+    b.bench_local(|| black_box(cm_in(&w, s.t0, s.t1, mf.field().into(), Focus::Variance, None, None, 1, &mut sc)));
 }
 
 #[divan::bench]
@@ -87,7 +87,7 @@ fn edge_value_and_gradient(b: Bencher) {
     let mf = MeshFlow::compute(&s.model, &s.cfg.camera, &s.p0, &s.p1, &flow_cfg());
     let w = s.events.as_window();
     let mut sc = CmScratch::default();
-    cm_in(&w, s.t0, s.t1, mf.field(), Focus::Variance, None, None, 1, &mut sc);
+    cm_in(&w, s.t0, s.t1, mf.field().into(), Focus::Variance, None, None, 1, &mut sc);
     let ecfg = EdgeConfig::default();
     let (out0, out1) = (s.model.forward(&s.p0), s.model.forward(&s.p1));
     let raster = evhandfit::raster::rasterize(&s.cfg.camera, &out1.vertices, &s.model.faces, evhandfit::flow::mesh::SIDES);

@@ -52,7 +52,7 @@ pub fn cm_from_field_in(
     scale: usize,
 ) -> (CmValue, Vec<[f64; 2]>) {
     let mut sc = CmScratch::default();
-    let v = cm_in(w, t0, t1, field, focus, cells, dither_seed, scale, &mut sc);
+    let v = cm_in(w, t0, t1, field.into(), focus, cells, dither_seed, scale, &mut sc);
     let mut grad = vec![[0.0f64; 2]; field.flow.len()];
     for &(k, g) in &sc.grad {
         grad[k as usize] = g;
@@ -238,23 +238,7 @@ enum FocusGradient {
 /// f_s·N_s/N, N_s its cells, N the image's pixels). O(events) for the variance; the other
 /// focus measures sweep the image.
 #[allow(clippy::too_many_arguments)]
-pub fn cm_in<'f>(
-    w: &Window<'_>,
-    t0: i64,
-    t1: i64,
-    flow: impl Into<FlowAt<'f>>,
-    focus: Focus,
-    cells: Option<&[Vec<[f64; 2]>; 2]>,
-    dither_seed: Option<u64>,
-    scale: usize,
-    sc: &mut CmScratch,
-) -> CmValue {
-    cm_at(w, t0, t1, flow.into(), focus, cells, dither_seed, scale, sc)
-}
-
-/// [`cm_in`] (one function for every kind of flow).
-#[allow(clippy::too_many_arguments)]
-fn cm_at(
+pub fn cm_in(
     w: &Window<'_>,
     t0: i64,
     t1: i64,

@@ -373,18 +373,18 @@ pub fn objective_with_gradient_in(
             let seed = cfg.dither.then_some(cfg.seed);
             match mf.at_set() {
                 Some(set) => {
-                    cm = cm_in(&w, t0, t1, set, cfg.focus, None, seed, cfg.iwe_scale, &mut sc.cm);
+                    cm = cm_in(&w, t0, t1, set.into(), cfg.focus, None, seed, cfg.iwe_scale, &mut sc.cm);
                     let (pixels, grad) = sc.cm.slot_gradient();
                     mf.adjoint_listed_with(model, pixels, grad, sc.phi0_gradient)
                 }
                 None => {
-                    cm = cm_in(&w, t0, t1, mf.field(), cfg.focus, None, seed, cfg.iwe_scale, &mut sc.cm);
+                    cm = cm_in(&w, t0, t1, mf.field().into(), cfg.focus, None, seed, cfg.iwe_scale, &mut sc.cm);
                     mf.adjoint_sparse_with(model, &sc.cm.grad, sc.phi0_gradient)
                 }
             }
         } else {
             let bf = BaselineFlow::compute(model, cam, p0, p1, cfg.flow, &cfg.samples);
-            cm = cm_in(&w, t0, t1, &bf.field, cfg.focus, None, cfg.dither.then_some(cfg.seed), cfg.iwe_scale, &mut sc.cm);
+            cm = cm_in(&w, t0, t1, (&bf.field).into(), cfg.focus, None, cfg.dither.then_some(cfg.seed), cfg.iwe_scale, &mut sc.cm);
             let g = bf.adjoint_sparse(&model.faces, &sc.cm.grad);
             sc.baseline = Some(bf);
             g
