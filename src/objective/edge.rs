@@ -78,21 +78,27 @@ pub enum DepthAt<'a> {
     Points(&'a VertexDepth),
 }
 
-/// The point raster of a mesh at its vertices' rounded projections inside the image (what
-/// [`visible`] reads), with its buffers kept for the next mesh.
+/// The point raster of a mesh at its front-facing vertices' rounded projections inside the
+/// image (what [`visible`] reads: a vertex facing away is not visible whatever the depth), with
+/// the mesh's vertex normals and the buffers kept for the next mesh.
 #[derive(Debug, Clone, Default)]
 pub struct VertexDepth {
     pixels: Vec<u32>,
     set: PixelSet,
     points: PointRaster,
+    normals: Vec<[f64; 3]>,
 }
 
 impl VertexDepth {
-    /// Rasterises `vertices` at their own pixels.
-    pub fn compute(&mut self, cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]]) {
+    /// Rasterises the mesh `out` at its front-facing vertices' pixels (the correspondences of
+    /// the same mesh then reuse its normals).
+    pub fn compute(&mut self, cam: &Camera, out: &HandOutput, faces: &[[u32; 3]]) {
         let (w, h) = (cam.width as usize, cam.height as usize);
+        let vertices = &out.vertices;
+        self.normals = out.vertex_normals(faces);
         self.pixels.clear();
-        self.pixels.extend(vertices.iter().filter(|x| x[2] > 1e-3).filter_map(|x| {
+        let facing = vertices.iter().zip(&self.normals).filter(|(x, n)| front_facing(x, n)).map(|(x, _)| x);
+        self.pixels.extend(facing.filter_map(|x| {
             let p = cam.pinhole_project(x);
             let (px, py) = (p[0].round(), p[1].round());
             (px >= 0.0 && py >= 0.0 && px < w as f64 && py < h as f64).then(|| py as u32 * w as u32 + px as u32)
@@ -118,6 +124,12 @@ impl DepthAt<'_> {
     }
 }
 
+/// Whether a vertex X with normal n is in front of the camera and faces it (n·X < 0).
+#[inline]
+fn front_facing(x: &[f64; 3], n: &[f64; 3]) -> bool {
+    x[2] > 1e-3 && n[0] * x[0] + n[1] * x[1] + n[2] * x[2] < 0.0
+}
+
 /// Visible vertices: front-facing and not occluded in `depth`.
 fn visible(cam: &Camera, out: &HandOutput, normals: &[[f64; 3]], depth: &DepthAt<'_>) -> Vec<bool> {
     let width = cam.width as usize;
@@ -125,7 +137,7 @@ fn visible(cam: &Camera, out: &HandOutput, normals: &[[f64; 3]], depth: &DepthAt
         .iter()
         .zip(normals)
         .map(|(x, n)| {
-            if x[2] <= 1e-3 || n[0] * x[0] + n[1] * x[1] + n[2] * x[2] >= 0.0 {
+            if !front_facing(x, n) {
                 return false;
             }
             let p = cam.pinhole_project(x);
@@ -317,8 +329,16 @@ fn correspondences_impl(
     candidates: &dyn Fn(Option<usize>) -> Vec<usize>,
     cfg: &EdgeConfig,
 ) -> Vec<Correspondence> {
-    let normals = out1.vertex_normals(&model.faces);
-    let vis = visible(cam, out1, &normals, depth);
+    // (A point raster at the vertices was computed from this mesh, with its normals.)
+    let computed;
+    let normals: &[[f64; 3]] = match depth {
+        DepthAt::Points(v) => &v.normals,
+        DepthAt::Raster(_) => {
+            computed = out1.vertex_normals(&model.faces);
+            &computed
+        }
+    };
+    let vis = visible(cam, out1, normals, depth);
     let proj1: Vec<[f64; 2]> = out1.vertices.iter().map(|x| cam.pinhole_project(x)).collect();
     let (w, h) = (iwe_fw.width, iwe_fw.height);
     let plane = w * h;

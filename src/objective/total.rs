@@ -437,7 +437,7 @@ pub fn objective_with_gradient_in(
             let depth = if sc.dense_flow {
                 DepthAt::Raster(last.3)
             } else {
-                sc.vertex_depth.compute(cam, &last.1.vertices, &model.faces);
+                sc.vertex_depth.compute(cam, last.1, &model.faces);
                 DepthAt::Points(&sc.vertex_depth)
             };
             let corr = correspondences_sparse(model, cam, &first.1.vertices, last.1, &depth, iwe, &cfg.edge);
