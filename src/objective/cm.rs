@@ -424,6 +424,40 @@ mod tests {
         }
     }
 
+    /// The CM term reads a mesh flow at a pixel set as it reads the same flow as a field, bit
+    /// for bit: at the events' own pixels (the slots copied), and at a superset and a subset of
+    /// them (merged; the pixels the subset lacks have no flow); the first two also give the
+    /// dense flow's loss and ∂L/∂F.
+    #[test]
+    fn the_flow_at_a_pixel_set_reads_as_the_field() {
+        let (model, motion, cfg, sim) = simulated(Gesture::Wave);
+        let (t0, t1) = WINDOW;
+        let w = sim.events.window(t0, t1);
+        let (p0, p1) = (motion.params_at(0.1), motion.params_at(0.166667));
+        let fcfg = MeshFlowConfig::default();
+        let dense = MeshFlow::compute(&model, &cfg.camera, &p0, &p1, &fcfg);
+        let width = cfg.camera.width;
+        let events: Vec<u32> = (0..w.len()).map(|i| w.y[i] as u32 * width + w.x[i] as u32).collect();
+        let superset: Vec<u32> = events.iter().copied().chain((0..2000).map(|k| k * 37)).collect();
+        let subset: Vec<u32> = events.iter().copied().filter(|k| k % 3 != 0).collect();
+        let mut sd = CmScratch::default();
+        let vd = cm_in(&w, t0, t1, dense.field().into(), Focus::Variance, None, None, 1, &mut sd);
+        let mut mf = MeshFlow::default();
+        for (name, pixels) in [("events", &events), ("superset", &superset), ("subset", &subset)] {
+            mf.compute_at_into(&model, &cfg.camera, &p0, &p1, &fcfg, pixels);
+            let (mut a, mut b) = (CmScratch::default(), CmScratch::default());
+            let va = cm_in(&w, t0, t1, mf.at_set().unwrap().into(), Focus::Variance, None, None, 1, &mut a);
+            let vb = cm_in(&w, t0, t1, mf.field().into(), Focus::Variance, None, None, 1, &mut b);
+            assert_eq!((&va, &a.grad), (&vb, &b.grad), "{name}");
+            assert!(a.grad.len() > 1000, "{name}: {}", a.grad.len());
+            if name == "subset" {
+                assert!(a.grad.len() < sd.grad.len() && va != vd);
+            } else {
+                assert_eq!((&va, &a.grad), (&vd, &sd.grad), "{name}");
+            }
+        }
+    }
+
     /// The CM term sorts the events by pixel itself: the same events in another order (here
     /// reversed) give the same loss and ∂L/∂F, to rounding (the sums run in another order).
     #[test]
