@@ -57,13 +57,34 @@ struct Sample {
     raster: Raster,
     /// The raster at the pixel set's pixels (current when not `dense`).
     points: PointRaster,
+    /// Its covered slots resolved (current when not `dense`).
+    hits: Vec<SlotHit>,
     dense: bool,
     /// What `out` and the raster were computed from: (model id, φ(c_k),
     /// camera, pixel set generation or `None` for the dense raster).
     key: Option<(u64, HandParams, Camera, Option<u64>)>,
 }
 
+/// A covered slot of a sample's point raster, resolved once per raster for the splat and the
+/// adjoint: the slot, its triangle's vertices v_j and the barycentrics b_j there.
+#[derive(Debug, Clone, Copy)]
+struct SlotHit {
+    slot: u32,
+    v: [u32; 3],
+    b: [f64; 3],
+}
+
 impl Sample {
+    /// Resolves the point raster's covered slots into `hits`.
+    fn resolve_hits(&mut self, faces: &[[u32; 3]]) {
+        let points = &self.points;
+        self.hits.clear();
+        self.hits.extend(points.covered().iter().map(|&slot| {
+            let (t, b, _) = points.covered_hit(slot as usize);
+            SlotHit { slot, v: faces[t as usize], b }
+        }));
+    }
+
     /// The triangle and barycentrics at pixel k = y·W + x of an image W wide, whose slot in the
     /// pixel set is `slot` (needed when the raster is a point raster).
     #[inline]
@@ -95,6 +116,8 @@ pub struct MeshFlow {
     /// F and Σ_k m_k per slot of the pixel set (current when `sparse`).
     slot_flow: Vec<[f64; 2]>,
     slot_count: Vec<u16>,
+    /// 1/max(1, Σ_k m_k) per slot.
+    slot_inv: Vec<f64>,
     /// Union of the samples' raster boxes [x0, x1) × [y0, y1): outside it the field is zero.
     bbox: [usize; 4],
     /// Whether the last call computed the field at the pixel set's pixels only.
@@ -163,6 +186,7 @@ impl Default for MeshFlow {
             sum: vec![],
             slot_flow: vec![],
             slot_count: vec![],
+            slot_inv: vec![],
             bbox: [0; 4],
             sparse: false,
             set: PixelSet::default(),
@@ -232,7 +256,7 @@ impl MeshFlow {
         }
         self.prepare(model, cam, p0, p1, cfg, true);
         self.sparse = true;
-        self.splat_at(&model.faces);
+        self.splat_at();
     }
 
     /// The sample meshes (forward pass, Jacobian, raster) and their speeds, rasterised at the
@@ -258,6 +282,7 @@ impl MeshFlow {
                     params: p,
                     raster: Raster::default(),
                     points: PointRaster::default(),
+                    hits: vec![],
                     dense: true,
                     key: None,
                 });
@@ -279,6 +304,7 @@ impl MeshFlow {
                     rasterize_into(cam, &s.out.vertices, &model.faces, SIDES, &mut s.raster);
                 } else {
                     rasterize_at_into(cam, &s.out.vertices, &model.faces, SIDES, &self.set, &mut s.points);
+                    s.resolve_hits(&model.faces);
                 }
                 s.dense = dense;
                 s.key = key;
@@ -305,29 +331,28 @@ impl MeshFlow {
     /// each sample adds its speeds at the slots it covers, then every slot takes the mean
     /// (zero where no sample covers it), without a test per slot. The dense field is not
     /// written ([`MeshFlow::field`] builds it when asked for).
-    fn splat_at(&mut self, faces: &[[u32; 3]]) {
-        // (Every sample holds a point raster at the set here.)
+    fn splat_at(&mut self) {
+        // (Every sample holds a point raster at the set here, its hits resolved.)
         let n = self.set.pixels().len();
-        let (flow, count) = (&mut self.slot_flow, &mut self.slot_count);
+        let (flow, count, inv) = (&mut self.slot_flow, &mut self.slot_count, &mut self.slot_inv);
         flow.clear();
         flow.resize(n, [0.0; 2]);
         count.clear();
         count.resize(n, 0);
         for (s, speed) in self.samples.iter().zip(&self.speeds) {
-            for &slot in s.points.covered() {
-                let slot = slot as usize;
-                let (t, b, _) = s.points.covered_hit(slot);
-                let f = faces[t as usize];
-                let (a, bb, c) = (speed[f[0] as usize], speed[f[1] as usize], speed[f[2] as usize]);
+            for h in &s.hits {
+                let (slot, [i, j, k], b) = (h.slot as usize, h.v, h.b);
+                let (a, bb, c) = (speed[i as usize], speed[j as usize], speed[k as usize]);
                 let q = &mut flow[slot];
                 q[0] += b[0] * a[0] + b[1] * bb[0] + b[2] * c[0];
                 q[1] += b[0] * a[1] + b[1] * bb[1] + b[2] * c[1];
                 count[slot] += 1;
             }
         }
-        for (q, &m) in flow.iter_mut().zip(&*count) {
+        inv.clear();
+        inv.extend(count.iter().map(|&m| 1.0 / m.max(1) as f64));
+        for (q, &inv) in flow.iter_mut().zip(&*inv) {
             // 1/M where M > 0; an uncovered slot's zero sum stays zero.
-            let inv = 1.0 / m.max(1) as f64;
             *q = [q[0] * inv, q[1] * inv];
         }
     }
@@ -462,7 +487,7 @@ impl MeshFlow {
         copy.update_speeds();
         copy.clear_field();
         if copy.sparse {
-            copy.splat_at(&model.faces);
+            copy.splat_at();
         } else {
             copy.splat(&model.faces);
         }
@@ -543,11 +568,9 @@ impl MeshFlow {
                 }
             };
             for (s, gk) in self.samples.iter().zip(gs.chunks_exact_mut(nv.max(1))) {
-                for &slot in s.points.covered() {
-                    let slot = slot as usize;
-                    let (t, b, _) = s.points.covered_hit(slot);
-                    let (g, inv) = (slot_grad[slot], 1.0 / self.slot_count[slot] as f64);
-                    scatter(gk, faces[t as usize], b, inv, g);
+                for h in &s.hits {
+                    let slot = h.slot as usize;
+                    scatter(gk, h.v, h.b, self.slot_inv[slot], slot_grad[slot]);
                 }
             }
         } else {
