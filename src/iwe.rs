@@ -197,8 +197,8 @@ struct Voter<'a> {
     voted: &'a mut [(Voted, u32)],
     touched: &'a mut [u32],
     nt: usize,
-    s1: [f64; 2],
-    s2: [f64; 2],
+    /// Per channel: [Σ I, Σ I²].
+    sums: [[f64; 2]; 2],
     width: usize,
     plane: usize,
     wi: i64,
@@ -310,15 +310,197 @@ impl Voter<'_> {
         // contributions e₁ = Σ w, e₂ = Σ w(2a + w) go to the ON sums times m and to the OFF sums
         // times 1 − m (m = 1 for ON).
         let m = on as u8 as f64;
-        self.s1[0] += m * e1;
-        self.s2[0] += m * e2;
-        self.s1[1] += (1.0 - m) * e1;
-        self.s2[1] += (1.0 - m) * e2;
+        self.sums[0][0] += m * e1;
+        self.sums[0][1] += m * e2;
+        self.sums[1][0] += (1.0 - m) * e1;
+        self.sums[1][1] += (1.0 - m) * e2;
+    }
+
+    /// Whether event i votes into four pixels inside the image (the common case, which
+    /// [`avx2`] votes on 4-wide registers); its cell's top-left pixel in channel ON (`on`) or
+    /// OFF then.
+    #[inline(always)]
+    fn four(&self, i: usize, on: bool) -> Option<usize> {
+        let ([fu, fv], [u0, v0]) = (self.frac[i], self.cell[i]);
+        let inside = u0 >= 0 && v0 >= 0 && u0 + 1 < self.wi && v0 + 1 < self.hi;
+        (fu.is_finite() && fv.is_finite() && !(fu == 0.0 && fv == 0.0) && inside)
+            .then(|| if on { 0 } else { self.plane } + v0 as usize * self.width + u0 as usize)
     }
 
     /// The vote's per-channel [Σ I, Σ I²] and its written-pixel count.
     fn result(&self) -> ([[f64; 2]; 2], usize) {
-        ([[self.s1[0], self.s2[0]], [self.s1[1], self.s2[1]]], self.nt)
+        (self.sums, self.nt)
+    }
+}
+
+/// Votes every event into the two images `a` and `b` in turn (the events' flags `ps`), with
+/// the AVX2 kernels if `simd` (which the CPU must have) or the baseline build's: the same
+/// images, sums and lists bit for bit.
+fn vote_events(a: &mut Voter<'_>, b: &mut Voter<'_>, ps: &[bool], simd: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if simd {
+        avx2::vote_events(a, b, ps);
+        return;
+    }
+    let _ = simd;
+    for (i, &on) in ps.iter().enumerate() {
+        a.event(i, on);
+        b.event(i, on);
+    }
+}
+
+/// The vote and the variance adjoint of an event whose four pixels lie inside the image, on
+/// 4-wide registers (detected at run time): the four pixels (k, k + 1, k + W, k + W + 1) are
+/// one register, with the same operations in the same order as the scalar code, so the
+/// results are the same bit for bit. Every other event takes the scalar code.
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod avx2 {
+    use super::*;
+    use std::arch::x86_64::*;
+
+    /// Per 4-bit mask of the pixels that held 0: the byte shuffle that moves those pixels'
+    /// 32-bit indices, in order, to the front of the register.
+    const COMPACT: [[u8; 16]; 16] = {
+        let mut t = [[0x80u8; 16]; 16];
+        let mut m = 0;
+        while m < 16 {
+            let (mut o, mut j) = (0, 0);
+            while j < 4 {
+                if m & (1 << j) != 0 {
+                    let mut b = 0;
+                    while b < 4 {
+                        t[m][4 * o + b] = (4 * j + b) as u8;
+                        b += 1;
+                    }
+                    o += 1;
+                }
+                j += 1;
+            }
+            m += 1;
+        }
+        t
+    };
+
+    /// [`super::vote_events`] with the four-pixel votes on 4-wide registers.
+    pub(super) fn vote_events(a: &mut Voter<'_>, b: &mut Voter<'_>, ps: &[bool]) {
+        #[target_feature(enable = "avx2")]
+        fn run(a: &mut Voter<'_>, b: &mut Voter<'_>, ps: &[bool]) {
+            for (i, &on) in ps.iter().enumerate() {
+                event(a, i, on);
+                event(b, i, on);
+            }
+        }
+        assert!(crate::raster::has_avx2());
+        // SAFETY: the CPU has AVX2 (the assert above).
+        unsafe { run(a, b, ps) }
+    }
+
+    /// [`Voter::event`]: weights w = [(1 − f_u)(1 − f_v), f_u(1 − f_v), (1 − f_u) f_v, f_u f_v],
+    /// I += w at the four pixels, e₁ = (w₀ + w₁) + (w₂ + w₃), e₂ likewise of w(2a + w), and the
+    /// pixels that held 0 appended to the written list. (Inlined into the AVX2 loop only,
+    /// which compiles its intrinsics.)
+    #[inline(always)]
+    fn event(v: &mut Voter<'_>, i: usize, on: bool) {
+        let Some(k) = v.four(i, on) else {
+            return v.event(i, on);
+        };
+        let (width, nt) = (v.width, v.nt);
+        // The four pixels and four list entries lie inside their buffers (checked here once).
+        assert!(k + width + 2 <= v.data.len() && nt + 4 <= v.touched.len());
+        let [fu, fv] = v.frac[i];
+        // SAFETY: in bounds (the assert above); unaligned loads and stores.
+        unsafe {
+            let f = _mm_set_pd(fv, fu);
+            let g = _mm_sub_pd(_mm_set1_pd(1.0), f);
+            let xu = _mm_unpacklo_pd(g, f);
+            let w = _mm256_mul_pd(_mm256_set_m128d(xu, xu), _mm256_set_m128d(_mm_unpackhi_pd(f, f), _mm_unpackhi_pd(g, g)));
+            let p = v.data.as_mut_ptr().add(k);
+            let a = _mm256_set_m128d(_mm_loadu_pd(p.add(width)), _mm_loadu_pd(p));
+            let new = _mm256_add_pd(a, w);
+            _mm_storeu_pd(p, _mm256_castpd256_pd128(new));
+            _mm_storeu_pd(p.add(width), _mm256_extractf128_pd::<1>(new));
+            let zero = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_EQ_OQ>(a, _mm256_setzero_pd())) as usize;
+            let ks = _mm_set_epi32((k + width + 1) as i32, (k + width) as i32, (k + 1) as i32, k as i32);
+            let kept = _mm_shuffle_epi8(ks, _mm_loadu_si128(COMPACT[zero].as_ptr() as *const __m128i));
+            _mm_storeu_si128(v.touched.as_mut_ptr().add(nt) as *mut __m128i, kept);
+            v.nt = nt + zero.count_ones() as usize;
+            let q = _mm256_mul_pd(w, _mm256_add_pd(_mm256_add_pd(a, a), w));
+            let h = _mm256_hadd_pd(w, q);
+            let e = _mm_add_pd(_mm256_castpd256_pd128(h), _mm256_extractf128_pd::<1>(h));
+            let m = on as u8 as f64;
+            let (s_on, s_off) = (v.sums[0].as_mut_ptr(), v.sums[1].as_mut_ptr());
+            _mm_storeu_pd(s_on, _mm_add_pd(_mm_loadu_pd(s_on), _mm_mul_pd(_mm_set1_pd(m), e)));
+            _mm_storeu_pd(s_off, _mm_add_pd(_mm_loadu_pd(s_off), _mm_mul_pd(_mm_set1_pd(1.0 - m), e)));
+        }
+        v.voted[i] = (Voted::Four, k as u32);
+    }
+
+    /// [`SparseIwe::variance_adjoint_at_slots`] with the four-pixel events on 4-wide
+    /// registers.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn variance_adjoint_at_slots(
+        img: &SparseIwe,
+        tt: &[f64],
+        t_ref: f64,
+        mu: [f64; 2],
+        scale: f64,
+        event_slot: &[u32],
+        covered: &[bool],
+        slot_grad: &mut [[f64; 2]],
+    ) {
+        assert!(crate::raster::has_avx2());
+        // SAFETY: the CPU has AVX2 (the assert above).
+        unsafe { adjoint_run(img, tt, t_ref, mu, scale, event_slot, covered, slot_grad) }
+    }
+
+    /// [`variance_adjoint_at_slots`], compiled with AVX2.
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    fn adjoint_run(
+        img: &SparseIwe,
+        tt: &[f64],
+        t_ref: f64,
+        mu: [f64; 2],
+        scale: f64,
+        event_slot: &[u32],
+        covered: &[bool],
+        slot_grad: &mut [[f64; 2]],
+    ) {
+        let (d, width) = (&img.iwe.data, img.iwe.width);
+        for (i, &j) in event_slot.iter().enumerate() {
+            let j = j as usize;
+            if !covered[j] {
+                continue;
+            }
+            let (Voted::Four, k) = img.voted[i] else {
+                let g = img.variance_event_adjoint(i, tt[i], t_ref, mu, scale);
+                slot_grad[j][0] -= g[0];
+                slot_grad[j][1] -= g[1];
+                continue;
+            };
+            let k = k as usize;
+            assert!(k + width + 2 <= d.len());
+            let [fu, fv] = img.frac[i];
+            let s = (t_ref - tt[i]) * img.inv_scale;
+            let out = &mut slot_grad[j];
+            // SAFETY: in bounds (the assert above); unaligned loads and stores.
+            unsafe {
+                // [I₀₀, I₁₀], [I₀₁, I₁₁]; D = scale·[I₁₀ − I₀₀, I₁₁ − I₀₁, I₀₁ − I₀₀, I₁₁ − I₁₀].
+                let (lo, hi) = (_mm_loadu_pd(d.as_ptr().add(k)), _mm_loadu_pd(d.as_ptr().add(k + width)));
+                let p = _mm256_set_m128d(hi, _mm_unpackhi_pd(lo, hi));
+                let q = _mm256_set_m128d(lo, _mm_unpacklo_pd(lo, hi));
+                let dd = _mm256_mul_pd(_mm256_set1_pd(scale), _mm256_sub_pd(p, q));
+                // [∂L/∂u, ∂L/∂v] = [(1 − f_v) D₀ + f_v D₁, (1 − f_u) D₂ + f_u D₃], times s.
+                let f = _mm_set_pd(fv, fu);
+                let g = _mm_sub_pd(_mm_set1_pd(1.0), f);
+                let x = _mm256_mul_pd(_mm256_set_m128d(_mm_unpacklo_pd(g, f), _mm_unpackhi_pd(g, f)), dd);
+                let h = _mm256_hadd_pd(x, x);
+                let r = _mm_unpacklo_pd(_mm256_castpd256_pd128(h), _mm256_extractf128_pd::<1>(h));
+                let o = out.as_mut_ptr();
+                _mm_storeu_pd(o, _mm_sub_pd(_mm_loadu_pd(o), _mm_mul_pd(_mm_set1_pd(s), r)));
+            }
+        }
     }
 }
 
@@ -366,6 +548,24 @@ impl SparseIwe {
         offset: Option<&[[f64; 2]]>,
         scale: usize,
     ) {
+        Self::vote_pair_with(imgs, w, tt, flow, width, height, cells, offset, scale, crate::raster::has_avx2());
+    }
+
+    /// [`SparseIwe::vote_pair`] with the AVX2 kernel if `simd` (which the CPU must have) or
+    /// the baseline build's.
+    #[allow(clippy::too_many_arguments)]
+    fn vote_pair_with(
+        imgs: &mut [SparseIwe; 2],
+        w: &Window<'_>,
+        tt: &[f64],
+        flow: &[[f64; 2]],
+        width: usize,
+        height: usize,
+        cells: Option<[&[[f64; 2]]; 2]>,
+        offset: Option<&[[f64; 2]]>,
+        scale: usize,
+        simd: bool,
+    ) {
         let n = w.len();
         let [fw, bw] = imgs;
         let s = scale.max(1);
@@ -388,10 +588,7 @@ impl SparseIwe {
                 b.place(c1, |i| sc(warped(xs[i], ys[i], [0.0; 2], tt[i], flow[i], 0.0)));
             }
         }
-        for (i, &on) in ps.iter().enumerate() {
-            a.event(i, on);
-            b.event(i, on);
-        }
+        vote_events(&mut a, &mut b, ps, simd);
         let (ra, rb) = (a.result(), b.result());
         fw.finish(ra);
         bw.finish(rb);
@@ -446,8 +643,7 @@ impl SparseIwe {
             voted: &mut self.voted[..n],
             touched: &mut self.touched[..4 * n],
             nt: 0,
-            s1: [0.0; 2],
-            s2: [0.0; 2],
+            sums: [[0.0; 2]; 2],
             width,
             plane: width * height,
             wi: width as i64,
@@ -563,6 +759,53 @@ impl SparseIwe {
             _ => {
                 let plane = self.iwe.width * self.iwe.height;
                 self.event_adjoint(i, tt, t_ref, &|k: usize| scale * (d[k] - mu[(k >= plane) as usize]))
+            }
+        }
+    }
+
+    /// For G = ∂Var/∂I = (I − μ_c)/N scaled by `scale`: subtracts each event's ∂L/∂F_i
+    /// ([`Self::variance_event_adjoint`], normalised times `tt`) from `slot_grad` at its slot
+    /// `event_slot[i]`, for the events whose slot is `covered`, in event order (the loss is −f).
+    #[allow(clippy::too_many_arguments)]
+    pub fn variance_adjoint_at_slots(
+        &self,
+        tt: &[f64],
+        t_ref: f64,
+        mu: [f64; 2],
+        scale: f64,
+        event_slot: &[u32],
+        covered: &[bool],
+        slot_grad: &mut [[f64; 2]],
+    ) {
+        self.variance_adjoint_at_slots_with(tt, t_ref, mu, scale, event_slot, covered, slot_grad, crate::raster::has_avx2());
+    }
+
+    /// [`Self::variance_adjoint_at_slots`] with the AVX2 kernel if `simd` (which the CPU must
+    /// have) or the baseline build's.
+    #[allow(clippy::too_many_arguments)]
+    fn variance_adjoint_at_slots_with(
+        &self,
+        tt: &[f64],
+        t_ref: f64,
+        mu: [f64; 2],
+        scale: f64,
+        event_slot: &[u32],
+        covered: &[bool],
+        slot_grad: &mut [[f64; 2]],
+        simd: bool,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if simd {
+            avx2::variance_adjoint_at_slots(self, tt, t_ref, mu, scale, event_slot, covered, slot_grad);
+            return;
+        }
+        let _ = simd;
+        for (i, &j) in event_slot.iter().enumerate() {
+            let j = j as usize;
+            if covered[j] {
+                let g = self.variance_event_adjoint(i, tt[i], t_ref, mu, scale);
+                slot_grad[j][0] -= g[0];
+                slot_grad[j][1] -= g[1];
             }
         }
     }
@@ -728,6 +971,57 @@ mod tests {
         for (i, ai) in a.iter().enumerate() {
             let c = sp.variance_event_adjoint(i, tt[i], 1.0, mu, 1.0 / plane as f64);
             assert!((c[0] - ai[0]).abs() <= 1e-13 * scale && (c[1] - ai[1]).abs() <= 1e-13 * scale, "event {i}: {c:?} vs {ai:?}");
+        }
+    }
+
+    /// The AVX2 vote and variance adjoint equal the baseline build's bit for bit (images,
+    /// sums, written lists, votes, per-slot gradients), with events on the border, on cell
+    /// corners (no motion), far outside and at non-finite positions, with their own cells and
+    /// with given cells that differ from them (fractions outside [0, 1)).
+    #[test]
+    fn the_avx2_vote_and_adjoint_equal_the_baseline_bit_for_bit() {
+        if !crate::raster::has_avx2() {
+            eprintln!("no AVX2 on this CPU: only the baseline kernels run");
+            return;
+        }
+        let mut g = XorShift::new(23);
+        let (s, mut flow) = events(&mut g, 700);
+        for f in flow.iter_mut().step_by(7) {
+            *f = [0.0; 2];
+        }
+        (flow[3], flow[5], flow[8], flow[11]) = ([f64::NAN, 0.0], [1e3, 0.0], [-40.0, 2.0], [f64::INFINITY, 1.0]);
+        let w = s.as_window();
+        let tt = normalised_times(&w, 0, 7000);
+        let mut cells = [voting_cells(&w, &tt, &flow, 1.0, None), voting_cells(&w, &tt, &flow, 0.0, None)];
+        for c in cells.iter_mut().flat_map(|c| c.iter_mut().step_by(5)) {
+            c[0] += 1.0;
+        }
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let (slots, n_slots) = ((0..w.len()).map(|i| (i % 37) as u32).collect::<Vec<_>>(), 37);
+        let covered: Vec<bool> = (0..n_slots).map(|j| j % 4 != 1).collect();
+        for given in [None, Some([&cells[0][..], &cells[1][..]])] {
+            let mut out: [[SparseIwe; 2]; 2] = Default::default();
+            let mut grads = [vec![[0.0; 2]; n_slots], vec![[0.0; 2]; n_slots]];
+            for ((imgs, grad), simd) in out.iter_mut().zip(&mut grads).zip([false, true]) {
+                SparseIwe::vote_pair_with(imgs, &w, &tt, &flow, 32, 24, given, None, 1, simd);
+                for (img, t_ref) in imgs.iter().zip([1.0, 0.0]) {
+                    let (_, mu) = img.variance_and_means();
+                    img.variance_adjoint_at_slots_with(&tt, t_ref, mu, 0.37, &slots, &covered, grad, simd);
+                }
+            }
+            let [base, simd] = &out;
+            for (a, b) in base.iter().zip(simd) {
+                assert_eq!(bits(&a.iwe.data), bits(&b.iwe.data));
+                assert_eq!(a.sums.map(|s| s.map(f64::to_bits)), b.sums.map(|s| s.map(f64::to_bits)));
+                assert_eq!(a.touched[..a.n_touched], b.touched[..b.n_touched]);
+                assert_eq!((&a.voted, &a.cell), (&b.voted, &b.cell));
+                assert_eq!(bits(a.frac.as_flattened()), bits(b.frac.as_flattened()));
+            }
+            // The four-pixel votes, which the AVX2 kernel takes, are most of them.
+            let fours = base[0].voted.iter().filter(|v| v.0 == Voted::Four).count();
+            assert!(fours > w.len() / 2, "{fours} four-pixel votes");
+            assert_eq!(bits(grads[0].as_flattened()), bits(grads[1].as_flattened()));
+            assert!(grads[0].iter().flatten().any(|&x| x != 0.0));
         }
     }
 

@@ -605,8 +605,8 @@ pub fn rasterize_at_into(cam: &Camera, vertices: &[[f64; 3]], faces: &[[u32; 3]]
     rasterize_at_with(cam, vertices, faces, sides, set, out, has_avx2());
 }
 
-/// Whether the AVX2 groups can run here (std caches the detection).
-fn has_avx2() -> bool {
+/// Whether AVX2 kernels can run here (std caches the detection).
+pub(crate) fn has_avx2() -> bool {
     #[cfg(target_arch = "x86_64")]
     return std::arch::is_x86_feature_detected!("avx2");
     #[cfg(not(target_arch = "x86_64"))]

@@ -326,15 +326,17 @@ pub fn cm_in(
         let inv_n = 1.0 / plane as f64;
         // L = −f: ∂L/∂F_i = −∂f/∂F_i, accumulated at the event's pixel; only events on the
         // hand (where the flow has a derivative) need the voting adjoint.
-        for (i, &j) in event_slot.iter().enumerate() {
-            let j = j as usize;
-            if slot_covered[j] {
-                let g = match &gradient {
-                    FocusGradient::Variance(mu) => img.variance_event_adjoint(i, tt[i], t_ref, *mu, inv_n),
-                    FocusGradient::Image(gi) => img.event_adjoint(i, tt[i], t_ref, &|q| r * gi.data[q]),
-                };
-                slot_grad[j][0] -= g[0];
-                slot_grad[j][1] -= g[1];
+        match &gradient {
+            FocusGradient::Variance(mu) => img.variance_adjoint_at_slots(tt, t_ref, *mu, inv_n, event_slot, slot_covered, slot_grad),
+            FocusGradient::Image(gi) => {
+                for (i, &j) in event_slot.iter().enumerate() {
+                    let j = j as usize;
+                    if slot_covered[j] {
+                        let g = img.event_adjoint(i, tt[i], t_ref, &|q| r * gi.data[q]);
+                        slot_grad[j][0] -= g[0];
+                        slot_grad[j][1] -= g[1];
+                    }
+                }
             }
         }
     }
