@@ -77,12 +77,13 @@ struct SlotHit {
 impl Sample {
     /// Resolves the point raster's covered slots into `hits`.
     fn resolve_hits(&mut self, faces: &[[u32; 3]]) {
-        let points = &self.points;
-        self.hits.clear();
-        self.hits.extend(points.covered().iter().map(|&slot| {
+        let (points, hits) = (&self.points, &mut self.hits);
+        let covered = points.covered();
+        hits.resize(covered.len(), SlotHit { slot: 0, v: [0; 3], b: [0.0; 3] });
+        for (h, &slot) in hits.iter_mut().zip(covered) {
             let (t, b, _) = points.covered_hit(slot as usize);
-            SlotHit { slot, v: faces[t as usize], b }
-        }));
+            *h = SlotHit { slot, v: faces[t as usize], b };
+        }
     }
 
     /// The triangle and barycentrics at pixel k = y·W + x of an image W wide, whose slot in the
