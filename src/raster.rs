@@ -551,15 +551,25 @@ impl PointRaster {
         self.covered.truncate(m);
     }
 
-    /// Empties the cells for a set of n pixels (plus the [`LANES`] padding).
+    /// Empties the cells for a set of n pixels (plus the [`LANES`] padding). A scan writes a
+    /// hit (1/z > 0, a triangle) only at the slots it then lists as covered, so for a set of
+    /// the same size only those are emptied; λ_a, λ_b are read only where a hit wrote them.
     fn reset(&mut self, n: usize) {
         let len = if n == 0 { 0 } else { n + LANES };
-        for v in [&mut self.s, &mut self.la, &mut self.lb] {
-            v.clear();
-            v.resize(len, 0.0);
+        if self.s.len() == len && self.tri.len() == len {
+            for &i in &self.covered {
+                self.s[i as usize] = 0.0;
+                self.tri[i as usize] = NONE as u64;
+            }
+        } else {
+            self.s.clear();
+            self.s.resize(len, 0.0);
+            self.tri.clear();
+            self.tri.resize(len, NONE as u64);
         }
-        self.tri.clear();
-        self.tri.resize(len, NONE as u64);
+        self.la.resize(len, 0.0);
+        self.lb.resize(len, 0.0);
+        self.covered.clear();
     }
 }
 
