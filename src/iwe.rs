@@ -468,21 +468,22 @@ mod avx2 {
         slot_grad: &mut [[f64; 2]],
     ) {
         let (d, width) = (&img.iwe.data, img.iwe.width);
-        for (i, &j) in event_slot.iter().enumerate() {
+        let n = event_slot.len();
+        let events = event_slot.iter().zip(&img.voted[..n]).zip(&img.frac[..n]).zip(&tt[..n]);
+        for (i, (((&j, &(voted, k)), &[fu, fv]), &t)) in events.enumerate() {
             let j = j as usize;
             if !covered[j] {
                 continue;
             }
-            let (Voted::Four, k) = img.voted[i] else {
-                let g = img.variance_event_adjoint(i, tt[i], t_ref, mu, scale);
+            if voted != Voted::Four {
+                let g = img.variance_event_adjoint(i, t, t_ref, mu, scale);
                 slot_grad[j][0] -= g[0];
                 slot_grad[j][1] -= g[1];
                 continue;
-            };
+            }
             let k = k as usize;
             assert!(k + width + 2 <= d.len());
-            let [fu, fv] = img.frac[i];
-            let s = (t_ref - tt[i]) * img.inv_scale;
+            let s = (t_ref - t) * img.inv_scale;
             let out = &mut slot_grad[j];
             // SAFETY: in bounds (the assert above); unaligned loads and stores.
             unsafe {
