@@ -53,7 +53,7 @@ fn mesh_flow_and_adjoint(b: Bencher) {
     let mut mf = MeshFlow::compute(&s.model, &s.cfg.camera, &s.p0, &s.p1, &flow_cfg());
     let mut sc = CmScratch::default();
     cm_in(&w, s.t0, s.t1, mf.field().into(), Focus::Variance, None, None, 1, &mut sc);
-    let grad = sc.grad.clone();
+    let grad = sc.grad().to_vec();
     let ends = alternating(&s.p1);
     let mut k = 0;
     b.bench_local(|| {

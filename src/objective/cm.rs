@@ -54,7 +54,7 @@ pub fn cm_from_field_in(
     let mut sc = CmScratch::default();
     let v = cm_in(w, t0, t1, field.into(), focus, cells, dither_seed, scale, &mut sc);
     let mut grad = vec![[0.0f64; 2]; field.flow.len()];
-    for &(k, g) in &sc.grad {
+    for &(k, g) in sc.grad() {
         grad[k as usize] = g;
     }
     (v, grad)
@@ -107,9 +107,9 @@ pub struct CmScratch {
     flow: Vec<[f64; 2]>,
     /// The forward (t_ref = 1) and backward (t_ref = 0) IWE of the last evaluation.
     pub iwe: [SparseIwe; 2],
-    /// ∂L/∂F of the last evaluation at the covered pixels that hold events, each once:
-    /// (y·W + x, ∂L/∂F(x)). Zero elsewhere.
-    pub grad: Vec<(u32, [f64; 2])>,
+    /// ∂L/∂F of the last evaluation as (pixel, value) pairs ([`CmScratch::grad`]), built when
+    /// first asked for.
+    grad: std::cell::OnceCell<Vec<(u32, [f64; 2])>>,
 }
 
 impl CmScratch {
@@ -118,6 +118,17 @@ impl CmScratch {
     /// nothing), for [`MeshFlow::adjoint_listed_with`].
     pub fn slot_gradient(&self) -> (&[u32], &[[f64; 2]]) {
         (&self.slot_pixel, &self.slot_grad)
+    }
+
+    /// ∂L/∂F of the last evaluation at the covered pixels that hold events, each once:
+    /// (y·W + x, ∂L/∂F(x)), ascending (zero elsewhere). Built from the per-slot gradient on
+    /// first use after an evaluation (a caller that takes [`Self::slot_gradient`] never pays
+    /// for it).
+    pub fn grad(&self) -> &[(u32, [f64; 2])] {
+        self.grad.get_or_init(|| {
+            let slots = self.slot_pixel.iter().zip(&self.slot_covered).zip(&self.slot_grad);
+            slots.filter(|((_, &c), _)| c).map(|((&k, _), &g)| (k, g)).collect()
+        })
     }
 
     /// Builds the per-window buffers (normalised times, each event's pixel slot) unless they
@@ -231,7 +242,7 @@ enum FocusGradient {
 }
 
 /// L_CM of the events under a given flow (a field, or values at a pixel set: [`FlowAt`]), with
-/// ∂L/∂F left in `sc.grad` (sparse; also per slot: [`CmScratch::slot_gradient`]) and the two
+/// ∂L/∂F left in `sc` (per slot: [`CmScratch::slot_gradient`]; as pairs: [`CmScratch::grad`]) and the two
 /// IWEs in `sc.iwe`; the events warped from their pixel centres, or from their dithered
 /// positions with `dither_seed` ([`dither`]), voted on a grid of `scale` × `scale` pixel cells
 /// (1: the pixels; x′ votes at x′/s, and the focus f_s of the coarse image enters as
@@ -340,9 +351,7 @@ pub fn cm_in(
             }
         }
     }
-    sc.grad.clear();
-    let CmScratch { slot_pixel, slot_covered, slot_grad, grad, .. } = &mut *sc;
-    grad.extend(slot_pixel.iter().zip(slot_covered.iter()).zip(slot_grad.iter()).filter(|((_, &c), _)| c).map(|((&k, _), &g)| (k, g)));
+    sc.grad.take();
     CmValue { loss: -(f[0] + f[1]), focus_fw: f[0], focus_bw: f[1] }
 }
 
@@ -450,12 +459,12 @@ mod tests {
             let (mut a, mut b) = (CmScratch::default(), CmScratch::default());
             let va = cm_in(&w, t0, t1, mf.at_set().unwrap().into(), Focus::Variance, None, None, 1, &mut a);
             let vb = cm_in(&w, t0, t1, mf.field().into(), Focus::Variance, None, None, 1, &mut b);
-            assert_eq!((&va, &a.grad), (&vb, &b.grad), "{name}");
-            assert!(a.grad.len() > 1000, "{name}: {}", a.grad.len());
+            assert_eq!((&va, a.grad()), (&vb, b.grad()), "{name}");
+            assert!(a.grad().len() > 1000, "{name}: {}", a.grad().len());
             if name == "subset" {
-                assert!(a.grad.len() < sd.grad.len() && va != vd);
+                assert!(a.grad().len() < sd.grad().len() && va != vd);
             } else {
-                assert_eq!((&va, &a.grad), (&vd, &sd.grad), "{name}");
+                assert_eq!((&va, a.grad()), (&vd, sd.grad()), "{name}");
             }
         }
     }

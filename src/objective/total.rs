@@ -379,13 +379,13 @@ pub fn objective_with_gradient_in(
                 }
                 None => {
                     cm = cm_in(&w, t0, t1, mf.field().into(), cfg.focus, None, seed, cfg.iwe_scale, &mut sc.cm);
-                    mf.adjoint_sparse_with(model, &sc.cm.grad, sc.phi0_gradient)
+                    mf.adjoint_sparse_with(model, sc.cm.grad(), sc.phi0_gradient)
                 }
             }
         } else {
             let bf = BaselineFlow::compute(model, cam, p0, p1, cfg.flow, &cfg.samples);
             cm = cm_in(&w, t0, t1, (&bf.field).into(), cfg.focus, None, cfg.dither.then_some(cfg.seed), cfg.iwe_scale, &mut sc.cm);
-            let g = bf.adjoint_sparse(&model.faces, &sc.cm.grad);
+            let g = bf.adjoint_sparse(&model.faces, sc.cm.grad());
             sc.baseline = Some(bf);
             g
         };
