@@ -549,24 +549,6 @@ impl SparseIwe {
         offset: Option<&[[f64; 2]]>,
         scale: usize,
     ) {
-        Self::vote_pair_with(imgs, w, tt, flow, width, height, cells, offset, scale, crate::raster::has_avx2());
-    }
-
-    /// [`SparseIwe::vote_pair`] with the AVX2 kernel if `simd` (which the CPU must have) or
-    /// the baseline build's.
-    #[allow(clippy::too_many_arguments)]
-    fn vote_pair_with(
-        imgs: &mut [SparseIwe; 2],
-        w: &Window<'_>,
-        tt: &[f64],
-        flow: &[[f64; 2]],
-        width: usize,
-        height: usize,
-        cells: Option<[&[[f64; 2]]; 2]>,
-        offset: Option<&[[f64; 2]]>,
-        scale: usize,
-        simd: bool,
-    ) {
         let n = w.len();
         let [fw, bw] = imgs;
         let s = scale.max(1);
@@ -589,7 +571,7 @@ impl SparseIwe {
                 b.place(c1, |i| sc(warped(xs[i], ys[i], [0.0; 2], tt[i], flow[i], 0.0)));
             }
         }
-        vote_events(&mut a, &mut b, ps, simd);
+        vote_events(&mut a, &mut b, ps, crate::raster::has_avx2());
         let (ra, rb) = (a.result(), b.result());
         fw.finish(ra);
         bw.finish(rb);
@@ -778,29 +760,13 @@ impl SparseIwe {
         covered: &[bool],
         slot_grad: &mut [[f64; 2]],
     ) {
-        self.variance_adjoint_at_slots_with(tt, t_ref, mu, scale, event_slot, covered, slot_grad, crate::raster::has_avx2());
-    }
-
-    /// [`Self::variance_adjoint_at_slots`] with the AVX2 kernel if `simd` (which the CPU must
-    /// have) or the baseline build's.
-    #[allow(clippy::too_many_arguments)]
-    fn variance_adjoint_at_slots_with(
-        &self,
-        tt: &[f64],
-        t_ref: f64,
-        mu: [f64; 2],
-        scale: f64,
-        event_slot: &[u32],
-        covered: &[bool],
-        slot_grad: &mut [[f64; 2]],
-        simd: bool,
-    ) {
+        // With AVX2 (detected at run time) the four-pixel events' adjoint on 4-wide registers,
+        // the same bit for bit.
         #[cfg(target_arch = "x86_64")]
-        if simd {
+        if crate::raster::has_avx2() {
             avx2::variance_adjoint_at_slots(self, tt, t_ref, mu, scale, event_slot, covered, slot_grad);
             return;
         }
-        let _ = simd;
         for (i, &j) in event_slot.iter().enumerate() {
             let j = j as usize;
             if covered[j] {
@@ -975,16 +941,13 @@ mod tests {
         }
     }
 
-    /// The AVX2 vote and variance adjoint equal the baseline build's bit for bit (images,
-    /// sums, written lists, votes, per-slot gradients), with events on the border, on cell
-    /// corners (no motion), far outside and at non-finite positions, with their own cells and
-    /// with given cells that differ from them (fractions outside [0, 1)).
+    /// The pair vote (with AVX2, where the CPU has it) equals two single votes (the scalar
+    /// per-event code) bit for bit (images, sums, written lists, votes), and the per-slot
+    /// variance adjoint equals the scalar per-event adjoint summed per slot, with events on the
+    /// border, on cell corners (no motion), far outside and at non-finite positions, with their
+    /// own cells and with given cells that differ from them (fractions outside [0, 1)).
     #[test]
-    fn the_avx2_vote_and_adjoint_equal_the_baseline_bit_for_bit() {
-        if !crate::raster::has_avx2() {
-            eprintln!("no AVX2 on this CPU: only the baseline kernels run");
-            return;
-        }
+    fn the_pair_vote_and_the_slot_adjoint_equal_the_per_event_code_bit_for_bit() {
         let mut g = XorShift::new(23);
         let (s, mut flow) = events(&mut g, 700);
         for f in flow.iter_mut().step_by(7) {
@@ -1001,28 +964,32 @@ mod tests {
         let (slots, n_slots) = ((0..w.len()).map(|i| (i % 37) as u32).collect::<Vec<_>>(), 37);
         let covered: Vec<bool> = (0..n_slots).map(|j| j % 4 != 1).collect();
         for given in [None, Some([&cells[0][..], &cells[1][..]])] {
-            let mut out: [[SparseIwe; 2]; 2] = Default::default();
-            let mut grads = [vec![[0.0; 2]; n_slots], vec![[0.0; 2]; n_slots]];
-            for ((imgs, grad), simd) in out.iter_mut().zip(&mut grads).zip([false, true]) {
-                SparseIwe::vote_pair_with(imgs, &w, &tt, &flow, 32, 24, given, None, 1, simd);
-                for (img, t_ref) in imgs.iter().zip([1.0, 0.0]) {
-                    let (_, mu) = img.variance_and_means();
-                    img.variance_adjoint_at_slots_with(&tt, t_ref, mu, 0.37, &slots, &covered, grad, simd);
+            let mut pair: [SparseIwe; 2] = Default::default();
+            SparseIwe::vote_pair(&mut pair, &w, &tt, &flow, 32, 24, given, None, 1);
+            for (k, (img, t_ref)) in pair.iter().zip([1.0, 0.0]).enumerate() {
+                let mut single = SparseIwe::default();
+                single.vote(&w, &tt, &flow, t_ref, 32, 24, given.map(|c| c[k]), None);
+                assert_eq!(bits(&single.iwe.data), bits(&img.iwe.data));
+                assert_eq!(single.sums.map(|s| s.map(f64::to_bits)), img.sums.map(|s| s.map(f64::to_bits)));
+                assert_eq!(single.touched[..single.n_touched], img.touched[..img.n_touched]);
+                assert_eq!((&single.voted, &single.cell), (&img.voted, &img.cell));
+                assert_eq!(bits(single.frac.as_flattened()), bits(img.frac.as_flattened()));
+                // The four-pixel votes (which the AVX2 kernels take) are most of them.
+                let fours = img.voted.iter().filter(|v| v.0 == Voted::Four).count();
+                assert!(fours > w.len() / 2, "{fours} four-pixel votes");
+                let (_, mu) = img.variance_and_means();
+                let mut want = vec![[0.0; 2]; n_slots];
+                for (i, &j) in slots.iter().enumerate() {
+                    if covered[j as usize] {
+                        let d = img.variance_event_adjoint(i, tt[i], t_ref, mu, 0.37);
+                        want[j as usize] = [want[j as usize][0] - d[0], want[j as usize][1] - d[1]];
+                    }
                 }
+                let mut got = vec![[0.0; 2]; n_slots];
+                img.variance_adjoint_at_slots(&tt, t_ref, mu, 0.37, &slots, &covered, &mut got);
+                assert_eq!(bits(want.as_flattened()), bits(got.as_flattened()));
+                assert!(got.iter().flatten().any(|&x| x != 0.0));
             }
-            let [base, simd] = &out;
-            for (a, b) in base.iter().zip(simd) {
-                assert_eq!(bits(&a.iwe.data), bits(&b.iwe.data));
-                assert_eq!(a.sums.map(|s| s.map(f64::to_bits)), b.sums.map(|s| s.map(f64::to_bits)));
-                assert_eq!(a.touched[..a.n_touched], b.touched[..b.n_touched]);
-                assert_eq!((&a.voted, &a.cell), (&b.voted, &b.cell));
-                assert_eq!(bits(a.frac.as_flattened()), bits(b.frac.as_flattened()));
-            }
-            // The four-pixel votes, which the AVX2 kernel takes, are most of them.
-            let fours = base[0].voted.iter().filter(|v| v.0 == Voted::Four).count();
-            assert!(fours > w.len() / 2, "{fours} four-pixel votes");
-            assert_eq!(bits(grads[0].as_flattened()), bits(grads[1].as_flattened()));
-            assert!(grads[0].iter().flatten().any(|&x| x != 0.0));
         }
     }
 

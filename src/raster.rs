@@ -955,6 +955,15 @@ mod tests {
             let listed: Vec<usize> = (0..set.pixels().len()).filter(|&i| out.hit(i).is_some()).collect();
             assert_eq!(out.covered().iter().map(|&i| i as usize).collect::<Vec<_>>(), listed, "trial {trial}");
             assert!(listed.iter().all(|&i| out.hit(i) == Some(out.covered_hit(i))), "trial {trial}");
+            // The raster reused for another mesh at the same set (which empties only the slots
+            // the last scan covered) equals a fresh one.
+            let moved: Vec<[f64; 3]> = v.iter().map(|p| [p[0] + 0.01, p[1] - 0.006, p[2] + 0.02]).collect();
+            let (mut reused, mut fresh) = (out.clone(), PointRaster::default());
+            rasterize_at_into(&cam, &moved, &model.faces, sides, &set, &mut reused);
+            rasterize_at_into(&cam, &moved, &model.faces, sides, &set, &mut fresh);
+            assert!((0..set.pixels().len()).all(|i| reused.hit(i) == fresh.hit(i)), "trial {trial}");
+            assert_eq!(reused.covered(), fresh.covered(), "trial {trial}");
+            assert!(reused.covered() != out.covered(), "trial {trial}: the moved mesh covers the same slots");
             // Every pixel of the image: rows of many set pixels, several groups per triangle
             // row; the baseline build's groups rasterise the same as the dispatched ones.
             let all: Vec<u32> = (0..n as u32).collect();
