@@ -437,27 +437,10 @@ mod avx2 {
     }
 
     /// [`SparseIwe::variance_adjoint_at_slots`] with the four-pixel events on 4-wide
-    /// registers.
-    #[allow(clippy::too_many_arguments)]
-    pub(super) fn variance_adjoint_at_slots(
-        img: &SparseIwe,
-        tt: &[f64],
-        t_ref: f64,
-        mu: [f64; 2],
-        scale: f64,
-        event_slot: &[u32],
-        covered: &[bool],
-        slot_grad: &mut [[f64; 2]],
-    ) {
-        assert!(crate::raster::has_avx2());
-        // SAFETY: the CPU has AVX2 (the assert above).
-        unsafe { adjoint_run(img, tt, t_ref, mu, scale, event_slot, covered, slot_grad) }
-    }
-
-    /// [`variance_adjoint_at_slots`], compiled with AVX2.
+    /// registers (the CPU must have AVX2).
     #[target_feature(enable = "avx2")]
     #[allow(clippy::too_many_arguments)]
-    fn adjoint_run(
+    pub(super) fn variance_adjoint_at_slots(
         img: &SparseIwe,
         tt: &[f64],
         t_ref: f64,
@@ -764,7 +747,11 @@ impl SparseIwe {
         // the same bit for bit.
         #[cfg(target_arch = "x86_64")]
         if crate::raster::has_avx2() {
-            avx2::variance_adjoint_at_slots(self, tt, t_ref, mu, scale, event_slot, covered, slot_grad);
+            // SAFETY: the CPU has AVX2 (tested just above).
+            #[allow(unsafe_code)]
+            unsafe {
+                avx2::variance_adjoint_at_slots(self, tt, t_ref, mu, scale, event_slot, covered, slot_grad)
+            };
             return;
         }
         for (i, &j) in event_slot.iter().enumerate() {
