@@ -268,7 +268,7 @@ impl Voter<'_> {
             }
         } else {
             let weights = [(1.0 - fu) * (1.0 - fv), fu * (1.0 - fv), (1.0 - fu) * fv, fu * fv];
-            if u0 >= 0 && v0 >= 0 && u0 + 1 < wi && v0 + 1 < hi {
+            if u0 >= 0 && v0 >= 0 && u0 < wi - 1 && v0 < hi - 1 {
                 // All four neighbours inside.
                 let k = base + v0 as usize * width + u0 as usize;
                 let ks = [k, k + 1, k + width, k + width + 1];
@@ -293,7 +293,7 @@ impl Voter<'_> {
                 self.voted[i] = (Voted::Border, base as u32);
                 let (mut a1, mut a2) = (0.0, 0.0);
                 for ((du, dv), wt) in [(0, 0), (1, 0), (0, 1), (1, 1)].into_iter().zip(weights) {
-                    let (x, y) = (u0 + du, v0 + dv);
+                    let (x, y) = (u0.saturating_add(du), v0.saturating_add(dv));
                     if x >= 0 && y >= 0 && x < wi && y < hi {
                         let k = base + y as usize * width + x as usize;
                         let a = &mut data[k];
@@ -322,7 +322,7 @@ impl Voter<'_> {
     #[inline(always)]
     fn four(&self, i: usize, on: bool) -> Option<usize> {
         let ([fu, fv], [u0, v0]) = (self.frac[i], self.cell[i]);
-        let inside = u0 >= 0 && v0 >= 0 && u0 + 1 < self.wi && v0 + 1 < self.hi;
+        let inside = u0 >= 0 && v0 >= 0 && u0 < self.wi - 1 && v0 < self.hi - 1;
         (fu.is_finite() && fv.is_finite() && !(fu == 0.0 && fv == 0.0) && inside)
             .then(|| if on { 0 } else { self.plane } + v0 as usize * self.width + u0 as usize)
     }
@@ -779,7 +779,7 @@ impl SparseIwe {
             (Voted::Border | Voted::Nothing, base) => base as usize,
         };
         Some([(0, 0), (1, 0), (0, 1), (1, 1)].map(|(du, dv)| {
-            let (x, y) = (u0 + du, v0 + dv);
+            let (x, y) = (u0.saturating_add(du), v0.saturating_add(dv));
             (x >= 0 && y >= 0 && x < width as i64 && y < height as i64).then(|| base + y as usize * width + x as usize)
         }))
     }
