@@ -319,6 +319,7 @@ impl Voter<'_> {
     /// Whether event i votes into four pixels inside the image (the common case, which
     /// [`avx2`] votes on 4-wide registers); its cell's top-left pixel in channel ON (`on`) or
     /// OFF then.
+    #[cfg(target_arch = "x86_64")]
     #[inline(always)]
     fn four(&self, i: usize, on: bool) -> Option<usize> {
         let ([fu, fv], [u0, v0]) = (self.frac[i], self.cell[i]);
@@ -334,15 +335,18 @@ impl Voter<'_> {
 }
 
 /// Votes every event into the two images `a` and `b` in turn (the events' flags `ps`), with
-/// the AVX2 kernels if `simd` (which the CPU must have) or the baseline build's: the same
-/// images, sums and lists bit for bit.
-fn vote_events(a: &mut Voter<'_>, b: &mut Voter<'_>, ps: &[bool], simd: bool) {
+/// the AVX2 kernels where the CPU has them (detected at run time): the same images, sums and
+/// lists bit for bit.
+fn vote_events(a: &mut Voter<'_>, b: &mut Voter<'_>, ps: &[bool]) {
     #[cfg(target_arch = "x86_64")]
-    if simd {
-        avx2::vote_events(a, b, ps);
+    if crate::raster::has_avx2() {
+        // SAFETY: the CPU has AVX2 (tested just above).
+        #[allow(unsafe_code)]
+        unsafe {
+            avx2::vote_events(a, b, ps)
+        };
         return;
     }
-    let _ = simd;
     for (i, &on) in ps.iter().enumerate() {
         a.event(i, on);
         b.event(i, on);
@@ -382,18 +386,14 @@ mod avx2 {
         t
     };
 
-    /// [`super::vote_events`] with the four-pixel votes on 4-wide registers.
+    /// [`super::vote_events`] with the four-pixel votes on 4-wide registers (the CPU must have
+    /// AVX2).
+    #[target_feature(enable = "avx2")]
     pub(super) fn vote_events(a: &mut Voter<'_>, b: &mut Voter<'_>, ps: &[bool]) {
-        #[target_feature(enable = "avx2")]
-        fn run(a: &mut Voter<'_>, b: &mut Voter<'_>, ps: &[bool]) {
-            for (i, &on) in ps.iter().enumerate() {
-                event(a, i, on);
-                event(b, i, on);
-            }
+        for (i, &on) in ps.iter().enumerate() {
+            event(a, i, on);
+            event(b, i, on);
         }
-        assert!(crate::raster::has_avx2());
-        // SAFETY: the CPU has AVX2 (the assert above).
-        unsafe { run(a, b, ps) }
     }
 
     /// [`Voter::event`]: weights w = [(1 − f_u)(1 − f_v), f_u(1 − f_v), (1 − f_u) f_v, f_u f_v],
@@ -554,7 +554,7 @@ impl SparseIwe {
                 b.place(c1, |i| sc(warped(xs[i], ys[i], [0.0; 2], tt[i], flow[i], 0.0)));
             }
         }
-        vote_events(&mut a, &mut b, ps, crate::raster::has_avx2());
+        vote_events(&mut a, &mut b, ps);
         let (ra, rb) = (a.result(), b.result());
         fw.finish(ra);
         bw.finish(rb);

@@ -639,7 +639,6 @@ fn rasterize_at_with(
     out.reset(set.pixels.len());
     out.tri_iz.resize(faces.len(), [0.0; 3]);
     if set.pixels.is_empty() {
-        out.covered.clear();
         return;
     }
     #[cfg(target_arch = "x86_64")]
