@@ -3,7 +3,7 @@
 //!
 //! **IWE-to-vertex (the paper's):** the events warped to t₁ by the mesh flow make the forward
 //! IWE; its M brightest pixels (both polarities summed) are the key pixels e_i. Candidates for e_i
-//! are the visible vertices (front-facing, n·X < 0, and not occluded: the raster's depth at their
+//! are the visible vertices (facing the camera or on its contour, n̂·X̂ < 0.1, and not occluded: the raster's depth at their
 //! pixel is within 5 mm of theirs) projected within the 12×12 neighbourhood of e_i. Weights:
 //! orientation w°_j = 1.2 − |cos(n_j, X_j)|, motion w^m_j = sqrt(‖π₀(v_j) − π₁(v_j)‖² + 4),
 //! metric_ij = w°_j w^m_j / (‖π₁(v_j) − e_i‖² + 4); the candidate with the highest metric is e_i's
@@ -124,10 +124,17 @@ impl DepthAt<'_> {
     }
 }
 
-/// Whether a vertex X with normal n is in front of the camera and faces it (n·X < 0).
+/// cos(n, X) below which a vertex counts as facing the camera: slightly above 0, so that the
+/// silhouette's contour vertices (n ⟂ X, where n·X changes sign by rounding) are kept.
+const CONTOUR_COS: f64 = 0.1;
+
+/// Whether a vertex X with normal n is in front of the camera and faces it or lies on the
+/// contour: n̂·X̂ < [`CONTOUR_COS`].
 #[inline]
 fn front_facing(x: &[f64; 3], n: &[f64; 3]) -> bool {
-    x[2] > 1e-3 && n[0] * x[0] + n[1] * x[1] + n[2] * x[2] < 0.0
+    let dot = n[0] * x[0] + n[1] * x[1] + n[2] * x[2];
+    let norms = ((n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) * (x[0] * x[0] + x[1] * x[1] + x[2] * x[2])).sqrt();
+    x[2] > 1e-3 && dot < CONTOUR_COS * norms
 }
 
 /// Visible vertices: front-facing and not occluded in `depth`.

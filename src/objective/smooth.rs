@@ -1,7 +1,7 @@
 //! Smoothness between consecutive frames (REFERENCE.md §7), with gradients.
 //!
 //! - Paper: L = sigmoid(max(0, λ_β‖Δβ‖² + λ_θ‖Δθ‖² − b)), λ_β 0.2, λ_θ 1.0, b 0.5, Δ = φ₁ − φ₀,
-//!   θ the 45-D articulation.
+//!   θ MANO's 48-D pose: the global rotation and the 45-D articulation.
 //! - Reference code: S = 1000·mse(Δtrans) + 0.1·mse(Δrot) + 1·mse(Δpose) + 0.2·mse(Δshape)
 //!   (mse = mean of squared components), L = sigmoid(max(0, S − 0.5)).
 //!
@@ -13,7 +13,7 @@ use hand_model::{HandParams, NUM_PARAMS};
 /// Which smoothness term.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum SmoothForm {
-    /// The paper's (shape and articulation).
+    /// The paper's (shape, global rotation and articulation).
     #[default]
     Paper,
     /// The reference code's (translation, rotation, articulation, shape).
@@ -36,7 +36,7 @@ fn weights(form: SmoothForm, scale: &GroupScale) -> [f64; NUM_PARAMS] {
     let mut w = [0.0; NUM_PARAMS];
     match form {
         SmoothForm::Paper => {
-            w[POSE..POSE + 45].iter_mut().for_each(|x| *x = 1.0);
+            w[GLOBAL_ORIENT..POSE + 45].iter_mut().for_each(|x| *x = 1.0);
             w[BETAS..].iter_mut().for_each(|x| *x = 0.2);
         }
         SmoothForm::ReferenceCode | SmoothForm::Quadratic => {

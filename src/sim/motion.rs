@@ -96,6 +96,19 @@ pub struct Motion {
 /// Random keyframe spacing (s).
 const KEY_S: f64 = 0.4;
 
+/// Where random keyframe poses may go in each joint's anatomical range [lo, hi], as fractions
+/// (0: lo, 1: hi): the whole range and 10 % beyond both ends. The solvers keep the anatomical
+/// box, and ground truth drawn only from inside it would hand the bounded fits part of the
+/// answer; real hands do not respect a model's limits exactly either.
+pub const RANDOM_POSE_RANGE: (f64, f64) = (-0.1, 1.1);
+
+/// The random keyframes walk: the first pose uniform in the middle 60 % of each range, each
+/// next one a step uniform in ±0.4 of the range from the last (reflected at
+/// [`RANDOM_POSE_RANGE`]'s ends). Its mean |step|, 0.2 of the range, is that of independent
+/// draws from the middle 60 %, so the speed of a "normal" random motion does not depend on how
+/// far the range reaches.
+pub const RANDOM_POSE_STEP: f64 = 0.4;
+
 impl Motion {
     /// A motion for `model` of `duration_s`; the seed draws the shape (β ~ N(0, 0.8²)) and the
     /// random keyframes.
@@ -106,13 +119,25 @@ impl Motion {
         let axes = [f[0], f[1], f[2], f[3], [0.77, 0.0, 0.64]];
         let limits = JointLimits::anatomical();
         let n_keys = (duration_s * speed / KEY_S).ceil() as usize + 2;
+        let mut pose: [f64; NUM_POSE] =
+            std::array::from_fn(|i| limits.lower[i] + (limits.upper[i] - limits.lower[i]) * (0.2 + 0.6 * rng.random::<f64>()));
         let keys = (0..n_keys)
-            .map(|_| {
-                let pose = std::array::from_fn(|i| {
-                    let (lo, hi) = (limits.lower[i], limits.upper[i]);
-                    // The middle 60 % of each range: plausible, not extreme.
-                    lo + (hi - lo) * (0.2 + 0.6 * rng.random::<f64>())
-                });
+            .map(|k| {
+                if k > 0 {
+                    // A reflected random walk in each range (see RANDOM_POSE_RANGE).
+                    for (i, x) in pose.iter_mut().enumerate() {
+                        let (lo, width) = (limits.lower[i], limits.upper[i] - limits.lower[i]);
+                        let (a, b) = (lo + RANDOM_POSE_RANGE.0 * width, lo + RANDOM_POSE_RANGE.1 * width);
+                        let mut y = *x + RANDOM_POSE_STEP * width * (2.0 * rng.random::<f64>() - 1.0);
+                        if y < a {
+                            y = 2.0 * a - y;
+                        }
+                        if y > b {
+                            y = 2.0 * b - y;
+                        }
+                        *x = y.clamp(a, b);
+                    }
+                }
                 let rot = std::array::from_fn(|_| 0.35 * rng.random::<f64>() - 0.175);
                 let tr = [0.06 * rng.random::<f64>() - 0.03, 0.06 * rng.random::<f64>() - 0.03, 0.08 * rng.random::<f64>() - 0.04];
                 (pose, rot, tr)

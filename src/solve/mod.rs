@@ -131,6 +131,9 @@ pub struct FitConfig {
     pub shape_bound: f64,
     /// Compute the uncertainty at the result ([`uncertainty::uncertainty`]).
     pub uncertainty: bool,
+    /// No box at all, and Adam returns its last iterate rather than its best: the paper's
+    /// protocol as a PyTorch loop runs it (the trust region and L-BFGS keep their own results).
+    pub unconstrained: bool,
 }
 
 impl Default for FitConfig {
@@ -149,6 +152,7 @@ impl Default for FitConfig {
             trans_bound_m: 0.05,
             shape_bound: 3.0,
             uncertainty: false,
+            unconstrained: false,
         }
     }
 }
@@ -316,7 +320,8 @@ pub fn fit_window_with(
     crate::interp::check_samples(&cfg.objective.samples).map_err(|e| argmin::core::Error::msg(e.to_string()))?;
     let hook = hook.map(HookObserver::new);
     let start = std::time::Instant::now();
-    let bounds = Bounds::anatomical(model, init, cfg.trans_bound_m, cfg.shape_bound, cfg.fix_shape);
+    let bounds =
+        if cfg.unconstrained { Bounds::none() } else { Bounds::anatomical(model, init, cfg.trans_bound_m, cfg.shape_bound, cfg.fix_shape) };
     let x0 = DVector::from_vec(bounds.clamp(&init.to_vec()));
     let mut problem = FitProblem::new(model, cam, events, t0, t1, p0, &cfg.objective, bounds.clone());
     if cfg.prior_centre == PriorCentre::Start {
@@ -340,7 +345,8 @@ pub fn fit_window_with(
                 .add_observer(trace.clone(), ObserverMode::Always)
                 .add_observer(hook.clone().unwrap_or_else(|| HookObserver::new(Box::new(|_, _, _| {}))), ObserverMode::Always)
                 .run()?;
-            (res.state.best_param.clone(), res.state.iter, format!("{}", res.state.termination_status))
+            let result = if cfg.unconstrained { res.state.param.clone() } else { res.state.best_param.clone() };
+            (result, res.state.iter, format!("{}", res.state.termination_status))
         }
         SolverKind::Lbfgs => {
             // Rounds of L-BFGS between re-anchored correspondences (argmin's line search needs

@@ -32,7 +32,7 @@ impl Bounds {
     /// at `init`'s when `fix_shape`), global rotation unbounded.
     pub fn anatomical(model: &HandModel, init: &HandParams, trans_m: f64, shape: f64, fix_shape: bool) -> Self {
         let (lo, hi) = JointLimits::anatomical().pose_bounds(model);
-        let mut b = Self { lower: [-1e3; NUM_PARAMS], upper: [1e3; NUM_PARAMS] };
+        let mut b = Self::none();
         for a in 0..3 {
             b.lower[a] = init.trans[a] - trans_m;
             b.upper[a] = init.trans[a] + trans_m;
@@ -43,6 +43,11 @@ impl Bounds {
             (b.lower[51 + k], b.upper[51 + k]) = if fix_shape { (init.betas[k], init.betas[k]) } else { (-shape, shape) };
         }
         b
+    }
+
+    /// No bounds (every component within ±10³, which no parameter reaches).
+    pub fn none() -> Self {
+        Self { lower: [-1e3; NUM_PARAMS], upper: [1e3; NUM_PARAMS] }
     }
 
     /// The nearest point inside the bounds.
@@ -270,9 +275,10 @@ impl Anchor for &FitProblem<'_> {
 }
 
 /// The problem for an unconstrained solver (L-BFGS): f(P(x)) + ½κ‖x − P(x)‖² with P the
-/// projection onto the box — continuous with a continuous gradient
-/// (∇f(P(x)) on the free components, plus κ(x − P(x))), equal to f inside the box. The
-/// solver's result is projected.
+/// projection onto the box, equal to f inside the box and continuous. Its gradient is
+/// ∂f/∂x_i at P(x) on the components inside their bounds and κ(x_i − P(x)_i) on those outside:
+/// it jumps at a bound where ∂f/∂x_i ≠ 0 (from ∂f/∂x_i inside to ≈ 0 just outside), so a line
+/// search may stop there. The solver's result is projected.
 #[derive(Debug)]
 pub struct Projected<'p, 'a> {
     /// The bounded problem.
@@ -318,6 +324,117 @@ mod tests {
         let (t0, t1) = (66_667, 133_334);
         let ends = [motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6)];
         (model, sc, sim, [t0, t1], ends)
+    }
+
+    /// A pseudo-random direction in parameter space (components in [−1, 1]).
+    fn direction(seed: &mut u64) -> Vec<f64> {
+        (0..NUM_PARAMS)
+            .map(|_| {
+                *seed ^= *seed << 13;
+                *seed ^= *seed >> 7;
+                *seed ^= *seed << 17;
+                (*seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    /// The largest |central difference − ∇f·d| / (|∇f|·|d|) over 8 random directions d at x
+    /// (h = 1e-6), f and ∇f as `eval` gives them.
+    fn worst_relative_error(x: &[f64], eval: &dyn Fn(&[f64]) -> (f64, Vec<f64>)) -> f64 {
+        let (_, g) = eval(x);
+        let gn = g.iter().map(|v| v * v).sum::<f64>().sqrt();
+        assert!(gn > 0.0);
+        let mut seed = 12345u64;
+        (0..8)
+            .map(|_| {
+                let d = direction(&mut seed);
+                let dn = d.iter().map(|v| v * v).sum::<f64>().sqrt();
+                const H: f64 = 1e-6;
+                let f = |s: f64| eval(&x.iter().zip(&d).map(|(a, b)| a + s * b).collect::<Vec<_>>()).0;
+                let fd = (f(H) - f(-H)) / (2.0 * H);
+                let an: f64 = g.iter().zip(&d).map(|(a, b)| a * b).sum();
+                (fd - an).abs() / (gn * dn)
+            })
+            .fold(0.0, f64::max)
+    }
+
+    /// The gradient the solvers use — `FitProblem`'s, the λ-weighted total of every term over
+    /// the capped events (half the window's), the edge term with its correspondences held
+    /// (as between the trust region's anchors), the prior centred on φ₀ or on a start —
+    /// against central differences of the same problem's cost, for every edge form.
+    /// - Without the CM term the terms are smooth: agreement to 1e-7 of |∇L|·|d| (measured
+    ///   ≤ 1.4e-8). A sign error in the smoothness weight gives 1.7e-2, in the edge weight 0.4.
+    /// - The CM gradient holds the mesh flow's coverage and barycentrics and the voting cells
+    ///   constant (documented in `cm.rs`, where it is tested to 1e-6 against that frozen
+    ///   objective). Against the objective itself what those choices leave out measures
+    ///   1.5e-2 of |∇L|·|d| for CM alone (bound 5e-2; a sign error in its weight gives 0.38) and ≤ 3.4e-4
+    ///   with the edge and smoothness terms beside it (bound 1e-3).
+    #[test]
+    fn the_solvers_total_gradient_matches_central_differences() {
+        use crate::objective::edge::EdgeForm;
+        use crate::objective::smooth::SmoothForm;
+        let (model, sc, sim, [t0, t1], [p0, mut p1]) = grab_window();
+        let w = sim.events.window(t0, t1);
+        p1.trans[0] += 0.004;
+        p1.pose[4] += 0.1;
+        p1.global_orient[1] += 0.05;
+        let x = p1.to_vec();
+        let mut start = p1;
+        start.pose[7] -= 0.2;
+        for form in [EdgeForm::IweToVertex, EdgeForm::IweToVertexReference, EdgeForm::VertexToEvent] {
+            // (λ_CM, λ_edge, λ_smooth, bound): the smooth terms alone, CM alone, all three.
+            for (lambda_cm, lambda_edge, lambda_smooth, bound) in [(0.0, 0.2, 10.0, 1e-7), (3.0, 0.0, 0.0, 5e-2), (3.0, 0.2, 0.1, 1e-3)] {
+                for centred in [false, true] {
+                    let mut cfg = ObjectiveConfig::paper();
+                    (cfg.lambda_cm, cfg.lambda_edge, cfg.lambda_smooth, cfg.smooth) =
+                        (lambda_cm, lambda_edge, lambda_smooth, SmoothForm::Quadratic);
+                    cfg.edge.form = form;
+                    cfg.event_cap = w.len() / 2;
+                    let mut prob = FitProblem::new(&model, &sc.camera, &w, t0, t1, &p0, &cfg, Bounds::none());
+                    if centred {
+                        prob = prob.centre_prior_on(&start);
+                    }
+                    assert_eq!(prob.n_events(), w.len() / 2);
+                    let e = prob.anchor(&x).unwrap();
+                    assert!(lambda_edge == 0.0 || e.terms.edge_pairs > 10, "{form:?}: {} pairs", e.terms.edge_pairs);
+                    let eval = |y: &[f64]| {
+                        let e = prob.evaluate(y).unwrap();
+                        (e.terms.total, e.grad.to_vec())
+                    };
+                    let err = worst_relative_error(&x, &eval);
+                    assert!(
+                        err < bound,
+                        "{form:?}, λ ({lambda_cm}, {lambda_edge}, {lambda_smooth}), centred {centred}: relative error {err:e}"
+                    );
+                }
+            }
+        }
+    }
+
+    /// The projected problem's gradient (L-BFGS) against central differences of its cost, at
+    /// a point with components above, below and inside the box, none within h of a bound
+    /// (where the gradient jumps, as documented).
+    #[test]
+    fn the_projected_gradient_matches_central_differences_off_the_bounds() {
+        let (model, sc, sim, [t0, t1], [p0, p1]) = grab_window();
+        let w = sim.events.window(t0, t1);
+        let cfg = ObjectiveConfig { lambda_cm: 0.0, lambda_edge: 0.0, lambda_smooth: 10.0, ..ObjectiveConfig::preset("fit").unwrap() };
+        let bounds = Bounds::anatomical(&model, &p1, 0.01, 1.0, false);
+        let prob = FitProblem::new(&model, &sc.camera, &w, t0, t1, &p0, &cfg, bounds.clone());
+        let mut x = p1.to_vec();
+        x[0] += 0.03; // translation 2 cm above its bound
+        x[51] = -1.5; // a shape coefficient 0.5 below its bound
+        x[52] = 2.5;
+        let inside = bounds.clamp(&x);
+        assert!(inside[0] < x[0] && inside[51] > x[51] && inside[52] < x[52]);
+        assert!((0..NUM_PARAMS).all(|i| (x[i] - bounds.lower[i]).abs() > 1e-4 && (x[i] - bounds.upper[i]).abs() > 1e-4));
+        let proj = Projected { inner: &prob, kappa: 1e4 };
+        let eval = |y: &[f64]| {
+            let v = DVector::from_row_slice(y);
+            (proj.cost(&v).unwrap(), proj.gradient(&v).unwrap().iter().copied().collect())
+        };
+        let err = worst_relative_error(&x, &eval);
+        assert!(err < 1e-7, "relative error {err:e}");
     }
 
     /// A release keeps the cached evaluations made without held correspondences (a fit
