@@ -53,11 +53,11 @@ fn noise_study_shards_merge_and_resume() {
     let log = full.join("noise.jsonl");
     let text = std::fs::read_to_string(&log).unwrap();
     let lines: Vec<&str> = text.lines().collect();
-    assert_eq!(lines.len(), 6, "2 samples × 3 rows");
+    assert_eq!(lines.len(), 18, "2 samples × 9 rows");
     std::fs::write(&log, format!("{}\n{}", lines[..3].join("\n"), &lines[3][..lines[3].len() / 2])).unwrap();
     let (ok, again, err) = run(&args);
     assert!(ok, "{err}");
-    assert!(again.contains("for 3 samples") && again.contains("3 finished samples kept"), "{again}");
+    assert!(again.contains("for 15 samples") && again.contains("3 finished samples kept"), "{again}");
     assert_eq!(delta_table(&again), delta_table(&first));
     // Other settings in the same folder are refused; --force starts over.
     let (ok, _, err) = run(&["study", "noise", "--out", s(&full), "--samples", "2", "--sigmas", "0.24", "--no-flownet"]);
@@ -80,7 +80,13 @@ fn losses_and_flow_studies_write_their_tables() {
     // The FlowNet row (in by default): its own start, reported beside the table.
     let (ok, out, err) = run(&["study", "noise", "--out", s(&root.join("n")), "--samples", "1", "--sigmas", "0.2"]);
     assert!(ok, "{err}");
-    assert!(out.lines().next().unwrap().contains("ours, FlowNet start") && out.contains("start MPJPE"), "{out}");
+    assert!(out.lines().next().unwrap().contains("FlowNet start") && out.contains("start MPJPE"), "{out}");
+    // Every cell says what its row is.
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(root.join("n/noise.json")).unwrap()).unwrap();
+    let kinds: Vec<&str> = json["cells"].as_array().unwrap().iter().map(|c| c["kind"].as_str().unwrap()).collect();
+    for k in ["baseline", "paper", "ours"] {
+        assert!(kinds.contains(&k), "{k}: {kinds:?}");
+    }
     let (ok, out, err) = run(&["study", "flow", "--out", s(&root.join("f")), "--samples", "1", "--scenes", "fixed,rotation"]);
     assert!(ok, "{err}");
     for r in ["mesh flow", "linear flow", "vertex flow", "| fixed |", "| rotation |", "| all |"] {

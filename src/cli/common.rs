@@ -16,7 +16,7 @@ pub struct SolveArgs {
     /// and `[fit.objective]` tables (docs/CONFIG.md).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Objective preset: `fit` (default), `paper`, `reference-code`.
+    /// Objective preset: `fit` (default), `paper`, `reference-code`, `events` (a weak prior, for fits from φ₀).
     #[arg(long)]
     pub preset: Option<String>,
     /// Solver: `trust-region` (default), `adam`, `lbfgs`.
@@ -117,7 +117,7 @@ impl SolveArgs {
         };
         if let Some(name) = &self.preset {
             c.fit.objective =
-                ObjectiveConfig::preset(name).with_context(|| format!("unknown preset `{name}` (fit, paper, reference-code)"))?;
+                ObjectiveConfig::preset(name).with_context(|| format!("unknown preset `{name}` (fit, paper, reference-code, events)"))?;
         }
         if self.fast {
             c.fit = c.fit.fast();

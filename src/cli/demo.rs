@@ -152,8 +152,11 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         a.sigma,
         if a.fast { " (fast setting)" } else { "" }
     );
-    println!("{:>6} {:>7} {:>12} {:>12} {:>6} {:>9}", "window", "events", "MPJPE start", "MPJPE fit", "iters", "time");
-    let (mut before, mut after, mut better, mut ms) = (0.0, 0.0, 0, vec![]);
+    println!(
+        "{:>6} {:>7} {:>12} {:>12} {:>15} {:>6} {:>9}",
+        "window", "events", "MPJPE start", "MPJPE fit", "hold φ₀ (base)", "iters", "time"
+    );
+    let (mut before, mut after, mut hold, mut better, mut ms) = (0.0, 0.0, 0.0, 0, vec![]);
     // (rank, window, (t0, t1), [φ₀, start, fit, ground truth]) of the window to draw.
     let mut best: Option<((bool, f64), usize, (i64, i64), [HandParams; 4])> = None;
     for k in 1..=a.frames {
@@ -176,8 +179,10 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         let r = fit_window_with(&model, &sc.camera, &w, t0, t1, &p0, &init, &cfg, hook).map_err(|e| anyhow::anyhow!("window {k}: {e}"))?;
         let (b, af) =
             (mpjpe_mm(&kp(&init), &kp(&gt), 0, RootInMean::Exclude)?, mpjpe_mm(&kp(&r.params), &kp(&gt), 0, RootInMean::Exclude)?);
-        println!("{k:>6} {:>7} {b:>9.2} mm {af:>9.2} mm {:>6} {:>6.0} ms", w.len(), r.iterations, r.seconds * 1e3);
+        let h = mpjpe_mm(&kp(&p0), &kp(&gt), 0, RootInMean::Exclude)?;
+        println!("{k:>6} {:>7} {b:>9.2} mm {af:>9.2} mm {h:>12.2} mm {:>6} {:>6.0} ms", w.len(), r.iterations, r.seconds * 1e3);
         before += b;
+        hold += h;
         after += af;
         better += (af < b) as usize;
         ms.push(r.seconds * 1e3);
@@ -192,10 +197,11 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     ms.sort_by(f64::total_cmp);
     let n = a.frames.max(1) as f64;
     println!(
-        "MPJPE {:.2} mm → {:.2} mm (mean over {} windows; lower on {better}), {:.0} ms per window (median)",
+        "MPJPE {:.2} mm → {:.2} mm (mean over {} windows; lower on {better}); the no-event baseline, holding φ₀: {:.2} mm; {:.0} ms per window (median)",
         before / n,
         after / n,
         a.frames,
+        hold / n,
         ms.get(ms.len() / 2).copied().unwrap_or(0.0)
     );
     if let Some((_, k, (t0, t1), [p0, init, fit, gt])) = best {

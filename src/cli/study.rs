@@ -62,6 +62,9 @@ pub struct NoiseArgs {
     /// Seed of the sequences and the noise.
     #[arg(long, default_value_t = 8840)]
     pub seed: u64,
+    /// Speed of the simulated random motion (1: normal; 0.5: half speed).
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
     /// EvRealHands-style folders to take the triples from (consecutive annotated frames)
     /// instead of simulating.
     #[arg(long, num_args = 1..)]
@@ -73,7 +76,7 @@ pub struct NoiseArgs {
     /// (`noise`; about 4 extra minutes at the defaults).
     #[arg(long)]
     pub extra_rows: bool,
-    /// λ of the motion prior in our rows (default: the `fit` preset's 10).
+    /// λ of the motion prior in our rows (default: 10 from the perturbed start, the `fit` preset; 0.1 from φ₀, the `events` preset).
     #[arg(long)]
     pub lambda_smooth: Option<f64>,
     /// Per-group multipliers of our rows' motion prior: translation,rotation,articulation,shape.
@@ -91,6 +94,16 @@ pub struct NoiseArgs {
     /// Our rows' events warped from a seeded position within their pixel (sub-pixel dither).
     #[arg(long)]
     pub dither: bool,
+    /// Our rows' CM term voted into cells of s × s pixels (a smoother contrast).
+    #[arg(long)]
+    pub iwe_scale: Option<usize>,
+    /// Our rows' focus measure: variance, normalized-variance or gradient-magnitude.
+    #[arg(long)]
+    pub focus: Option<String>,
+    /// Keep only the rows whose name contains one of these (comma-separated; the baselines are
+    /// always kept), e.g. `--rows "ours:"`.
+    #[arg(long, value_delimiter = ',')]
+    pub rows: Vec<String>,
     /// FlowNet weights for that row (default: the shipped ones).
     #[arg(long)]
     pub flownet_weights: Option<PathBuf>,
@@ -187,6 +200,7 @@ fn noise_config(a: &NoiseArgs, study: &str) -> Result<NoiseConfig> {
         sigmas: a.sigmas.clone().unwrap_or_else(|| if losses { vec![0.16, 0.24, 0.32] } else { NoiseConfig::default().sigmas }),
         samples: a.samples.unwrap_or(if losses { 32 } else { 65 }),
         seed: a.seed,
+        speed: a.speed,
         rows: if losses { noise::loss_rows() } else { noise::default_rows() },
         source: if a.sequences.is_empty() { Source::Simulated } else { Source::Sequences(a.sequences.clone()) },
         ..NoiseConfig::default()
@@ -195,7 +209,8 @@ fn noise_config(a: &NoiseArgs, study: &str) -> Result<NoiseConfig> {
         cfg.rows.push(noise::flownet_row());
     }
     if !losses && a.extra_rows {
-        cfg.rows.insert(2, noise::paper_objective_trust_region_row());
+        let at = cfg.rows.iter().position(|r| r.kind == noise::RowKind::Ours).unwrap_or(cfg.rows.len());
+        cfg.rows.insert(at, noise::paper_objective_trust_region_row());
     }
     if let Some(l) = a.lambda_smooth {
         if !(l.is_finite() && l >= 0.0) {
@@ -239,8 +254,35 @@ fn noise_config(a: &NoiseArgs, study: &str) -> Result<NoiseConfig> {
             r.name += " [dither]";
         }
     }
+    if let Some(k) = a.iwe_scale {
+        if !(1..=16).contains(&k) {
+            bail!("--iwe-scale must be 1–16 (got {k})");
+        }
+        for r in cfg.rows.iter_mut().filter(|r| r.name.starts_with("ours")) {
+            r.fit.objective.iwe_scale = k;
+            r.name += &format!(" [{k}×{k} IWE cells]");
+        }
+    }
+    if let Some(f) = &a.focus {
+        let focus = match f.as_str() {
+            "variance" => evhandfit::iwe::Focus::Variance,
+            "normalized-variance" | "normalised-variance" => evhandfit::iwe::Focus::NormalizedVariance,
+            "gradient-magnitude" => evhandfit::iwe::Focus::GradientMagnitude,
+            other => bail!("unknown focus {other:?} (variance, normalized-variance, gradient-magnitude)"),
+        };
+        for r in cfg.rows.iter_mut().filter(|r| r.name.starts_with("ours")) {
+            r.fit.objective.focus = focus;
+            r.name += &format!(" [{f}]");
+        }
+    }
+    if !a.rows.is_empty() {
+        cfg.rows.retain(|r| r.kind == noise::RowKind::Baseline || a.rows.iter().any(|k| r.name.contains(k.as_str())));
+    }
     if cfg.samples == 0 || cfg.sigmas.is_empty() {
         bail!("need at least one sample and one σ");
+    }
+    if !(cfg.speed.is_finite() && cfg.speed > 0.0) {
+        bail!("--speed must be finite and > 0 (got {})", cfg.speed);
     }
     if let Some(s) = cfg.sigmas.iter().find(|s| !(s.is_finite() && **s >= 0.0)) {
         bail!("σ must be finite and ≥ 0 (got {s})");
@@ -301,7 +343,14 @@ fn write_noise(
     }
     let cells = noise::cells(cfg, records);
     let source = match &cfg.source {
-        Source::Simulated => format!("simulated random-motion triples, seed {}, {:.2} ms windows", cfg.seed, cfg.window_us as f64 * 1e-3),
+        Source::Simulated => {
+            format!(
+                "simulated random-motion triples at speed {}, seed {}, {:.2} ms windows",
+                cfg.speed,
+                cfg.seed,
+                cfg.window_us as f64 * 1e-3
+            )
+        }
         Source::Sequences(d) => format!("triples of consecutive annotated frames from {} folder(s), noise seed {}", d.len(), cfg.seed),
     };
     let partial = if complete.is_err() { " — partial (a shard's samples only; `evhandfit study merge` joins the shards)" } else { "" };

@@ -120,11 +120,22 @@ impl ObjectiveConfig {
         Self { lambda_edge: 0.0, lambda_smooth: 10.0, smooth: SmoothForm::Quadratic, samples: samples_reference(), ..Self::paper() }
     }
 
-    /// A preset by name (`paper`, `reference-code`, `fit`).
+    /// For fitting φ₁ from φ₀ itself (the study's default row): the `fit` preset with a weak
+    /// motion prior — λ 0.1, ten times heavier on the articulation and the shape, whose motion
+    /// the events show least — and the events dithered within their pixels (a fit started at
+    /// φ₀ is at zero motion, the contrast's cusp without the dither). Started at the ground
+    /// truth it stays within ≈ 1.3 mm where λ 10 drifts 7 mm towards φ₀ (docs/RESULTS.md,
+    /// "The σ-noise study").
+    pub fn events() -> Self {
+        Self { lambda_smooth: 0.1, smooth_scale: [1.0, 1.0, 10.0, 10.0], dither: true, ..Self::fit() }
+    }
+
+    /// A preset by name (`paper`, `reference-code`, `fit`, `events`).
     pub fn preset(name: &str) -> Option<Self> {
         match name {
             "paper" => Some(Self::paper()),
             "fit" => Some(Self::fit()),
+            "events" => Some(Self::events()),
             "reference-code" | "reference" => Some(Self::reference_code()),
             _ => None,
         }
@@ -586,6 +597,8 @@ mod tests {
         let partial: ObjectiveConfig = serde_json::from_str(r#"{"lambda_edge": 0.5}"#).unwrap();
         assert_eq!((partial.lambda_edge, partial.lambda_cm, partial.lambda_smooth), (0.5, 3.0, 10.0));
         assert_eq!(partial.smooth, SmoothForm::Quadratic);
+        let e = ObjectiveConfig::preset("events").unwrap();
+        assert_eq!((e.lambda_cm, e.lambda_edge, e.lambda_smooth, e.smooth_scale, e.dither), (3.0, 0.0, 0.1, [1.0, 1.0, 10.0, 10.0], true));
         assert!(ObjectiveConfig::preset("nope").is_none());
     }
 }

@@ -78,8 +78,15 @@ pub struct FlowStudyConfig {
     pub window_us: i64,
     /// Noise of the fits' starts (the paper's protocol, [`perturb`]).
     pub sigma: f64,
-    /// The fit (its objective's `flow` is replaced by each row's).
+    /// The fit from the perturbed start (its objective's `flow` is replaced by each row's).
     pub fit: FitConfig,
+    /// The fit from φ₀ (the study noise's default row; its `flow` is replaced too).
+    #[serde(default = "phi0_fit")]
+    pub fit_phi0: FitConfig,
+}
+
+fn phi0_fit() -> FitConfig {
+    crate::study::noise::ours_row().fit
 }
 
 impl Default for FlowStudyConfig {
@@ -92,6 +99,7 @@ impl Default for FlowStudyConfig {
             window_us: 66_667,
             sigma: 0.16,
             fit: FitConfig::default(),
+            fit_phi0: phi0_fit(),
         }
     }
 }
@@ -149,6 +157,12 @@ pub struct FlowResult {
     pub iterations: f64,
     /// Fit time (s).
     pub seconds: f64,
+    /// Root-aligned MPJPE of φ₀, the no-event baseline "hold φ₀" (mm).
+    #[serde(default)]
+    pub hold_mm: f64,
+    /// … after the fit from φ₀ ([`FlowStudyConfig::fit_phi0`]) (mm).
+    #[serde(default)]
+    pub phi0_after_mm: f64,
 }
 
 /// The contrast at the ground truth and the fit of sample `s` (index `i`) with `flow`.
@@ -168,6 +182,9 @@ pub fn run_sample(model: &HandModel, cfg: &FlowStudyConfig, s: &FlowSample, i: u
     let contrast_zero = contrast(&FlowField::zeros(cam.width as usize, cam.height as usize));
     let start = perturb(&p1, cfg.sigma, cfg.seed.wrapping_add(1_000 * i as u64 + 7));
     let r = fit_window(model, &cam, &w, t0, t1, &p0, &start, &fit).map_err(|e| e.to_string())?;
+    let mut fit0 = cfg.fit_phi0.clone();
+    fit0.objective.flow = flow;
+    let r0 = fit_window(model, &cam, &w, t0, t1, &p0, &p0, &fit0).map_err(|e| e.to_string())?;
     let kp = |p: &HandParams| model.forward(p).keypoints(KeypointOrder::OpenPose);
     let err = |p: &HandParams| mpjpe_mm(&kp(p), &kp(&p1), 0, RootInMean::Exclude).map_err(|e| e.to_string());
     Ok(FlowResult {
@@ -178,6 +195,8 @@ pub fn run_sample(model: &HandModel, cfg: &FlowStudyConfig, s: &FlowSample, i: u
         pa_after_mm: pa_mpjpe_mm(&kp(&r.params), &kp(&p1)).map_err(|e| e.to_string())?,
         iterations: r.iterations as f64,
         seconds: r.seconds,
+        hold_mm: err(&p0)?,
+        phi0_after_mm: err(&r0.params)?,
     })
 }
 
@@ -229,6 +248,10 @@ pub struct FlowCell {
     pub iterations: f64,
     /// Mean time per fit (s).
     pub seconds: f64,
+    /// Mean MPJPE of φ₀ (the hold baseline) (mm).
+    pub hold_mm: f64,
+    /// Mean MPJPE after the fit from φ₀ (mm).
+    pub phi0_after_mm: f64,
 }
 
 /// The cells from the records, in sample order; an "all" group pools the scene types.
@@ -261,6 +284,8 @@ pub fn cells(cfg: &FlowStudyConfig, records: &BTreeMap<Key, FlowResult>) -> Vec<
                 pa_after_mm: pick(|r| r.pa_after_mm).0,
                 iterations: pick(|r| r.iterations).0,
                 seconds: pick(|r| r.seconds).0,
+                hold_mm: pick(|r| r.hold_mm).0,
+                phi0_after_mm: pick(|r| r.phi0_after_mm).0,
             });
         }
     }
@@ -277,14 +302,14 @@ pub fn markdown(cells: &[FlowCell], flows: &[FlowRepr]) -> String {
         }
     }
     let table = |title: &str, f: &dyn Fn(&FlowCell) -> String| {
-        let mut s = String::from("| scene type | windows |");
+        let mut s = String::from("| scene type | windows | hold φ₀ (no events, mm) |");
         for fl in flows {
             s += &format!(" {} flow {title} |", fl.name());
         }
-        s += &format!("\n|---|---|{}\n", "---|".repeat(flows.len()));
+        s += &format!("\n|---|---|---|{}\n", "---|".repeat(flows.len()));
         for sc in &scenes {
             let at: Vec<&FlowCell> = cells.iter().filter(|c| &c.scene == sc).collect();
-            s += &format!("| {sc} | {} |", at.first().map_or(0, |c| c.samples));
+            s += &format!("| {sc} | {} | {:.2} |", at.first().map_or(0, |c| c.samples), at.first().map_or(f64::NAN, |c| c.hold_mm));
             for fl in flows {
                 match at.iter().find(|c| c.flow == fl.name()) {
                     Some(c) => s += &format!(" {} |", f(c)),
@@ -298,7 +323,13 @@ pub fn markdown(cells: &[FlowCell], flows: &[FlowRepr]) -> String {
     let mut s =
         table("contrast ×10⁴ (÷ zero flow)", &|c| format!("{:.3} ({:.2})", c.contrast_gt * 1e4, c.contrast_gt / c.contrast_zero));
     s += "\n";
-    s += &table("MPJPE start → fit (mm)", &|c| format!("{:.2} → {:.2}", c.start_mm, c.after_mm));
+    s += &table("MPJPE perturbed start → fit, `fit` preset (mm)", &|c| format!("{:.2} → {:.2}", c.start_mm, c.after_mm));
+    s += "\n";
+    // A ratio to a hold baseline of ~0 mm (translation only: root-aligned, nothing moves) says nothing.
+    s += &table("MPJPE fit from φ₀, `events` preset (mm, × hold)", &|c| match c.hold_mm > 0.1 {
+        true => format!("{:.2} ({:.2})", c.phi0_after_mm, c.phi0_after_mm / c.hold_mm),
+        false => format!("{:.2}", c.phi0_after_mm),
+    });
     s
 }
 

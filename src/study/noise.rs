@@ -26,7 +26,9 @@ use crate::metrics::{mpjpe_mm, pa_mpjpe_mm, RootInMean};
 use crate::objective::edge::EdgeForm;
 use crate::objective::total::ObjectiveConfig;
 use crate::sim::{simulate, Gesture, Motion, SimConfig};
+use crate::solve::problem::Bounds;
 use crate::solve::{fit_window, perturb, FitConfig, SolverKind};
+use crate::track::constant_velocity;
 
 pub use crate::events::reversed;
 
@@ -40,16 +42,37 @@ pub const PAPER_TABLE: [[f64; 4]; 5] = [
     [0.32, 45.16, -5.35, -1.55],
 ];
 
-/// Where a row's fit starts.
+/// Where a row's fit starts (for a [`RowKind::Baseline`] row: its estimate, unfitted).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Start {
-    /// The perturbed ground truth (the protocol).
+    /// The perturbed ground truth, clamped into the anatomical joint box (the protocol; every
+    /// row that starts here starts from the same point, and the initial MPJPE is its error).
     #[default]
     Perturbed,
     /// The learned initialiser's prediction from the middle frame's ground truth and the window's
     /// events (the perturbation is not used; ΔMPJPE is still against the perturbed start).
     FlowNet,
+    /// φ₀, the middle frame (the prior's centre; the perturbation is not used).
+    #[serde(rename = "phi0")]
+    Phi0,
+    /// Constant velocity from the ground-truth neighbours: φ_k + (φ_k − φ_{k∓1}) for frame
+    /// k ± 1 (shape held), a baseline that has the other outer frame's ground truth.
+    ConstantVelocity,
+}
+
+/// What a row is, for the reader of the table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RowKind {
+    /// No events: the row's start is its estimate ([`Start::Phi0`]: what a fit with no event
+    /// term gives; [`Start::ConstantVelocity`]).
+    Baseline,
+    /// The paper's objective and protocol.
+    Paper,
+    /// This project's fits.
+    #[default]
+    Ours,
 }
 
 /// One row of the study's table: an objective, a solver and a start.
@@ -57,16 +80,61 @@ pub enum Start {
 pub struct Row {
     /// Its name in the table.
     pub name: String,
-    /// The fit (objective, solver, limits).
+    /// Baseline, paper or ours.
+    #[serde(default)]
+    pub kind: RowKind,
+    /// The fit (objective, solver, limits); unused by a baseline.
     pub fit: FitConfig,
     /// Where the fit starts.
     #[serde(default)]
     pub start: Start,
+    /// Combine the triple's two fits under constant velocity through the middle frame: each
+    /// outer frame becomes φ_k ± v̄, v̄ = ½((φ_{k+1} − φ_k) + (φ_k − φ_{k−1})) of the fits (shape:
+    /// their mean), so that each frame's estimate uses both windows' events.
+    #[serde(default)]
+    pub symmetric: bool,
 }
 
 impl Row {
-    fn new(name: &str, fit: FitConfig) -> Self {
-        Self { name: name.into(), fit, start: Start::Perturbed }
+    fn named(mut self, name: &str) -> Self {
+        self.name = name.into();
+        self
+    }
+
+    fn new(name: &str, kind: RowKind, fit: FitConfig) -> Self {
+        Self { name: name.into(), kind, fit, start: Start::Perturbed, symmetric: false }
+    }
+
+    /// A row whose estimate is `start` itself, no fit.
+    pub fn baseline(name: &str, start: Start) -> Self {
+        Self { start, ..Self::new(name, RowKind::Baseline, FitConfig::default()) }
+    }
+}
+
+/// The no-event baselines: hold φ₀ (the prior's centre) and constant velocity from the
+/// ground-truth neighbours.
+pub fn baseline_rows() -> Vec<Row> {
+    vec![
+        Row::baseline("hold φ₀ (no events)", Start::Phi0),
+        Row::baseline("constant velocity from the ground-truth neighbours (no events)", Start::ConstantVelocity),
+    ]
+}
+
+/// [`ours_row`] with the two fits combined under constant velocity ([`Row::symmetric`]).
+pub fn ours_symmetric_row() -> Row {
+    Row { symmetric: true, ..ours_row() }.named("ours, both windows: CM + weak prior from φ₀, velocities averaged through φ₀")
+}
+
+/// Our default fit: the `events` preset (CM with a weak motion prior, dithered events) with the
+/// trust region inside the joint limits, started at φ₀.
+pub fn ours_row() -> Row {
+    Row {
+        start: Start::Phi0,
+        ..Row::new(
+            "ours: CM + weak prior from φ₀ (trust region, joint limits)",
+            RowKind::Ours,
+            FitConfig { objective: ObjectiveConfig::events(), ..FitConfig::default() },
+        )
     }
 }
 
@@ -76,16 +144,33 @@ fn paper_adam(form: EdgeForm) -> FitConfig {
     let mut o = ObjectiveConfig::paper();
     o.lambda_cm = 0.0;
     o.edge.form = form;
-    FitConfig { objective: o, solver: SolverKind::Adam, max_iters: 100, tol_cost: 8e-5, adam_lr: 0.005, ..FitConfig::default() }
+    FitConfig {
+        objective: o,
+        solver: SolverKind::Adam,
+        max_iters: 100,
+        tol_cost: 8e-5,
+        adam_lr: 0.005,
+        unconstrained: true,
+        ..FitConfig::default()
+    }
 }
 
-/// The paper's two rows and ours (the `fit` preset with the trust region and joint limits).
+/// The baselines, the paper's three rows (IWE-to-vertex as published and in the reference
+/// code's form, vertex-to-event; Adam unconstrained, its last iterate), ours from the perturbed
+/// start with the `fit` preset's strong prior and with the `events` preset's weak one, ours
+/// from φ₀ ([`ours_row`]) and its two fits combined ([`ours_symmetric_row`]).
 pub fn default_rows() -> Vec<Row> {
-    vec![
-        Row::new("paper: IWE-to-vertex (Adam)", paper_adam(EdgeForm::IweToVertex)),
-        Row::new("paper: vertex-to-event (Adam)", paper_adam(EdgeForm::VertexToEvent)),
-        Row::new("ours: CM + motion prior (trust region, joint limits)", FitConfig::default()),
-    ]
+    let mut rows = baseline_rows();
+    rows.extend([
+        Row::new("paper: IWE-to-vertex (Adam)", RowKind::Paper, paper_adam(EdgeForm::IweToVertex)),
+        Row::new("paper: IWE-to-vertex, reference-code form (Adam)", RowKind::Paper, paper_adam(EdgeForm::IweToVertexReference)),
+        Row::new("paper: vertex-to-event (Adam)", RowKind::Paper, paper_adam(EdgeForm::VertexToEvent)),
+        Row::new("ours: CM + prior λ 10 from the perturbed start (trust region, joint limits)", RowKind::Ours, FitConfig::default()),
+        Row { start: Start::Perturbed, ..ours_row() }.named("ours: CM + weak prior from the perturbed start (trust region, joint limits)"),
+        ours_row(),
+        ours_symmetric_row(),
+    ]);
+    rows
 }
 
 /// The diagnostic row (`--extra-rows`): the paper's IWE-to-vertex objective minimised by the
@@ -94,13 +179,14 @@ pub fn default_rows() -> Vec<Row> {
 pub fn paper_objective_trust_region_row() -> Row {
     Row::new(
         "paper's IWE-to-vertex objective, trust region",
+        RowKind::Paper,
         FitConfig { objective: paper_adam(EdgeForm::IweToVertex).objective, ..FitConfig::default() },
     )
 }
 
 /// Ours started from the FlowNet's prediction instead of the perturbed frame.
 pub fn flownet_row() -> Row {
-    Row { start: Start::FlowNet, ..Row::new("ours, FlowNet start", FitConfig::default()) }
+    Row { start: Start::FlowNet, ..ours_row() }.named("ours: CM + weak prior, FlowNet start")
 }
 
 /// The loss ablation (`study losses`): all terms, without CM, without edge, without smooth —
@@ -109,13 +195,13 @@ pub fn flownet_row() -> Row {
 pub fn loss_rows() -> Vec<Row> {
     let paper = FitConfig { objective: ObjectiveConfig::paper(), ..paper_adam(EdgeForm::IweToVertex) };
     let ours = FitConfig { objective: ObjectiveConfig { lambda_edge: 0.2, ..ObjectiveConfig::fit() }, ..FitConfig::default() };
-    let mut rows = vec![];
-    for (family, fit) in [("paper weights, Adam", paper), ("ours, trust region", ours)] {
-        rows.push(Row::new(&format!("{family}: all"), fit.clone()));
+    let mut rows = baseline_rows();
+    for (family, kind, fit) in [("paper weights, Adam", RowKind::Paper, paper), ("ours, trust region", RowKind::Ours, ours)] {
+        rows.push(Row::new(&format!("{family}: all"), kind, fit.clone()));
         for (term, zero) in [("CM", 0usize), ("edge", 1), ("smooth", 2)] {
             let mut f = fit.clone();
             *[&mut f.objective.lambda_cm, &mut f.objective.lambda_edge, &mut f.objective.lambda_smooth][zero] = 0.0;
-            rows.push(Row::new(&format!("{family}: without {term}"), f));
+            rows.push(Row::new(&format!("{family}: without {term}"), kind, f));
         }
     }
     rows
@@ -144,6 +230,9 @@ pub struct NoiseConfig {
     pub seed: u64,
     /// Frame spacing = window length (µs) of simulated triples.
     pub window_us: i64,
+    /// Speed of the simulated motion (1: the simulator's normal speed).
+    #[serde(default = "unit_speed")]
+    pub speed: f64,
     /// The rows.
     pub rows: Vec<Row>,
     /// The triples.
@@ -158,6 +247,7 @@ impl Default for NoiseConfig {
             samples: 65,
             seed: 8840,
             window_us: 66_667,
+            speed: 1.0,
             rows: default_rows(),
             source: Source::Simulated,
         }
@@ -174,6 +264,10 @@ impl NoiseConfig {
     pub fn keys(&self) -> Vec<(String, String)> {
         self.groups().into_iter().flat_map(|g| self.rows.iter().map(move |r| (g.clone(), r.name.clone()))).collect()
     }
+}
+
+fn unit_speed() -> f64 {
+    1.0
 }
 
 /// σ as a group name ("0.16").
@@ -194,14 +288,14 @@ pub struct Triple {
     pub camera: Camera,
 }
 
-/// Triple `i` of a simulated study: random motion ("normal random") at normal speed,
+/// Triple `i` of a simulated study: random motion ("normal random") at `cfg.speed`,
 /// 0.4–0.5 m, its own simulation (seed from (seed, i)), frames at 0.1 s + n·window.
 pub fn simulated_triple(model: &HandModel, cfg: &NoiseConfig, i: usize) -> Triple {
     let seed = cfg.seed.wrapping_mul(1_000_003).wrapping_add(i as u64);
     let dist = 0.4 + 0.1 * ((seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 11) as f64 / (1u64 << 53) as f64);
     let t = [100_000, 100_000 + cfg.window_us, 100_000 + 2 * cfg.window_us];
     let dur = t[2] as f64 * 1e-6 + 0.01;
-    let motion = Motion::new(model, Gesture::Random, 1.0, dist, dur + 0.05, seed);
+    let motion = Motion::new(model, Gesture::Random, cfg.speed, dist, dur + 0.05, seed);
     let sc = SimConfig::default();
     let sim = simulate(model, &motion, &sc, dur, seed);
     let gt = t.map(|us| motion.params_at(us as f64 * 1e-6));
@@ -280,8 +374,13 @@ pub fn run_sample(
     let err = |p: &HandParams, g: &HandParams| mpjpe_mm(&kp(p), &kp(g), 0, RootInMean::Exclude).map_err(|e| e.to_string());
     let [ta, tb, tc] = tr.t;
     let mut r = SampleResult { before_mm: 0.0, start_mm: 0.0, after_mm: 0.0, pa_after_mm: 0.0, iterations: 0.0, seconds: 0.0 };
+    let mut estimates = [tr.gt[1]; 2];
     for (side, gt) in [(0usize, tr.gt[0]), (1, tr.gt[2])] {
-        let perturbed = perturb(&gt, sigma, cfg.seed + 2 * i as u64 + side as u64);
+        // Every row starts from the same perturbed point, clamped into the joint box that the
+        // bounded solvers keep (the unconstrained rows start there too).
+        let noisy = perturb(&gt, sigma, cfg.seed + 2 * i as u64 + side as u64);
+        let bounds = Bounds::anatomical(model, &noisy, row.fit.trans_bound_m, row.fit.shape_bound, row.fit.fix_shape);
+        let perturbed = HandParams::try_from_slice(&bounds.clamp(&noisy.to_vec())).map_err(|e| e.to_string())?;
         let rev;
         let (w, t0, t1) = if side == 1 {
             (tr.events.window(tb, tc), tb, tc)
@@ -293,17 +392,42 @@ pub fn run_sample(
         let start = match row.start {
             Start::Perturbed => perturbed,
             Start::FlowNet => learned.ok_or("the FlowNet row needs the learned initialiser")?(&cam, &w, t0, t1, &tr.gt[1])?,
+            Start::Phi0 => tr.gt[1],
+            Start::ConstantVelocity => constant_velocity(&tr.gt[2 - 2 * side], &tr.gt[1]),
         };
         let init_s = clock.elapsed().as_secs_f64();
-        let fit = fit_window(model, &cam, &w, t0, t1, &tr.gt[1], &start, &row.fit).map_err(|e| e.to_string())?;
+        let (estimate, iterations, seconds) = if row.kind == RowKind::Baseline {
+            (start, 0, 0.0)
+        } else {
+            let fit = fit_window(model, &cam, &w, t0, t1, &tr.gt[1], &start, &row.fit).map_err(|e| e.to_string())?;
+            (fit.params, fit.iterations, fit.seconds)
+        };
         r.before_mm += err(&perturbed, &gt)? / 2.0;
         r.start_mm += err(&start, &gt)? / 2.0;
-        r.after_mm += err(&fit.params, &gt)? / 2.0;
-        r.pa_after_mm += pa_mpjpe_mm(&kp(&fit.params), &kp(&gt)).map_err(|e| e.to_string())? / 2.0;
-        r.iterations += fit.iterations as f64 / 2.0;
-        r.seconds += fit.seconds + init_s;
+        r.iterations += iterations as f64 / 2.0;
+        r.seconds += seconds + init_s;
+        estimates[side] = estimate;
+    }
+    if row.symmetric {
+        estimates = symmetric_velocity(&estimates[0], &tr.gt[1], &estimates[1]);
+    }
+    for (estimate, gt) in estimates.iter().zip([tr.gt[0], tr.gt[2]]) {
+        r.after_mm += err(estimate, &gt)? / 2.0;
+        r.pa_after_mm += pa_mpjpe_mm(&kp(estimate), &kp(&gt)).map_err(|e| e.to_string())? / 2.0;
     }
     Ok(r)
+}
+
+/// (φ_k − v̄, φ_k + v̄) with v̄ = ½((b − φ_k) + (φ_k − a)) per component, the shape the mean of
+/// a's and b's ([`Row::symmetric`]).
+pub fn symmetric_velocity(a: &HandParams, phi_k: &HandParams, b: &HandParams) -> [HandParams; 2] {
+    let (a, m, b) = (a.to_vec(), phi_k.to_vec(), b.to_vec());
+    let at = |sign: f64| {
+        let v: Vec<f64> =
+            (0..a.len()).map(|i| if i >= 51 { 0.5 * (a[i] + b[i]) } else { m[i] + sign * 0.5 * ((b[i] - m[i]) + (m[i] - a[i])) }).collect();
+        HandParams::try_from_slice(&v).unwrap_or(*phi_k)
+    };
+    [at(-1.0), at(1.0)]
 }
 
 /// One cell of the table: a row at a σ, over the samples.
@@ -311,6 +435,8 @@ pub fn run_sample(
 pub struct Cell {
     /// The row's name.
     pub row: String,
+    /// Baseline, paper or ours.
+    pub kind: RowKind,
     /// σ.
     pub sigma: f64,
     /// Samples.
@@ -321,6 +447,8 @@ pub struct Cell {
     pub start_mm: f64,
     /// Mean ΔMPJPE = after − initial (mm).
     pub delta_mm: f64,
+    /// Mean MPJPE after the fit (a baseline: of its estimate) (mm).
+    pub after_mm: f64,
     /// Mean PA-MPJPE after the fit (mm).
     pub pa_after_mm: f64,
     /// Mean solver iterations per fit.
@@ -376,11 +504,13 @@ pub fn cells(cfg: &NoiseConfig, records: &BTreeMap<Key, SampleResult>) -> Vec<Ce
             }
             out.push(Cell {
                 row: row.name.clone(),
+                kind: row.kind,
                 sigma,
                 samples,
                 initial_mm,
                 start_mm: m(|r| r.start_mm).0,
                 delta_mm: m(|r| r.after_mm - r.before_mm).0,
+                after_mm: m(|r| r.after_mm).0,
                 pa_after_mm: m(|r| r.pa_after_mm).0,
                 iterations: m(|r| r.iterations).0,
                 seconds: m(|r| r.seconds).0,
@@ -421,15 +551,29 @@ pub fn markdown(cells: &[Cell], rows: &[Row]) -> String {
         }
         s
     };
-    let mut s = table("ΔMPJPE (mm)", true, &|c| format!("{:+.2}", c.delta_mm));
+    let hold =
+        |sg: f64| cells.iter().find(|c| c.sigma == sg && c.kind == RowKind::Baseline && c.row.starts_with("hold")).map(|c| c.after_mm);
+    let mut s = table("MPJPE after (mm)", true, &|c| match hold(c.sigma) {
+        Some(h) if h > 0.0 => format!("{:.2} ({:.2} × hold φ₀)", c.after_mm, c.after_mm / h),
+        _ => format!("{:.2}", c.after_mm),
+    });
+    s += "\n";
+    s += &table("ΔMPJPE (mm)", true, &|c| format!("{:+.2}", c.delta_mm));
     s += "\n";
     s += &table("PA-MPJPE after (mm)", false, &|c| format!("{:.2}", c.pa_after_mm));
     s += "\n";
     s += &table("iterations / s per sample", false, &|c| format!("{:.1} / {:.2}", c.iterations, c.seconds));
-    if let Some(c) = cells.iter().find(|c| (c.start_mm - c.initial_mm).abs() > 1e-9) {
+    let elsewhere: Vec<String> = rows
+        .iter()
+        .filter_map(|r| {
+            let c = cells.iter().find(|c| c.row == r.name && (c.start_mm - c.initial_mm).abs() > 1e-9)?;
+            Some(format!("\"{}\" (start MPJPE {:.2} mm at σ {:.2})", r.name, c.start_mm, c.sigma))
+        })
+        .collect();
+    if !elsewhere.is_empty() {
         s += &format!(
-            "\nRows whose fit starts elsewhere than the perturbed frame (here \"{}\": start MPJPE {:.2} mm) have ΔMPJPE against the perturbed frame's MPJPE.\n",
-            c.row, c.start_mm
+            "\nRows that start elsewhere than the perturbed frame have ΔMPJPE against the perturbed frame's MPJPE: {}. Baseline rows are not fitted: their start is their estimate.\n",
+            elsewhere.join(", ")
         );
     }
     s
@@ -446,8 +590,14 @@ mod tests {
     #[test]
     fn a_tiny_study_has_the_table_structure_and_repeats_exactly() {
         let model = hand_model::builtin::load().unwrap();
-        let mut rows = default_rows();
-        rows.remove(1);
+        let all = default_rows();
+        let rows: Vec<Row> = all
+            .iter()
+            .filter(|r| r.name.starts_with("hold") || r.name == "paper: IWE-to-vertex (Adam)" || r.name == ours_row().name)
+            .cloned()
+            .collect();
+        assert_eq!(rows.len(), 3);
+        let mut rows = rows;
         for r in rows.iter_mut() {
             r.fit.max_iters = 5;
         }
@@ -473,19 +623,55 @@ mod tests {
         assert_eq!(untimed(&merged), untimed(&a));
         assert_eq!(serde_json::from_value::<NoiseConfig>(settings).unwrap(), cfg);
         let c = cells(&cfg, &a);
-        assert_eq!(c.len(), 2);
-        assert!(c.iter().all(|c| c.initial_mm > 5.0 && c.delta_mm.is_finite() && c.samples == 2 && c.start_mm == c.initial_mm));
+        assert_eq!(c.len(), 3);
+        assert!(c.iter().all(|c| c.initial_mm > 5.0 && c.delta_mm.is_finite() && c.samples == 2));
+        assert!((c[0].after_mm - c[0].start_mm).abs() < 1e-12 && c[0].kind == RowKind::Baseline, "the hold baseline is not fitted");
+        assert!(c[1].start_mm == c[1].initial_mm && c[1].kind == RowKind::Paper);
+        assert!(c[2].kind == RowKind::Ours && (c[2].start_mm - c[0].after_mm).abs() < 1e-12, "ours starts at φ₀");
         let md = markdown(&c, &rows);
         let first: Vec<&str> = md.split("\n\n").next().unwrap().lines().collect();
         assert_eq!(first.len(), 3, "{md}");
         assert!(first[2].starts_with("| 0.20 |"), "{md}");
-        assert_eq!(first[0].matches("ΔMPJPE").count(), 2);
+        assert!(first[2].contains("1.00 × hold φ₀"), "{md}");
+        assert_eq!(md.split("\n\n").nth(1).unwrap().lines().next().unwrap().matches("ΔMPJPE").count(), 3);
+        let json = serde_json::to_value(&c).unwrap();
+        assert_eq!(json[0]["kind"], "baseline");
+        assert_eq!(json[1]["kind"], "paper");
+        assert_eq!(json[2]["kind"], "ours");
         std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]
+    fn symmetric_velocity_passes_through_the_middle_frame() {
+        let mut a = HandParams::zeros();
+        let mut b = HandParams::zeros();
+        let mut m = HandParams::zeros();
+        (a.pose[0], m.pose[0], b.pose[0]) = (0.1, 0.2, 0.5);
+        (a.betas[0], b.betas[0]) = (1.0, 3.0);
+        let [x, y] = symmetric_velocity(&a, &m, &b);
+        assert!((x.pose[0] - 0.0).abs() < 1e-12 && (y.pose[0] - 0.4).abs() < 1e-12, "{} {}", x.pose[0], y.pose[0]);
+        assert_eq!((x.betas[0], y.betas[0]), (2.0, 2.0));
+    }
+
+    /// The hold baseline's figure does not depend on σ (its estimate is φ₀ whatever the
+    /// perturbation), and constant velocity is taken from the other outer frame's truth.
+    #[test]
+    fn the_baselines_do_not_depend_on_sigma() {
+        let model = hand_model::builtin::load().unwrap();
+        let cfg = NoiseConfig { samples: 1, ..NoiseConfig::default() };
+        let tr = simulated_triple(&model, &cfg, 0);
+        let [hold, cv] = [0, 1].map(|k| baseline_rows()[k].clone());
+        let a = run_sample(&model, &cfg, &tr, 0, 0.16, &hold, None).unwrap();
+        let b = run_sample(&model, &cfg, &tr, 0, 0.32, &hold, None).unwrap();
+        assert_eq!(a.after_mm, b.after_mm);
+        assert!(a.before_mm < b.before_mm && a.iterations == 0.0);
+        let c = run_sample(&model, &cfg, &tr, 0, 0.16, &cv, None).unwrap();
+        assert!(c.after_mm != a.after_mm && c.after_mm.is_finite());
+    }
+
+    #[test]
     fn the_loss_rows_switch_off_one_term_each() {
-        let rows = loss_rows();
+        let rows: Vec<Row> = loss_rows().into_iter().filter(|r| r.kind != RowKind::Baseline).collect();
         assert_eq!(rows.len(), 8);
         for family in rows.chunks(4) {
             let all = &family[0].fit.objective;
