@@ -183,6 +183,14 @@ pub fn box_qp_active_set(b: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f
     None
 }
 
+/// The scaled steepest-descent step to the trust region's edge, clipped to the box [lo, hi]:
+/// s_i = clamp(−t·d_i²·g_i), t = Δ / max_i |d_i g_i| (so max_i |s_i| / d_i = Δ before clipping).
+pub fn steepest_step(g: &DVector<f64>, scale: &[f64], radius: f64, lo: &[f64], hi: &[f64]) -> DVector<f64> {
+    let gmax = g.iter().zip(scale).fold(0.0f64, |m, (gi, d)| m.max((gi * d).abs()));
+    let t = if gmax > 0.0 { radius / gmax } else { 0.0 };
+    DVector::from_iterator(g.len(), (0..g.len()).map(|i| (-g[i] * scale[i] * scale[i] * t).clamp(lo[i], hi[i])))
+}
+
 /// The box QP by clarabel's interior-point method (the fallback of [`box_qp`]).
 pub fn box_qp_clarabel(b: &DMatrix<f64>, g: &DVector<f64>, lo: &[f64], hi: &[f64]) -> Result<DVector<f64>, Error> {
     let n = g.len();
@@ -257,7 +265,9 @@ where
         let bm = &gn + &c;
         let lo: Vec<f64> = (0..n).map(|i| (self.lower[i] - x[i]).max(-self.radius * self.scale[i]).min(0.0)).collect();
         let hi: Vec<f64> = (0..n).map(|i| (self.upper[i] - x[i]).min(self.radius * self.scale[i]).max(0.0)).collect();
-        let s = box_qp(&bm, &g, &lo, &hi)?;
+        // A step QP that fails numerically (clarabel's fallback) does not end the fit: the scaled
+        // steepest-descent step stands in, judged by the ratio test like any other.
+        let s = box_qp(&bm, &g, &lo, &hi).unwrap_or_else(|_| steepest_step(&g, &self.scale, self.radius, &lo, &hi));
         let pred = -(g.dot(&s) + 0.5 * s.dot(&(&bm * &s)));
         let trial = self.clamp(&(&x + &s));
         let f_trial = problem.cost(&trial)?;
@@ -445,6 +455,21 @@ mod tests {
     }
 
     /// The box QP against the closed form for a diagonal B: s_i = clamp(−g_i/B_ii, lo_i, hi_i).
+    /// The fallback step descends, stays in the box and reaches the region's edge in the scaled
+    /// norm where no bound clips it.
+    #[test]
+    fn the_steepest_step_descends_inside_the_box_and_the_region() {
+        let g = DVector::from_vec(vec![2.0, -1.0, 0.5, 0.0]);
+        let scale = [0.01, 0.1, 0.1, 0.3];
+        let (lo, hi) = (vec![-1.0, -1.0, -0.01, -1.0], vec![1.0, 1.0, 1.0, 1.0]);
+        let s = steepest_step(&g, &scale, 0.5, &lo, &hi);
+        assert!(g.dot(&s) < 0.0);
+        assert!((0..4).all(|i| s[i] >= lo[i] && s[i] <= hi[i] && s[i].abs() / scale[i] <= 0.5 + 1e-12), "{s:?}");
+        assert!((s[1].abs() / scale[1] - 0.5).abs() < 1e-12, "the largest scaled component reaches the edge: {s:?}");
+        assert_eq!((s[2], s[3]), (-0.01, 0.0));
+        assert_eq!(steepest_step(&DVector::zeros(4), &scale, 0.5, &lo, &hi), DVector::zeros(4));
+    }
+
     #[test]
     fn box_qp_matches_the_closed_form_for_a_diagonal_model() {
         let b = DMatrix::from_diagonal(&DVector::from_vec(vec![2.0, 1.0, 4.0, 0.5]));
