@@ -129,12 +129,12 @@ impl DepthAt<'_> {
 const CONTOUR_COS: f64 = 0.1;
 
 /// Whether a vertex X with normal n is in front of the camera and faces it or lies on the
-/// contour: n̂·X̂ < [`CONTOUR_COS`].
+/// contour: n̂·X̂ < [`CONTOUR_COS`] (as n·X < 0 or (n·X)² < c²‖n‖²‖X‖², without a square root).
 #[inline]
 fn front_facing(x: &[f64; 3], n: &[f64; 3]) -> bool {
     let dot = n[0] * x[0] + n[1] * x[1] + n[2] * x[2];
-    let norms = ((n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) * (x[0] * x[0] + x[1] * x[1] + x[2] * x[2])).sqrt();
-    x[2] > 1e-3 && dot < CONTOUR_COS * norms
+    let (nn, xx) = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2], x[0] * x[0] + x[1] * x[1] + x[2] * x[2]);
+    x[2] > 1e-3 && (dot < 0.0 || dot * dot < CONTOUR_COS * CONTOUR_COS * nn * xx)
 }
 
 /// Visible vertices: front-facing and not occluded in `depth`.

@@ -124,8 +124,8 @@ impl ObjectiveConfig {
     /// motion prior — λ 0.1, ten times heavier on the articulation and the shape, whose motion
     /// the events show least — and the events dithered within their pixels (a fit started at
     /// φ₀ is at zero motion, the contrast's cusp without the dither). Started at the ground
-    /// truth it stays within ≈ 1.3 mm where λ 10 drifts 7 mm towards φ₀ (docs/RESULTS.md,
-    /// "The σ-noise study").
+    /// truth it stays within ≈ 1.3 mm where λ 10 drifts 7 mm towards φ₀, and from φ₀ it ends at
+    /// 0.68× the error of holding φ₀ (docs/RESULTS.md, "The σ-noise study").
     pub fn events() -> Self {
         Self { lambda_smooth: 0.1, smooth_scale: [1.0, 1.0, 10.0, 10.0], dither: true, ..Self::fit() }
     }

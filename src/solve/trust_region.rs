@@ -454,7 +454,6 @@ mod tests {
         assert!(with < without, "self-scaling {with} iterations, without {without}");
     }
 
-    /// The box QP against the closed form for a diagonal B: s_i = clamp(−g_i/B_ii, lo_i, hi_i).
     /// The fallback step descends, stays in the box and reaches the region's edge in the scaled
     /// norm where no bound clips it.
     #[test]
@@ -470,6 +469,7 @@ mod tests {
         assert_eq!(steepest_step(&DVector::zeros(4), &scale, 0.5, &lo, &hi), DVector::zeros(4));
     }
 
+    /// The box QP against the closed form for a diagonal B: s_i = clamp(−g_i/B_ii, lo_i, hi_i).
     #[test]
     fn box_qp_matches_the_closed_form_for_a_diagonal_model() {
         let b = DMatrix::from_diagonal(&DVector::from_vec(vec![2.0, 1.0, 4.0, 0.5]));

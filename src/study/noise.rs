@@ -15,6 +15,7 @@
 
 use std::collections::BTreeMap;
 
+use hand_model::params::BETAS;
 use hand_model::{HandModel, HandParams, KeypointOrder};
 
 use super::journal::{cell_mean, Journal, Key, Record, StudyError};
@@ -376,10 +377,11 @@ pub fn run_sample(
     let mut r = SampleResult { before_mm: 0.0, start_mm: 0.0, after_mm: 0.0, pa_after_mm: 0.0, iterations: 0.0, seconds: 0.0 };
     let mut estimates = [tr.gt[1]; 2];
     for (side, gt) in [(0usize, tr.gt[0]), (1, tr.gt[2])] {
-        // Every row starts from the same perturbed point, clamped into the joint box that the
-        // bounded solvers keep (the unconstrained rows start there too).
+        // Every row starts from the same perturbed point, clamped into the default joint box that
+        // the bounded solvers keep (the unconstrained rows start there too).
         let noisy = perturb(&gt, sigma, cfg.seed + 2 * i as u64 + side as u64);
-        let bounds = Bounds::anatomical(model, &noisy, row.fit.trans_bound_m, row.fit.shape_bound, row.fit.fix_shape);
+        let d = FitConfig::default();
+        let bounds = Bounds::anatomical(model, &noisy, d.trans_bound_m, d.shape_bound, false);
         let perturbed = HandParams::try_from_slice(&bounds.clamp(&noisy.to_vec())).map_err(|e| e.to_string())?;
         let rev;
         let (w, t0, t1) = if side == 1 {
@@ -418,13 +420,12 @@ pub fn run_sample(
     Ok(r)
 }
 
-/// (φ_k − v̄, φ_k + v̄) with v̄ = ½((b − φ_k) + (φ_k − a)) per component, the shape the mean of
-/// a's and b's ([`Row::symmetric`]).
+/// (φ_k − v̄, φ_k + v̄) with v̄ = ½((b − φ_k) + (φ_k − a)) = ½(b − a) per component, the shape
+/// the mean of a's and b's ([`Row::symmetric`]).
 pub fn symmetric_velocity(a: &HandParams, phi_k: &HandParams, b: &HandParams) -> [HandParams; 2] {
     let (a, m, b) = (a.to_vec(), phi_k.to_vec(), b.to_vec());
     let at = |sign: f64| {
-        let v: Vec<f64> =
-            (0..a.len()).map(|i| if i >= 51 { 0.5 * (a[i] + b[i]) } else { m[i] + sign * 0.5 * ((b[i] - m[i]) + (m[i] - a[i])) }).collect();
+        let v: Vec<f64> = (0..a.len()).map(|i| if i >= BETAS { 0.5 * (a[i] + b[i]) } else { m[i] + sign * 0.5 * (b[i] - a[i]) }).collect();
         HandParams::try_from_slice(&v).unwrap_or(*phi_k)
     };
     [at(-1.0), at(1.0)]
