@@ -6,7 +6,7 @@
 //! x'' = x' radial + 2 p1 x'y' + p2 (r² + 2x'²); y'' = y' radial + p1 (r² + 2y'²) + 2 p2 x'y';
 //! u = fx x'' + cx, v = fy y'' + cy (OpenCV's `projectPoints`, rational model, no thin prism).
 
-use nalgebra::{Matrix2, Matrix2x3, Vector2, Vector3};
+use nalgebra::{Matrix2, Matrix2x3, Matrix3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// Points closer than this to the camera plane (m) are "behind the camera".
@@ -63,7 +63,13 @@ pub enum CameraError {
     },
 }
 
-/// OpenCV distortion coefficients (k1 k2 p1 p2 k3 k4 k5 k6 order in OpenCV arrays).
+/// OpenCV distortion coefficients, in the order of OpenCV's arrays: k1 k2 p1 p2 [k3 [k4 k5 k6
+/// [s1 s2 s3 s4 [τx τy]]]]. The model (OpenCV's `projectPoints`): with r² = x² + y²,
+///
+///   x' = x·(1 + k1r² + k2r⁴ + k3r⁶)/(1 + k4r² + k5r⁴ + k6r⁶) + 2p1xy + p2(r² + 2x²) + s1r² + s2r⁴
+///   y' = y·(…)/(…) + p1(r² + 2y²) + 2p2xy + s3r² + s4r⁴
+///
+/// then the tilted-sensor homography of τx, τy ([`tilt_matrix`]).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Distortion {
     /// Radial numerator r².
@@ -82,13 +88,65 @@ pub struct Distortion {
     pub k5: f64,
     /// Radial denominator r⁶.
     pub k6: f64,
+    /// Thin prism x, r².
+    #[serde(default)]
+    pub s1: f64,
+    /// Thin prism x, r⁴.
+    #[serde(default)]
+    pub s2: f64,
+    /// Thin prism y, r².
+    #[serde(default)]
+    pub s3: f64,
+    /// Thin prism y, r⁴.
+    #[serde(default)]
+    pub s4: f64,
+    /// Sensor tilt about x (rad).
+    #[serde(default)]
+    pub tau_x: f64,
+    /// Sensor tilt about y (rad).
+    #[serde(default)]
+    pub tau_y: f64,
+}
+
+/// OpenCV's tilted-sensor matrices (`computeTiltProjectionMatrix`): with R = R_y(τy)·R_x(τx) and
+/// P_z = [[R₂₂, 0, −R₀₂], [0, R₂₂, −R₁₂], [0, 0, 1]], the tilt T = P_z·R and its inverse Rᵀ·P_z⁻¹.
+pub fn tilt_matrix(tau_x: f64, tau_y: f64) -> (Matrix3<f64>, Matrix3<f64>) {
+    let (sx, cx) = tau_x.sin_cos();
+    let (sy, cy) = tau_y.sin_cos();
+    let rot_x = Matrix3::new(1.0, 0.0, 0.0, 0.0, cx, sx, 0.0, -sx, cx);
+    let rot_y = Matrix3::new(cy, 0.0, -sy, 0.0, 1.0, 0.0, sy, 0.0, cy);
+    let r = rot_y * rot_x;
+    let pz = Matrix3::new(r[(2, 2)], 0.0, -r[(0, 2)], 0.0, r[(2, 2)], -r[(1, 2)], 0.0, 0.0, 1.0);
+    let inv_pz = pz.try_inverse().unwrap_or_else(Matrix3::identity);
+    (pz * r, r.transpose() * inv_pz)
 }
 
 impl Distortion {
-    /// From an OpenCV coefficient array of length 4, 5 or 8 (k1 k2 p1 p2 [k3 [k4 k5 k6]]).
+    /// From an OpenCV coefficient array of length 4, 5, 8, 12 or 14 (k1 k2 p1 p2 [k3 [k4 k5 k6
+    /// [s1 s2 s3 s4 [τx τy]]]]).
     pub fn from_opencv(c: &[f64]) -> Option<Self> {
         let g = |i: usize| c.get(i).copied().unwrap_or(0.0);
-        matches!(c.len(), 4 | 5 | 8).then(|| Self { k1: g(0), k2: g(1), p1: g(2), p2: g(3), k3: g(4), k4: g(5), k5: g(6), k6: g(7) })
+        matches!(c.len(), 4 | 5 | 8 | 12 | 14).then(|| Self {
+            k1: g(0),
+            k2: g(1),
+            p1: g(2),
+            p2: g(3),
+            k3: g(4),
+            k4: g(5),
+            k5: g(6),
+            k6: g(7),
+            s1: g(8),
+            s2: g(9),
+            s3: g(10),
+            s4: g(11),
+            tau_x: g(12),
+            tau_y: g(13),
+        })
+    }
+
+    /// The 14 coefficients in OpenCV's order.
+    pub fn to_opencv(&self) -> [f64; 14] {
+        [self.k1, self.k2, self.p1, self.p2, self.k3, self.k4, self.k5, self.k6, self.s1, self.s2, self.s3, self.s4, self.tau_x, self.tau_y]
     }
 
     fn check(&self) -> Result<(), CameraError> {
@@ -101,6 +159,12 @@ impl Distortion {
             ("k4", self.k4),
             ("k5", self.k5),
             ("k6", self.k6),
+            ("s1", self.s1),
+            ("s2", self.s2),
+            ("s3", self.s3),
+            ("s4", self.s4),
+            ("tau_x", self.tau_x),
+            ("tau_y", self.tau_y),
         ];
         match named.iter().find(|(_, v)| !v.is_finite()) {
             Some(&(name, value)) => Err(CameraError::BadDistortion { name, value }),
@@ -123,16 +187,58 @@ impl Distortion {
         let dnum = self.k1 + r2 * (2.0 * self.k2 + 3.0 * r2 * self.k3);
         let dden = self.k4 + r2 * (2.0 * self.k5 + 3.0 * r2 * self.k6);
         let dradial_dr2 = (dnum * den - num * dden) / (den * den);
-        let xd = xn * radial + 2.0 * self.p1 * xn * yn + self.p2 * (r2 + 2.0 * xn * xn);
-        let yd = yn * radial + self.p1 * (r2 + 2.0 * yn * yn) + 2.0 * self.p2 * xn * yn;
-        // ∂r²/∂x = 2x, ∂r²/∂y = 2y.
+        let xd = xn * radial + 2.0 * self.p1 * xn * yn + self.p2 * (r2 + 2.0 * xn * xn) + r2 * (self.s1 + self.s2 * r2);
+        let yd = yn * radial + self.p1 * (r2 + 2.0 * yn * yn) + 2.0 * self.p2 * xn * yn + r2 * (self.s3 + self.s4 * r2);
+        // ∂r²/∂x = 2x, ∂r²/∂y = 2y; the thin prism's ∂/∂r² is s1 + 2s2r² (x) and s3 + 2s4r² (y).
+        let (px, py) = (self.s1 + 2.0 * self.s2 * r2, self.s3 + 2.0 * self.s4 * r2);
         let j = Matrix2::new(
-            radial + xn * dradial_dr2 * 2.0 * xn + 2.0 * self.p1 * yn + self.p2 * 6.0 * xn,
-            xn * dradial_dr2 * 2.0 * yn + 2.0 * self.p1 * xn + self.p2 * 2.0 * yn,
-            yn * dradial_dr2 * 2.0 * xn + self.p1 * 2.0 * xn + 2.0 * self.p2 * yn,
-            radial + yn * dradial_dr2 * 2.0 * yn + self.p1 * 6.0 * yn + 2.0 * self.p2 * xn,
+            radial + xn * dradial_dr2 * 2.0 * xn + 2.0 * self.p1 * yn + self.p2 * 6.0 * xn + px * 2.0 * xn,
+            xn * dradial_dr2 * 2.0 * yn + 2.0 * self.p1 * xn + self.p2 * 2.0 * yn + px * 2.0 * yn,
+            yn * dradial_dr2 * 2.0 * xn + self.p1 * 2.0 * xn + 2.0 * self.p2 * yn + py * 2.0 * xn,
+            radial + yn * dradial_dr2 * 2.0 * yn + self.p1 * 6.0 * yn + 2.0 * self.p2 * xn + py * 2.0 * yn,
         );
-        (Vector2::new(xd, yd), j)
+        if self.tau_x == 0.0 && self.tau_y == 0.0 {
+            return (Vector2::new(xd, yd), j);
+        }
+        // The tilt: (a, b, w) = T·(x', y', 1), out = (a/w, b/w).
+        let (t, _) = tilt_matrix(self.tau_x, self.tau_y);
+        let v = t * Vector3::new(xd, yd, 1.0);
+        let out = Vector2::new(v.x / v.z, v.y / v.z);
+        let jt = Matrix2::new(
+            t[(0, 0)] - out.x * t[(2, 0)],
+            t[(0, 1)] - out.x * t[(2, 1)],
+            t[(1, 0)] - out.y * t[(2, 0)],
+            t[(1, 1)] - out.y * t[(2, 1)],
+        ) / v.z;
+        (out, jt * j)
+    }
+
+    /// OpenCV's `undistortPoints` on a normalised distorted point, as it runs by default
+    /// (`TermCriteria(MAX_ITER, 5, 0.01)`): untilt, then five fixed-point steps
+    /// x ← (x_d − Δ(x))·(1 + k4r² + k5r⁴ + k6r⁶)/(1 + k1r² + k2r⁴ + k3r⁶), Δ the tangential and
+    /// thin-prism terms; stops where that ratio turns negative and returns x_d there, as OpenCV
+    /// does. Not converged where the distortion is strong: it is what the reference code uses.
+    pub fn undistort_opencv(&self, xd: Vector2<f64>) -> Vector2<f64> {
+        let mut x0 = xd;
+        if self.tau_x != 0.0 || self.tau_y != 0.0 {
+            let (_, inv) = tilt_matrix(self.tau_x, self.tau_y);
+            let v = inv * Vector3::new(xd.x, xd.y, 1.0);
+            let ip = if v.z != 0.0 { 1.0 / v.z } else { 1.0 };
+            x0 = Vector2::new(v.x * ip, v.y * ip);
+        }
+        let (mut x, mut y) = (x0.x, x0.y);
+        for _ in 0..5 {
+            let r2 = x * x + y * y;
+            let icdist = (1.0 + ((self.k6 * r2 + self.k5) * r2 + self.k4) * r2) / (1.0 + ((self.k3 * r2 + self.k2) * r2 + self.k1) * r2);
+            if icdist < 0.0 {
+                return xd;
+            }
+            let dx = 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x) + self.s1 * r2 + self.s2 * r2 * r2;
+            let dy = self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y + self.s3 * r2 + self.s4 * r2 * r2;
+            x = (x0.x - dx) * icdist;
+            y = (x0.y - dy) * icdist;
+        }
+        Vector2::new(x, y)
     }
 }
 
@@ -261,9 +367,25 @@ impl Camera {
 mod tests {
     use super::*;
 
-    /// A DAVIS346-like camera with realistic, fairly strong distortion.
+    /// A DAVIS346-like camera with realistic, fairly strong distortion, every one of OpenCV's 14
+    /// coefficients non-zero (thin prism and sensor tilt included).
     fn cam() -> Camera {
-        let d = Distortion { k1: -0.35, k2: 0.18, p1: 1.2e-3, p2: -8e-4, k3: -0.04, k4: 0.02, k5: -0.01, k6: 0.005 };
+        let d = Distortion {
+            k1: -0.35,
+            k2: 0.18,
+            p1: 1.2e-3,
+            p2: -8e-4,
+            k3: -0.04,
+            k4: 0.02,
+            k5: -0.01,
+            k6: 0.005,
+            s1: 2e-3,
+            s2: -1e-3,
+            s3: -1.5e-3,
+            s4: 5e-4,
+            tau_x: 0.01,
+            tau_y: -0.008,
+        };
         Camera::new(260.0, 259.0, 172.5, 131.0, 346, 260, d).unwrap()
     }
 
@@ -323,6 +445,39 @@ mod tests {
         }
     }
 
+    /// [`Distortion::undistort_opencv`] against OpenCV's `cv2.undistortPoints` (P = K_new) on
+    /// the pixels of a 346 × 260 sensor, for 5, 8, 12 and 14 coefficients
+    /// (`tests/fixtures/opencv/make_undistort_points.py` wrote the fixture): ≤ 0.01 px.
+    #[test]
+    fn undistortion_equals_opencv_undistort_points() {
+        use hand_model::io::ArrayData;
+        let bytes = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/opencv/undistort_points.npz")).unwrap();
+        let npz = hand_model::io::npz::decode(&bytes).unwrap();
+        let get = |k: String| match &npz.arrays[&k].data {
+            ArrayData::Float(v) => v.clone(),
+            ArrayData::Int(v) => v.iter().map(|&x| x as f64).collect(),
+        };
+        for case in ["davis5", "rational8", "prism12", "tilted14"] {
+            let (k_old, dist, k_new) = (get(format!("{case}.K_old")), get(format!("{case}.dist")), get(format!("{case}.K_new")));
+            let (step, und) = (get(format!("{case}.step"))[0] as usize, get(format!("{case}.und")));
+            let d = Distortion::from_opencv(&dist).unwrap();
+            let mut worst = 0.0f64;
+            let mut i = 0;
+            for v in (0..260).step_by(step) {
+                for u in (0..346).step_by(step) {
+                    let xd = Vector2::new((u as f64 - k_old[2]) / k_old[0], (v as f64 - k_old[5]) / k_old[4]);
+                    let x = d.undistort_opencv(xd);
+                    let uv = [k_new[0] * x.x + k_new[2], k_new[4] * x.y + k_new[5]];
+                    worst = worst.max((uv[0] - und[2 * i]).abs()).max((uv[1] - und[2 * i + 1]).abs());
+                    i += 1;
+                }
+            }
+            assert_eq!(2 * i, und.len(), "{case}");
+            assert!(worst <= 0.01, "{case}: {worst} px from OpenCV");
+            eprintln!("{case}: {} coefficients, {i} pixels, worst {worst:.2e} px from OpenCV", dist.len());
+        }
+    }
+
     #[test]
     fn degenerate_inputs_are_typed_errors() {
         assert!(matches!(Camera::new(0.0, 1.0, 0.0, 0.0, 10, 10, Distortion::default()), Err(CameraError::DegenerateIntrinsics { .. })));
@@ -336,6 +491,10 @@ mod tests {
         assert!(matches!(cam().project(&Vector3::new(0.0, 0.0, -1.0)), Err(CameraError::BehindCamera { .. })));
         assert!(matches!(cam().project(&Vector3::new(0.0, 0.0, 0.0)), Err(CameraError::BehindCamera { .. })));
         assert!(Distortion::from_opencv(&[0.1, 0.2, 0.0]).is_none());
+        assert!(Distortion::from_opencv(&[0.0; 13]).is_none());
+        let all: Vec<f64> = (1..=14).map(|i| i as f64 * 0.01).collect();
+        assert_eq!(Distortion::from_opencv(&all).map(|d| d.to_opencv().to_vec()), Some(all.clone()));
+        assert_eq!(Distortion::from_opencv(&all[..12]).map(|d| (d.s4, d.tau_x)), Some((0.12, 0.0)));
         assert_eq!(Distortion::from_opencv(&[0.1, 0.2, 0.3, 0.4, 0.5]).map(|d| d.k3), Some(0.5));
     }
 }

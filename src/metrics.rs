@@ -160,9 +160,42 @@ pub fn mpjpe_2d_palm_normalised(pred: &[[f64; 2]], gt: &[[f64; 2]], wrist: usize
     mpjpe_2d_px(&scale(pred)?, &scale(gt)?, wrist)
 }
 
+/// EvHandPose's fast-motion 2-D errors (`compute_2d_error` with `is_align`): the prediction
+/// moved so that its root lies on the ground truth's, p' = p − p_r + g_r; then
+/// - px: (1/N) Σ ‖p'_i − g_i‖ over all N joints (the root's zero included);
+/// - scaled: (1/N) Σ ‖p'_i/l(p') − g_i/l(g)‖ with l(s) = √(‖s_m − s_r‖² + 10⁻³) each skeleton's
+///   palm length (`middle_mcp` m), dividing the absolute pixel positions as the reference does.
+pub fn reference_2d_errors(pred: &[[f64; 2]], gt: &[[f64; 2]], root: usize, middle_mcp: usize) -> Result<(f64, f64), MetricsError> {
+    check(pred, gt, &[root, middle_mcp])?;
+    let aligned: Vec<[f64; 2]> = pred.iter().map(|p| [p[0] - pred[root][0] + gt[root][0], p[1] - pred[root][1] + gt[root][1]]).collect();
+    let dist = |a: &[f64; 2], b: &[f64; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+    let n = pred.len() as f64;
+    let px = aligned.iter().zip(gt).map(|(a, g)| dist(a, g)).sum::<f64>() / n;
+    let palm = |s: &[[f64; 2]]| ((s[middle_mcp][0] - s[root][0]).powi(2) + (s[middle_mcp][1] - s[root][1]).powi(2) + 1e-3).sqrt();
+    let (lp, lg) = (palm(&aligned), palm(gt));
+    let scaled = aligned.iter().zip(gt).map(|(a, g)| dist(&[a[0] / lp, a[1] / lp], &[g[0] / lg, g[1] / lg])).sum::<f64>() / n;
+    Ok((px, scaled))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The reference's 2-D errors by hand: a prediction shifted by (5, −3) px (removed by the
+    /// root alignment) with one joint 4 px off gives 4/21 px; scaled, with both palms 10 px long
+    /// (√(100 + 10⁻³)), the positions are compared after dividing by their palm lengths.
+    #[test]
+    fn reference_2d_errors_by_hand() {
+        let gt: Vec<[f64; 2]> = (0..21).map(|i| [100.0 + i as f64, 50.0 + if i == 9 { 10.0 } else { 0.0 }]).collect();
+        let gt: Vec<[f64; 2]> = gt.iter().enumerate().map(|(i, g)| if i == 9 { [100.0, 60.0] } else { *g }).collect();
+        let mut pred: Vec<[f64; 2]> = gt.iter().map(|g| [g[0] + 5.0, g[1] - 3.0]).collect();
+        pred[4][0] += 4.0;
+        let (px, scaled) = reference_2d_errors(&pred, &gt, 0, 9).unwrap();
+        assert!((px - 4.0 / 21.0).abs() < 1e-12, "{px}");
+        let l = (100.0f64 + 1e-3).sqrt();
+        assert!((scaled - 4.0 / l / 21.0).abs() < 1e-12, "{scaled}");
+        assert!(matches!(reference_2d_errors(&pred[..20], &gt, 0, 9), Err(MetricsError::SizeMismatch { .. })));
+    }
 
     fn skeleton() -> Vec<[f64; 3]> {
         (0..21).map(|i| [0.01 * i as f64, 0.02 * ((i * 7) % 5) as f64, -0.015 * ((i * 3) % 4) as f64]).collect()

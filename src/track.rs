@@ -5,9 +5,11 @@
 
 use hand_model::{HandModel, HandParams, KeypointOrder, NUM_PARAMS};
 
-use crate::dataset::Sequence;
+use crate::dataset::{GtFrame, Sequence};
 use crate::events::EventStream;
-use crate::metrics::{auc, default_thresholds_mm, joint_errors_mm, mpjpe_2d_px, mpjpe_mm, pa_mpjpe_mm, pck_curve, RootInMean};
+use crate::metrics::{
+    auc, default_thresholds_mm, joint_errors_mm, mpjpe_2d_px, mpjpe_mm, pa_mpjpe_mm, pck_curve, reference_2d_errors, RootInMean,
+};
 use crate::objective::total::Terms;
 use crate::solve::uncertainty::Uncertainty;
 use crate::solve::{fit_window_with, FitConfig, FitResult, IterationHook};
@@ -82,13 +84,17 @@ impl Default for TrackConfig {
 /// Metrics of one frame against ground truth (root-aligned, mm / px).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct FrameMetrics {
-    /// MPJPE over the 20 non-root joints.
+    /// Root-aligned MPJPE, the mean over all 21 joints (the root's zero error included: the
+    /// paper's and the reference code's convention).
     pub mpjpe_mm: f64,
+    /// The same over the 20 non-root joints (21/20 of [`FrameMetrics::mpjpe_mm`]).
+    #[serde(default)]
+    pub mpjpe20_mm: f64,
     /// After similarity Procrustes.
     pub pa_mpjpe_mm: f64,
     /// Wrist-aligned 2-D error.
     pub mpjpe_2d_px: f64,
-    /// MPJPE of the initialiser.
+    /// MPJPE of the initialiser (21 joints).
     pub init_mpjpe_mm: f64,
 }
 
@@ -124,6 +130,10 @@ pub struct FrameResult {
     pub keypoint_std_mm: Option<Vec<f64>>,
     /// Against ground truth, when the folder has it at this time.
     pub metrics: Option<FrameMetrics>,
+    /// A fast-motion frame against its 2-D ground truth ([`crate::metrics::reference_2d_errors`]):
+    /// [px, palm-scaled].
+    #[serde(default)]
+    pub fast_2d: Option<[f64; 2]>,
 }
 
 /// Why tracking could not run.
@@ -156,8 +166,11 @@ pub enum TrackError {
 pub struct Summary {
     /// Frames with ground truth.
     pub frames: usize,
-    /// Mean MPJPE (mm).
+    /// Mean MPJPE over 21 joints, the paper's convention (mm).
     pub mpjpe_mm: f64,
+    /// Mean MPJPE over the 20 non-root joints (mm).
+    #[serde(default)]
+    pub mpjpe20_mm: f64,
     /// Mean PA-MPJPE (mm).
     pub pa_mpjpe_mm: f64,
     /// AUC of the PCK curve 0–100 mm (root excluded).
@@ -166,6 +179,15 @@ pub struct Summary {
     pub mpjpe_2d_px: f64,
     /// Mean MPJPE of the initialisers (mm).
     pub init_mpjpe_mm: f64,
+    /// Fast-motion frames scored in 2-D.
+    #[serde(default)]
+    pub fast_frames: usize,
+    /// Their mean 2-D MPJPE (px, the reference's root-aligned mean over 21 joints).
+    #[serde(default)]
+    pub fast_mpjpe_2d_px: f64,
+    /// Their mean palm-scaled 2-D MPJPE.
+    #[serde(default)]
+    pub fast_mpjpe_2d_scaled: f64,
     /// Median fit time per frame (ms).
     pub median_ms: f64,
     /// Mean iterations.
@@ -175,10 +197,12 @@ pub struct Summary {
 /// Summary of `frames` (None when none has ground truth).
 pub fn summarise(frames: &[FrameResult], gt_keypoints: &dyn Fn(&FrameResult) -> Option<[[f64; 3]; 21]>) -> Option<Summary> {
     let with: Vec<&FrameResult> = frames.iter().filter(|f| f.metrics.is_some()).collect();
-    if with.is_empty() {
+    let fast: Vec<[f64; 2]> = frames.iter().filter_map(|f| f.fast_2d).collect();
+    if with.is_empty() && fast.is_empty() {
         return None;
     }
-    let n = with.len() as f64;
+    let n = with.len().max(1) as f64;
+    let fast_mean = |k: usize| fast.iter().map(|e| e[k]).sum::<f64>() / fast.len().max(1) as f64;
     let mean = |g: &dyn Fn(&FrameMetrics) -> f64| with.iter().map(|f| f.metrics.as_ref().map_or(0.0, g)).sum::<f64>() / n;
     let mut errors = vec![];
     for f in &with {
@@ -193,10 +217,14 @@ pub fn summarise(frames: &[FrameResult], gt_keypoints: &dyn Fn(&FrameResult) -> 
     Some(Summary {
         frames: with.len(),
         mpjpe_mm: mean(&|m| m.mpjpe_mm),
+        mpjpe20_mm: mean(&|m| m.mpjpe20_mm),
         pa_mpjpe_mm: mean(&|m| m.pa_mpjpe_mm),
         auc: auc(&pck_curve(&errors, &default_thresholds_mm())),
         mpjpe_2d_px: mean(&|m| m.mpjpe_2d_px),
         init_mpjpe_mm: mean(&|m| m.init_mpjpe_mm),
+        fast_frames: fast.len(),
+        fast_mpjpe_2d_px: fast_mean(0),
+        fast_mpjpe_2d_scaled: fast_mean(1),
         median_ms: ms.get(ms.len() / 2).copied().unwrap_or(0.0),
         mean_iterations: frames.iter().map(|f| f.iterations as f64).sum::<f64>() / frames.len().max(1) as f64,
     })
@@ -338,13 +366,22 @@ pub fn track(
             let init_kp = model.forward(&init).keypoints(KeypointOrder::OpenPose);
             let px = |k: &[[f64; 3]; 21]| -> Vec<[f64; 2]> { k.iter().map(|x| cam.pinhole_project(x)).collect() };
             Some(FrameMetrics {
-                mpjpe_mm: mpjpe_mm(&keypoints, &gt, 0, RootInMean::Exclude).ok()?,
+                mpjpe_mm: mpjpe_mm(&keypoints, &gt, 0, RootInMean::Include).ok()?,
+                mpjpe20_mm: mpjpe_mm(&keypoints, &gt, 0, RootInMean::Exclude).ok()?,
                 pa_mpjpe_mm: pa_mpjpe_mm(&keypoints, &gt).ok()?,
                 mpjpe_2d_px: mpjpe_2d_px(&px(&keypoints), &px(&gt), 0).ok()?,
-                init_mpjpe_mm: mpjpe_mm(&init_kp, &gt, 0, RootInMean::Exclude).ok()?,
+                init_mpjpe_mm: mpjpe_mm(&init_kp, &gt, 0, RootInMean::Include).ok()?,
             })
         });
+        let fast_2d = match (annotation.and_then(|id| seq.frames.iter().find(|f| f.id == id)), &seq.fast_camera) {
+            (Some(GtFrame { joints_2d: Some(gt), .. }), Some(fc)) => {
+                let px: Vec<[f64; 2]> = keypoints.iter().map(|x| fc.pinhole_project(x)).collect();
+                reference_2d_errors(&px, gt, 0, 9).ok().map(|(a, b)| [a, b])
+            }
+            _ => None,
+        };
         let result = FrameResult {
+            fast_2d,
             frame,
             t0,
             t1,

@@ -57,7 +57,7 @@ fn train_resume_and_use_the_weights() {
     let motion = evhandfit::sim::Motion::new(&model, evhandfit::sim::Gesture::Grab, 0.5, 0.45, 0.3, 3);
     let sim = evhandfit::sim::simulate(&model, &motion, &evhandfit::sim::SimConfig::default(), 0.3, 3);
     let seq = root.join("seq");
-    evhandfit::dataset::write_simulated(&seq, &model, &sim, &motion, false).unwrap();
+    evhandfit::dataset::write_simulated(&seq, &model, &sim, &motion, &Default::default()).unwrap();
     let tr = root.join("track");
     let (ok, out, err) = run(&[
         "track",

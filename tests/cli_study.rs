@@ -53,11 +53,11 @@ fn noise_study_shards_merge_and_resume() {
     let log = full.join("noise.jsonl");
     let text = std::fs::read_to_string(&log).unwrap();
     let lines: Vec<&str> = text.lines().collect();
-    assert_eq!(lines.len(), 18, "2 samples × 9 rows");
+    assert_eq!(lines.len(), 20, "2 samples × 10 rows");
     std::fs::write(&log, format!("{}\n{}", lines[..3].join("\n"), &lines[3][..lines[3].len() / 2])).unwrap();
     let (ok, again, err) = run(&args);
     assert!(ok, "{err}");
-    assert!(again.contains("for 15 samples") && again.contains("3 finished samples kept"), "{again}");
+    assert!(again.contains("for 17 samples") && again.contains("3 finished samples kept"), "{again}");
     assert_eq!(delta_table(&again), delta_table(&first));
     // Other settings in the same folder are refused; --force starts over.
     let (ok, _, err) = run(&["study", "noise", "--out", s(&full), "--samples", "2", "--sigmas", "0.24", "--no-flownet"]);

@@ -23,7 +23,7 @@ fn sequence(root: &Path, name: &str, seed: u64) -> PathBuf {
     let motion = Motion::new(&model, Gesture::Grab, 0.5, 0.45, 0.35, seed);
     let sim = simulate(&model, &motion, &SimConfig::default(), 0.35, seed);
     let dir = root.join(name);
-    evhandfit::dataset::write_simulated(&dir, &model, &sim, &motion, false).unwrap();
+    evhandfit::dataset::write_simulated(&dir, &model, &sim, &motion, &Default::default()).unwrap();
     dir
 }
 
@@ -189,4 +189,30 @@ fn bad_inputs_answer_with_one_line_errors() {
         assert!(err.contains(expect), "{args:?}: {err}");
     }
     std::fs::remove_dir_all(&root).ok();
+}
+
+/// `simulate --left --distorted` records the hand as EvRealHands records a left hand through a
+/// distorted lens (raw events, `K_old` + `dist`, `manos_flip`); the loader undoes both, and
+/// `track` on it matches its right-hand, undistorted twin within 0.5 mm.
+#[test]
+fn a_left_distorted_folder_tracks_as_its_right_undistorted_twin() {
+    let root = std::env::temp_dir().join(format!("evhandfit-cli-twin-{}", std::process::id()));
+    std::fs::create_dir_all(&root).unwrap();
+    let mut mpjpe = vec![];
+    for (name, extra) in [("right", &[][..]), ("left", &["--left", "--distorted"][..])] {
+        let dir = root.join(name);
+        let d = dir.to_str().unwrap();
+        let (ok, _, err) = run(&[&["simulate", "--gesture", "grab", "--seconds", "0.5", "--seed", "3", "--out", d][..], extra].concat());
+        assert!(ok, "{err}");
+        let annot: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("annot.json")).unwrap()).unwrap();
+        assert_eq!(annot["hand_type"], if name == "left" { "left" } else { "right" });
+        assert_eq!(annot.get("manos_flip").is_some(), name == "left");
+        let out = root.join(format!("track-{name}"));
+        let (ok, stdout, err) = run(&["track", "--sequence", d, "--out", out.to_str().unwrap(), "--max-frames", "6", "--json"]);
+        assert!(ok, "{err}");
+        let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+        mpjpe.push(v[0][1]["mpjpe_mm"].as_f64().unwrap());
+    }
+    assert!((mpjpe[0] - mpjpe[1]).abs() <= 0.5, "right {:.2} mm, left distorted {:.2} mm", mpjpe[0], mpjpe[1]);
+    std::fs::remove_dir_all(&root).unwrap();
 }

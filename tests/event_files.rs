@@ -71,3 +71,47 @@ fn every_writer_reads_back_through_detection() {
     assert!(matches!(io::detect(&dir.join("junk.bin")), Err(io::EventIoError::UnknownFormat { .. })));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Times that go backwards, as recorded DAVIS files have them: AEDAT4 is sorted (stably) and
+/// the steps counted, unless `sort` is off; npz and text are refused unless `sort` is on; EVT
+/// stays strict.
+#[test]
+fn out_of_order_times_are_sorted_in_aedat4_and_refused_where_the_format_promises_order() {
+    use evhandfit::events::EventError;
+    let dir = std::env::temp_dir().join(format!("evhandfit-order-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut s = EventStream::new(346, 260);
+    // Six events, two steps back; the two at t = 20 keep their file order when sorted.
+    for (t, x) in [(10, 1), (30, 2), (20, 3), (40, 4), (20, 5), (50, 6)] {
+        s.push(t, x, 7, x % 2 == 0);
+    }
+    let sorted_x = [1u16, 3, 5, 2, 4, 6];
+    for (name, default_sorts) in [("a.aedat4", true), ("a.npz", false), ("a.txt", false)] {
+        let p = dir.join(name);
+        io::write(&p, &s).unwrap();
+        let opts = |sort: Option<bool>| ReadOptions { sensor_size: Some((346, 260)), sort, ..Default::default() };
+        for sort in [None, Some(true), Some(false)] {
+            let r = io::read_counted(&p, &opts(sort));
+            if sort.unwrap_or(default_sorts) {
+                let r = r.unwrap();
+                assert_eq!(r.backward_steps, 2, "{name}");
+                assert_eq!(r.stream.x, sorted_x, "{name}: a stable sort");
+                assert_eq!(r.stream.t, [10, 20, 20, 30, 40, 50]);
+                // The streaming source hands out the same, sorted.
+                let mut src = io::open(&p, &opts(sort)).unwrap();
+                assert_eq!(io::read_all(&mut src).unwrap(), r.stream);
+            } else {
+                let e = r.unwrap_err();
+                assert!(matches!(e, io::EventIoError::Stream(EventError::NotSorted { index: 2, t: 20, previous: 30 })), "{name}: {e}");
+            }
+        }
+    }
+    // EVT 3.0: a backward step is a malformed file, even asked to sort.
+    let mut ok = EventStream::new(346, 260);
+    ok.push(10, 1, 1, true);
+    ok.push(20, 2, 2, true);
+    let p = dir.join("a.raw");
+    io::write(&p, &ok).unwrap();
+    assert!(!ReadOptions { sort: Some(true), ..Default::default() }.sorts(Format::Evt3));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -14,7 +14,8 @@ fn a_simulated_folder_round_trips_through_the_dataset_loader() {
     let sim = simulate(&model, &motion, &SimConfig::default(), 0.4, 5);
     for aedat4 in [false, true] {
         let dir = std::env::temp_dir().join(format!("evhandfit-sim-{}-{aedat4}", std::process::id()));
-        evhandfit::dataset::write_simulated(&dir, &model, &sim, &motion, aedat4).unwrap();
+        evhandfit::dataset::write_simulated(&dir, &model, &sim, &motion, &evhandfit::dataset::FolderStyle { aedat4, ..Default::default() })
+            .unwrap();
         let seq = Sequence::load(&dir).unwrap();
         assert_eq!(seq.events().unwrap(), sim.events);
         assert_eq!(seq.frames.len(), sim.annotations.len());

@@ -25,6 +25,13 @@ pub struct ReadArgs {
     /// Sensor size WxH for formats that may not store it (text, EVT without geometry, npz).
     #[arg(long, value_parser = parse_size)]
     pub sensor_size: Option<(u16, u16)>,
+    /// Sort events whose times go backwards (stably) instead of refusing the file (the default
+    /// for AEDAT4; npz, npy and text refuse unless this is given; EVT is always strict).
+    #[arg(long, conflicts_with = "no_sort")]
+    pub sort: bool,
+    /// Refuse an AEDAT4 file whose times go backwards instead of sorting it.
+    #[arg(long)]
+    pub no_sort: bool,
 }
 
 fn parse_size(s: &str) -> Result<(u16, u16), String> {
@@ -36,7 +43,12 @@ fn parse_size(s: &str) -> Result<(u16, u16), String> {
 impl ReadArgs {
     /// Reading options.
     pub fn options(&self) -> ReadOptions {
-        ReadOptions { text_time: self.time_unit, sensor_size: self.sensor_size }
+        let sort = match (self.sort, self.no_sort) {
+            (true, _) => Some(true),
+            (_, true) => Some(false),
+            _ => None,
+        };
+        ReadOptions { text_time: self.time_unit, sensor_size: self.sensor_size, sort }
     }
 }
 
@@ -72,17 +84,27 @@ pub struct ConvertArgs {
 pub fn run(cmd: EventsCommand) -> Result<()> {
     match cmd {
         EventsCommand::Info(a) => {
-            let mut src = io::open(&a.file, &a.read.options()).with_context(|| format!("opening {}", a.file.display()))?;
             let format = io::detect(&a.file)?;
+            let opts = a.read.options();
             let mut acc = StatsAccumulator::default();
-            let (w, h) = src.sensor_size();
-            acc.add(&evhandfit::events::EventStream::new(w, h).as_window());
-            while let Some(chunk) = src.next_chunk().with_context(|| format!("reading {}", a.file.display()))? {
-                acc.add(&chunk.as_window());
-            }
+            // Sorting reads the file whole; otherwise it is streamed.
+            let backward_steps = if opts.sorts(format) {
+                let r = io::read_counted(&a.file, &opts).with_context(|| format!("reading {}", a.file.display()))?;
+                acc.add(&evhandfit::events::EventStream::new(r.stream.width, r.stream.height).as_window());
+                acc.add(&r.stream.as_window());
+                Some(r.backward_steps)
+            } else {
+                let mut src = io::open(&a.file, &opts).with_context(|| format!("opening {}", a.file.display()))?;
+                let (w, h) = src.sensor_size();
+                acc.add(&evhandfit::events::EventStream::new(w, h).as_window());
+                while let Some(chunk) = src.next_chunk().with_context(|| format!("reading {}", a.file.display()))? {
+                    acc.add(&chunk.as_window());
+                }
+                None
+            };
             let st = acc.finish();
             if a.json {
-                let v = serde_json::json!({ "file": a.file, "format": format, "stats": st });
+                let v = serde_json::json!({ "file": a.file, "format": format, "stats": st, "backward_steps_sorted": backward_steps });
                 println!("{}", serde_json::to_string_pretty(&v)?);
             } else {
                 println!("file        {}", a.file.display());
@@ -94,6 +116,11 @@ pub fn run(cmd: EventsCommand) -> Result<()> {
                 }
                 println!("rate        {:.3} Mev/s", st.rate_ev_per_s * 1e-6);
                 println!("polarity    {} ON / {} OFF ({:.1} % ON)", st.on, st.off, 100.0 * st.on_fraction);
+                match backward_steps {
+                    Some(0) => println!("order       in time order"),
+                    Some(n) => println!("order       {n} backward time steps in the file, sorted (stable)"),
+                    None => println!("order       in time order (checked)"),
+                }
             }
             Ok(())
         }

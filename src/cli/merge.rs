@@ -29,22 +29,29 @@ struct Merged {
     sequences: Vec<SequenceOutput>,
     /// Over all sequences.
     summary: Option<Summary>,
-    /// Per EvRealHands scene (and motion type), as the paper's tables split them.
+    /// Per EvRealHands scene × gesture type (`normal_fixed`, `flash_random`, …) and `fast`, as
+    /// the paper's tables and the reference's evaluation split them.
     per_scene: std::collections::BTreeMap<String, Summary>,
 }
 
 /// The frame-weighted summary of several sequences' summaries.
 fn pooled(with: &[&Summary]) -> Option<Summary> {
     let n: usize = with.iter().map(|s| s.frames).sum();
-    (n > 0).then(|| {
-        let w = |g: &dyn Fn(&Summary) -> f64| with.iter().map(|s| g(s) * s.frames as f64).sum::<f64>() / n as f64;
+    let nf: usize = with.iter().map(|s| s.fast_frames).sum();
+    (n + nf > 0).then(|| {
+        let w = |g: &dyn Fn(&Summary) -> f64| with.iter().map(|s| g(s) * s.frames as f64).sum::<f64>() / n.max(1) as f64;
+        let wf = |g: &dyn Fn(&Summary) -> f64| with.iter().map(|s| g(s) * s.fast_frames as f64).sum::<f64>() / nf.max(1) as f64;
         Summary {
             frames: n,
             mpjpe_mm: w(&|s| s.mpjpe_mm),
+            mpjpe20_mm: w(&|s| s.mpjpe20_mm),
             pa_mpjpe_mm: w(&|s| s.pa_mpjpe_mm),
             auc: w(&|s| s.auc),
             mpjpe_2d_px: w(&|s| s.mpjpe_2d_px),
             init_mpjpe_mm: w(&|s| s.init_mpjpe_mm),
+            fast_frames: nf,
+            fast_mpjpe_2d_px: wf(&|s| s.fast_mpjpe_2d_px),
+            fast_mpjpe_2d_scaled: wf(&|s| s.fast_mpjpe_2d_scaled),
             median_ms: w(&|s| s.median_ms),
             mean_iterations: w(&|s| s.mean_iterations),
         }
@@ -79,28 +86,33 @@ pub fn run(a: &MergeArgs) -> Result<()> {
     let with: Vec<&Summary> = seqs.iter().filter_map(|s| s.summary.as_ref()).collect();
     let summary = pooled(&with);
     let mut per_scene = std::collections::BTreeMap::new();
-    let mut keys: Vec<String> = seqs.iter().map(|s| format!("{}/{}", s.scene, s.motion_type)).collect();
+    let mut keys: Vec<String> = seqs.iter().map(SequenceOutput::group).collect();
     keys.sort();
     keys.dedup();
     for k in keys {
-        let members: Vec<&Summary> =
-            seqs.iter().filter(|s| format!("{}/{}", s.scene, s.motion_type) == k).filter_map(|s| s.summary.as_ref()).collect();
+        let members: Vec<&Summary> = seqs.iter().filter(|s| s.group() == k).filter_map(|s| s.summary.as_ref()).collect();
         if let Some(p) = pooled(&members) {
             per_scene.insert(k, p);
         }
     }
     if let Some(s) = &summary {
         println!(
-            "{} sequences, {} frames with ground truth: MPJPE {:.2} mm, PA-MPJPE {:.2} mm, AUC {:.3}",
+            "{} sequences, {} frames with ground truth: MPJPE {:.2} mm (21 joints; {:.2} over 20), PA-MPJPE {:.2} mm, AUC {:.3}",
             seqs.len(),
             s.frames,
             s.mpjpe_mm,
+            s.mpjpe20_mm,
             s.pa_mpjpe_mm,
             s.auc
         );
     }
     for (k, p) in &per_scene {
-        println!("  {k}: {} frames, MPJPE {:.2} mm, PA-MPJPE {:.2} mm, AUC {:.3}", p.frames, p.mpjpe_mm, p.pa_mpjpe_mm, p.auc);
+        if p.frames > 0 {
+            println!("  {k}: {} frames, MPJPE {:.2} mm, PA-MPJPE {:.2} mm, AUC {:.3}", p.frames, p.mpjpe_mm, p.pa_mpjpe_mm, p.auc);
+        }
+        if p.fast_frames > 0 {
+            println!("  {k}: {} frames in 2-D, 2D-MPJPE {:.2} px, scaled {:.4}", p.fast_frames, p.fast_mpjpe_2d_px, p.fast_mpjpe_2d_scaled);
+        }
     }
     write_atomic(&a.out, &serde_json::to_vec_pretty(&Merged { sequences: seqs, summary, per_scene })?, a.force)?;
     println!("wrote {}", a.out.display());

@@ -99,6 +99,7 @@ struct Row {
     events: usize,
     iterations: u64,
     ms: f64,
+    /// MPJPE over 21 joints, the paper's convention.
     before_mpjpe_mm: Option<f64>,
     after_mpjpe_mm: Option<f64>,
     before_pa_mpjpe_mm: Option<f64>,
@@ -222,7 +223,7 @@ pub fn run(a: &RefineArgs) -> Result<()> {
         refined[i].params = out;
         let gt = p.frame.and_then(|id| gt_keypoints(&model, &seq, id));
         let kp = |q: &hand_model::HandParams| model.forward(q).keypoints(KeypointOrder::OpenPose);
-        let m = |q: &hand_model::HandParams| gt.and_then(|g| mpjpe_mm(&kp(q), &g, 0, RootInMean::Exclude).ok());
+        let m = |q: &hand_model::HandParams| gt.and_then(|g| mpjpe_mm(&kp(q), &g, 0, RootInMean::Include).ok());
         let pa = |q: &hand_model::HandParams| gt.and_then(|g| pa_mpjpe_mm(&kp(q), &g).ok());
         rows.push(Row {
             frame: p.frame,

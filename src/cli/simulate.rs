@@ -33,6 +33,14 @@ pub struct SimulateArgs {
     /// Write the events as AEDAT4 (LZ4) instead of npz.
     #[arg(long)]
     pub aedat4: bool,
+    /// Record the hand as a left hand, as EvRealHands does: events mirrored about cx, `manos`
+    /// the left hand's parameters, `manos_flip` the right hand the loader reads back.
+    #[arg(long)]
+    pub left: bool,
+    /// Record through a distorted DAVIS346-like raw camera (`K_old` + 5 coefficients;
+    /// `K` = `K_new` the simulation's pinhole), as a real recording is: the loader undistorts.
+    #[arg(long)]
+    pub distorted: bool,
     /// No shot/leak noise and no threshold mismatch.
     #[arg(long)]
     pub noiseless: bool,
@@ -58,7 +66,12 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
     let t = std::time::Instant::now();
     let sim = simulate(&model, &motion, &cfg, a.seconds, a.seed);
     let wall = t.elapsed().as_secs_f64();
-    let events = evhandfit::dataset::write_simulated(&a.out, &model, &sim, &motion, a.aedat4).context("writing the sequence folder")?;
+    let style = evhandfit::dataset::FolderStyle {
+        aedat4: a.aedat4,
+        left: a.left,
+        raw_camera: a.distorted.then(|| evhandfit::dataset::davis346_raw_camera(&sim.camera)),
+    };
+    let events = evhandfit::dataset::write_simulated(&a.out, &model, &sim, &motion, &style).context("writing the sequence folder")?;
     eprintln!(
         "{:?}: {} events ({:.2} Mev/s) in {} render steps, {:.2} s simulated in {:.2} s ({:.1}× real time) → {}",
         a.gesture,

@@ -58,9 +58,25 @@ pub struct SequenceOutput {
     pub scene: String,
     #[serde(default)]
     pub motion_type: String,
+    /// EvRealHands' `gesture_type` (`fixed`, `random`; empty when the folder has none).
+    #[serde(default)]
+    pub gesture_type: String,
     pub config: TrackConfig,
     pub frames: Vec<FrameResult>,
     pub summary: Option<Summary>,
+}
+
+impl SequenceOutput {
+    /// The group of the paper's tables: `fast` for fast-motion sequences, otherwise
+    /// `{scene}_{gesture_type}` (`normal_fixed`, `flash_random`, …), as the reference's
+    /// evaluation pools them.
+    pub fn group(&self) -> String {
+        if self.motion_type == "fast" {
+            "fast".into()
+        } else {
+            format!("{}_{}", self.scene, self.gesture_type)
+        }
+    }
 }
 
 /// `i/N` → (i, N).
@@ -265,6 +281,7 @@ fn run_one(dir: &Path, a: &TrackArgs, cfg: &TrackConfig, logger: Option<&Logger>
         sequence: name.clone(),
         scene: seq.scene.clone(),
         motion_type: seq.motion_type.clone(),
+        gesture_type: seq.gesture_type.clone(),
         config: cfg.clone(),
         frames,
         summary: summary.clone(),
@@ -304,8 +321,14 @@ pub fn run(a: &TrackArgs) -> Result<()> {
             Ok(Some(s)) => {
                 if !a.json {
                     println!(
-                        "{name}: {} frames with ground truth, MPJPE {:.2} mm (start {:.2}), PA-MPJPE {:.2} mm, AUC {:.3}, 2D {:.2} px, {:.1} ms per frame (median), {:.1} iterations",
-                        s.frames, s.mpjpe_mm, s.init_mpjpe_mm, s.pa_mpjpe_mm, s.auc, s.mpjpe_2d_px, s.median_ms, s.mean_iterations
+                        "{name}: {} frames with ground truth, MPJPE {:.2} mm over 21 joints ({:.2} over 20; start {:.2}), PA-MPJPE {:.2} mm, AUC {:.3}, 2D {:.2} px, {:.1} ms per frame (median), {:.1} iterations",
+                        s.frames, s.mpjpe_mm, s.mpjpe20_mm, s.init_mpjpe_mm, s.pa_mpjpe_mm, s.auc, s.mpjpe_2d_px, s.median_ms, s.mean_iterations
+                    );
+                }
+                if !a.json && s.fast_frames > 0 {
+                    println!(
+                        "{name}: {} fast-motion frames scored in 2-D, 2D-MPJPE {:.2} px, palm-scaled {:.4}",
+                        s.fast_frames, s.fast_mpjpe_2d_px, s.fast_mpjpe_2d_scaled
                     );
                 }
                 all.push((name, Some(s)));

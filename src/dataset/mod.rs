@@ -1,16 +1,26 @@
 //! EvRealHands sequence folders (REFERENCE.md §2), real or simulated: one event file
 //! (`*.aedat4`, or `events.npz` for simulated folders) and `annot.json`.
 //!
-//! Loading turns the annotations into what the tracker needs, in the camera frame of the
-//! undistorted event image:
-//! - camera: `K_old` + `dist` (raw, distorted) → `K_new` (pinhole); events are undistorted
-//!   through that map ([`crate::events::Undistorter`]);
+//! Loading follows EvHandPose's loader (`core/dataset/dataset.py`) and evaluation
+//! (`scripts/eval.py`) point by point (docs/DATASET.md has the table of keys):
+//! - events: sorted by time (stable) when the file has backward steps, counted
+//!   ([`Sequence::backward_steps`]); time zero is the earliest event;
+//! - camera: events are undistorted with `K_old` + `dist` (4, 5, 8, 12 or 14 OpenCV
+//!   coefficients) onto `K_new`'s pixels by OpenCV's `undistortPoints` scheme
+//!   ([`crate::events::Undistorter`]); projection, mirroring and evaluation use
+//!   `camera_info.event.K` (`K_new` when the file has no `K`);
 //! - MANO parameters, world → camera about the wrist: R_c = R·exp(rot), rot_c = log(R_c),
 //!   trans_c = R·(trans + J_0) − J_0 + T/1000, J_0 = `root_joint`, T in mm;
 //! - `3d_joints` (mm, world, OpenPose order) → metres, camera frame: X_c = R·X_w/1000 + T/1000;
-//! - left hands become right hands: events x ← 2·cx − x, joints x ← −x, and the camera-frame
-//!   parameters mirrored (rotations (a, b, c) → (a, −b, −c), trans x ← −x: exact for a MANO
-//!   left/right pair, whose J_0 mirror each other);
+//! - left hands become right hands: events x ← 2·cx − x (cx of K), joints x ← −x, and the
+//!   parameters from `manos_flip` (the right-hand MANO fit to the mirrored hand, which the
+//!   reference reads); a folder without `manos_flip` has its `manos` mirrored instead
+//!   (rotations (a, b, c) → (a, −b, −c), trans x ← −x: exact for a MANO left/right pair, whose
+//!   J_0 mirror each other);
+//! - ground truth: the frames in both the MANO key and `3d_joints` (the reference's
+//!   intersection); fast-motion sequences (`motion_type` `fast`) have none in 3-D, and their
+//!   frames are `annotf.json`'s 2-D joints ([`GtFrame::joints_2d`], scored by
+//!   [`crate::metrics::reference_2d_errors`] after projecting with its `K`);
 //! - annotation id k sits at event time t_first + `delta_time` + k·10⁶/15 µs.
 //!
 //! [`write_simulated`] writes a simulation in the same schema (world = camera: R = I, T = 0).
@@ -86,6 +96,9 @@ pub struct GtFrame {
     pub params: Option<HandParams>,
     /// The 21 joints (m, camera frame, OpenPose order).
     pub joints: Option<[[f64; 3]; 21]>,
+    /// A fast-motion frame's 21 joints in the raw event image (px, OpenPose order) from
+    /// `annotf.json`, x ← width − x for a left hand (the reference's evaluation).
+    pub joints_2d: Option<[[f64; 2]; 21]>,
 }
 
 /// A loaded sequence folder.
@@ -99,12 +112,24 @@ pub struct Sequence {
     pub hand_type: String,
     /// Scene (normal | highlight | flash | …).
     pub scene: String,
-    /// Motion type (the gesture for simulated folders).
+    /// Motion type (`normal`, `fast`; the gesture for simulated folders).
     pub motion_type: String,
+    /// `fixed` or `random` (the paper's tables split by it), empty when absent.
+    pub gesture_type: String,
     /// The raw camera (K_old + dist).
     pub raw_camera: Camera,
-    /// The undistorted pinhole camera (K_new).
+    /// The pinhole camera the events are undistorted onto (K_new).
+    pub undistorted_camera: Camera,
+    /// The pinhole camera of projection, mirroring and evaluation (`K`, else K_new).
     pub camera: Camera,
+    /// Backward time steps in the event file, sorted away on reading.
+    pub backward_steps: usize,
+    /// Where a left hand's parameters came from: `manos_flip`, or `manos` mirrored here
+    /// (empty for a right hand).
+    pub left_source: String,
+    /// A fast-motion sequence's 2-D evaluation camera: `annotf.json`'s `camera_info.event.K`,
+    /// which projects the predicted joints onto [`GtFrame::joints_2d`].
+    pub fast_camera: Option<Camera>,
     /// `delta_time` (µs).
     pub delta_time_us: f64,
     /// Annotated frames, by id.
@@ -194,11 +219,15 @@ impl Sequence {
         let cam = get(&v, "camera_info.event")?;
         let k_old = mat3(get(cam, "K_old").or_else(|_| get(cam, "K"))?, "camera_info.event.K_old")?;
         let k_new = mat3(get(cam, "K_new").or_else(|_| get(cam, "K"))?, "camera_info.event.K_new")?;
+        let k = mat3(get(cam, "K").or_else(|_| get(cam, "K_new"))?, "camera_info.event.K")?;
         let dist = match cam.get("dist") {
-            Some(d) => Distortion::from_opencv(&numbers(d, "camera_info.event.dist")?).ok_or_else(|| DatasetError::Bad {
-                key: "camera_info.event.dist".into(),
-                what: "expected 4, 5, 8 … OpenCV coefficients".into(),
-            })?,
+            Some(d) => {
+                let c = numbers(d, "camera_info.event.dist")?;
+                Distortion::from_opencv(&c).ok_or_else(|| DatasetError::Bad {
+                    key: "camera_info.event.dist".into(),
+                    what: format!("{} coefficients, expected 4, 5, 8, 12 or 14 (OpenCV's order)", c.len()),
+                })?
+            }
             None => Distortion::default(),
         };
         let r = match cam.get("R") {
@@ -210,26 +239,45 @@ impl Sequence {
             None => Vector3::zeros(),
         };
         let events_path = find_events(dir)?;
-        let src = eio::open(&events_path, &ReadOptions::default())?;
-        let (w, h) = src.sensor_size();
+        // The whole file, sorted, for its earliest event and its count of backward steps.
+        let read = eio::read_counted(&events_path, &ReadOptions::default())?;
+        let (w, h) = (read.stream.width, read.stream.height);
         let raw_camera = camera_from_k(&k_old, w as u32, h as u32, dist)?;
-        let camera = camera_from_k(&k_new, w as u32, h as u32, Distortion::default())?;
+        let undistorted_camera = camera_from_k(&k_new, w as u32, h as u32, Distortion::default())?;
+        let camera = camera_from_k(&k, w as u32, h as u32, Distortion::default())?;
         let delta_time_us =
             get(&v, "delta_time")?.as_f64().ok_or_else(|| DatasetError::Bad { key: "delta_time".into(), what: "not a number".into() })?;
-        let t_first = first_event_time(src)?;
-        let manos = v.get("manos").and_then(Value::as_object);
+        let t_first = read.stream.t.first().copied().unwrap_or(0);
+        let backward_steps = read.backward_steps;
+        drop(read);
+        // A left hand: the right-hand fit of the mirrored hand where the file has it.
+        let (mano_key, mirror) = match (left, v.get("manos_flip").and_then(Value::as_object).is_some()) {
+            (true, true) => ("manos_flip", false),
+            (true, false) => ("manos", true),
+            (false, _) => ("manos", false),
+        };
+        let manos = v.get(mano_key).and_then(Value::as_object);
         let joints3d = v.get("3d_joints").and_then(Value::as_object);
-        let mut ids: Vec<usize> =
-            manos.iter().flat_map(|m| m.keys()).chain(joints3d.iter().flat_map(|m| m.keys())).filter_map(|k| k.parse().ok()).collect();
-        ids.sort_unstable();
-        ids.dedup();
+        // The reference scores the frames in both; a folder with only one of them (simulated
+        // folders may lack `3d_joints`) is scored on that one.
+        let keys = |m: Option<&serde_json::Map<String, Value>>| -> Vec<usize> {
+            let mut k: Vec<usize> = m.iter().flat_map(|m| m.keys()).filter_map(|k| k.parse().ok()).collect();
+            k.sort_unstable();
+            k
+        };
+        let (mano_ids, joint_ids) = (keys(manos), keys(joints3d));
+        let ids: Vec<usize> = match (manos.is_some(), joints3d.is_some()) {
+            (true, true) => mano_ids.iter().copied().filter(|i| joint_ids.binary_search(i).is_ok()).collect(),
+            (true, false) => mano_ids,
+            _ => joint_ids,
+        };
         let mut frames = Vec::with_capacity(ids.len());
         for id in ids {
             let key = id.to_string();
             let params = match manos.and_then(|m| m.get(&key)) {
                 Some(m) => {
-                    let p = mano_to_camera(m, &format!("manos.{key}"), &r, &t_mm)?;
-                    Some(if left { mirror_camera_params(&p) } else { p })
+                    let p = mano_to_camera(m, &format!("{mano_key}.{key}"), &r, &t_mm)?;
+                    Some(if mirror { mirror_camera_params(&p) } else { p })
                 }
                 None => None,
             };
@@ -250,13 +298,24 @@ impl Sequence {
                 None => None,
             };
             let t_us = t_first + (delta_time_us + id as f64 * 1e6 / ANNOTATION_FPS).round() as i64;
-            frames.push(GtFrame { id, t_us, params, joints });
+            frames.push(GtFrame { id, t_us, params, joints, joints_2d: None });
         }
-        let undistorter = if raw_camera == camera {
+        let fast_camera = if text_of("motion_type") == "fast" {
+            let f = fast_frames(dir, w as u32, h as u32, t_first, delta_time_us)?;
+            // Fast-motion sequences have no 3-D ground truth in the reference (its loader zeroes
+            // them): their frames are the 2-D ones.
+            let (cam, mut fr) = f.map_or((None, vec![]), |(c, fr)| (Some(c), fr));
+            fr.sort_by_key(|f| f.id);
+            frames = fr;
+            cam
+        } else {
+            None
+        };
+        let undistorter = if raw_camera == undistorted_camera {
             None
         } else {
             Some(
-                Undistorter::new(&raw_camera, &camera)
+                Undistorter::new(&raw_camera, &undistorted_camera)
                     .map_err(|e| DatasetError::Bad { key: "camera_info.event".into(), what: e.to_string() })?,
             )
         };
@@ -266,8 +325,17 @@ impl Sequence {
             hand_type,
             scene: text_of("scene"),
             motion_type: text_of("motion_type"),
+            gesture_type: text_of("gesture_type"),
             raw_camera,
+            undistorted_camera,
             camera,
+            backward_steps,
+            fast_camera,
+            left_source: match (left, mirror) {
+                (false, _) => String::new(),
+                (true, false) => "manos_flip".into(),
+                (true, true) => "manos, mirrored".into(),
+            },
             delta_time_us,
             frames,
             undistorter,
@@ -288,7 +356,7 @@ impl Sequence {
     /// Undistortion and mirroring of a raw chunk or window.
     pub fn prepare(&self, raw: &EventStream) -> EventStream {
         let mut s = match &self.undistorter {
-            Some(u) => u.apply(raw, &self.camera),
+            Some(u) => u.apply(raw, &self.undistorted_camera),
             None => raw.clone(),
         };
         if self.is_left() {
@@ -298,8 +366,44 @@ impl Sequence {
     }
 }
 
-fn first_event_time(mut src: Box<dyn eio::EventSource>) -> Result<i64, DatasetError> {
-    Ok(src.next_chunk()?.and_then(|c| c.t.first().copied()).unwrap_or(0))
+/// A fast-motion folder's 2-D ground truth from `annotf.json` (None without the file): its
+/// camera (`camera_info.event.K`) and the frames with 21 joints in `2d_joints.event` that are
+/// also in its `3d_joints`, as the reference's evaluation scores them.
+fn fast_frames(dir: &Path, w: u32, h: u32, t_first: i64, delta_time_us: f64) -> Result<Option<(Camera, Vec<GtFrame>)>, DatasetError> {
+    let path = dir.join("annotf.json");
+    if !path.exists() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(&path).map_err(|source| DatasetError::Io { path: path.clone(), source })?;
+    let v: Value = serde_json::from_str(&text).map_err(|e| DatasetError::Json { path: path.clone(), message: e.to_string() })?;
+    let k = mat3(get(&v, "camera_info.event.K")?, "annotf.json camera_info.event.K")?;
+    let cam = camera_from_k(&k, w, h, Distortion::default())?;
+    let left = v.get("hand_type").and_then(Value::as_str).is_some_and(|s| s.eq_ignore_ascii_case("left"));
+    let j2 = get(&v, "2d_joints.event")?
+        .as_object()
+        .ok_or_else(|| DatasetError::Bad { key: "annotf.json 2d_joints.event".into(), what: "not an object".into() })?;
+    let j3 = v.get("3d_joints").and_then(Value::as_object);
+    let mut frames = vec![];
+    for (key, value) in j2 {
+        let Ok(id) = key.parse::<usize>() else { continue };
+        if j3.is_none_or(|m| !m.contains_key(key)) {
+            continue;
+        }
+        let x = numbers(value, &format!("annotf.json 2d_joints.event.{key}"))?;
+        if x.is_empty() {
+            continue; // unannotated: `[]`
+        }
+        if x.len() != 42 {
+            return Err(DatasetError::Bad {
+                key: format!("annotf.json 2d_joints.event.{key}"),
+                what: format!("{} values, expected 21×2", x.len()),
+            });
+        }
+        let joints_2d = std::array::from_fn(|i| [if left { w as f64 - x[2 * i] } else { x[2 * i] }, x[2 * i + 1]]);
+        let t_us = t_first + (delta_time_us + id as f64 * 1e6 / ANNOTATION_FPS).round() as i64;
+        frames.push(GtFrame { id, t_us, params: None, joints: None, joints_2d: Some(joints_2d) });
+    }
+    Ok(Some((cam, frames)))
 }
 
 /// Camera-frame left-hand parameters → the mirrored right hand (x ← −x).
@@ -309,23 +413,92 @@ pub fn mirror_camera_params(p: &HandParams) -> HandParams {
     m
 }
 
+/// How [`write_simulated`] records a simulation.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct FolderStyle {
+    /// Events as `events.aedat4` (LZ4) instead of `events.npz`.
+    pub aedat4: bool,
+    /// Record the hand as a left hand: events mirrored about cx, `manos` the mirrored (left)
+    /// parameters, `manos_flip` the simulated right hand, `3d_joints` and `2d_joints` mirrored.
+    /// The loader turns it back into the simulated right hand.
+    pub left: bool,
+    /// Record through this raw, distorted camera (`K_old` + `dist`; `K` = `K_new` = the
+    /// simulation's pinhole camera): each event moves to the raw pixel nearest to where the
+    /// distortion puts it (dropped outside the sensor), and `2d_joints` are distorted too.
+    pub raw_camera: Option<Camera>,
+}
+
+/// A DAVIS346-like raw camera for [`FolderStyle::raw_camera`]: the simulation's pinhole with
+/// 4 % longer focal lengths, the principal point 1.5 px off, and 5 coefficients of barrel
+/// distortion.
+pub fn davis346_raw_camera(pinhole: &Camera) -> Camera {
+    let d = Distortion::from_opencv(&[-0.3, 0.1, 0.001, -0.002, 0.0]).unwrap_or_default();
+    Camera { fx: pinhole.fx * 1.04, fy: pinhole.fy * 1.04, cx: pinhole.cx + 1.5, cy: pinhole.cy - 1.5, distortion: d, ..*pinhole }
+}
+
+/// The raw pixel of an undistorted one (`pinhole` → `raw`), or None outside the raw sensor.
+fn distort_pixel(pinhole: &Camera, raw: &Camera, u: f64, v: f64) -> Option<[f64; 2]> {
+    let (d, _) = raw.distortion.apply(nalgebra::Vector2::new((u - pinhole.cx) / pinhole.fx, (v - pinhole.cy) / pinhole.fy));
+    let q = [raw.fx * d.x + raw.cx, raw.fy * d.y + raw.cy];
+    (q[0] >= -0.5 && q[1] >= -0.5 && q[0] < raw.width as f64 - 0.5 && q[1] < raw.height as f64 - 0.5).then_some(q)
+}
+
 /// Writes a simulation as an EvRealHands-style folder: `annot.json` (world = camera) and the
-/// events (`events.npz`, or `events.aedat4` when `aedat4`).
-pub fn write_simulated(dir: &Path, model: &HandModel, sim: &Simulation, motion: &Motion, aedat4: bool) -> Result<PathBuf, DatasetError> {
+/// events, recorded as `style` says (right or left hand, undistorted or through a raw camera).
+pub fn write_simulated(
+    dir: &Path,
+    model: &HandModel,
+    sim: &Simulation,
+    motion: &Motion,
+    style: &FolderStyle,
+) -> Result<PathBuf, DatasetError> {
     std::fs::create_dir_all(dir).map_err(|source| DatasetError::Io { path: dir.into(), source })?;
-    let events_path = dir.join(if aedat4 { "events.aedat4" } else { "events.npz" });
-    eio::write(&events_path, &sim.events)?;
+    let events_path = dir.join(if style.aedat4 { "events.aedat4" } else { "events.npz" });
     let c = sim.camera;
+    let mut events = if style.left { sim.events.mirrored_x(c.cx) } else { sim.events.clone() };
+    if let Some(raw) = &style.raw_camera {
+        let mut out = EventStream::new(events.width, events.height);
+        for i in 0..events.len() {
+            if let Some(q) = distort_pixel(&c, raw, events.x[i] as f64, events.y[i] as f64) {
+                out.push(events.t[i], q[0].round() as u16, q[1].round() as u16, events.p[i]);
+            }
+        }
+        events = out;
+    }
+    eio::write(&events_path, &events)?;
     let k = json!([[c.fx, 0.0, c.cx], [0.0, c.fy, c.cy], [0.0, 0.0, 1.0]]);
+    let (k_old, dist) = match &style.raw_camera {
+        Some(r) => (json!([[r.fx, 0.0, r.cx], [0.0, r.fy, r.cy], [0.0, 0.0, 1.0]]), json!(r.distortion.to_opencv()[..5].to_vec())),
+        None => (k.clone(), json!([0.0, 0.0, 0.0, 0.0, 0.0])),
+    };
     let t_first = sim.events.t.first().copied().unwrap_or(0);
-    let (mut manos, mut j3, mut j2, mut bbox) = (BTreeMap::new(), BTreeMap::new(), BTreeMap::new(), BTreeMap::new());
+    let (mut manos, mut flips, mut j3, mut j2, mut bbox) =
+        (BTreeMap::new(), BTreeMap::new(), BTreeMap::new(), BTreeMap::new(), BTreeMap::new());
+    let mano_json = |p: &HandParams, root: [f64; 3]| json!({ "rot": p.global_orient, "hand_pose": p.pose.to_vec(), "shape": p.betas, "trans": p.trans, "root_joint": root });
     for a in &sim.annotations {
         let out = model.forward(&a.params);
         let kp = out.keypoints(KeypointOrder::OpenPose);
         let root = model.joints_for_shape(&a.params.betas)[0];
-        manos.insert(a.id.to_string(), json!({ "rot": a.params.global_orient, "hand_pose": a.params.pose.to_vec(), "shape": a.params.betas, "trans": a.params.trans, "root_joint": root }));
-        j3.insert(a.id.to_string(), json!(kp.iter().map(|p| p.map(|x| x * 1000.0)).collect::<Vec<_>>()));
-        let uv: Vec<[f64; 2]> = kp.iter().map(|p| c.pinhole_project(p)).collect();
+        let key = a.id.to_string();
+        if style.left {
+            manos.insert(key.clone(), mano_json(&mirror_camera_params(&a.params), [-root[0], root[1], root[2]]));
+            flips.insert(key.clone(), mano_json(&a.params, root));
+        } else {
+            manos.insert(key.clone(), mano_json(&a.params, root));
+        }
+        let sign = if style.left { -1.0 } else { 1.0 };
+        j3.insert(key.clone(), json!(kp.iter().map(|p| [sign * p[0] * 1000.0, p[1] * 1000.0, p[2] * 1000.0]).collect::<Vec<_>>()));
+        let uv: Vec<[f64; 2]> = kp
+            .iter()
+            .map(|p| {
+                let q = c.pinhole_project(p);
+                let q = if style.left { [2.0 * c.cx - q[0], q[1]] } else { q };
+                match &style.raw_camera {
+                    Some(r) => distort_pixel(&c, r, q[0], q[1]).unwrap_or(q),
+                    None => q,
+                }
+            })
+            .collect();
         let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
         for q in &uv {
             for d in 0..2 {
@@ -333,11 +506,11 @@ pub fn write_simulated(dir: &Path, model: &HandModel, sim: &Simulation, motion: 
                 hi[d] = hi[d].max(q[d]);
             }
         }
-        j2.insert(a.id.to_string(), json!(uv));
-        bbox.insert(a.id.to_string(), json!({ "tl": lo, "br": hi }));
+        j2.insert(key.clone(), json!(uv));
+        bbox.insert(key, json!({ "tl": lo, "br": hi }));
     }
-    let annot = json!({
-        "hand_type": "right",
+    let mut annot = json!({
+        "hand_type": if style.left { "left" } else { "right" },
         "subject_id": "sim",
         "scene": "normal",
         "gesture_type": if matches!(motion.gesture, crate::sim::Gesture::Random) { "random" } else { "fixed" },
@@ -345,13 +518,16 @@ pub fn write_simulated(dir: &Path, model: &HandModel, sim: &Simulation, motion: 
         "annoted": sim.annotations.iter().map(|a| a.id.to_string()).collect::<Vec<_>>(),
         // Annotation k at t_first + delta_time + k·10⁶/15 µs; the simulation's frames are at k·10⁶/15.
         "delta_time": -(t_first as f64),
-        "camera_info": { "event": { "K": k, "K_old": k, "K_new": k, "dist": [0.0, 0.0, 0.0, 0.0, 0.0], "R": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], "T": [0.0, 0.0, 0.0] } },
+        "camera_info": { "event": { "K": k, "K_old": k_old, "K_new": k, "dist": dist, "R": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], "T": [0.0, 0.0, 0.0] } },
         "manos": manos,
         "3d_joints": j3,
         "2d_joints": { "event": j2 },
         "bbox": { "event": bbox },
         "simulation": { "gesture": motion.gesture, "speed": motion.speed, "distance_m": motion.distance_m, "steps": sim.steps, "events": sim.events.len() },
     });
+    if style.left {
+        annot["manos_flip"] = json!(flips);
+    }
     let path = dir.join("annot.json");
     let text = serde_json::to_string_pretty(&annot).map_err(|e| DatasetError::Json { path: path.clone(), message: e.to_string() })?;
     std::fs::write(&path, text).map_err(|source| DatasetError::Io { path: path.clone(), source })?;
@@ -417,6 +593,130 @@ mod tests {
                 assert_eq!(ev, right.mirrored_x(seq.camera.cx));
             }
         }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// The reference loader's conventions on one folder: an AEDAT4 file with backward time
+    /// steps (sorted, counted, time zero at the earliest event), K ≠ K_new (undistortion onto
+    /// K_new, projection and mirroring with K), 14 distortion coefficients, a left hand with
+    /// `manos_flip` (read as it is, not mirrored), and ground truth where `manos_flip` and
+    /// `3d_joints` overlap.
+    #[test]
+    fn folders_load_as_the_reference_loader_loads_them() {
+        let dir = std::env::temp_dir().join(format!("evhandfit-annot-ref-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // Times 1000 + 10·i with every 50th event moved 25 µs back: 39 backward steps.
+        let mut s = EventStream::new(346, 260);
+        for i in 0..2000u32 {
+            let t = 1000 + 10 * i as i64 - if i % 50 == 49 { 25 } else { 0 };
+            s.push(t, (i * 7 % 346) as u16, (i * 13 % 260) as u16, i % 2 == 0);
+        }
+        // The earliest event is the second in the file: one more backward step.
+        s.t[1] = 995;
+        let steps = (1..s.len()).filter(|&i| s.t[i] < s.t[i - 1]).count();
+        assert_eq!(steps, 41);
+        eio::write(&dir.join("event.aedat4"), &s).unwrap();
+        let mano = |x: f64| json!({ "rot": [0.1 + x, -0.2, 0.3], "hand_pose": vec![x; 45], "shape": vec![0.0; 10], "trans": [x, 0.01, 0.5], "root_joint": [0.0, 0.0, 0.0] });
+        let joints = |x: f64| json!((0..21).map(|j| [x + j as f64, 2.0, 500.0]).collect::<Vec<_>>());
+        let dist: Vec<f64> = vec![-0.3, 0.1, 0.001, -0.002, 0.0, 0.0, 0.0, 0.0, 1e-3, 0.0, -1e-3, 0.0, 0.0, 0.0];
+        let annot = |hand: &str, dist: &[f64]| {
+            json!({
+                "hand_type": hand, "scene": "flash", "gesture_type": "random", "motion_type": "normal", "delta_time": 100.0,
+                "camera_info": { "event": {
+                    "K": [[290.0, 0.0, 171.0], [0.0, 290.0, 129.0], [0.0, 0.0, 1.0]],
+                    "K_old": [[300.0, 0.0, 173.0], [0.0, 300.0, 130.0], [0.0, 0.0, 1.0]],
+                    "K_new": [[280.0, 0.0, 170.0], [0.0, 280.0, 128.0], [0.0, 0.0, 1.0]],
+                    "dist": dist, "R": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], "T": [0.0, 0.0, 0.0] } },
+                "manos": { "0": mano(0.01), "1": mano(0.02), "2": mano(0.03) },
+                "manos_flip": { "1": mano(0.05), "2": mano(0.06), "4": mano(0.07) },
+                "3d_joints": { "0": joints(0.0), "2": joints(1.0), "3": joints(2.0), "4": joints(3.0) },
+            })
+        };
+        let write = |v: &Value| std::fs::write(dir.join("annot.json"), v.to_string()).unwrap();
+        write(&annot("left", &dist));
+        let seq = Sequence::load(&dir).unwrap();
+        assert_eq!(seq.backward_steps, steps);
+        assert_eq!((seq.camera.fx, seq.camera.cx), (290.0, 171.0), "K projects");
+        assert_eq!((seq.undistorted_camera.fx, seq.undistorted_camera.cx), (280.0, 170.0), "K_new is the undistortion's target");
+        assert_eq!((seq.raw_camera.distortion.s1, seq.raw_camera.distortion.s3), (1e-3, -1e-3));
+        assert_eq!((seq.gesture_type.as_str(), seq.scene.as_str()), ("random", "flash"));
+        assert_eq!(seq.left_source, "manos_flip");
+        // Ground truth where `manos_flip` and `3d_joints` overlap: 2 and 4 (not 0, 1, 3).
+        assert_eq!(seq.frames.iter().map(|f| f.id).collect::<Vec<_>>(), vec![2, 4]);
+        let i = Matrix3::identity();
+        let flip4 = mano_to_camera(&mano(0.07), "m", &i, &Vector3::zeros()).unwrap();
+        assert_eq!(seq.frames[1].params, Some(flip4), "manos_flip is read as it is");
+        assert_eq!(seq.frames[1].joints.unwrap()[5], [-0.008, 0.002, 0.5], "3d_joints mirrored x ← −x, mm → m");
+        // Time zero at the earliest event (995 µs), not the first in the file.
+        assert_eq!(seq.frames[0].t_us, 995 + (100.0 + 2.0 * 1e6 / ANNOTATION_FPS).round() as i64);
+        let ev = seq.events().unwrap();
+        ev.validate().unwrap();
+        // The same folder as a right hand: the undistorted events, unmirrored; mirrored about K's cx.
+        write(&annot("right", &dist));
+        let right = Sequence::load(&dir).unwrap();
+        assert_eq!(right.left_source, "");
+        assert_eq!(ev, right.events().unwrap().mirrored_x(171.0));
+        let mut sorted = s.clone();
+        sorted.sort_stable();
+        assert_eq!(
+            right.events().unwrap(),
+            Undistorter::new(&right.raw_camera, &right.undistorted_camera).unwrap().apply(&sorted, &right.undistorted_camera)
+        );
+        // A left hand without `manos_flip` has its `manos` mirrored.
+        let mut v = annot("left", &dist);
+        v.as_object_mut().unwrap().remove("manos_flip");
+        write(&v);
+        let mirrored = Sequence::load(&dir).unwrap();
+        assert_eq!(mirrored.left_source, "manos, mirrored");
+        assert_eq!(mirrored.frames.iter().map(|f| f.id).collect::<Vec<_>>(), vec![0, 2]);
+        let m2 = mano_to_camera(&mano(0.03), "m", &i, &Vector3::zeros()).unwrap();
+        assert_eq!(mirrored.frames[1].params, Some(mirror_camera_params(&m2)));
+        // 13 coefficients are no OpenCV model.
+        write(&annot("right", &dist[..13]));
+        assert!(
+            matches!(Sequence::load(&dir), Err(DatasetError::Bad { key, what }) if key == "camera_info.event.dist" && what.contains("13 coefficients"))
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A fast-motion folder: no 3-D ground truth; its frames are `annotf.json`'s 2-D joints
+    /// (21 of them, also in its `3d_joints`; `[]` is unannotated), mirrored x ← width − x for a
+    /// left hand, with `annotf.json`'s K as the evaluation camera.
+    #[test]
+    fn fast_motion_folders_are_scored_in_2d_from_annotf() {
+        let dir = std::env::temp_dir().join(format!("evhandfit-annot-fast-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let s = EventStream::from_columns(vec![500, 600], vec![1, 2], vec![1, 2], vec![true, false], 346, 260).unwrap();
+        eio::write(&dir.join("events.npz"), &s).unwrap();
+        let cam = json!({ "event": { "K": [[300.0, 0.0, 170.0], [0.0, 300.0, 130.0], [0.0, 0.0, 1.0]] } });
+        let mano = json!({ "rot": [0.1, 0.0, 0.0], "hand_pose": vec![0.0; 45], "shape": vec![0.0; 10], "trans": [0.0, 0.0, 0.5], "root_joint": [0.0, 0.0, 0.0] });
+        let j2 = |x: f64| json!((0..21).map(|j| [x + j as f64, 40.0]).collect::<Vec<_>>());
+        let j3 = json!((0..21).map(|j| [j as f64, 0.0, 500.0]).collect::<Vec<_>>());
+        std::fs::write(
+            dir.join("annot.json"),
+            json!({ "hand_type": "left", "motion_type": "fast", "delta_time": 0.0, "camera_info": cam, "manos": { "0": mano }, "3d_joints": { "0": j3 } }).to_string(),
+        )
+        .unwrap();
+        let seq = Sequence::load(&dir).unwrap();
+        assert!(seq.frames.is_empty() && seq.fast_camera.is_none(), "no annotf.json: no ground truth for a fast sequence");
+        let annotf = json!({
+            "hand_type": "left",
+            "camera_info": { "event": { "K": [[310.0, 0.0, 171.0], [0.0, 310.0, 129.0], [0.0, 0.0, 1.0]], "R": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], "T": [0.0, 0.0, 0.0] } },
+            "2d_joints": { "event": { "3": j2(10.0), "5": [], "7": j2(20.0), "9": j2(30.0) } },
+            "3d_joints": { "3": j3, "5": j3, "9": j3 },
+        });
+        std::fs::write(dir.join("annotf.json"), annotf.to_string()).unwrap();
+        let seq = Sequence::load(&dir).unwrap();
+        assert_eq!(seq.fast_camera.map(|c| c.fx), Some(310.0));
+        assert_eq!(seq.frames.iter().map(|f| f.id).collect::<Vec<_>>(), vec![3, 9], "5 is unannotated, 7 has no 3-D joints");
+        let f = &seq.frames[0];
+        assert!(f.params.is_none() && f.joints.is_none());
+        assert_eq!(f.joints_2d.unwrap()[2], [346.0 - 12.0, 40.0]);
+        assert_eq!(f.t_us, 500 + (3.0 * 1e6 / ANNOTATION_FPS).round() as i64);
+        let mut bad = annotf.clone();
+        bad["2d_joints"]["event"]["3"] = json!([[1.0, 2.0]]);
+        std::fs::write(dir.join("annotf.json"), bad.to_string()).unwrap();
+        assert!(matches!(Sequence::load(&dir), Err(DatasetError::Bad { key, .. }) if key == "annotf.json 2d_joints.event.3"));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

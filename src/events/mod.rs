@@ -91,6 +91,22 @@ impl EventStream {
         Ok(s)
     }
 
+    /// Sorts the events by time, stably (events with equal times keep their order), and returns
+    /// the number of backward steps t_i < t_{i−1} there were (0: already sorted, untouched).
+    pub fn sort_stable(&mut self) -> usize {
+        let steps = (1..self.t.len()).filter(|&i| self.t[i] < self.t[i - 1]).count();
+        if steps > 0 {
+            let mut order: Vec<u32> = (0..self.t.len() as u32).collect();
+            order.sort_by_key(|&i| self.t[i as usize]);
+            let pick = |v: &[u16]| order.iter().map(|&i| v[i as usize]).collect::<Vec<u16>>();
+            let (x, y) = (pick(&self.x), pick(&self.y));
+            self.p = order.iter().map(|&i| self.p[i as usize]).collect();
+            self.t = order.iter().map(|&i| self.t[i as usize]).collect();
+            (self.x, self.y) = (x, y);
+        }
+        steps
+    }
+
     /// Checks the invariants (see [`EventStream::from_columns`]).
     pub fn validate(&self) -> Result<(), EventError> {
         let (t, x, y, p) = (self.t.len(), self.x.len(), self.y.len(), self.p.len());

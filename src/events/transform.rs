@@ -75,7 +75,10 @@ pub struct Undistorter {
 }
 
 impl Undistorter {
-    /// The table for a raw camera and the pinhole camera of the undistorted image.
+    /// The table for a raw camera and the pinhole camera of the undistorted image: each raw
+    /// pixel through OpenCV's `undistortPoints` ([`crate::camera::Distortion::undistort_opencv`],
+    /// as EvHandPose's loader calls it), rounded to the nearest undistorted pixel; pixels that
+    /// land outside the undistorted image are dropped.
     pub fn new(raw: &Camera, undistorted: &Camera) -> Result<Self, EventError> {
         let (w, h) = (raw.width, raw.height);
         if w == 0 || h == 0 || w > u16::MAX as u32 || h > u16::MAX as u32 {
@@ -86,7 +89,7 @@ impl Undistorter {
         for v in 0..h {
             for u in 0..w {
                 let xd = Vector2::new((u as f64 - raw.cx) / raw.fx, (v as f64 - raw.cy) / raw.fy);
-                let Ok(x) = raw.undistort_normalised(xd) else { continue };
+                let x = raw.distortion.undistort_opencv(xd);
                 let uv = Vector2::new(undistorted.fx * x.x + undistorted.cx, undistorted.fy * x.y + undistorted.cy);
                 let (ur, vr) = (uv.x.round(), uv.y.round());
                 if ur >= 0.0 && vr >= 0.0 && ur < ow as f64 && vr < oh as f64 {

@@ -9,6 +9,7 @@
 //! Every iteration is recorded by a [`TraceObserver`] (iteration, cost, best cost).
 
 pub mod adam;
+pub mod joint;
 pub mod problem;
 pub mod trust_region;
 pub mod uncertainty;

@@ -27,6 +27,7 @@ use crate::metrics::{mpjpe_mm, pa_mpjpe_mm, RootInMean};
 use crate::objective::edge::EdgeForm;
 use crate::objective::total::ObjectiveConfig;
 use crate::sim::{simulate, Gesture, Motion, SimConfig};
+use crate::solve::joint::fit_constant_velocity;
 use crate::solve::problem::Bounds;
 use crate::solve::{fit_window, perturb, FitConfig, SolverKind};
 use crate::track::constant_velocity;
@@ -76,6 +77,21 @@ pub enum RowKind {
     Ours,
 }
 
+/// How a row estimates the triple's outer frames k ∓ 1.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Combine {
+    /// Two fits, one per window.
+    #[default]
+    Separate,
+    /// The two fits combined afterwards: each outer frame becomes φ_k ± v̄, v̄ = ½((φ_{k+1} −
+    /// φ_k) + (φ_k − φ_{k−1})) of the fits (shape: their mean) ([`symmetric_velocity`]).
+    Averaged,
+    /// One fit of both windows with one velocity, φ_{k±1} = φ_k ± v
+    /// ([`crate::solve::joint::fit_constant_velocity`]; the row's start is not used: v starts at 0).
+    Joint,
+}
+
 /// One row of the study's table: an objective, a solver and a start.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Row {
@@ -89,11 +105,10 @@ pub struct Row {
     /// Where the fit starts.
     #[serde(default)]
     pub start: Start,
-    /// Combine the triple's two fits under constant velocity through the middle frame: each
-    /// outer frame becomes φ_k ± v̄, v̄ = ½((φ_{k+1} − φ_k) + (φ_k − φ_{k−1})) of the fits (shape:
-    /// their mean), so that each frame's estimate uses both windows' events.
+    /// How the triple's two outer frames are estimated: two fits, or under constant velocity
+    /// through the middle frame from both windows' events.
     #[serde(default)]
-    pub symmetric: bool,
+    pub combine: Combine,
 }
 
 impl Row {
@@ -103,7 +118,7 @@ impl Row {
     }
 
     fn new(name: &str, kind: RowKind, fit: FitConfig) -> Self {
-        Self { name: name.into(), kind, fit, start: Start::Perturbed, symmetric: false }
+        Self { name: name.into(), kind, fit, start: Start::Perturbed, combine: Combine::Separate }
     }
 
     /// A row whose estimate is `start` itself, no fit.
@@ -121,9 +136,14 @@ pub fn baseline_rows() -> Vec<Row> {
     ]
 }
 
-/// [`ours_row`] with the two fits combined under constant velocity ([`Row::symmetric`]).
+/// [`ours_row`] with the two fits combined under constant velocity ([`Combine::Averaged`]).
 pub fn ours_symmetric_row() -> Row {
-    Row { symmetric: true, ..ours_row() }.named("ours, both windows: CM + weak prior from φ₀, velocities averaged through φ₀")
+    Row { combine: Combine::Averaged, ..ours_row() }.named("ours, both windows: CM + weak prior from φ₀, velocities averaged through φ₀")
+}
+
+/// [`ours_row`]'s objective on both windows at once, one velocity through φ₀ ([`Combine::Joint`]).
+pub fn ours_joint_row() -> Row {
+    Row { combine: Combine::Joint, ..ours_row() }.named("ours, both windows: CM + weak prior, one velocity through φ₀ fitted")
 }
 
 /// Our default fit: the `events` preset (CM with a weak motion prior, dithered events) with the
@@ -170,6 +190,7 @@ pub fn default_rows() -> Vec<Row> {
         Row { start: Start::Perturbed, ..ours_row() }.named("ours: CM + weak prior from the perturbed start (trust region, joint limits)"),
         ours_row(),
         ours_symmetric_row(),
+        ours_joint_row(),
     ]);
     rows
 }
@@ -398,7 +419,8 @@ pub fn run_sample(
             Start::ConstantVelocity => constant_velocity(&tr.gt[2 - 2 * side], &tr.gt[1]),
         };
         let init_s = clock.elapsed().as_secs_f64();
-        let (estimate, iterations, seconds) = if row.kind == RowKind::Baseline {
+        let (estimate, iterations, seconds) = if row.kind == RowKind::Baseline || row.combine == Combine::Joint {
+            // No fit, or one fit of both windows below.
             (start, 0, 0.0)
         } else {
             let fit = fit_window(model, &cam, &w, t0, t1, &tr.gt[1], &start, &row.fit).map_err(|e| e.to_string())?;
@@ -410,8 +432,16 @@ pub fn run_sample(
         r.seconds += seconds + init_s;
         estimates[side] = estimate;
     }
-    if row.symmetric {
-        estimates = symmetric_velocity(&estimates[0], &tr.gt[1], &estimates[1]);
+    match row.combine {
+        Combine::Separate => {}
+        Combine::Averaged => estimates = symmetric_velocity(&estimates[0], &tr.gt[1], &estimates[1]),
+        Combine::Joint => {
+            let fit = fit_constant_velocity(model, &cam, &tr.events.window(ta, tb), &tr.events.window(tb, tc), tr.t, &tr.gt[1], &row.fit)
+                .map_err(|e| e.to_string())?;
+            estimates = fit.params;
+            r.iterations = fit.iterations as f64;
+            r.seconds = fit.seconds;
+        }
     }
     for (estimate, gt) in estimates.iter().zip([tr.gt[0], tr.gt[2]]) {
         r.after_mm += err(estimate, &gt)? / 2.0;
@@ -421,7 +451,7 @@ pub fn run_sample(
 }
 
 /// (φ_k − v̄, φ_k + v̄) with v̄ = ½((b − φ_k) + (φ_k − a)) = ½(b − a) per component, the shape
-/// the mean of a's and b's ([`Row::symmetric`]).
+/// the mean of a's and b's ([`Combine::Averaged`]).
 pub fn symmetric_velocity(a: &HandParams, phi_k: &HandParams, b: &HandParams) -> [HandParams; 2] {
     let (a, m, b) = (a.to_vec(), phi_k.to_vec(), b.to_vec());
     let at = |sign: f64| {

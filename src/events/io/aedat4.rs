@@ -254,6 +254,7 @@ pub struct Aedat4Reader<R> {
     last_t: Option<i64>,
     n_read: usize,
     scratch: Scratch,
+    check_order: bool,
 }
 
 impl<R: Read> Aedat4Reader<R> {
@@ -303,7 +304,15 @@ impl<R: Read> Aedat4Reader<R> {
             last_t: None,
             n_read: 0,
             scratch: Scratch::default(),
+            check_order: true,
         })
+    }
+
+    /// Hands out the events in file order without refusing a timestamp that goes backwards
+    /// (recorded DAVIS files have such steps); the caller sorts ([`super::read_counted`]).
+    pub fn unordered(mut self) -> Self {
+        self.check_order = false;
+        self
     }
 
     /// The packet compression the header names.
@@ -388,7 +397,7 @@ fn inflate(compression: Compression, packet: &[u8], at: u64, s: &mut Scratch) ->
 
 /// Decodes an inflated event packet; order and bounds are checked within the packet, with
 /// error indices relative to its first event.
-fn decode_events(buf: &[u8], at: u64, width: u16, height: u16) -> Result<EventStream, EventIoError> {
+fn decode_events(buf: &[u8], at: u64, width: u16, height: u16, check_order: bool) -> Result<EventStream, EventIoError> {
     let outer = Flat { buf, at };
     let size = outer.u32(0)? as usize;
     if size + 4 > buf.len() {
@@ -410,14 +419,14 @@ fn decode_events(buf: &[u8], at: u64, width: u16, height: u16) -> Result<EventSt
     let mut last = i64::MIN;
     let mut ok = true;
     for (&t, (&x, &y)) in out.t.iter().zip(xs.iter().zip(&ys)) {
-        ok &= (t >= last) & (x >= 0) & (y >= 0) & ((x as u16) < width) & ((y as u16) < height);
+        ok &= (t >= last || !check_order) & (x >= 0) & (y >= 0) & ((x as u16) < width) & ((y as u16) < height);
         last = t;
     }
     if !ok {
         let mut last = i64::MIN;
         for k in 0..n {
             let (t, x, y) = (out.t[k], xs[k], ys[k]);
-            if t < last {
+            if t < last && check_order {
                 return Err(EventError::NotSorted { index: k, t, previous: last }.into());
             }
             if x < 0 || y < 0 || x as u16 >= width || y as u16 >= height {
@@ -467,9 +476,9 @@ impl<R: Read> EventSource for Aedat4Reader<R> {
             if packets.is_empty() {
                 return Ok(None);
             }
-            let (c, w, h) = (self.compression, self.width, self.height);
+            let (c, w, h, check) = (self.compression, self.width, self.height, self.check_order);
             let decode = |s: &mut Scratch, (at, bytes): &(u64, Vec<u8>)| {
-                inflate(c, bytes, *at, s).and_then(|()| decode_events(&s.inflated, *at, w, h))
+                inflate(c, bytes, *at, s).and_then(|()| decode_events(&s.inflated, *at, w, h, check))
             };
             let decoded: Vec<Result<EventStream, EventIoError>> = if packets.len() > 1 {
                 packets.par_iter().map_init(Scratch::default, decode).collect()
@@ -479,7 +488,7 @@ impl<R: Read> EventSource for Aedat4Reader<R> {
             let mut out = EventStream::new(w, h);
             for d in decoded {
                 let chunk = d.map_err(|e| offset_index(e, self.n_read))?;
-                if let (Some(&first), Some(last)) = (chunk.t.first(), self.last_t) {
+                if let (Some(&first), Some(last), true) = (chunk.t.first(), self.last_t, self.check_order) {
                     if first < last {
                         return Err(EventError::NotSorted { index: self.n_read, t: first, previous: last }.into());
                     }

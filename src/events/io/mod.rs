@@ -189,6 +189,18 @@ pub struct ReadOptions {
     /// Sensor size for formats that may not store it (text, npz without `width`/`height`,
     /// EVT without a geometry line). Default: the events' bounding box, or DAVIS346 for text.
     pub sensor_size: Option<(u16, u16)>,
+    /// Sort events whose times go backwards (stably) instead of refusing them. Default: sort
+    /// AEDAT4 (recorded DAVIS files have backward steps, and EvHandPose's loader sorts them),
+    /// refuse in the formats that promise order (npz, npy, text). EVT is always strict: its
+    /// time encoding reads a backward step as a malformed file.
+    pub sort: Option<bool>,
+}
+
+impl ReadOptions {
+    /// Whether a file of `format` is read sorted.
+    pub fn sorts(&self, format: Format) -> bool {
+        !matches!(format, Format::Evt2 | Format::Evt3) && self.sort.unwrap_or(format == Format::Aedat4)
+    }
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> EventIoError + '_ {
@@ -230,10 +242,15 @@ pub fn detect(path: &Path) -> Result<Format, EventIoError> {
     }
 }
 
-/// Opens any supported file as a streaming source.
+/// Opens any supported file as a streaming source. A file read sorted ([`ReadOptions::sorts`])
+/// is read whole and sorted first, then handed out in chunks.
 pub fn open(path: &Path, opts: &ReadOptions) -> Result<Box<dyn EventSource>, EventIoError> {
     let reader = || File::open(path).map(BufReader::new).map_err(io_err(path));
-    Ok(match detect(path)? {
+    let format = detect(path)?;
+    if opts.sorts(format) {
+        return Ok(Box::new(ChunkedStream::new(read_counted(path, opts)?.stream, 1 << 16)));
+    }
+    Ok(match format {
         Format::Aedat4 => Box::new(aedat4::Aedat4Reader::new(reader()?)?),
         Format::Evt3 | Format::Evt2 => Box::new(evt::EvtReader::new(reader()?, opts.sensor_size)?),
         Format::Npz => Box::new(ChunkedStream::new(npz::read_npz(path, opts.sensor_size)?, 1 << 16)),
@@ -244,8 +261,43 @@ pub fn open(path: &Path, opts: &ReadOptions) -> Result<Box<dyn EventSource>, Eve
 
 /// Reads a whole file.
 pub fn read(path: &Path, opts: &ReadOptions) -> Result<EventStream, EventIoError> {
-    let mut src = open(path, opts)?;
-    read_all(&mut src)
+    Ok(read_counted(path, opts)?.stream)
+}
+
+/// A whole file as read, with what sorting changed.
+#[derive(Debug, Clone)]
+pub struct ReadReport {
+    /// The events, in time order.
+    pub stream: EventStream,
+    /// The number of backward time steps in the file's order (t_i < t_{i−1}), all sorted
+    /// away; 0 where the format is read strictly.
+    pub backward_steps: usize,
+}
+
+/// Reads a whole file; with [`ReadOptions::sorts`], events whose times go backwards are sorted
+/// (stably: equal times keep the file's order) and counted instead of refused.
+pub fn read_counted(path: &Path, opts: &ReadOptions) -> Result<ReadReport, EventIoError> {
+    let reader = || File::open(path).map(BufReader::new).map_err(io_err(path));
+    let format = detect(path)?;
+    if !opts.sorts(format) {
+        let mut src = open(path, opts)?;
+        return Ok(ReadReport { stream: read_all(&mut src)?, backward_steps: 0 });
+    }
+    let (stream, backward_steps) = match format {
+        Format::Npz => npz::read_npz_sorting(path, opts.sensor_size, true)?,
+        Format::Npy => npz::read_npy_sorting(path, opts.sensor_size, true)?,
+        f => {
+            let mut src: Box<dyn EventSource> = match f {
+                Format::Aedat4 => Box::new(aedat4::Aedat4Reader::new(reader()?)?.unordered()),
+                _ => Box::new(text::TextReader::new(reader()?, opts.text_time, opts.sensor_size).unordered()),
+            };
+            let mut s = read_all(&mut src)?;
+            let steps = s.sort_stable();
+            s.validate()?;
+            (s, steps)
+        }
+    };
+    Ok(ReadReport { stream, backward_steps })
 }
 
 /// Drains a source into one stream.

@@ -67,21 +67,41 @@ fn polarities(d: &ArrayData) -> Vec<bool> {
     }
 }
 
-/// Builds and validates a stream; the sensor is `size`, else the bounding box of the events.
+/// Builds a stream, not yet validated; the sensor is `size`, else the bounding box of the events.
 fn assemble(t: Vec<i64>, x: Vec<u16>, y: Vec<u16>, p: Vec<bool>, size: Option<(u16, u16)>) -> Result<EventStream, EventIoError> {
     let (w, h) =
         size.unwrap_or_else(|| (x.iter().max().map_or(1, |&m| m.saturating_add(1)), y.iter().max().map_or(1, |&m| m.saturating_add(1))));
-    Ok(EventStream::from_columns(t, x, y, p, w, h)?)
+    let mut s = EventStream::new(w, h);
+    (s.t, s.x, s.y, s.p) = (t, x, y, p);
+    Ok(s)
+}
+
+/// The stream, validated; with `sort`, stably sorted by time first, and the number of backward
+/// steps it had.
+fn finish(mut s: EventStream, sort: bool) -> Result<(EventStream, usize), EventIoError> {
+    let steps = if sort { s.sort_stable() } else { 0 };
+    s.validate()?;
+    Ok((s, steps))
 }
 
 /// Reads an `.npz` event file. `sensor_size` overrides stored `width`/`height`.
 pub fn read_npz(path: &Path, sensor_size: Option<(u16, u16)>) -> Result<EventStream, EventIoError> {
+    Ok(read_npz_sorting(path, sensor_size, false)?.0)
+}
+
+/// [`read_npz`], with `sort`: times that go backwards are sorted (stably) instead of refused;
+/// also returns the number of backward steps.
+pub fn read_npz_sorting(path: &Path, sensor_size: Option<(u16, u16)>, sort: bool) -> Result<(EventStream, usize), EventIoError> {
     let bytes = std::fs::read(path).map_err(|source| EventIoError::Io { path: path.to_path_buf(), source })?;
-    decode_npz(&bytes, sensor_size)
+    finish(decode_npz_columns(&bytes, sensor_size)?, sort)
 }
 
 /// Decodes `.npz` bytes.
 pub fn decode_npz(bytes: &[u8], sensor_size: Option<(u16, u16)>) -> Result<EventStream, EventIoError> {
+    Ok(finish(decode_npz_columns(bytes, sensor_size)?, false)?.0)
+}
+
+fn decode_npz_columns(bytes: &[u8], sensor_size: Option<(u16, u16)>) -> Result<EventStream, EventIoError> {
     let raw = hand_model::io::npz::decode(bytes).map_err(|e| EventIoError::Npy(e.to_string()))?;
     let a = &raw.arrays;
     let (t, x, y, p) = (column(a, "t")?, column(a, "x")?, column(a, "y")?, column(a, "p")?);
@@ -184,12 +204,21 @@ fn value(bytes: &[u8], kind: char, size: usize) -> f64 {
 
 /// Reads an `.npy` event file.
 pub fn read_npy(path: &Path, sensor_size: Option<(u16, u16)>) -> Result<EventStream, EventIoError> {
+    Ok(read_npy_sorting(path, sensor_size, false)?.0)
+}
+
+/// [`read_npy`], with `sort` as in [`read_npz_sorting`].
+pub fn read_npy_sorting(path: &Path, sensor_size: Option<(u16, u16)>, sort: bool) -> Result<(EventStream, usize), EventIoError> {
     let bytes = std::fs::read(path).map_err(|source| EventIoError::Io { path: path.to_path_buf(), source })?;
-    decode_npy(&bytes, sensor_size)
+    finish(decode_npy_columns(&bytes, sensor_size)?, sort)
 }
 
 /// Decodes `.npy` bytes (structured `t, x, y, p` or N×4; C order).
 pub fn decode_npy(bytes: &[u8], sensor_size: Option<(u16, u16)>) -> Result<EventStream, EventIoError> {
+    Ok(finish(decode_npy_columns(bytes, sensor_size)?, false)?.0)
+}
+
+fn decode_npy_columns(bytes: &[u8], sensor_size: Option<(u16, u16)>) -> Result<EventStream, EventIoError> {
     let err = |m: &str| EventIoError::Npy(m.to_owned());
     if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
         return Err(err("not an .npy file"));

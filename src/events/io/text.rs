@@ -31,13 +31,21 @@ pub struct TextReader<R> {
     last_t: i64,
     index: usize,
     line: String,
+    check_order: bool,
 }
 
 impl<R: BufRead> TextReader<R> {
     /// A reader; `unit` None = detect; `sensor_size` None = 346×260.
     pub fn new(r: R, unit: Option<TimeUnit>, sensor_size: Option<(u16, u16)>) -> Self {
         let (width, height) = sensor_size.unwrap_or((346, 260));
-        Self { r, unit, width, height, line_no: 0, last_t: i64::MIN, index: 0, line: String::new() }
+        Self { r, unit, width, height, line_no: 0, last_t: i64::MIN, index: 0, line: String::new(), check_order: true }
+    }
+
+    /// Hands out the lines in file order without refusing a time that goes backwards (the
+    /// caller sorts, [`super::read_counted`]).
+    pub fn unordered(mut self) -> Self {
+        self.check_order = false;
+        self
     }
 
     fn parse_line(&mut self, out: &mut EventStream) -> Result<(), EventIoError> {
@@ -74,7 +82,7 @@ impl<R: BufRead> TextReader<R> {
                 EventError::OutOfBounds { index: self.index, x: x as i64, y: y as i64, width: self.width, height: self.height }.into()
             );
         }
-        if t < self.last_t {
+        if t < self.last_t && self.check_order {
             return Err(EventError::NotSorted { index: self.index, t, previous: self.last_t }.into());
         }
         self.last_t = t;
