@@ -11,10 +11,18 @@
 //!
 //! Values round-trip exactly: JSON and CSV print the shortest representation that reads back
 //! to the same f64, NPZ stores `<f8`.
+//!
+//! EvHandPose's network predicts the translation relative to its input crop (`mano_trans_tmp`).
+//! A JSON object with `"bbox": [s, x₀, y₀]` (the crop's scale and top-left corner, the
+//! reference dataset's `bbox`), or an NPZ with `bbox` `[N, 3]`, holds that translation in
+//! `trans`, and [`read_with_camera`] decodes it with the camera K as the reference's model does:
+//! x = t₀ + t₂·x₀/fx, y = t₁ + t₂·y₀/fy, z = t₂·s.
 
 use std::path::Path;
 
 use hand_model::io::{ArrayData, RawArray};
+
+use crate::camera::Camera;
 use hand_model::{HandParams, NUM_PARAMS};
 use serde_json::{json, Value};
 
@@ -94,11 +102,35 @@ fn numbers(v: &Value, n: usize) -> Option<Vec<f64>> {
 
 /// Reads a predictions file.
 pub fn read(path: &Path) -> Result<Vec<Prediction>, PredictionsError> {
+    read_with_camera(path, None)
+}
+
+/// The camera-frame translation from EvHandPose's crop-relative one `t` and the crop
+/// `bbox` = [s, x₀, y₀]: (t₀ + t₂·x₀/fx, t₁ + t₂·y₀/fy, t₂·s).
+pub fn decode_crop_translation(t: [f64; 3], bbox: [f64; 3], cam: &Camera) -> [f64; 3] {
+    [t[0] + t[2] * bbox[1] / cam.fx, t[1] + t[2] * bbox[2] / cam.fy, t[2] * bbox[0]]
+}
+
+/// [`read`], decoding crop-relative translations (entries with a `bbox`) with `cam`'s K; an
+/// entry with a `bbox` and no camera is an error.
+pub fn read_with_camera(path: &Path, cam: Option<&Camera>) -> Result<Vec<Prediction>, PredictionsError> {
     let format = Format::of(path)?;
     let bytes = std::fs::read(path).map_err(|source| PredictionsError::Io { path: path.into(), source })?;
     let bad = |entry: usize, what: String| PredictionsError::Bad { path: path.into(), entry, what };
     let file = |what: String| PredictionsError::File { path: path.into(), what };
     let layout = |entry: usize, v: &[f64]| HandParams::try_from_evhandpose_layout(v).map_err(|e| bad(entry, e.to_string()));
+    // Layout indices 45..48 hold the translation.
+    let decode = |entry: usize, v: &mut [f64], bbox: Option<Vec<f64>>| -> Result<(), PredictionsError> {
+        let Some(b) = bbox else { return Ok(()) };
+        let b: [f64; 3] = b.try_into().map_err(|_| bad(entry, "`bbox` must hold 3 numbers [scale, x0, y0]".into()))?;
+        let cam = cam.ok_or_else(|| bad(entry, "a crop-relative translation (`bbox`) needs the sequence's camera to decode".into()))?;
+        if !(b[0].is_finite() && b[0] > 0.0 && b[1].is_finite() && b[2].is_finite()) {
+            return Err(bad(entry, format!("`bbox` {b:?}: the scale must be positive and finite")));
+        }
+        let t = decode_crop_translation([v[45], v[46], v[47]], b, cam);
+        v[45..48].copy_from_slice(&t);
+        Ok(())
+    };
     let out = match format {
         Format::Json => {
             let v: Value = serde_json::from_slice(&bytes).map_err(|e| file(format!("not JSON: {e}")))?;
@@ -133,6 +165,12 @@ pub fn read(path: &Path) -> Result<Vec<Prediction>, PredictionsError> {
                         v.extend(field("rot", "global_orient", 3)?);
                         v
                     };
+                    let mut v = v;
+                    let bbox = match o.get("bbox") {
+                        None | Some(Value::Null) => None,
+                        Some(b) => Some(numbers(b, 3).ok_or_else(|| bad(i, "`bbox` must hold 3 numbers [scale, x0, y0]".into()))?),
+                    };
+                    decode(i, &mut v, bbox)?;
                     Ok(Prediction { frame, t_us, params: layout(i, &v)? })
                 })
                 .collect::<Result<Vec<_>, _>>()?
@@ -190,6 +228,11 @@ pub fn read(path: &Path) -> Result<Vec<Prediction>, PredictionsError> {
             if frames.is_none() && times.is_none() {
                 return Err(file("needs a `frame` or a `t_us` array".into()));
             }
+            let bbox = match raw.arrays.get("bbox") {
+                None => None,
+                Some(RawArray { data: ArrayData::Float(v), shape, .. }) if shape == &[n, 3] => Some(v.clone()),
+                Some(a) => return Err(file(format!("`bbox` has shape {:?}, expected [{n}, 3] floats", a.shape))),
+            };
             (0..n)
                 .map(|i| {
                     let frame = match &frames {
@@ -197,11 +240,9 @@ pub fn read(path: &Path) -> Result<Vec<Prediction>, PredictionsError> {
                         Some(f) => Some(f[i] as usize),
                         None => None,
                     };
-                    Ok(Prediction {
-                        frame,
-                        t_us: times.as_ref().map(|t| t[i]),
-                        params: layout(i, &values[i * NUM_PARAMS..(i + 1) * NUM_PARAMS])?,
-                    })
+                    let mut v = values[i * NUM_PARAMS..(i + 1) * NUM_PARAMS].to_vec();
+                    decode(i, &mut v, bbox.as_ref().map(|b| b[3 * i..3 * i + 3].to_vec()))?;
+                    Ok(Prediction { frame, t_us: times.as_ref().map(|t| t[i]), params: layout(i, &v)? })
                 })
                 .collect::<Result<Vec<_>, _>>()?
         }
@@ -290,6 +331,43 @@ mod tests {
     }
 
     /// Every format writes and reads back the 61 values bit for bit.
+    /// Crop-relative translations with a `bbox` decode with K as EvHandPose's model decodes them
+    /// (JSON and NPZ); without a camera, or with a malformed `bbox`, the entry is refused.
+    #[test]
+    fn crop_relative_translations_decode_with_k() {
+        let cam = Camera::new(300.0, 280.0, 170.0, 130.0, 346, 260, crate::camera::Distortion::default()).unwrap();
+        // t = (0.01, −0.02, 0.4) in a crop at (60, 40) scaled by 1.25: (0.01 + 0.4·60/300,
+        // −0.02 + 0.4·40/280, 0.5).
+        assert_eq!(decode_crop_translation([0.01, -0.02, 0.4], [1.25, 60.0, 40.0], &cam), [0.01 + 0.08, -0.02 + 0.4 * 40.0 / 280.0, 0.5]);
+        let dir = std::env::temp_dir().join(format!("evhandfit-pred-crop-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut v = vec![0.0; NUM_PARAMS];
+        v[45..48].copy_from_slice(&[0.01, -0.02, 0.4]);
+        let json_path = dir.join("p.json");
+        let write = |bbox: Value| {
+            std::fs::write(&json_path, serde_json::to_vec(&json!([{ "frame": 3, "params": v, "bbox": bbox }])).unwrap()).unwrap()
+        };
+        write(json!([1.25, 60.0, 40.0]));
+        let p = read_with_camera(&json_path, Some(&cam)).unwrap();
+        assert_eq!(p[0].params.trans, decode_crop_translation([0.01, -0.02, 0.4], [1.25, 60.0, 40.0], &cam));
+        assert!(matches!(read(&json_path), Err(PredictionsError::Bad { what, .. }) if what.contains("camera")));
+        write(json!([0.0, 60.0, 40.0]));
+        assert!(matches!(read_with_camera(&json_path, Some(&cam)), Err(PredictionsError::Bad { what, .. }) if what.contains("scale")));
+        write(json!([1.0, 2.0]));
+        assert!(matches!(read_with_camera(&json_path, Some(&cam)), Err(PredictionsError::Bad { what, .. }) if what.contains("3 numbers")));
+        // NPZ: `bbox` [N, 3].
+        let npz_path = dir.join("p.npz");
+        let arrays = [
+            ("params", RawArray { shape: vec![1, NUM_PARAMS], dtype: "<f8".into(), data: ArrayData::Float(v.clone()) }),
+            ("frame", RawArray { shape: vec![1], dtype: "<i8".into(), data: ArrayData::Int(vec![3]) }),
+            ("bbox", RawArray { shape: vec![1, 3], dtype: "<f8".into(), data: ArrayData::Float(vec![1.25, 60.0, 40.0]) }),
+        ];
+        let bytes = hand_model::io::npz::encode(&arrays.iter().map(|(n, a)| (*n, a)).collect::<Vec<_>>()).unwrap();
+        std::fs::write(&npz_path, &bytes).unwrap();
+        assert_eq!(read_with_camera(&npz_path, Some(&cam)).unwrap()[0].params, p[0].params);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     #[test]
     fn every_format_round_trips_exactly() {
         let dir = std::env::temp_dir().join(format!("evhandfit_pred_{}", std::process::id()));

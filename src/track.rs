@@ -202,8 +202,14 @@ pub fn summarise(frames: &[FrameResult], gt_keypoints: &dyn Fn(&FrameResult) -> 
         return None;
     }
     let n = with.len().max(1) as f64;
-    let fast_mean = |k: usize| fast.iter().map(|e| e[k]).sum::<f64>() / fast.len().max(1) as f64;
-    let mean = |g: &dyn Fn(&FrameMetrics) -> f64| with.iter().map(|f| f.metrics.as_ref().map_or(0.0, g)).sum::<f64>() / n;
+    let fast_mean = |k: usize| if fast.is_empty() { 0.0 } else { fast.iter().map(|e| e[k]).sum::<f64>() / fast.len() as f64 };
+    let mean = |g: &dyn Fn(&FrameMetrics) -> f64| {
+        if with.is_empty() {
+            0.0
+        } else {
+            with.iter().map(|f| f.metrics.as_ref().map_or(0.0, g)).sum::<f64>() / n
+        }
+    };
     let mut errors = vec![];
     for f in &with {
         if let (Some(gt), Ok(kp)) = (gt_keypoints(f), <[[f64; 3]; 21]>::try_from(f.keypoints.as_slice())) {

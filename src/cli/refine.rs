@@ -34,7 +34,9 @@ pub struct RefineArgs {
     /// The sequence folder (events and camera; ground truth optional).
     #[arg(long)]
     pub sequence: PathBuf,
-    /// Predictions: `.json`, `.csv` or `.npz` (the EvHandPose 61-value layout, `evhandfit::predictions`).
+    /// Predictions: `.json`, `.csv` or `.npz` (the EvHandPose 61-value layout, `evhandfit::predictions`);
+    /// with a per-frame `bbox` [scale, x0, y0] the translations are the network's crop-relative
+    /// ones, decoded with the sequence's K (the output holds the decoded ones).
     #[arg(long)]
     pub predictions: PathBuf,
     /// Refined predictions, same format as the input.
@@ -118,7 +120,7 @@ pub fn run(a: &RefineArgs) -> Result<()> {
     let model = a.model.load()?;
     let seq = Sequence::load(&a.sequence).with_context(|| format!("loading {}", a.sequence.display()))?;
     let events = seq.events()?;
-    let preds = predictions::read(&a.predictions)?;
+    let preds = predictions::read_with_camera(&a.predictions, Some(&seq.camera))?;
     let time_of = |p: &Prediction| -> Result<i64> {
         p.t_us
             .or_else(|| p.frame.and_then(|id| seq.frames.iter().find(|f| f.id == id).map(|f| f.t_us)))

@@ -178,7 +178,7 @@ fn run_one(dir: &Path, a: &TrackArgs, cfg: &TrackConfig, logger: Option<&Logger>
     let seq = Sequence::load(dir).with_context(|| format!("loading {}", dir.display()))?;
     let events = seq.events().with_context(|| format!("reading the events of {}", dir.display()))?;
     let preds = match &a.predictions {
-        Some(p) => predictions::read(p)?,
+        Some(p) => predictions::read_with_camera(p, Some(&seq.camera))?,
         None => vec![],
     };
     let pred_time =
@@ -319,7 +319,7 @@ pub fn run(a: &TrackArgs) -> Result<()> {
     for (name, r) in results {
         match r {
             Ok(Some(s)) => {
-                if !a.json {
+                if !a.json && s.frames > 0 {
                     println!(
                         "{name}: {} frames with ground truth, MPJPE {:.2} mm over 21 joints ({:.2} over 20; start {:.2}), PA-MPJPE {:.2} mm, AUC {:.3}, 2D {:.2} px, {:.1} ms per frame (median), {:.1} iterations",
                         s.frames, s.mpjpe_mm, s.mpjpe20_mm, s.init_mpjpe_mm, s.pa_mpjpe_mm, s.auc, s.mpjpe_2d_px, s.median_ms, s.mean_iterations
