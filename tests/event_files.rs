@@ -106,12 +106,8 @@ fn out_of_order_times_are_sorted_in_aedat4_and_refused_where_the_format_promises
             }
         }
     }
-    // EVT 3.0: a backward step is a malformed file, even asked to sort.
-    let mut ok = EventStream::new(346, 260);
-    ok.push(10, 1, 1, true);
-    ok.push(20, 2, 2, true);
-    let p = dir.join("a.raw");
-    io::write(&p, &ok).unwrap();
+    // EVT is never read sorted: its time encoding reads a backward step as a malformed file.
     assert!(!ReadOptions { sort: Some(true), ..Default::default() }.sorts(Format::Evt3));
+    assert!(!ReadOptions { sort: Some(true), ..Default::default() }.sorts(Format::Evt2));
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -58,7 +58,8 @@ impl ConstantVelocity<'_, '_> {
             out.lower[i] = out.lower[i].max(lo);
             out.upper[i] = out.upper[i].min(hi);
             if out.lower[i] > out.upper[i] {
-                // Disjoint boxes (cannot happen when both hold φ_k): keep the after-box's.
+                // Disjoint where φ_k lies outside a joint's limits (the simulator's truth may):
+                // keep the after-box; the before-frame then lies outside its own box there.
                 out.lower[i] = a.lower[i];
                 out.upper[i] = a.upper[i];
             }
@@ -107,7 +108,7 @@ impl Anchor for ConstantVelocity<'_, '_> {
 /// The frames on either side of k: [φ_{k−1}, φ_{k+1}].
 #[derive(Debug, Clone, Copy)]
 pub struct Neighbours {
-    /// [φ_{k−1}, φ_{k+1}], inside both windows' boxes.
+    /// [φ_{k−1}, φ_{k+1}]: φ_{k+1} inside [`ConstantVelocity::bounds`].
     pub params: [HandParams; 2],
     /// Trust-region iterations.
     pub iterations: u64,
@@ -116,7 +117,8 @@ pub struct Neighbours {
 }
 
 /// φ_{k−1} and φ_{k+1} from the windows `before` = [t[0], t[1]) and `after` = [t[1], t[2]) with
-/// φ_k held, by the trust region on [`ConstantVelocity`] started at v = 0, with `cfg`'s objective,
+/// φ_k held, by the trust region on [`ConstantVelocity`] started at v = 0 (φ_k clamped into the
+/// box), with `cfg`'s objective,
 /// box and stopping rules (its solver setting is not read: the trust region is the one solver
 /// that uses the Gauss–Newton matrix this problem assembles).
 pub fn fit_constant_velocity(
@@ -154,62 +156,54 @@ mod tests {
     use super::*;
     use crate::objective::smooth::SmoothForm;
     use crate::objective::total::ObjectiveConfig;
-    use crate::sim::{simulate, Gesture, Motion, SimConfig};
+    use crate::sim::{simulate, Gesture, Motion, SimConfig, Simulation};
+    use crate::solve::problem::tests::worst_relative_error;
 
-    /// The assembled cost and gradient against central differences along 8 pseudo-random
-    /// directions, at a point off φ_k, with the smooth terms (edge with held correspondences,
-    /// quadratic prior) of both windows: agreement to 1e-7 of |∇L|·|d|. The same check with the
-    /// before-window's gradient added unmirrored (D = I) fails.
-    #[test]
-    fn the_joint_gradient_matches_central_differences() {
+    /// A simulated grab at half speed around its middle frame: the model, the camera, the
+    /// simulation, the times [t_{k−1}, t_k, t_{k+1}] and φ_k.
+    fn triple() -> (HandModel, Camera, Simulation, [i64; 3], HandParams) {
         let model = hand_model::builtin::load().unwrap();
         let sc = SimConfig::default();
         let motion = Motion::new(&model, Gesture::Grab, 0.5, 0.45, 0.5, 4);
         let sim = simulate(&model, &motion, &sc, 0.3, 4);
         let t = [66_667i64, 133_334, 200_000];
         let phi_k = motion.params_at(t[1] as f64 * 1e-6);
+        (model, sc.camera, sim, t, phi_k)
+    }
+
+    /// The smooth terms only: the edge term at weight `lambda_edge` (held correspondences) and
+    /// the quadratic prior λ 10.
+    fn smooth_terms(lambda_edge: f64) -> ObjectiveConfig {
         let mut cfg = ObjectiveConfig::fit();
-        (cfg.lambda_cm, cfg.lambda_edge, cfg.lambda_smooth, cfg.smooth) = (0.0, 0.2, 10.0, SmoothForm::Quadratic);
+        (cfg.lambda_cm, cfg.lambda_edge, cfg.lambda_smooth, cfg.smooth) = (0.0, lambda_edge, 10.0, SmoothForm::Quadratic);
+        cfg
+    }
+
+    /// The assembled cost and gradient against central differences along 8 pseudo-random
+    /// directions (the helper of `problem.rs`'s gradient tests), at a point off φ_k, with the
+    /// smooth terms of both windows: agreement to 1e-7 of |∇L|·|d|. The same check with the
+    /// before-window's gradient added unmirrored (D = I) fails.
+    #[test]
+    fn the_joint_gradient_matches_central_differences() {
+        let (model, cam, sim, t, phi_k) = triple();
+        let cfg = smooth_terms(0.2);
         let rev = reversed(&sim.events.window(t[0], t[1]), t[0], t[1]);
-        let pa = FitProblem::new(&model, &sc.camera, &sim.events.window(t[1], t[2]), t[1], t[2], &phi_k, &cfg, Bounds::none());
-        let pb = FitProblem::new(&model, &sc.camera, &rev.as_window(), t[0], t[1], &phi_k, &cfg, Bounds::none());
+        let pa = FitProblem::new(&model, &cam, &sim.events.window(t[1], t[2]), t[1], t[2], &phi_k, &cfg, Bounds::none());
+        let pb = FitProblem::new(&model, &cam, &rev.as_window(), t[0], t[1], &phi_k, &cfg, Bounds::none());
         let problem = ConstantVelocity { after: &pa, before: &pb, centre: phi_k.to_vec().try_into().unwrap() };
         let mut x = phi_k.to_vec();
         for (i, v) in x.iter_mut().enumerate() {
             *v += if i < 3 { 0.003 } else { 0.04 } * ((i * 7 % 5) as f64 - 2.0) / 2.0;
         }
-        let x = DVector::from_vec(x);
-        assert!(problem.anchor(&x).unwrap() > 0.0);
-        assert!(
-            pa.evaluate(x.as_slice()).unwrap().terms.edge_pairs > 10
-                && pb.evaluate(&mirror(&problem.centre, x.as_slice())).unwrap().terms.edge_pairs > 10
-        );
-        let g = problem.gradient(&x).unwrap();
-        let unmirrored = {
-            let ga = pa.evaluate(x.as_slice()).unwrap().grad;
-            let gb = pb.evaluate(&mirror(&problem.centre, x.as_slice())).unwrap().grad;
-            DVector::from_iterator(NUM_PARAMS, (0..NUM_PARAMS).map(|i| ga[i] + gb[i]))
+        assert!(problem.anchor(&DVector::from_row_slice(&x)).unwrap() > 0.0);
+        assert!(pa.evaluate(&x).unwrap().terms.edge_pairs > 10 && pb.evaluate(&mirror(&problem.centre, &x)).unwrap().terms.edge_pairs > 10);
+        let cost = |y: &[f64]| problem.cost(&DVector::from_row_slice(y)).unwrap();
+        let right = worst_relative_error(&x, &|y| (cost(y), problem.gradient(&DVector::from_row_slice(y)).unwrap().as_slice().to_vec()));
+        let unmirrored = |y: &[f64]| {
+            let (ga, gb) = (pa.evaluate(y).unwrap().grad, pb.evaluate(&mirror(&problem.centre, y)).unwrap().grad);
+            (cost(y), (0..NUM_PARAMS).map(|i| ga[i] + gb[i]).collect())
         };
-        let worst = |g: &DVector<f64>| {
-            let mut seed = 12345u64;
-            let mut worst: f64 = 0.0;
-            for _ in 0..8 {
-                let d = DVector::from_iterator(
-                    NUM_PARAMS,
-                    (0..NUM_PARAMS).map(|_| {
-                        seed ^= seed << 13;
-                        seed ^= seed >> 7;
-                        seed ^= seed << 17;
-                        (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-                    }),
-                );
-                const H: f64 = 1e-6;
-                let fd = (problem.cost(&(&x + H * &d)).unwrap() - problem.cost(&(&x - H * &d)).unwrap()) / (2.0 * H);
-                worst = worst.max((fd - g.dot(&d)).abs() / (g.norm() * d.norm()));
-            }
-            worst
-        };
-        let (right, wrong) = (worst(&g), worst(&unmirrored));
+        let wrong = worst_relative_error(&x, &unmirrored);
         assert!(right < 1e-7, "relative error {right:e}");
         assert!(wrong > 1e-3, "the unmirrored gradient passes too ({wrong:e})");
     }
@@ -218,17 +212,11 @@ mod tests {
     /// gradient's change along it (the smoothness term alone, where Gauss–Newton is exact).
     #[test]
     fn the_joint_gauss_newton_matrix_is_the_mirrored_sum() {
-        let model = hand_model::builtin::load().unwrap();
-        let sc = SimConfig::default();
-        let motion = Motion::new(&model, Gesture::Grab, 0.5, 0.45, 0.5, 4);
-        let sim = simulate(&model, &motion, &sc, 0.3, 4);
-        let t = [66_667i64, 133_334, 200_000];
-        let phi_k = motion.params_at(t[1] as f64 * 1e-6);
-        let mut cfg = ObjectiveConfig::fit();
-        (cfg.lambda_cm, cfg.lambda_edge, cfg.lambda_smooth, cfg.smooth) = (0.0, 0.0, 10.0, SmoothForm::Quadratic);
+        let (model, cam, sim, t, phi_k) = triple();
+        let cfg = smooth_terms(0.0);
         let rev = reversed(&sim.events.window(t[0], t[1]), t[0], t[1]);
-        let pa = FitProblem::new(&model, &sc.camera, &sim.events.window(t[1], t[2]), t[1], t[2], &phi_k, &cfg, Bounds::none());
-        let pb = FitProblem::new(&model, &sc.camera, &rev.as_window(), t[0], t[1], &phi_k, &cfg, Bounds::none());
+        let pa = FitProblem::new(&model, &cam, &sim.events.window(t[1], t[2]), t[1], t[2], &phi_k, &cfg, Bounds::none());
+        let pb = FitProblem::new(&model, &cam, &rev.as_window(), t[0], t[1], &phi_k, &cfg, Bounds::none());
         let problem = ConstantVelocity { after: &pa, before: &pb, centre: phi_k.to_vec().try_into().unwrap() };
         let x = DVector::from_vec(phi_k.to_vec()).add_scalar(0.01);
         let h = problem.hessian(&x).unwrap();

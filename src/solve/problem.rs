@@ -310,7 +310,7 @@ impl Gradient for Projected<'_, '_> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::sim::{simulate, Gesture, Motion, SimConfig, Simulation};
 
@@ -340,7 +340,7 @@ mod tests {
 
     /// The largest |central difference − ∇f·d| / (|∇f|·|d|) over 8 random directions d at x
     /// (h = 1e-6), f and ∇f as `eval` gives them.
-    fn worst_relative_error(x: &[f64], eval: &dyn Fn(&[f64]) -> (f64, Vec<f64>)) -> f64 {
+    pub(crate) fn worst_relative_error(x: &[f64], eval: &dyn Fn(&[f64]) -> (f64, Vec<f64>)) -> f64 {
         let (_, g) = eval(x);
         let gn = g.iter().map(|v| v * v).sum::<f64>().sqrt();
         assert!(gn > 0.0);

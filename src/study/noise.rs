@@ -179,7 +179,8 @@ fn paper_adam(form: EdgeForm) -> FitConfig {
 /// The baselines, the paper's three rows (IWE-to-vertex as published and in the reference
 /// code's form, vertex-to-event; Adam unconstrained, its last iterate), ours from the perturbed
 /// start with the `fit` preset's strong prior and with the `events` preset's weak one, ours
-/// from φ₀ ([`ours_row`]) and its two fits combined ([`ours_symmetric_row`]).
+/// from φ₀ ([`ours_row`]), its two fits combined ([`ours_symmetric_row`]) and both windows
+/// fitted with one velocity ([`ours_joint_row`]).
 pub fn default_rows() -> Vec<Row> {
     let mut rows = baseline_rows();
     rows.extend([
