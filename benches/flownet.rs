@@ -50,6 +50,7 @@ fn learned_initialiser(b: Bencher) {
     let ev = w.sim.events.window(133_333, 200_000);
     let flow_cfg = MeshFlowConfig { samples: evhandfit::interp::samples_reference(), ..Default::default() };
     b.bench_local(|| {
-        black_box(net.initialise(&w.model, &w.sc.camera, &ev, 133_333, 200_000, &w.p0, &flow_cfg, &Default::default()).unwrap().iterations)
+        let win = evhandfit::window::FitWindow::uncapped(&w.model, &w.sc.camera, ev, (133_333, 200_000), &w.p0);
+        black_box(net.initialise(&win, &flow_cfg, &Default::default()).unwrap().iterations)
     });
 }

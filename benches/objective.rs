@@ -7,11 +7,11 @@ use divan::{black_box, Bencher};
 use evhandfit::events::{filters, EventStream};
 use evhandfit::flow::mesh::{MeshFlow, MeshFlowConfig};
 use evhandfit::interp::{samples_paper, samples_reference, RotationSpace};
-use evhandfit::iwe::Focus;
-use evhandfit::objective::cm::{cm_in, CmScratch};
+use evhandfit::objective::cm::{cm_in, CmScratch, Voting};
 use evhandfit::objective::edge::{correspondences_sparse, edge_loss_with_gradient, DepthAt, EdgeConfig};
 use evhandfit::objective::total::{objective_with_gradient_in, ObjectiveConfig, ObjectiveScratch};
 use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
+use evhandfit::window::FitWindow;
 use hand_model::{builtin, HandModel, HandParams};
 
 fn main() {
@@ -52,7 +52,7 @@ fn mesh_flow_and_adjoint(b: Bencher) {
     let w = s.events.as_window();
     let mut mf = MeshFlow::compute(&s.model, &s.cfg.camera, &s.p0, &s.p1, &flow_cfg());
     let mut sc = CmScratch::default();
-    cm_in(&w, s.t0, s.t1, mf.field().into(), Focus::Variance, None, None, 1, &mut sc);
+    cm_in(&w, (s.t0, s.t1), mf.field().into(), Voting::variance(), None, &mut sc);
     let grad = sc.grad().to_vec();
     let ends = alternating(&s.p1);
     let mut k = 0;
@@ -78,7 +78,7 @@ fn cm_value_and_gradient(b: Bencher) {
     let mf = MeshFlow::compute(&s.model, &s.cfg.camera, &s.p0, &s.p1, &flow_cfg());
     let w = s.events.as_window();
     let mut sc = CmScratch::default();
-    b.bench_local(|| black_box(cm_in(&w, s.t0, s.t1, mf.field().into(), Focus::Variance, None, None, 1, &mut sc)));
+    b.bench_local(|| black_box(cm_in(&w, (s.t0, s.t1), mf.field().into(), Voting::variance(), None, &mut sc)));
 }
 
 #[divan::bench]
@@ -87,7 +87,7 @@ fn edge_value_and_gradient(b: Bencher) {
     let mf = MeshFlow::compute(&s.model, &s.cfg.camera, &s.p0, &s.p1, &flow_cfg());
     let w = s.events.as_window();
     let mut sc = CmScratch::default();
-    cm_in(&w, s.t0, s.t1, mf.field().into(), Focus::Variance, None, None, 1, &mut sc);
+    cm_in(&w, (s.t0, s.t1), mf.field().into(), Voting::variance(), None, &mut sc);
     let ecfg = EdgeConfig::default();
     let (out0, out1) = (s.model.forward(&s.p0), s.model.forward(&s.p1));
     let raster = evhandfit::raster::rasterize(&s.cfg.camera, &out1.vertices, &s.model.faces, evhandfit::flow::mesh::SIDES);
@@ -145,6 +145,11 @@ fn full_objective(b: Bencher, n: usize, scale: f64, both: bool, meshes: usize) {
     b.bench_local(|| {
         k += 1;
         let p0 = if both { &ends0[k % 2] } else { &s.p0 };
-        black_box(objective_with_gradient_in(&mut sc, &s.model, &s.cfg.camera, &w, s.t0, s.t1, p0, &ends1[k % 2], &cfg))
+        black_box(objective_with_gradient_in(
+            &mut sc,
+            &FitWindow::new(&s.model, &s.cfg.camera, w, (s.t0, s.t1), p0, &cfg),
+            &ends1[k % 2],
+            &cfg,
+        ))
     });
 }

@@ -8,6 +8,7 @@
 
 use divan::{black_box, Bencher};
 use evhandfit::solve::fit_window;
+use evhandfit::window::FitWindow;
 
 #[path = "common/track_window.rs"]
 #[allow(dead_code)] // the ground truth is the example's
@@ -22,5 +23,11 @@ fn fit_one_frame(b: Bencher, solver: &str) {
     let s = track_window::track_window();
     let w = s.sim.events.window(s.t0, s.t1);
     let cfg = track_window::solver_config(solver);
-    b.bench_local(|| black_box(fit_window(&s.model, &s.sim_cfg.camera, &w, s.t0, s.t1, &s.p0, &s.init, &cfg).unwrap().iterations));
+    b.bench_local(|| {
+        black_box(
+            fit_window(&FitWindow::new(&s.model, &s.sim_cfg.camera, w, (s.t0, s.t1), &s.p0, &cfg.objective), &s.init, &cfg)
+                .unwrap()
+                .iterations,
+        )
+    });
 }

@@ -5,7 +5,7 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 secs="${1:-600}"
-for t in aedat4 evt npz npy; do
+for t in aedat4 evt npz npy mano; do
   mkdir -p "corpus/$t"
   RUSTC_BOOTSTRAP=1 cargo fuzz run "$t" "corpus/$t" "seeds/$t" -- -max_total_time="$secs" -rss_limit_mb=4096 2>&1 | tail -n 3 | tee "last_run_$t.txt"
 done

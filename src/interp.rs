@@ -14,7 +14,7 @@
 //! Derivatives: ∂θ(c)/∂θ₀ and ∂θ(c)/∂θ₁ per joint (3×3) by the chain rotvec → quat → slerp →
 //! rotvec; ∂q/∂q₀ = a I + (a′ q₀ + b′ q₁) q₁ᵀ, ∂q/∂q₁ = b I + (a′ q₀ + b′ q₁) q₀ᵀ with a, b the
 //! slerp weights and ′ = ∂/∂(q₀·q₁) = −(1/sin Ω) ∂/∂Ω (valid along the unit sphere, which is
-//! where quat(θ) moves). The shortest-arc flip is piecewise constant (frozen, as DESIGN.md says).
+//! where quat(θ) moves). The shortest-arc flip is piecewise constant (frozen within one evaluation, docs/ARCHITECTURE.md).
 
 use hand_model::{rotation, HandModel, HandParams, NUM_JOINTS, NUM_PARAMS};
 use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};

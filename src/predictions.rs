@@ -314,6 +314,42 @@ pub fn encode(preds: &[Prediction], format: Format) -> Result<Vec<u8>, Predictio
     }
 }
 
+/// Stand-in predictions for trying `refine` and `--init external` where no network's are at
+/// hand: every frame of `seq` with MANO ground truth, perturbed by the paper's noise
+/// ([`crate::solve::perturb`]: N(0, σ) on rotation, articulation and shape, σ/20 m on
+/// translation, seeded by `seed·10⁵ + id`), in id order. `rho` correlates the errors over the
+/// frames as a network's are: δ_k = ρ·δ_{k−1} + √(1 − ρ²)·ε_k, ε_k the independent noise, so
+/// each frame keeps the same spread (ρ = 0: independent frames). Errors where σ is so large
+/// that a value is not finite.
+pub fn perturbed_ground_truth(
+    seq: &crate::dataset::Sequence,
+    sigma: f64,
+    seed: u64,
+    rho: f64,
+) -> Result<Vec<Prediction>, hand_model::ModelError> {
+    let mut frames: Vec<(usize, i64, HandParams)> = seq.frames.iter().filter_map(|f| f.params.map(|p| (f.id, f.t_us, p))).collect();
+    frames.sort_by_key(|f| f.0);
+    let mut delta: Option<[f64; NUM_PARAMS]> = None;
+    frames
+        .into_iter()
+        .map(|(id, t_us, gt)| {
+            let p = gt.to_vec();
+            let noisy = crate::solve::perturb(&gt, sigma, seed * 100_000 + id as u64).to_vec();
+            let mut d = [0.0; NUM_PARAMS];
+            for i in 0..NUM_PARAMS {
+                let eps = noisy[i] - p[i];
+                d[i] = match &delta {
+                    Some(prev) => rho * prev[i] + (1.0 - rho * rho).sqrt() * eps,
+                    None => eps,
+                };
+            }
+            delta = Some(d);
+            let v: Vec<f64> = p.iter().zip(&d).map(|(a, b)| a + b).collect();
+            Ok(Prediction { frame: Some(id), t_us: Some(t_us), params: HandParams::try_from_slice(&v)? })
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -8,6 +8,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use crate::flow::FlowField;
 use crate::iwe::Iwe;
+use hand_model::{HandModel, HandParams, NUM_POSE};
 
 /// Errors of the preview renderer.
 #[derive(Debug, thiserror::Error)]
@@ -201,6 +202,70 @@ pub fn flow_image(f: &FlowField) -> RgbImage {
         }
     }
     out
+}
+
+/// Named poses for pictures of the hand (`model render`, `demo --poses`) as full (not offset) axis-angle poses, MANO joint order 1..15.
+pub fn demo_poses() -> Vec<(&'static str, [f64; NUM_POSE])> {
+    let finger_joints = [[1, 2, 3], [4, 5, 6], [7, 8, 9], [10, 11, 12]];
+    // finger_joints is in chain order (index, middle, pinky, ring), as the axes are.
+    let axes = hand_model::builtin::finger_flexion_axes();
+    let flex = |amount: [f64; 3], fingers: &[usize]| {
+        let mut p = [0.0; NUM_POSE];
+        for &f in fingers {
+            for (k, &j) in finger_joints[f].iter().enumerate() {
+                for a in 0..3 {
+                    p[3 * (j - 1) + a] = amount[k] * axes[f][a];
+                }
+            }
+        }
+        p
+    };
+    let mut fist = flex([1.45, 1.7, 1.0], &[0, 1, 2, 3]);
+    // Thumb folded over the fingers: about its flexion axis ≈ (0.77, 0, 0.64).
+    for (j, t) in [(13, 0.35), (14, 0.6), (15, 0.7)] {
+        for (a, x) in [0.769, 0.0, 0.639].iter().enumerate() {
+            fist[3 * (j - 1) + a] = t * x;
+        }
+    }
+    let mut point = fist;
+    point[..9].copy_from_slice(&[0.0; 9]);
+    let mut spread = [0.0; NUM_POSE];
+    // Abduction about the palm normal (y): index towards +z, ring and pinky towards −z.
+    for (f, a) in [(0usize, 0.3), (2, -0.45), (3, -0.22)] {
+        spread[3 * (finger_joints[f][0] - 1) + 1] = a;
+    }
+    let mut relaxed = [0.0; NUM_POSE];
+    if let Ok(m) = hand_model::builtin::load() {
+        relaxed = m.hands_mean;
+    }
+    vec![("flat", [0.0; NUM_POSE]), ("relaxed (mean)", relaxed), ("spread", spread), ("point", point), ("fist", fist)]
+}
+
+/// Views per picture row.
+pub const VIEWS: usize = 3;
+
+/// Dorsal, palmar and side views of the posed hand, side by side.
+pub fn render_views(model: &HandModel, p: &HandParams, size: usize) -> Result<RgbImage, PreviewError> {
+    let out = model.forward(p);
+    let mut img = RgbImage::new(VIEWS * size, size, [255, 255, 255]);
+    // Dorsal (from +y, fingers up), palmar (from −y) and thumb-side (from +z) views.
+    let views = [(Vector3::y(), -Vector3::x()), (-Vector3::y(), -Vector3::x()), (Vector3::new(0.3, -0.35, 1.0), -Vector3::x())];
+    for (i, (from, up)) in views.iter().enumerate() {
+        let view = View::framing(&out.vertices, *from, *up, size);
+        let tile = render_mesh(&out.vertices, &model.faces, &view, size, size)?;
+        img.blit(&tile, i * size, 0);
+    }
+    Ok(img)
+}
+
+/// The parameters of the hand at the origin in the full pose `full` (as `demo_poses` gives them),
+/// in the model's `pose` convention (offsets from `hands_mean` unless `flat_hand_mean`).
+pub fn pose_offsets(model: &HandModel, full: &[f64; NUM_POSE]) -> HandParams {
+    let mut p = HandParams::zeros();
+    for i in 0..NUM_POSE {
+        p.pose[i] = full[i] - if model.flat_hand_mean { 0.0 } else { model.hands_mean[i] };
+    }
+    p
 }
 
 #[cfg(test)]

@@ -12,7 +12,7 @@ use crate::metrics::{
 };
 use crate::objective::total::Terms;
 use crate::solve::uncertainty::Uncertainty;
-use crate::solve::{fit_window_with, FitConfig, FitResult, IterationHook};
+use crate::solve::{fit_window_with, FitConfig, FitResult, FitWindow, IterationHook};
 
 /// How each window's fit starts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -23,10 +23,10 @@ pub enum InitKind {
     Previous,
     /// φ_{n−1} + (φ_{n−1} − φ_{n−2}) (translation, rotations and articulation; shape held).
     ConstantVelocity,
-    /// An external prediction for the window's end (e.g. a network's), see [`track`].
+    /// An external prediction for the window's end (e.g. a network's), see [`Tracker`].
     External,
     /// The FlowNet's predicted flow turned into φ₁ from the previous result
-    /// ([`crate::flownet`]), see [`track`].
+    /// ([`crate::flownet`]), see [`Tracker`].
     #[serde(rename = "flownet")]
     FlowNet,
 }
@@ -266,14 +266,10 @@ pub fn constant_velocity(a: &HandParams, b: &HandParams) -> HandParams {
 pub struct FrameStart<'a> {
     /// Window index.
     pub frame: usize,
-    /// Window start (µs).
-    pub t0: i64,
-    /// Window end (µs).
-    pub t1: i64,
+    /// The window (its span, φ₀ and events as the objective sees them).
+    pub win: &'a FitWindow<'a>,
     /// Annotation id at the window's end.
     pub annotation: Option<usize>,
-    /// φ₀.
-    pub p0: &'a HandParams,
     /// The start of the fit.
     pub init: &'a HandParams,
 }
@@ -281,134 +277,149 @@ pub struct FrameStart<'a> {
 /// A learned initialiser: (window, t0, t1, φ₀) → the start of the fit, or a message why not.
 pub type LearnedInit<'a> = dyn Fn(&crate::events::Window<'_>, i64, i64, &HandParams) -> Result<HandParams, String> + 'a;
 
-/// What [`track`] asks before each fit for a per-iteration hook (None: no live view).
+/// What [`Tracker::run`] asks before each fit for a per-iteration hook (None: no live view).
 pub type HookFor<'a> = dyn FnMut(&FrameStart<'_>) -> Option<IterationHook> + 'a;
 
-/// What [`track`] calls with each finished frame: the frame, its fit (None when the window was
+/// What [`Tracker::run`] calls with each finished frame: the frame, its fit (None when the window was
 /// not fitted), φ₀ and the initialiser.
 pub type OnFrame<'a> = dyn FnMut(&FrameResult, Option<&FitResult>, &HandParams, &HandParams) + 'a;
 
-/// Tracks `seq` (its prepared events) from `start` at `start_us`. `external(t)` gives a
-/// prediction for a window ending at t (used by [`InitKind::External`]; falls back to the
-/// previous result where it has none); `learned` is the initialiser of [`InitKind::FlowNet`]
-/// (where it fails, or is None, the previous result is used and the frame's status says so).
-/// `done` holds frames finished by an earlier, interrupted
-/// run: tracking resumes after the last of them. `hook_for` may give each fit a per-iteration
-/// hook (a live view). `on_frame` sees every new frame as it is
-/// finished, with its fit (to save it, log it, show progress).
-#[allow(clippy::too_many_arguments)]
-pub fn track(
-    model: &HandModel,
-    seq: &Sequence,
-    events: &EventStream,
-    cfg: &TrackConfig,
-    start: &HandParams,
-    start_us: i64,
-    external: &dyn Fn(i64) -> Option<HandParams>,
-    learned: Option<&LearnedInit<'_>>,
-    done: &[FrameResult],
-    hook_for: &mut HookFor<'_>,
-    on_frame: &mut OnFrame<'_>,
-) -> Result<Vec<FrameResult>, TrackError> {
-    if cfg.window_us <= 0 || cfg.stride_us <= 0 {
-        return Err(TrackError::Settings(format!("window {} µs and stride {} µs must be positive", cfg.window_us, cfg.stride_us)));
-    }
-    let cam = seq.camera;
-    let last = events.t.last().copied().unwrap_or(start_us);
-    let ends = window_ends(start_us, last, cfg);
-    let mut out: Vec<FrameResult> = done.to_vec();
-    let param_of = |f: &FrameResult| HandParams::try_from_slice(&f.params).unwrap_or(*start);
-    let mut prev = out.last().map(param_of).unwrap_or(*start);
-    let mut prev2 = if out.len() >= 2 { param_of(&out[out.len() - 2]) } else { prev };
-    for (frame, &t1) in ends.iter().enumerate().skip(out.len()) {
-        let t0 = t1 - cfg.window_us;
-        let w = events.window(t0, t1);
-        let t_init = std::time::Instant::now();
-        let mut init_note = None;
-        let prediction = if cfg.init == InitKind::External { external(t1) } else { None };
-        let init = match cfg.init {
-            InitKind::Previous => prev,
-            InitKind::ConstantVelocity => constant_velocity(&prev2, &prev),
-            InitKind::External => prediction.unwrap_or(prev),
-            InitKind::FlowNet if w.len() < cfg.min_events => prev,
-            InitKind::FlowNet => match learned.map(|f| f(&w, t0, t1, &prev)) {
-                Some(Ok(p)) => p,
-                Some(Err(e)) => {
-                    init_note = Some(format!("flownet initialiser failed ({e}); previous frame used"));
-                    prev
+/// The tracking of one sequence (its prepared events, [`Sequence::events`]) window by window.
+pub struct Tracker<'a> {
+    /// The hand model.
+    pub model: &'a HandModel,
+    /// The sequence (camera and annotations).
+    pub seq: &'a Sequence,
+    /// Its events.
+    pub events: &'a EventStream,
+    /// Windows, initialiser and fit.
+    pub cfg: &'a TrackConfig,
+    /// A prediction for a window ending at t (used by [`InitKind::External`]; the previous
+    /// result where it has none).
+    pub external: &'a dyn Fn(i64) -> Option<HandParams>,
+    /// The initialiser of [`InitKind::FlowNet`] (where it fails, or is None, the previous
+    /// result is used and the frame's status says so).
+    pub learned: Option<&'a LearnedInit<'a>>,
+}
+
+/// No predictions (every start other than [`InitKind::External`]).
+pub fn no_predictions(_: i64) -> Option<HandParams> {
+    None
+}
+
+impl Tracker<'_> {
+    /// Tracks from `start` at `start_us`. `done` holds frames finished by an earlier,
+    /// interrupted run: tracking resumes after the last of them. `hook_for` may give each fit a
+    /// per-iteration hook (a live view). `on_frame` sees every new frame as it is finished, with
+    /// its fit (to save it, log it, show progress).
+    pub fn run(
+        &self,
+        (start, start_us): (&HandParams, i64),
+        done: &[FrameResult],
+        hook_for: &mut HookFor<'_>,
+        on_frame: &mut OnFrame<'_>,
+    ) -> Result<Vec<FrameResult>, TrackError> {
+        let Tracker { model, seq, events, cfg, external, learned } = *self;
+        if cfg.window_us <= 0 || cfg.stride_us <= 0 {
+            return Err(TrackError::Settings(format!("window {} µs and stride {} µs must be positive", cfg.window_us, cfg.stride_us)));
+        }
+        let cam = seq.camera;
+        let last = events.t.last().copied().unwrap_or(start_us);
+        let ends = window_ends(start_us, last, cfg);
+        let mut out: Vec<FrameResult> = done.to_vec();
+        let param_of = |f: &FrameResult| HandParams::try_from_slice(&f.params).unwrap_or(*start);
+        let mut prev = out.last().map(param_of).unwrap_or(*start);
+        let mut prev2 = if out.len() >= 2 { param_of(&out[out.len() - 2]) } else { prev };
+        for (frame, &t1) in ends.iter().enumerate().skip(out.len()) {
+            let t0 = t1 - cfg.window_us;
+            let w = events.window(t0, t1);
+            let t_init = std::time::Instant::now();
+            let mut init_note = None;
+            let prediction = if cfg.init == InitKind::External { external(t1) } else { None };
+            let init = match cfg.init {
+                InitKind::Previous => prev,
+                InitKind::ConstantVelocity => constant_velocity(&prev2, &prev),
+                InitKind::External => prediction.unwrap_or(prev),
+                InitKind::FlowNet if w.len() < cfg.min_events => prev,
+                InitKind::FlowNet => match learned.map(|f| f(&w, t0, t1, &prev)) {
+                    Some(Ok(p)) => p,
+                    Some(Err(e)) => {
+                        init_note = Some(format!("flownet initialiser failed ({e}); previous frame used"));
+                        prev
+                    }
+                    None => {
+                        init_note = Some("no flownet initialiser given; previous frame used".into());
+                        prev
+                    }
+                },
+            };
+            let init_seconds = t_init.elapsed().as_secs_f64();
+            let annotation = seq.frames.iter().find(|f| (f.t_us - t1).abs() <= 500).map(|f| f.id);
+            let (params, fit, status) = if w.len() < cfg.min_events {
+                (init, None, format!("not fitted: {} events (< {})", w.len(), cfg.min_events))
+            } else {
+                let out1 = model.forward(&init);
+                if !out1.vertices.iter().any(|v| {
+                    let p = cam.pinhole_project(v);
+                    v[2] > 0.0 && p[0] >= 0.0 && p[1] >= 0.0 && p[0] < cam.width as f64 && p[1] < cam.height as f64
+                }) {
+                    return Err(TrackError::HandLeftImage { frame });
                 }
-                None => {
-                    init_note = Some("no flownet initialiser given; previous frame used".into());
-                    prev
+                let mut fcfg = cfg.fit.clone();
+                fcfg.uncertainty = cfg.uncertainty;
+                fcfg.prior_centre = cfg.fit.prior_centre.resolve(prediction.is_some());
+                let win = FitWindow::new(model, &cam, w, (t0, t1), &prev, &fcfg.objective);
+                let hook = hook_for(&FrameStart { frame, win: &win, annotation, init: &init });
+                let r = fit_window_with(&win, &init, &fcfg, hook).map_err(|e| TrackError::Solver { frame, message: e.to_string() })?;
+                (r.params, Some(r.clone()), r.termination.clone())
+            };
+            let status = match init_note {
+                Some(n) => format!("{status}; {n}"),
+                None => status,
+            };
+            let keypoints = model.forward(&params).keypoints(KeypointOrder::OpenPose);
+            let metrics = annotation.and_then(|id| gt_keypoints(model, seq, id)).and_then(|gt| {
+                let init_kp = model.forward(&init).keypoints(KeypointOrder::OpenPose);
+                let px = |k: &[[f64; 3]; 21]| -> Vec<[f64; 2]> { k.iter().map(|x| cam.pinhole_project(x)).collect() };
+                Some(FrameMetrics {
+                    mpjpe_mm: mpjpe_mm(&keypoints, &gt, 0, RootInMean::Include).ok()?,
+                    mpjpe20_mm: mpjpe_mm(&keypoints, &gt, 0, RootInMean::Exclude).ok()?,
+                    pa_mpjpe_mm: pa_mpjpe_mm(&keypoints, &gt).ok()?,
+                    mpjpe_2d_px: mpjpe_2d_px(&px(&keypoints), &px(&gt), 0).ok()?,
+                    init_mpjpe_mm: mpjpe_mm(&init_kp, &gt, 0, RootInMean::Include).ok()?,
+                })
+            });
+            let fast_2d = match (annotation.and_then(|id| seq.frames.iter().find(|f| f.id == id)), &seq.fast_camera) {
+                (Some(GtFrame { joints_2d: Some(gt), .. }), Some(fc)) => {
+                    let px: Vec<[f64; 2]> = keypoints.iter().map(|x| fc.pinhole_project(x)).collect();
+                    reference_2d_errors(&px, gt, 0, 9).ok().map(|(a, b)| [a, b])
                 }
-            },
-        };
-        let init_seconds = t_init.elapsed().as_secs_f64();
-        let annotation = seq.frames.iter().find(|f| (f.t_us - t1).abs() <= 500).map(|f| f.id);
-        let (params, fit, status) = if w.len() < cfg.min_events {
-            (init, None, format!("not fitted: {} events (< {})", w.len(), cfg.min_events))
-        } else {
-            let out1 = model.forward(&init);
-            if !out1.vertices.iter().any(|v| {
-                let p = cam.pinhole_project(v);
-                v[2] > 0.0 && p[0] >= 0.0 && p[1] >= 0.0 && p[0] < cam.width as f64 && p[1] < cam.height as f64
-            }) {
-                return Err(TrackError::HandLeftImage { frame });
-            }
-            let mut fcfg = cfg.fit.clone();
-            fcfg.uncertainty = cfg.uncertainty;
-            fcfg.prior_centre = cfg.fit.prior_centre.resolve(prediction.is_some());
-            let hook = hook_for(&FrameStart { frame, t0, t1, annotation, p0: &prev, init: &init });
-            let r = fit_window_with(model, &cam, &w, t0, t1, &prev, &init, &fcfg, hook)
-                .map_err(|e| TrackError::Solver { frame, message: e.to_string() })?;
-            (r.params, Some(r.clone()), r.termination.clone())
-        };
-        let status = match init_note {
-            Some(n) => format!("{status}; {n}"),
-            None => status,
-        };
-        let keypoints = model.forward(&params).keypoints(KeypointOrder::OpenPose);
-        let metrics = annotation.and_then(|id| gt_keypoints(model, seq, id)).and_then(|gt| {
-            let init_kp = model.forward(&init).keypoints(KeypointOrder::OpenPose);
-            let px = |k: &[[f64; 3]; 21]| -> Vec<[f64; 2]> { k.iter().map(|x| cam.pinhole_project(x)).collect() };
-            Some(FrameMetrics {
-                mpjpe_mm: mpjpe_mm(&keypoints, &gt, 0, RootInMean::Include).ok()?,
-                mpjpe20_mm: mpjpe_mm(&keypoints, &gt, 0, RootInMean::Exclude).ok()?,
-                pa_mpjpe_mm: pa_mpjpe_mm(&keypoints, &gt).ok()?,
-                mpjpe_2d_px: mpjpe_2d_px(&px(&keypoints), &px(&gt), 0).ok()?,
-                init_mpjpe_mm: mpjpe_mm(&init_kp, &gt, 0, RootInMean::Include).ok()?,
-            })
-        });
-        let fast_2d = match (annotation.and_then(|id| seq.frames.iter().find(|f| f.id == id)), &seq.fast_camera) {
-            (Some(GtFrame { joints_2d: Some(gt), .. }), Some(fc)) => {
-                let px: Vec<[f64; 2]> = keypoints.iter().map(|x| fc.pinhole_project(x)).collect();
-                reference_2d_errors(&px, gt, 0, 9).ok().map(|(a, b)| [a, b])
-            }
-            _ => None,
-        };
-        let result = FrameResult {
-            fast_2d,
-            frame,
-            t0,
-            t1,
-            annotation,
-            events: w.len(),
-            params: params.to_vec(),
-            keypoints: keypoints.to_vec(),
-            terms: fit.as_ref().map(|r| r.terms.clone()),
-            iterations: fit.as_ref().map_or(0, |r| r.iterations),
-            seconds: fit.as_ref().map_or(0.0, |r| r.seconds),
-            init_seconds,
-            status,
-            keypoint_std_mm: fit.as_ref().and_then(|r| r.uncertainty.as_ref().map(|u: &Uncertainty| u.keypoint_std_mm.clone())),
-            metrics,
-        };
-        on_frame(&result, fit.as_ref(), &prev, &init);
-        out.push(result);
-        prev2 = prev;
-        prev = params;
+                _ => None,
+            };
+            let result = FrameResult {
+                fast_2d,
+                frame,
+                t0,
+                t1,
+                annotation,
+                events: w.len(),
+                params: params.to_vec(),
+                keypoints: keypoints.to_vec(),
+                terms: fit.as_ref().map(|r| r.terms.clone()),
+                iterations: fit.as_ref().map_or(0, |r| r.iterations),
+                seconds: fit.as_ref().map_or(0.0, |r| r.seconds),
+                init_seconds,
+                status,
+                keypoint_std_mm: fit.as_ref().and_then(|r| r.uncertainty.as_ref().map(|u: &Uncertainty| u.keypoint_std_mm.clone())),
+                metrics,
+            };
+            on_frame(&result, fit.as_ref(), &prev, &init);
+            out.push(result);
+            prev2 = prev;
+            prev = params;
+        }
+        Ok(out)
     }
-    Ok(out)
 }
 
 #[cfg(test)]

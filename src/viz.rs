@@ -10,13 +10,13 @@ use std::path::Path;
 use hand_model::{HandModel, HandParams, KeypointOrder};
 
 use crate::camera::Camera;
-use crate::events::Window;
 use crate::flow::mesh::{MeshFlow, MeshFlowConfig};
 use crate::flow::FlowField;
 use crate::iwe::{normalised_times, warp_and_vote, Iwe};
 use crate::objective::cm::event_flow;
 use crate::objective::total::{ObjectiveConfig, Terms};
 use crate::preview::{flow_image, iwe_image};
+use crate::window::FitWindow;
 
 /// Where the log goes.
 #[derive(Debug, Clone, PartialEq)]
@@ -88,18 +88,8 @@ fn bone_parent(model: &HandModel, k: usize) -> Option<usize> {
 /// One window being fitted: what every iteration's log needs.
 #[derive(Debug, Clone, Copy)]
 pub struct FrameContext<'a> {
-    /// The hand model.
-    pub model: &'a HandModel,
-    /// The (undistorted) camera.
-    pub camera: &'a Camera,
-    /// The window's events.
-    pub events: Window<'a>,
-    /// Window start (µs).
-    pub t0: i64,
-    /// Window end (µs).
-    pub t1: i64,
-    /// φ₀.
-    pub p0: &'a HandParams,
+    /// The window (its events as the objective sees them, after the cap).
+    pub win: &'a FitWindow<'a>,
     /// Ground truth φ₁, when known.
     pub gt: Option<&'a HandParams>,
     /// The objective settings (flow samples).
@@ -112,6 +102,26 @@ pub struct FrameContext<'a> {
 #[derive(Debug, Clone)]
 pub struct Recorder {
     rec: rerun::RecordingStream,
+    /// Streaming to a viewer (`Target::Connect`): flushes wait at most [`CONNECT_TIMEOUT`].
+    remote: bool,
+}
+
+/// How long a connection to a viewer, or the final flush to it, may take.
+pub const CONNECT_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(3);
+
+/// Whether something accepts TCP connections at the host and port of a Rerun URL
+/// (`rerun+http://HOST:PORT/proxy`), tried for at most [`CONNECT_TIMEOUT`].
+fn viewer_listens(url: &str) -> Result<(), VizError> {
+    use std::net::ToSocketAddrs;
+    let rest = url.split_once("://").map_or(url, |(_, r)| r);
+    let authority = rest.split('/').next().unwrap_or(rest);
+    let addrs: Vec<_> = authority.to_socket_addrs().map_err(|e| VizError(format!("{url}: {e}")))?.collect();
+    for a in &addrs {
+        if std::net::TcpStream::connect_timeout(a, CONNECT_TIMEOUT).is_ok() {
+            return Ok(());
+        }
+    }
+    Err(VizError(format!("no Rerun viewer answers at {url} (start one with `rerun`, or log to a file with --rerun-save)")))
 }
 
 impl Recorder {
@@ -122,7 +132,10 @@ impl Recorder {
         let rec = match target {
             Target::Save(p) => b.save(p.clone()).map_err(err)?,
             Target::Spawn => b.spawn().map_err(err)?,
-            Target::Connect(url) => b.connect_grpc_opts(url.clone()).map_err(err)?,
+            Target::Connect(url) => {
+                viewer_listens(url)?;
+                b.connect_grpc_opts(url.clone()).map_err(err)?
+            }
         };
         rec.log_static(paths::WORLD, &rerun::ViewCoordinates::RDF()).map_err(err)?;
         rec.log_static(
@@ -137,7 +150,7 @@ impl Recorder {
         for name in ["total", "cm", "edge", "smooth"] {
             rec.log_static(format!("{}/{name}", paths::LOSS), &rerun::SeriesLines::new().with_names([name])).map_err(err)?;
         }
-        Ok(Self { rec })
+        Ok(Self { rec, remote: matches!(target, Target::Connect(_)) })
     }
 
     /// Opens an `.rrd` file.
@@ -148,13 +161,13 @@ impl Recorder {
     fn set_time(&self, ctx: &FrameContext<'_>, iteration: i64) {
         self.rec.set_time_sequence("frame", ctx.frame);
         self.rec.set_time_sequence("iteration", iteration);
-        self.rec.set_time_sequence("time_us", ctx.t1);
+        self.rec.set_time_sequence("time_us", ctx.win.t1);
     }
 
     /// The window's events (at iteration −1 of the frame).
     pub fn log_events(&self, ctx: &FrameContext<'_>) -> Result<(), VizError> {
         self.set_time(ctx, -1);
-        let w = &ctx.events;
+        let w = &ctx.win.events();
         let step = (w.len() / 20_000).max(1);
         let idx: Vec<usize> = (0..w.len()).step_by(step).collect();
         let pts: Vec<[f32; 2]> = idx.iter().map(|&i| [w.x[i] as f32, w.y[i] as f32]).collect();
@@ -162,7 +175,7 @@ impl Recorder {
             idx.iter().map(|&i| if w.p[i] { rerun::Color::from_rgb(230, 40, 40) } else { rerun::Color::from_rgb(40, 200, 40) }).collect();
         self.rec.log(paths::EVENTS, &rerun::Points2D::new(pts).with_colors(colors).with_radii([0.5f32])).map_err(err)?;
         if let Some(gt) = ctx.gt {
-            let out = ctx.model.forward(gt);
+            let out = ctx.win.model.forward(gt);
             self.log_keypoints(ctx, &out.keypoints(KeypointOrder::Native), paths::KEYPOINTS_2D_GT, paths::KEYPOINTS_GT, [255, 255, 255])?;
         }
         Ok(())
@@ -170,8 +183,8 @@ impl Recorder {
 
     fn log_keypoints(&self, ctx: &FrameContext<'_>, kp: &[[f64; 3]; 21], p2: &str, p3: &str, rgb: [u8; 3]) -> Result<(), VizError> {
         let color = rerun::Color::from_rgb(rgb[0], rgb[1], rgb[2]);
-        let px: Vec<[f32; 2]> = kp.iter().map(|x| ctx.camera.pinhole_project(x).map(|v| v as f32)).collect();
-        let bones: Vec<Vec<[f32; 2]>> = (0..21).filter_map(|k| bone_parent(ctx.model, k).map(|p| vec![px[p], px[k]])).collect();
+        let px: Vec<[f32; 2]> = kp.iter().map(|x| ctx.win.camera.pinhole_project(x).map(|v| v as f32)).collect();
+        let bones: Vec<Vec<[f32; 2]>> = (0..21).filter_map(|k| bone_parent(ctx.win.model, k).map(|p| vec![px[p], px[k]])).collect();
         self.rec.log(p2, &rerun::Points2D::new(px.clone()).with_colors([color]).with_radii([2.0f32])).map_err(err)?;
         self.rec.log(format!("{p2}/bones"), &rerun::LineStrips2D::new(bones).with_colors([color])).map_err(err)?;
         let p3d: Vec<[f32; 3]> = kp.iter().map(|x| x.map(|v| v as f32)).collect();
@@ -192,10 +205,10 @@ impl Recorder {
         images: Option<(&Iwe, &Iwe, &FlowField)>,
     ) -> Result<(), VizError> {
         self.set_time(ctx, iteration);
-        let out = ctx.model.forward(p1);
+        let out = ctx.win.model.forward(p1);
         let verts: Vec<[f32; 3]> = out.vertices.iter().map(|v| v.map(|x| x as f32)).collect();
         self.rec.log(paths::MESH, &rerun::Mesh3D::update_fields().with_vertex_positions(verts)).map_err(err)?;
-        let proj: Vec<[f32; 2]> = out.vertices.iter().map(|v| ctx.camera.pinhole_project(v).map(|x| x as f32)).collect();
+        let proj: Vec<[f32; 2]> = out.vertices.iter().map(|v| ctx.win.camera.pinhole_project(v).map(|x| x as f32)).collect();
         self.rec
             .log(
                 paths::MESH_2D,
@@ -211,7 +224,7 @@ impl Recorder {
             self.rec.log(format!("{}/{name}", paths::LOSS), &rerun::Scalars::single(v)).map_err(err)?;
         }
         if let Some(gt) = ctx.gt {
-            let (a, b) = (out.keypoints(KeypointOrder::Native), ctx.model.forward(gt).keypoints(KeypointOrder::Native));
+            let (a, b) = (out.keypoints(KeypointOrder::Native), ctx.win.model.forward(gt).keypoints(KeypointOrder::Native));
             if let Ok(m) = crate::metrics::mpjpe_mm(&a, &b, 0, crate::metrics::RootInMean::Exclude) {
                 self.rec.log(paths::MPJPE, &rerun::Scalars::single(m)).map_err(err)?;
             }
@@ -222,9 +235,9 @@ impl Recorder {
             Some(i) => i,
             None => {
                 let cfg = MeshFlowConfig { samples: ctx.objective.samples.clone(), space: ctx.objective.rotation_space };
-                let mf = MeshFlow::compute(ctx.model, ctx.camera, ctx.p0, p1, &cfg);
-                let w = &ctx.events;
-                let (tt, flow) = (normalised_times(w, ctx.t0, ctx.t1), event_flow(w, mf.field()));
+                let mf = MeshFlow::compute(ctx.win.model, &ctx.win.camera, &ctx.win.p0, p1, &cfg);
+                let w = &ctx.win.events();
+                let (tt, flow) = (normalised_times(w, ctx.win.t0, ctx.win.t1), event_flow(w, mf.field()));
                 let (wd, ht) = (mf.field().width, mf.field().height);
                 computed = (warp_and_vote(w, &tt, &flow, 1.0, wd, ht), warp_and_vote(w, &tt, &flow, 0.0, wd, ht), mf.into_field());
                 (&computed.0, &computed.1, &computed.2)
@@ -239,8 +252,47 @@ impl Recorder {
         Ok(())
     }
 
-    /// Writes everything out (call before exiting).
+    /// Logs the window's events and the fit's start (iteration 0), and returns the hook for
+    /// [`crate::solve::fit_window_with`] that logs each iterate as the solver makes it: its
+    /// mesh, keypoints, IWEs, flow and per-term losses. The hook owns copies of what it logs;
+    /// a failed log does not stop the fit ([`Recorder::flush`] reports the sink's errors).
+    pub fn iteration_hook(&self, ctx: &FrameContext<'_>, init: &HandParams) -> Result<crate::solve::IterationHook, VizError> {
+        use crate::objective::total::{objective_with_gradient_in, ObjectiveScratch};
+        let w = ctx.win;
+        let (model, camera, events, objective) = (w.model.clone(), w.camera, w.events().to_stream(), ctx.objective.clone());
+        let (t0, t1, p0, gt, frame) = (w.t0, w.t1, w.p0, ctx.gt.copied(), ctx.frame);
+        let rec = self.clone();
+        let mut sc = ObjectiveScratch::with_dense_flow();
+        let mut log = move |it: i64, p: &HandParams| -> Result<(), VizError> {
+            // The events are already capped: the window holds them as they are.
+            let win = FitWindow::new(&model, &camera, events.as_window(), (t0, t1), &p0, &objective);
+            let ctx = FrameContext { win: &win, gt: gt.as_ref(), objective: &objective, frame };
+            if it == 0 {
+                rec.log_events(&ctx)?;
+            }
+            let terms = objective_with_gradient_in(&mut sc, &win, p, &objective).0;
+            let corr: Vec<(usize, [f64; 2])> = sc.correspondences().iter().map(|c| (c.vertex, c.target)).collect();
+            rec.log_iterate(&ctx, it, p, &terms, &corr, sc.images())
+        };
+        log(0, init)?;
+        Ok(Box::new(move |it, x, _| {
+            if let Ok(p) = HandParams::try_from_slice(x) {
+                let _ = log(it as i64, &p);
+            }
+        }))
+    }
+
+    /// Writes everything out (call before exiting). To a viewer, waits at most
+    /// [`CONNECT_TIMEOUT`]; where the viewer has gone, the undelivered log is abandoned so that
+    /// the program can exit (Rerun's stream would otherwise wait for it when dropped).
     pub fn flush(&self) -> Result<(), VizError> {
-        self.rec.flush_blocking().map_err(err)
+        if !self.remote {
+            return self.rec.flush_blocking().map_err(err);
+        }
+        let r = self.rec.flush_with_timeout(CONNECT_TIMEOUT).map_err(err);
+        if r.is_err() {
+            std::mem::forget(self.rec.clone());
+        }
+        r
     }
 }

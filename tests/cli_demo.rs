@@ -1,4 +1,4 @@
-//! `evhandfit demo`, the README's main command, end to end (issue 5): it prints the MPJPE before
+//! `evhandfit demo`, the README's main command, end to end: it prints the MPJPE before
 //! and after the fits, lower after, and writes the IWE picture and a `.rrd` that Rerun's own
 //! decoder reads, with the fitted mesh and the `frame` and `iteration` timelines.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test scaffolding
@@ -39,4 +39,18 @@ fn the_demo_prints_mpjpe_before_and_after_and_writes_its_files() {
         }
     }
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn empty_requests_are_refused_with_the_flag_named() {
+    let mut cases = vec![(vec!["demo", "--frames", "0", "--no-rrd"], "--frames")];
+    if cfg!(feature = "flownet") {
+        cases.push((vec!["flownet", "eval", "--samples", "0"], "--samples"));
+    }
+    for (args, flag) in cases {
+        let o = Command::new(env!("CARGO_BIN_EXE_evhandfit")).args(&args).output().unwrap();
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        assert!(stderr.contains(flag), "{args:?}: the error does not name {flag}: {stderr}");
+    }
 }

@@ -35,7 +35,7 @@ fn fit_track_merge_and_refine_on_a_simulated_folder() {
     let (sa, sb) = (a.to_str().unwrap(), b.to_str().unwrap());
     // (With the events' dither, which the written config records. Six iterations: at four, the
     // self-scaled trust region's backward refine below moved these frames 13.67 -> 13.68
-    // mm, while on the six 2-s sequences of docs/PERFORMANCE.md its backward pass improves on
+    // mm, while on the six 2-s sequences of docs/RESULTS.md its backward pass improves on
     // the unscaled one's; at six it gives 10.56 mm.)
     let fast = ["--max-iters", "6", "--dither"];
 

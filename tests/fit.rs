@@ -1,4 +1,4 @@
-//! Fitting on simulated sequences (issue 5): from perturbed starts at the paper's smallest σ,
+//! Fitting on simulated sequences: from perturbed starts at the paper's smallest σ,
 //! the trust-region solver lowers the root-aligned MPJPE on ≥ 90 % of windows and never leaves
 //! the joint limits; Adam follows the paper's stopping rule.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test scaffolding
@@ -7,6 +7,7 @@ use evhandfit::metrics::{mpjpe_mm, RootInMean};
 use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
 use evhandfit::solve::problem::Bounds;
 use evhandfit::solve::{fit_window, perturb, FitConfig, SolverKind};
+use evhandfit::window::FitWindow;
 use hand_model::{HandModel, HandParams, JointLimits, KeypointOrder};
 
 fn mpjpe(model: &HandModel, a: &HandParams, b: &HandParams) -> f64 {
@@ -45,7 +46,9 @@ fn trust_region_lowers_mpjpe_on_at_least_90_percent_of_windows_inside_the_limits
                 let (t0, t1) = (66_667 + k * 66_667, 133_334 + k * 66_667);
                 let (p0, gt) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
                 let init = perturb(&gt, 0.16, 8840 + 10 * g as u64 + k as u64);
-                let r = fit_window(&model, &sc.camera, &sim.events.window(t0, t1), t0, t1, &p0, &init, &cfg).unwrap();
+                let r =
+                    fit_window(&FitWindow::new(&model, &sc.camera, sim.events.window(t0, t1), (t0, t1), &p0, &cfg.objective), &init, &cfg)
+                        .unwrap();
                 let bounds = Bounds::anatomical(&model, &init, cfg.trans_bound_m, cfg.shape_bound, cfg.fix_shape);
                 assert!(bounds.contains(&r.params.to_vec()), "{name}: the result left the bounds");
                 let mut full = r.params.pose;
@@ -97,7 +100,7 @@ fn adam_follows_the_papers_stopping_rule() {
     let init = perturb(&gt, 0.16, 1);
     let cfg = FitConfig { solver: SolverKind::Adam, ..FitConfig::default() };
     assert_eq!((cfg.adam_lr, cfg.max_iters, cfg.tol_cost), (0.005, 100, 8e-5));
-    let r = fit_window(&model, &sc.camera, &sim.events.window(t0, t1), t0, t1, &p0, &init, &cfg).unwrap();
+    let r = fit_window(&FitWindow::new(&model, &sc.camera, sim.events.window(t0, t1), (t0, t1), &p0, &cfg.objective), &init, &cfg).unwrap();
     let costs: Vec<f64> = std::iter::once(r.initial.total).chain(r.trace.iter().map(|e| e.cost)).collect();
     assert_eq!(r.trace.len() as u64, r.iterations);
     let changes: Vec<f64> = costs.windows(2).map(|w| (w[1] - w[0]).abs()).collect();
@@ -121,7 +124,7 @@ fn uncertainty_is_finite_zero_for_held_parameters_and_shrinks_with_events() {
     let all = sim.events.window(t0, t1).to_stream();
     let few = evhandfit::events::filters::subsample(&all, all.len() / 10, 1);
     let std_of = |ev: &evhandfit::events::EventStream| {
-        let r = fit_window(&model, &sc.camera, &ev.as_window(), t0, t1, &p0, &gt, &cfg).unwrap();
+        let r = fit_window(&FitWindow::new(&model, &sc.camera, ev.as_window(), (t0, t1), &p0, &cfg.objective), &gt, &cfg).unwrap();
         r.uncertainty.unwrap()
     };
     let (u_all, u_few) = (std_of(&all), std_of(&few));
@@ -144,7 +147,12 @@ fn a_fit_after_another_equals_a_fit_on_a_fresh_thread() {
     let fit = |k: i64| {
         let (t0, t1) = (66_667 * k, 66_667 * (k + 1));
         let (p0, gt) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
-        fit_window(&model, &sc.camera, &sim.events.window(t0, t1), t0, t1, &p0, &perturb(&gt, 0.16, 7 + k as u64), &cfg).unwrap()
+        fit_window(
+            &FitWindow::new(&model, &sc.camera, sim.events.window(t0, t1), (t0, t1), &p0, &cfg.objective),
+            &perturb(&gt, 0.16, 7 + k as u64),
+            &cfg,
+        )
+        .unwrap()
     };
     let fresh = std::thread::scope(|s| s.spawn(|| fit(3)).join().unwrap());
     let _ = fit(1);
@@ -171,7 +179,7 @@ fn the_prior_centre_between_phi0_and_the_start() {
     let w = sim.events.window(t0, t1);
     let fit = |centre: PriorCentre, weight: f64| {
         let cfg = FitConfig { max_iters: 6, prior_centre: centre, prior_start_weight: weight, ..FitConfig::default() };
-        fit_window(&model, &sc.camera, &w, t0, t1, &p0, &start, &cfg)
+        fit_window(&FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg.objective), &start, &cfg)
     };
     let at_phi0 = fit(PriorCentre::Phi0, 0.5).unwrap();
     let weight0 = fit(PriorCentre::Start, 0.0).unwrap();

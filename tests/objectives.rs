@@ -7,6 +7,7 @@ use evhandfit::iwe::{normalised_times, warp_and_vote};
 use evhandfit::objective::cm::{cm_from_field, event_flow};
 use evhandfit::objective::edge::{correspondences, edge_loss_with_gradient, EdgeConfig};
 use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
+use evhandfit::window::FitWindow;
 use hand_model::testing::XorShift;
 use hand_model::{builtin, HandParams};
 use rand_distr::{Distribution, StandardNormal};
@@ -142,8 +143,8 @@ fn the_reversed_window_with_its_ends_swapped_gives_the_same_objective() {
         let rev = evhandfit::events::reversed(&w, t0, t1);
         let p0 = motion.params_at(t0 as f64 * 1e-6);
         let p1 = evhandfit::solve::perturb(&motion.params_at(t1 as f64 * 1e-6), 0.05, k as u64);
-        let (a, ga0, ga1) = objective_with_gradient(&model, &cfg.camera, &w, t0, t1, &p0, &p1, &two);
-        let (b, gb0, gb1) = objective_with_gradient(&model, &cfg.camera, &rev.as_window(), t0, t1, &p1, &p0, &two);
+        let (a, ga0, ga1) = objective_with_gradient(&FitWindow::new(&model, &cfg.camera, w, (t0, t1), &p0, &two), &p1, &two);
+        let (b, gb0, gb1) = objective_with_gradient(&FitWindow::new(&model, &cfg.camera, rev.as_window(), (t0, t1), &p1, &two), &p0, &two);
         assert!(a.cm.abs() > 0.0 && w.len() > 500 && w.len() < two.event_cap, "window {k}: {} events", w.len());
         let close = |x: f64, y: f64, scale: f64| (x - y).abs() <= 1e-9 * scale;
         assert!(close(a.cm, b.cm, a.cm.abs()) && close(a.total, b.total, a.total.abs()), "window {k}: {a:?} vs {b:?}");
@@ -152,8 +153,8 @@ fn the_reversed_window_with_its_ends_swapped_gives_the_same_objective() {
         for i in 0..ga0.len() {
             assert!(close(ga0[i], gb1[i], norm) && close(ga1[i], gb0[i], norm), "window {k}, parameter {i}");
         }
-        let a = objective_with_gradient(&model, &cfg.camera, &w, t0, t1, &p0, &p1, &four).0.cm;
-        let b = objective_with_gradient(&model, &cfg.camera, &rev.as_window(), t0, t1, &p1, &p0, &four).0.cm;
+        let a = objective_with_gradient(&FitWindow::new(&model, &cfg.camera, w, (t0, t1), &p0, &four), &p1, &four).0.cm;
+        let b = objective_with_gradient(&FitWindow::new(&model, &cfg.camera, rev.as_window(), (t0, t1), &p1, &four), &p0, &four).0.cm;
         worst = worst.max((a - b).abs() / a.abs());
         checked += 1;
     }

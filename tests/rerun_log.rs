@@ -1,5 +1,5 @@
 //! The `.rrd` a fit writes decodes with Rerun's own decoder and holds the entities and
-//! timelines `docs/RERUN.md` documents (issue 5).
+//! timelines `docs/RERUN.md` documents.
 #![cfg(feature = "viz")]
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test scaffolding
 
@@ -7,6 +7,7 @@ use evhandfit::objective::total::{objective_with_gradient_in, ObjectiveScratch};
 use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
 use evhandfit::solve::{fit_window, perturb, FitConfig};
 use evhandfit::viz::{paths, FrameContext, Recorder};
+use evhandfit::window::FitWindow;
 
 #[path = "common/rrd.rs"]
 mod rrd;
@@ -22,28 +23,19 @@ fn a_fit_log_decodes_with_the_documented_entities_and_timelines() {
     let init = perturb(&gt, 0.16, 3);
     let w = sim.events.window(t0, t1);
     let cfg = FitConfig { max_iters: 3, ..FitConfig::default() };
-    let r = fit_window(&model, &sc.camera, &w, t0, t1, &p0, &init, &cfg).unwrap();
+    let win = FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg.objective);
+    let r = fit_window(&win, &init, &cfg).unwrap();
     let path = std::env::temp_dir().join(format!("evhandfit_{}.rrd", std::process::id()));
     {
         let rec = Recorder::save(&path, &model, &sc.camera).unwrap();
-        let ctx = FrameContext {
-            model: &model,
-            camera: &sc.camera,
-            events: w,
-            t0,
-            t1,
-            p0: &p0,
-            gt: Some(&gt),
-            objective: &cfg.objective,
-            frame: 1,
-        };
+        let ctx = FrameContext { win: &win, gt: Some(&gt), objective: &cfg.objective, frame: 1 };
         rec.log_events(&ctx).unwrap();
         let mut scratch = ObjectiveScratch::with_dense_flow();
         rec.log_iterate(&ctx, 0, &init, &r.initial, &[(10, [100.0, 100.0])], None).unwrap();
         for e in &r.trace {
             let p = hand_model::HandParams::try_from_slice(&e.params).unwrap();
             // Images from an objective evaluation at the iterate (as the CLI logs them).
-            let terms = objective_with_gradient_in(&mut scratch, &model, &sc.camera, &w, t0, t1, &p0, &p, &cfg.objective).0;
+            let terms = objective_with_gradient_in(&mut scratch, &win, &p, &cfg.objective).0;
             assert!(scratch.images().is_some());
             rec.log_iterate(&ctx, e.iter as i64, &p, &terms, &[], scratch.images()).unwrap();
         }
@@ -77,4 +69,30 @@ fn a_fit_log_decodes_with_the_documented_entities_and_timelines() {
     for t in ["frame", "iteration", "time_us"] {
         assert!(timelines.contains(t), "missing timeline {t}; found {timelines:?}");
     }
+}
+
+/// `--rerun-connect` to an address where no viewer listens warns within seconds and the fit
+/// still runs to its end (a viewer's absence is not an error, and nothing waits for it).
+#[test]
+fn a_viewer_that_does_not_answer_is_a_warning_and_the_command_finishes() {
+    let start = std::time::Instant::now();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_evhandfit"))
+        .args(["fit", "--sequence", "data/sample_grab", "--frame", "5", "--max-iters", "2"])
+        .args(["--rerun-connect", "rerun+http://127.0.0.1:9/proxy"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    while child.try_wait().unwrap().is_none() {
+        if start.elapsed() > std::time::Duration::from_secs(30) {
+            child.kill().ok();
+            panic!("still running after 30 s");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("no Rerun viewer answers"), "{stderr}");
+    assert!(String::from_utf8_lossy(&out.stdout).contains("iterations"), "the fit did not run");
 }

@@ -1,4 +1,4 @@
-//! The window of the track bench (`benches/track.rs`) and of `examples/track_window.rs`: a
+//! The window of the track bench (`benches/track.rs`): a
 //! simulated grab at 0.45 m (half speed), 133.3–200 ms, fitted from the ground truth perturbed
 //! at σ = 0.16 with φ₀ = the previous frame's ground truth; solvers named as the bench's
 //! arguments (`trust-region-fast`: the trust region with `tr_min_radius` 0.05;

@@ -14,7 +14,7 @@
 //! Per block the data are, each a lane: v_template `[3]`, shapedirs `[3][10]`, the LBS weights
 //! of the pattern's joints `[n_w]`, and the corrective blocks `[n_b][3][9]`.
 
-use crate::model::{NUM_BETAS, NUM_JOINTS, NUM_POSE_FEATURES};
+use crate::dims::{NUM_BETAS, NUM_JOINTS, NUM_POSE_FEATURES};
 
 /// Vertices per block.
 pub(crate) const LANES: usize = 4;

@@ -6,17 +6,12 @@
 //! differ in rounding only (FMA rounds once), ~1e-16 relative; each is deterministic.
 
 use crate::blocks::{Blocks, Lane, Pattern, LANES};
+use crate::dims::{NUM_BETAS, NUM_JOINTS};
 use crate::forward::Flat;
-use crate::model::{NUM_BETAS, NUM_JOINTS};
 use crate::params::{BETAS, GLOBAL_ORIENT, NUM_PARAMS};
 use crate::vjp::{sums_blocks, Sums};
 
-/// Whether the AVX2 + FMA build can run here (the detection result is cached by std).
-#[cfg(target_arch = "x86_64")]
-#[inline]
-fn has_avx2_fma() -> bool {
-    std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-}
+use crate::cpu::has_avx2_fma;
 
 /// Vertices (+ trans) of every chunk, forward only, and each chunk's v_p (`rest`, one entry
 /// per chunk) for [`crate::HandModel::vertex_vjp_at`].

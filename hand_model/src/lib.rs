@@ -18,6 +18,8 @@
 
 mod blocks;
 pub mod builtin;
+pub mod cpu;
+mod dims;
 pub mod error;
 pub mod forward;
 pub mod io;

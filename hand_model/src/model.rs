@@ -12,14 +12,7 @@ use crate::blocks::{self, Blocks};
 use crate::error::ModelError;
 use crate::io::{ArrayData, RawArray, RawModel};
 
-/// Joints of the kinematic tree (MANO native order).
-pub const NUM_JOINTS: usize = 16;
-/// Shape coefficients β.
-pub const NUM_BETAS: usize = 10;
-/// Articulation parameters (15 joints × axis-angle).
-pub const NUM_POSE: usize = 45;
-/// Pose-corrective features: (R_j − I) for joints 1..15, 9 each.
-pub const NUM_POSE_FEATURES: usize = 135;
+pub use crate::dims::{NUM_BETAS, NUM_JOINTS, NUM_POSE, NUM_POSE_FEATURES};
 /// MANO's parents (`kintree_table[0]`, root = none): 0 wrist, 1–3 index, 4–6 middle,
 /// 7–9 pinky, 10–12 ring, 13–15 thumb.
 pub const MANO_PARENTS: [Option<usize>; NUM_JOINTS] = [

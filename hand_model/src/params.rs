@@ -1,5 +1,5 @@
 //! `HandParams`: one frame's hand parameters, and the flat 61-vector layout
-//! `φ = [trans 3, global_orient 3, pose 45, betas 10]` (DESIGN.md). `pose` follows the model's
+//! `φ = [trans 3, global_orient 3, pose 45, betas 10]` (docs/ARCHITECTURE.md). `pose` follows the model's
 //! convention: offsets from `hands_mean` unless the model says `flat_hand_mean`.
 
 use crate::error::ModelError;

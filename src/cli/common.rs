@@ -37,8 +37,8 @@ pub struct SolveArgs {
     /// 0.001, 0.05 for about half the iterations at some accuracy).
     #[arg(long)]
     pub tr_min_radius: Option<f64>,
-    /// The trust region without the self-scaling of its curvature estimate (the fits of stop
-    /// 21 and before; docs/PERFORMANCE.md, "Self-scaled curvature").
+    /// The trust region without the self-scaling of its curvature estimate (plain BFGS updates;
+    /// docs/PERFORMANCE.md, "Fitting").
     #[arg(long)]
     pub tr_no_self_scaling: bool,
     /// λ_CM.
@@ -64,7 +64,7 @@ pub struct SolveArgs {
     pub samples: Option<Vec<f64>>,
     /// The CM term's IWE grid in pixels per cell side (default 1, the pixel grid): `3` votes the
     /// warped events into 3 × 3-pixel cells, which fits capped windows of fast motion better
-    /// (docs/PERFORMANCE.md, "A coarser IWE grid").
+    /// (docs/PERFORMANCE.md, "Fitting").
     #[arg(long)]
     pub iwe_scale: Option<usize>,
     /// Warp each event from a seeded position within its pixel (sub-pixel dither): lets fits
@@ -225,12 +225,7 @@ pub fn learned_init<'a>(
     cam: &'a evhandfit::camera::Camera,
     cfg: &TrackConfig,
 ) -> Result<Box<evhandfit::track::LearnedInit<'a>>> {
-    let net = load_flownet(weights)?;
-    let flow_cfg = cfg.fit.objective.flow_config();
-    let init_cfg = cfg.flownet.clone();
-    Ok(Box::new(move |w, t0, t1, p0| {
-        net.initialise(model, cam, w, t0, t1, p0, &flow_cfg, &init_cfg).map(|r| r.params).map_err(|e| e.to_string())
-    }))
+    Ok(load_flownet(weights)?.into_initialiser(model, cam, cfg))
 }
 
 /// Without the `flownet` feature there is no learned initialiser.

@@ -16,10 +16,11 @@ use evhandfit::iwe::{normalised_times, warp_and_vote};
 use evhandfit::metrics::{mpjpe_mm, RootInMean};
 use evhandfit::objective::cm::event_flow;
 use evhandfit::objective::total::ObjectiveConfig;
-use evhandfit::preview::{iwe_image, render_mesh, RgbImage, View};
+use evhandfit::preview::{iwe_image, RgbImage};
 use evhandfit::sim::{simulate, Gesture, Motion, SimConfig};
 use evhandfit::solve::{fit_window_with, perturb, FitConfig};
-use hand_model::{builtin, HandJacobian, HandModel, HandOutput, HandParams, KeypointOrder, NUM_POSE};
+use evhandfit::window::FitWindow;
+use hand_model::{builtin, HandJacobian, HandModel, HandOutput, HandParams, KeypointOrder};
 use nalgebra::Vector3;
 
 use super::common::VizArgs;
@@ -56,69 +57,10 @@ pub struct DemoArgs {
     pub fast: bool,
 }
 
-/// Named demo poses as full (not offset) axis-angle poses, MANO joint order 1..15.
-pub fn demo_poses() -> Vec<(&'static str, [f64; NUM_POSE])> {
-    let finger_joints = [[1, 2, 3], [4, 5, 6], [7, 8, 9], [10, 11, 12]];
-    // finger_joints is in chain order (index, middle, pinky, ring), as the axes are.
-    let axes = builtin::finger_flexion_axes();
-    let flex = |amount: [f64; 3], fingers: &[usize]| {
-        let mut p = [0.0; NUM_POSE];
-        for &f in fingers {
-            for (k, &j) in finger_joints[f].iter().enumerate() {
-                for a in 0..3 {
-                    p[3 * (j - 1) + a] = amount[k] * axes[f][a];
-                }
-            }
-        }
-        p
-    };
-    let mut fist = flex([1.45, 1.7, 1.0], &[0, 1, 2, 3]);
-    // Thumb folded over the fingers: about its flexion axis ≈ (0.77, 0, 0.64).
-    for (j, t) in [(13, 0.35), (14, 0.6), (15, 0.7)] {
-        for (a, x) in [0.769, 0.0, 0.639].iter().enumerate() {
-            fist[3 * (j - 1) + a] = t * x;
-        }
-    }
-    let mut point = fist;
-    point[..9].copy_from_slice(&[0.0; 9]);
-    let mut spread = [0.0; NUM_POSE];
-    // Abduction about the palm normal (y): index towards +z, ring and pinky towards −z.
-    for (f, a) in [(0usize, 0.3), (2, -0.45), (3, -0.22)] {
-        spread[3 * (finger_joints[f][0] - 1) + 1] = a;
-    }
-    let mut relaxed = [0.0; NUM_POSE];
-    if let Ok(m) = builtin::load() {
-        relaxed = m.hands_mean;
-    }
-    vec![("flat", [0.0; NUM_POSE]), ("relaxed (mean)", relaxed), ("spread", spread), ("point", point), ("fist", fist)]
-}
-
-/// Views per picture row.
-const VIEWS: usize = 3;
-
-/// Dorsal, palmar and side views of the posed hand, side by side.
-pub fn render_views(model: &HandModel, p: &HandParams, size: usize) -> Result<RgbImage> {
-    let out = model.forward(p);
-    let mut img = RgbImage::new(VIEWS * size, size, [255, 255, 255]);
-    // Dorsal (from +y, fingers up), palmar (from −y) and thumb-side (from +z) views.
-    let views = [(Vector3::y(), -Vector3::x()), (-Vector3::y(), -Vector3::x()), (Vector3::new(0.3, -0.35, 1.0), -Vector3::x())];
-    for (i, (from, up)) in views.iter().enumerate() {
-        let view = View::framing(&out.vertices, *from, *up, size);
-        let tile = render_mesh(&out.vertices, &model.faces, &view, size, size)?;
-        img.blit(&tile, i * size, 0);
-    }
-    Ok(img)
-}
-
-fn full_to_offsets(model: &HandModel, full: &[f64; NUM_POSE]) -> HandParams {
-    let mut p = HandParams::zeros();
-    for i in 0..NUM_POSE {
-        p.pose[i] = full[i] - if model.flat_hand_mean { 0.0 } else { model.hands_mean[i] };
-    }
-    p
-}
-
 pub fn run(a: &DemoArgs) -> Result<()> {
+    if a.frames == 0 {
+        anyhow::bail!("--frames must be at least 1");
+    }
     let model = builtin::load().context("loading the built-in hand")?;
     if let Some(p) = &a.poses {
         poses(&model, p, a.size)?;
@@ -158,25 +100,16 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     );
     let (mut before, mut after, mut hold, mut better, mut ms) = (0.0, 0.0, 0.0, 0, vec![]);
     // (rank, window, (t0, t1), [φ₀, start, fit, ground truth]) of the window to draw.
-    let mut best: Option<((bool, f64), usize, (i64, i64), [HandParams; 4])> = None;
+    type Drawn = ((bool, f64), usize, (i64, i64), [HandParams; 4]);
+    let mut best: Option<Drawn> = None;
     for k in 1..=a.frames {
         let (t0, t1) = (((k - 1) as f64 * 1e6 / 15.0).round() as i64, (k as f64 * 1e6 / 15.0).round() as i64);
         let (p0, gt) = (motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6));
         let init = perturb(&gt, a.sigma, 8840 + a.seed * 100 + k as u64);
         let w = sim.events.window(t0, t1);
-        let hook = logger.begin_frame(&FrameLog {
-            model: &model,
-            camera: &sc.camera,
-            events: w,
-            t0,
-            t1,
-            p0: &p0,
-            gt: Some(&gt),
-            objective: &cfg.objective,
-            frame: k as i64,
-            init: &init,
-        })?;
-        let r = fit_window_with(&model, &sc.camera, &w, t0, t1, &p0, &init, &cfg, hook).map_err(|e| anyhow::anyhow!("window {k}: {e}"))?;
+        let win = FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg.objective);
+        let hook = logger.begin_frame(&FrameLog { win: &win, gt: Some(&gt), objective: &cfg.objective, frame: k as i64, init: &init })?;
+        let r = fit_window_with(&win, &init, &cfg, hook).map_err(|e| anyhow::anyhow!("window {k}: {e}"))?;
         let (b, af) =
             (mpjpe_mm(&kp(&init), &kp(&gt), 0, RootInMean::Exclude)?, mpjpe_mm(&kp(&r.params), &kp(&gt), 0, RootInMean::Exclude)?);
         let h = mpjpe_mm(&kp(&p0), &kp(&gt), 0, RootInMean::Exclude)?;
@@ -261,11 +194,11 @@ fn iwe_picture(
 /// The built-in hand in five poses, with forward + Jacobian timings.
 fn poses(model: &HandModel, path: &std::path::Path, size: usize) -> Result<()> {
     println!("built-in hand: {} vertices, {} faces, fingertips {:?}", model.n_vertices, model.faces.len(), model.fingertip_ids);
-    let poses = demo_poses();
-    let mut sheet = RgbImage::new(VIEWS * size, size * poses.len(), [255, 255, 255]);
+    let poses = evhandfit::preview::demo_poses();
+    let mut sheet = RgbImage::new(evhandfit::preview::VIEWS * size, size * poses.len(), [255, 255, 255]);
     let (mut out, mut jac) = (HandOutput::default(), HandJacobian::default());
     for (row, (name, full)) in poses.iter().enumerate() {
-        let p = full_to_offsets(model, full);
+        let p = evhandfit::preview::pose_offsets(model, full);
         let reps = 200;
         let t = Instant::now();
         for _ in 0..reps {
@@ -275,7 +208,7 @@ fn poses(model: &HandModel, path: &std::path::Path, size: usize) -> Result<()> {
         let kp = out.keypoints(KeypointOrder::OpenPose);
         let span = (Vector3::from(kp[12]) - Vector3::from(kp[0])).norm() * 1000.0;
         println!("{name:>15}: wrist→middle tip {span:6.1} mm, forward + 61-column Jacobian {us:7.1} µs");
-        let tile = render_views(model, &p, size)?;
+        let tile = evhandfit::preview::render_views(model, &p, size)?;
         sheet.blit(&tile, 0, row * size);
     }
     sheet.write_png(path)?;

@@ -10,6 +10,7 @@ use clap::Args;
 use evhandfit::dataset::Sequence;
 use evhandfit::metrics::{mpjpe_mm, RootInMean};
 use evhandfit::solve::{fit_window_with, perturb};
+use evhandfit::window::FitWindow;
 use hand_model::{HandParams, KeypointOrder};
 
 use super::common::{check_not_input, write_atomic, SolveArgs, VizArgs};
@@ -91,19 +92,10 @@ pub fn run(a: &FitArgs) -> Result<()> {
     let mut fcfg = cfg.fit.clone();
     fcfg.uncertainty = cfg.uncertainty;
     let logger = Logger::open(&a.viz, &model, &seq.camera)?;
-    let hook = logger.begin_frame(&FrameLog {
-        model: &model,
-        camera: &seq.camera,
-        events: w,
-        t0: f0.t_us,
-        t1: f1.t_us,
-        p0: &p0,
-        gt: gt.as_ref(),
-        objective: &fcfg.objective,
-        frame: a.frame as i64,
-        init: &init,
-    })?;
-    let r = fit_window_with(&model, &seq.camera, &w, f0.t_us, f1.t_us, &p0, &init, &fcfg, hook).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let win = FitWindow::new(&model, &seq.camera, w, (f0.t_us, f1.t_us), &p0, &fcfg.objective);
+    let hook =
+        logger.begin_frame(&FrameLog { win: &win, gt: gt.as_ref(), objective: &fcfg.objective, frame: a.frame as i64, init: &init })?;
+    let r = fit_window_with(&win, &init, &fcfg, hook).map_err(|e| anyhow::anyhow!("{e}"))?;
     logger.flush()?;
     let gt_kp = f1.joints.or_else(|| gt.map(|g| model.forward(&g).keypoints(KeypointOrder::OpenPose)));
     let m = |p: &HandParams| {

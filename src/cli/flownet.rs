@@ -132,6 +132,9 @@ struct Checkpoint {
 }
 
 fn train(a: &TrainArgs) -> Result<()> {
+    if a.train_samples == 0 || a.steps == 0 || a.batch == 0 || a.eval_samples == 0 {
+        bail!("--train-samples, --steps, --batch and --eval-samples must be at least 1");
+    }
     if !a.size.is_multiple_of(4) || a.size < 8 {
         bail!("--size {} must be a multiple of 4 and at least 8", a.size);
     }
@@ -235,6 +238,9 @@ fn train(a: &TrainArgs) -> Result<()> {
 }
 
 fn eval(a: &EvalArgs) -> Result<()> {
+    if a.samples == 0 {
+        bail!("--samples must be at least 1");
+    }
     let path = a.weights.clone().unwrap_or_else(|| PathBuf::from(SHIPPED_WEIGHTS));
     let net = load_net(&path)?;
     let model = hand_model::builtin::load()?;

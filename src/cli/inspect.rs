@@ -11,6 +11,7 @@ use evhandfit::iwe::{normalised_times, warp_and_vote};
 use evhandfit::objective::cm::event_flow;
 use evhandfit::objective::total::{objective_with_gradient, ObjectiveConfig};
 use evhandfit::preview::{flow_image, iwe_image};
+use evhandfit::window::FitWindow;
 use hand_model::io::{ArrayData, RawArray};
 use hand_model::{builtin, HandParams};
 
@@ -122,7 +123,7 @@ pub fn run(cmd: InspectCommand) -> Result<()> {
             ("unwarped", vec![2, h, w], raw.data.clone()),
         ],
     )?;
-    let (terms, _, _) = objective_with_gradient(&model, &cam, &win, t0, t1, &p0, &p1, &cfg);
+    let (terms, _, _) = objective_with_gradient(&FitWindow::new(&model, &cam, win, (t0, t1), &p0, &cfg), &p1, &cfg);
     let unwarped_var = evhandfit::iwe::focus_with_gradient(&raw, cfg.focus).0;
     let json = serde_json::json!({ "sequence": a.sequence, "frames": [a.frame - 1, a.frame], "t_us": [t0, t1], "events": win.len(), "preset": a.preset, "terms": terms, "focus_unwarped": unwarped_var });
     std::fs::write(a.out.join("terms.json"), serde_json::to_string_pretty(&json)?)?;

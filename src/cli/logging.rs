@@ -3,9 +3,9 @@
 
 use anyhow::Result;
 use evhandfit::camera::Camera;
-use evhandfit::events::Window;
 use evhandfit::objective::total::ObjectiveConfig;
 use evhandfit::solve::IterationHook;
+use evhandfit::window::FitWindow;
 use hand_model::{HandModel, HandParams};
 
 use super::common::VizArgs;
@@ -13,12 +13,7 @@ use super::common::VizArgs;
 /// One window being fitted, as the log needs it.
 #[cfg_attr(not(feature = "viz"), allow(dead_code))] // read only by the Rerun logger
 pub struct FrameLog<'a> {
-    pub model: &'a HandModel,
-    pub camera: &'a Camera,
-    pub events: Window<'a>,
-    pub t0: i64,
-    pub t1: i64,
-    pub p0: &'a HandParams,
+    pub win: &'a FitWindow<'a>,
     pub gt: Option<&'a HandParams>,
     pub objective: &'a ObjectiveConfig,
     pub frame: i64,
@@ -29,6 +24,9 @@ pub struct FrameLog<'a> {
 pub struct Logger {
     #[cfg(feature = "viz")]
     rec: Option<evhandfit::viz::Recorder>,
+    /// Logging to a viewer (`--rerun-connect`): its failures are warnings.
+    #[cfg(feature = "viz")]
+    remote: bool,
 }
 
 impl Logger {
@@ -45,10 +43,15 @@ impl Logger {
                 _ => anyhow::bail!("give one of --rerun-save, --rerun-spawn, --rerun-connect"),
             };
             let rec = match target {
+                // A viewer that does not answer is a warning: the command runs without the log.
+                Some(t @ Target::Connect(_)) => {
+                    Recorder::new(&t, model, cam).map_err(|e| eprintln!("warning: {e}; continuing without the Rerun log")).ok()
+                }
                 Some(t) => Some(Recorder::new(&t, model, cam)?),
                 None => None,
             };
-            Ok(Self { rec })
+            let remote = v.rerun_connect.is_some();
+            Ok(Self { rec, remote })
         }
         #[cfg(not(feature = "viz"))]
         {
@@ -73,42 +76,8 @@ impl Logger {
     pub fn begin_frame(&self, f: &FrameLog<'_>) -> Result<Option<IterationHook>> {
         #[cfg(feature = "viz")]
         if let Some(rec) = &self.rec {
-            use evhandfit::objective::total::{objective_with_gradient_in, ObjectiveScratch};
-            use evhandfit::viz::FrameContext;
-            // The hook outlives this call: it owns copies of what it logs.
-            let (model, camera, events, objective) = (f.model.clone(), *f.camera, f.events.to_stream(), f.objective.clone());
-            let (t0, t1, p0, gt, frame, init) = (f.t0, f.t1, *f.p0, f.gt.copied(), f.frame, *f.init);
-            let rec = rec.clone();
-            let mut sc = ObjectiveScratch::with_dense_flow();
-            let mut log = move |it: i64, p: &HandParams| -> Result<()> {
-                let w = events.as_window();
-                let ctx = FrameContext {
-                    model: &model,
-                    camera: &camera,
-                    events: w,
-                    t0,
-                    t1,
-                    p0: &p0,
-                    gt: gt.as_ref(),
-                    objective: &objective,
-                    frame,
-                };
-                if it == 0 {
-                    rec.log_events(&ctx)?;
-                }
-                let terms = objective_with_gradient_in(&mut sc, &model, &camera, &w, t0, t1, &p0, p, &objective).0;
-                let corr: Vec<(usize, [f64; 2])> = sc.correspondences().iter().map(|c| (c.vertex, c.target)).collect();
-                rec.log_iterate(&ctx, it, p, &terms, &corr, sc.images())?;
-                Ok(())
-            };
-            log(0, &init)?;
-            let hook: IterationHook = Box::new(move |it, x, _| {
-                if let Ok(p) = HandParams::try_from_slice(x) {
-                    // A failed log must not stop the fit; the flush at the end reports sink errors.
-                    let _ = log(it as i64, &p);
-                }
-            });
-            return Ok(Some(hook));
+            let ctx = evhandfit::viz::FrameContext { win: f.win, gt: f.gt, objective: f.objective, frame: f.frame };
+            return Ok(Some(rec.iteration_hook(&ctx, f.init)?));
         }
         #[cfg(not(feature = "viz"))]
         let _ = f;
@@ -119,7 +88,13 @@ impl Logger {
     pub fn flush(&self) -> Result<()> {
         #[cfg(feature = "viz")]
         if let Some(rec) = &self.rec {
-            rec.flush()?;
+            if let Err(e) = rec.flush() {
+                if self.remote {
+                    eprintln!("warning: {e}: the viewer did not take the whole log");
+                } else {
+                    return Err(e.into());
+                }
+            }
         }
         Ok(())
     }

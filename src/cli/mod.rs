@@ -49,7 +49,7 @@ enum Command {
     /// Event files: info, convert.
     #[command(subcommand)]
     Events(events::EventsCommand),
-    /// The paper's fitting studies (in progress: `noise`).
+    /// The paper's fitting studies: the σ-noise ablation, the loss ablation, the flow representations
     #[command(subcommand)]
     Study(study::StudyCommand),
     /// The learned FlowNet: train on simulated windows, evaluate on a held-out set.

@@ -313,7 +313,7 @@ fn render(a: &RenderArgs) -> Result<()> {
         Some(f) => ParamsFile::read(f)?.to_params(&model)?,
         None => HandParams::zeros(),
     };
-    let img = super::demo::render_views(&model, &p, a.size)?;
+    let img = evhandfit::preview::render_views(&model, &p, a.size)?;
     img.write_png(&a.out)?;
     println!("wrote {}", a.out.display());
     Ok(())

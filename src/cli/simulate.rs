@@ -50,6 +50,16 @@ pub struct SimulateArgs {
     /// Also write a PNG of a few windows (rendered hand | ECI of its events).
     #[arg(long)]
     pub preview: Option<PathBuf>,
+    /// Also write `OUT/predictions.json`: stand-in predictions for `refine` and `track --init
+    /// external`, each annotated frame's ground truth perturbed by the paper's noise at this σ.
+    #[arg(long)]
+    pub predictions_sigma: Option<f64>,
+    /// Seed of those predictions' noise.
+    #[arg(long, default_value_t = 1)]
+    pub predictions_seed: u64,
+    /// Correlation of those predictions' errors from frame to frame (0: independent).
+    #[arg(long, default_value_t = 0.0)]
+    pub predictions_rho: f64,
 }
 
 pub fn run(a: &SimulateArgs) -> Result<()> {
@@ -83,6 +93,15 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         a.seconds / wall,
         events.display()
     );
+    if let Some(sigma) = a.predictions_sigma {
+        anyhow::ensure!(sigma >= 0.0 && (0.0..1.0).contains(&a.predictions_rho), "--predictions-sigma ≥ 0 and 0 ≤ --predictions-rho < 1");
+        let seq = evhandfit::dataset::Sequence::load(&a.out).context("reading the folder back")?;
+        let preds = evhandfit::predictions::perturbed_ground_truth(&seq, sigma, a.predictions_seed, a.predictions_rho)?;
+        let path = a.out.join("predictions.json");
+        std::fs::write(&path, evhandfit::predictions::encode(&preds, evhandfit::predictions::Format::Json)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        eprintln!("{} predictions (σ = {sigma}, seed {}) → {}", preds.len(), a.predictions_seed, path.display());
+    }
     if let Some(png) = &a.preview {
         preview(&model, &motion, &cfg, &sim, a.seconds)?.write_png(png).context("writing the preview")?;
         eprintln!("preview → {}", png.display());

@@ -85,7 +85,7 @@ pub struct NoiseArgs {
     /// Our rows' trust-region smallest radius (default 0.001; 0.05: about half the iterations).
     #[arg(long)]
     pub tr_min_radius: Option<f64>,
-    /// Our rows' trust region without the self-scaling of its curvature estimate (stop 21's).
+    /// Our rows' trust region without the self-scaling of its curvature estimate (plain BFGS updates).
     #[arg(long)]
     pub tr_no_self_scaling: bool,
     /// Our rows' event cap per window (default: the `fit` preset's 10 000).
@@ -136,7 +136,7 @@ pub struct FlowArgs {
     /// The fit's trust-region smallest radius (default 0.001; 0.05: about half the iterations).
     #[arg(long)]
     pub tr_min_radius: Option<f64>,
-    /// The fit's trust region without the self-scaling of its curvature estimate (stop 21's).
+    /// The fit's trust region without the self-scaling of its curvature estimate (plain BFGS updates).
     #[arg(long)]
     pub tr_no_self_scaling: bool,
     /// The fit's event cap per window (default: the `fit` preset's 10 000).
@@ -296,7 +296,8 @@ fn flownet<'a>(weights: Option<&Path>, model: &'a hand_model::HandModel) -> Resu
     let track = evhandfit::track::TrackConfig::default();
     let (flow_cfg, init_cfg) = (track.fit.objective.flow_config(), track.flownet);
     Ok(Box::new(move |cam, w, t0, t1, p0| {
-        net.initialise(model, cam, w, t0, t1, p0, &flow_cfg, &init_cfg).map(|r| r.params).map_err(|e| e.to_string())
+        let win = evhandfit::window::FitWindow::uncapped(model, cam, *w, (t0, t1), p0);
+        net.initialise(&win, &flow_cfg, &init_cfg).map(|r| r.params).map_err(|e| e.to_string())
     }))
 }
 
@@ -322,21 +323,28 @@ fn run_noise(a: &NoiseArgs, study: &str) -> Result<()> {
     b.finish_and_clear();
     let wall = t.elapsed().as_secs_f64();
     let records = journal.finish(new);
-    write_noise(&a.run.out, study, &cfg, &records, &timing(wall, kept, jobs, shard), wall, shard == Shard::ALL, a.run.json)
+    let line = timing(wall, kept, jobs, shard);
+    write_noise(
+        &a.run.out,
+        study,
+        &cfg,
+        &records,
+        &Tables { timing: &line, wall, complete_expected: shard == Shard::ALL, json: a.run.json },
+    )
 }
 
-/// The noise (or losses) tables of `records`: `<study>.md`, `.csv`, `.json`, `.png`.
-#[allow(clippy::too_many_arguments)]
-fn write_noise(
-    out: &Path,
-    study: &str,
-    cfg: &NoiseConfig,
-    records: &BTreeMap<Key, noise::SampleResult>,
-    timing: &str,
+/// How a study's tables are written: the run's timing line and wall time, whether every sample
+/// must be there (a whole run or a merge; a shard may hold part), whether to print the JSON.
+struct Tables<'a> {
+    timing: &'a str,
     wall: f64,
     complete_expected: bool,
     json: bool,
-) -> Result<()> {
+}
+
+/// The noise (or losses) tables of `records`: `<study>.md`, `.csv`, `.json`, `.png`.
+fn write_noise(out: &Path, study: &str, cfg: &NoiseConfig, records: &BTreeMap<Key, noise::SampleResult>, t: &Tables<'_>) -> Result<()> {
+    let Tables { timing, wall, complete_expected, json } = *t;
     let complete = check_complete(records, &cfg.groups(), &cfg.rows.iter().map(|r| r.name.clone()).collect::<Vec<_>>(), cfg.samples);
     if complete_expected {
         complete.as_ref().map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -447,18 +455,12 @@ fn run_flow(a: &FlowArgs) -> Result<()> {
     b.finish_and_clear();
     let wall = t.elapsed().as_secs_f64();
     let records = journal.finish(new);
-    write_flow(&a.run.out, &cfg, &records, &timing(wall, kept, jobs, shard), wall, shard == Shard::ALL, a.run.json)
+    let line = timing(wall, kept, jobs, shard);
+    write_flow(&a.run.out, &cfg, &records, &Tables { timing: &line, wall, complete_expected: shard == Shard::ALL, json: a.run.json })
 }
 
-fn write_flow(
-    out: &Path,
-    cfg: &FlowStudyConfig,
-    records: &BTreeMap<Key, flow_study::FlowResult>,
-    timing: &str,
-    wall: f64,
-    complete_expected: bool,
-    json: bool,
-) -> Result<()> {
+fn write_flow(out: &Path, cfg: &FlowStudyConfig, records: &BTreeMap<Key, flow_study::FlowResult>, t: &Tables<'_>) -> Result<()> {
+    let Tables { timing, wall, complete_expected, json } = *t;
     let groups: Vec<String> = cfg.scenes.iter().map(|s| s.name().to_string()).collect();
     let rows: Vec<String> = cfg.flows.iter().map(|f| f.name().to_string()).collect();
     let complete = check_complete(records, &groups, &rows, cfg.samples);
@@ -518,12 +520,12 @@ fn run_merge(a: &MergeArgs) -> Result<()> {
         let (settings, records) = Journal::<flow_study::FlowResult>::merge(&a.inputs, study)?;
         let cfg: FlowStudyConfig = serde_json::from_value(settings.clone()).context("the settings of a flow study")?;
         save_merged(&a.out, study, &settings, &records)?;
-        write_flow(&a.out, &cfg, &records, &line, wall, true, false)
+        write_flow(&a.out, &cfg, &records, &Tables { timing: &line, wall, complete_expected: true, json: false })
     } else {
         let (settings, records) = Journal::<noise::SampleResult>::merge(&a.inputs, study)?;
         let cfg: NoiseConfig = serde_json::from_value(settings.clone()).context("the settings of a noise study")?;
         save_merged(&a.out, study, &settings, &records)?;
-        write_noise(&a.out, study, &cfg, &records, &line, wall, true, false)
+        write_noise(&a.out, study, &cfg, &records, &Tables { timing: &line, wall, complete_expected: true, json: false })
     }
 }
 

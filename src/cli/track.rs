@@ -10,7 +10,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use evhandfit::dataset::Sequence;
 use evhandfit::predictions;
-use evhandfit::track::{gt_keypoints, summarise, track, FrameResult, FrameStart, InitKind, Summary, TrackConfig};
+use evhandfit::track::{gt_keypoints, summarise, FrameResult, FrameStart, InitKind, Summary, TrackConfig, Tracker};
 use hand_model::HandParams;
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use rayon::prelude::*;
@@ -230,45 +230,23 @@ fn run_one(dir: &Path, a: &TrackArgs, cfg: &TrackConfig, logger: Option<&Logger>
     let mut hook_for = |s: &FrameStart<'_>| -> Option<evhandfit::solve::IterationHook> {
         let lg = logger?;
         let gt = s.annotation.and_then(|id| seq.frames.iter().find(|g| g.id == id).and_then(|g| g.params));
-        let entry = FrameLog {
-            model: &model,
-            camera: &seq.camera,
-            events: events.window(s.t0, s.t1),
-            t0: s.t0,
-            t1: s.t1,
-            p0: s.p0,
-            gt: gt.as_ref(),
-            objective: &cfg.fit.objective,
-            frame: s.frame as i64,
-            init: s.init,
-        };
+        let entry = FrameLog { win: s.win, gt: gt.as_ref(), objective: &cfg.fit.objective, frame: s.frame as i64, init: s.init };
         lg.begin_frame(&entry).map_err(|e| log_err.get_or_insert(e)).ok().flatten()
     };
-    let frames = track(
-        &model,
-        &seq,
-        &events,
-        cfg,
-        &start,
-        start_us,
-        &external,
-        learned.as_deref(),
-        &done,
-        &mut hook_for,
-        &mut |f, _fit, _p0, _init| {
-            if let Err(e) = serde_json::to_string(f)
-                .map_err(anyhow::Error::from)
-                .and_then(|l| Ok(writeln!(log_file, "{l}")?))
-                .and_then(|_| Ok(log_file.flush()?))
-            {
-                write_err.get_or_insert(e);
-            }
-            bar.inc(1);
-            if let Some(m) = &f.metrics {
-                bar.set_message(format!("MPJPE {:.1} mm", m.mpjpe_mm));
-            }
-        },
-    )?;
+    let tracker = Tracker { model: &model, seq: &seq, events: &events, cfg, external: &external, learned: learned.as_deref() };
+    let frames = tracker.run((&start, start_us), &done, &mut hook_for, &mut |f, _fit, _p0, _init| {
+        if let Err(e) = serde_json::to_string(f)
+            .map_err(anyhow::Error::from)
+            .and_then(|l| Ok(writeln!(log_file, "{l}")?))
+            .and_then(|_| Ok(log_file.flush()?))
+        {
+            write_err.get_or_insert(e);
+        }
+        bar.inc(1);
+        if let Some(m) = &f.metrics {
+            bar.set_message(format!("MPJPE {:.1} mm", m.mpjpe_mm));
+        }
+    })?;
     if let Some(e) = write_err {
         return Err(e.context(format!("{name}: writing results")));
     }

@@ -116,23 +116,36 @@ pub fn crop_to_sensor(pred: &[f32], crop: &Crop, cam: &Camera) -> FlowField {
 }
 
 impl FlowNet {
-    /// The learned initialiser for a window [t0, t1] whose start is φ₀: the crop around φ₀'s
+    /// The learned initialiser for the window `win` whose start is its φ₀: the crop around φ₀'s
     /// projected hand, the predicted flow, and φ₁ from it by [`super::init::pose_from_flow`].
-    #[allow(clippy::too_many_arguments)]
     pub fn initialise(
         &self,
-        model: &hand_model::HandModel,
-        cam: &Camera,
-        w: &Window<'_>,
-        t0: i64,
-        t1: i64,
-        p0: &hand_model::HandParams,
+        win: &crate::window::FitWindow<'_>,
         flow_cfg: &crate::flow::mesh::MeshFlowConfig,
         init_cfg: &super::init::FlowInitConfig,
     ) -> Result<super::init::FlowInit, FlowNetError> {
+        let (model, cam, p0, (t0, t1), w) = (win.model, &win.camera, &win.p0, (win.t0, win.t1), &win.events());
         let crop = Crop::around_hand(model, cam, p0, self.info.size, self.info.margin)
             .ok_or_else(|| FlowNetError::Shape("the hand at φ₀ projects outside the image".into()))?;
         let field = self.predict(w, t0, t1, &crop, cam)?;
         Ok(super::init::pose_from_flow(model, cam, p0, &field, flow_cfg, init_cfg))
+    }
+
+    /// This network as `track`'s and `refine`'s learned initialiser ([`InitKind::FlowNet`]):
+    /// (window, t0, t1, φ₀) → φ₁ by [`FlowNet::initialise`] on all the window's events, with the
+    /// mesh-flow samples of `cfg`'s objective and its flow → pose settings.
+    ///
+    /// [`InitKind::FlowNet`]: crate::track::InitKind::FlowNet
+    pub fn into_initialiser<'a>(
+        self,
+        model: &'a hand_model::HandModel,
+        cam: &'a Camera,
+        cfg: &crate::track::TrackConfig,
+    ) -> Box<crate::track::LearnedInit<'a>> {
+        let (flow_cfg, init_cfg) = (cfg.fit.objective.flow_config(), cfg.flownet.clone());
+        Box::new(move |w, t0, t1, p0| {
+            let win = crate::window::FitWindow::uncapped(model, cam, *w, (t0, t1), p0);
+            self.initialise(&win, &flow_cfg, &init_cfg).map(|r| r.params).map_err(|e| e.to_string())
+        })
     }
 }

@@ -1,4 +1,4 @@
-//! The learned FlowNet (issue 6): a small U-Net that predicts the hand's optical flow over a
+//! The learned FlowNet: a small U-Net that predicts the hand's optical flow over a
 //! window from the voxel grid of the hand crop, trained here on simulated events against the
 //! mesh flow at ground truth, and the flow→pose initialiser that turns a predicted flow into a
 //! starting point for the objective solver.

@@ -7,14 +7,14 @@
 //! those events are not moved. Chain: ∂L/∂F_i from the voting adjoint ([`crate::iwe`]), summed
 //! per pixel into ∂L/∂F(x), then the mesh-flow adjoint ([`crate::flow::mesh`]).
 
-use hand_model::{HandModel, HandParams, NUM_PARAMS};
+use hand_model::{HandParams, NUM_PARAMS};
 
 use crate::ascending::for_each_ascending_unique;
-use crate::camera::Camera;
 use crate::events::Window;
 use crate::flow::mesh::{MeshFlow, MeshFlowConfig, SetFlow};
 use crate::flow::FlowField;
-use crate::iwe::{dither, focus_with_gradient, Focus, Iwe, SparseIwe};
+use crate::iwe::{dither, focus_with_gradient, Focus, Iwe, SparseIwe, VarianceGradient, Warp};
+use crate::window::FitWindow;
 
 /// The CM term's value and parts.
 #[derive(Debug, Clone, PartialEq)]
@@ -27,9 +27,29 @@ pub struct CmValue {
     pub focus_bw: f64,
 }
 
+/// How the CM term votes and scores: the focus measure, the seed of the events' sub-pixel
+/// dither ([`dither`]; `None`: warped from their pixel centres), and the side of the IWE grid's
+/// cells in pixels (1: the pixel grid).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Voting {
+    /// The focus measure f.
+    pub focus: Focus,
+    /// The dither's seed, if any.
+    pub dither_seed: Option<u64>,
+    /// Cell side s.
+    pub scale: usize,
+}
+
+impl Voting {
+    /// The variance on the pixel grid, events at their pixel centres (the paper's).
+    pub const fn variance() -> Self {
+        Self { focus: Focus::Variance, dither_seed: None, scale: 1 }
+    }
+}
+
 /// L_CM of the events under a given flow field, and ∂L/∂F(x) per pixel.
 pub fn cm_from_field(w: &Window<'_>, t0: i64, t1: i64, field: &FlowField, focus: Focus) -> (CmValue, Vec<[f64; 2]>) {
-    cm_from_field_in(w, t0, t1, field, focus, None, None, 1)
+    cm_from_field_in(w, (t0, t1), field, Voting { focus, ..Voting::variance() }, None)
 }
 
 /// The per-event flow: the field at each event's pixel.
@@ -40,19 +60,15 @@ pub fn event_flow(w: &Window<'_>, field: &FlowField) -> Vec<[f64; 2]> {
 /// [`cm_from_field`] with the voting cells of the forward and backward IWE given (see
 /// [`crate::iwe::SparseIwe::vote`]), the events dithered with this seed ([`dither`]) or
 /// not, on an IWE grid of `scale` × `scale` pixel cells ([`cm_in`]).
-#[allow(clippy::too_many_arguments)]
 pub fn cm_from_field_in(
     w: &Window<'_>,
-    t0: i64,
-    t1: i64,
+    span: (i64, i64),
     field: &FlowField,
-    focus: Focus,
+    voting: Voting,
     cells: Option<&[Vec<[f64; 2]>; 2]>,
-    dither_seed: Option<u64>,
-    scale: usize,
 ) -> (CmValue, Vec<[f64; 2]>) {
     let mut sc = CmScratch::default();
-    let v = cm_in(w, t0, t1, field.into(), focus, cells, dither_seed, scale, &mut sc);
+    let v = cm_in(w, span, field.into(), voting, cells, &mut sc);
     let mut grad = vec![[0.0f64; 2]; field.flow.len()];
     for &(k, g) in sc.grad() {
         grad[k as usize] = g;
@@ -248,18 +264,15 @@ enum FocusGradient {
 /// (1: the pixels; x′ votes at x′/s, and the focus f_s of the coarse image enters as
 /// f_s·N_s/N, N_s its cells, N the image's pixels). O(events) for the variance; the other
 /// focus measures sweep the image.
-#[allow(clippy::too_many_arguments)]
 pub fn cm_in(
     w: &Window<'_>,
-    t0: i64,
-    t1: i64,
+    (t0, t1): (i64, i64),
     flow: FlowAt<'_>,
-    focus: Focus,
+    voting: Voting,
     cells: Option<&[Vec<[f64; 2]>; 2]>,
-    dither_seed: Option<u64>,
-    scale: usize,
     sc: &mut CmScratch,
 ) -> CmValue {
+    let Voting { focus, dither_seed, scale } = voting;
     let (width, height) = match flow {
         FlowAt::Field(f) => (f.width, f.height),
         FlowAt::Set(s) => (s.width, s.height),
@@ -315,7 +328,8 @@ pub fn cm_in(
         let CmScratch { ev_t, ev_x, ev_y, ev_p, tt, offset, flow, iwe, .. } = &mut *sc;
         let ordered = Window { t: ev_t, x: ev_x, y: ev_y, p: ev_p, width: w.width, height: w.height };
         let offset = (!offset.is_empty()).then_some(&offset[..]);
-        SparseIwe::vote_pair(iwe, &ordered, tt, flow, width, height, cells.as_ref().map(|c| [&c[0][..], &c[1][..]]), offset, scale);
+        let warp = Warp { events: ordered, tt, flow, offset };
+        SparseIwe::vote_pair(iwe, &warp, (width, height), cells.as_ref().map(|c| [&c[0][..], &c[1][..]]), scale);
     }
     let mut f = [0.0; 2];
     for (slot, t_ref) in [(0usize, 1.0), (1, 0.0)] {
@@ -338,7 +352,9 @@ pub fn cm_in(
         // L = −f: ∂L/∂F_i = −∂f/∂F_i, accumulated at the event's pixel; only events on the
         // hand (where the flow has a derivative) need the voting adjoint.
         match &gradient {
-            FocusGradient::Variance(mu) => img.variance_adjoint_at_slots(tt, t_ref, *mu, inv_n, event_slot, slot_covered, slot_grad),
+            FocusGradient::Variance(mu) => {
+                img.variance_adjoint_at_slots(tt, t_ref, VarianceGradient { mu: *mu, scale: inv_n }, event_slot, slot_covered, slot_grad)
+            }
             FocusGradient::Image(gi) => {
                 for (i, &j) in event_slot.iter().enumerate() {
                     let j = j as usize;
@@ -355,21 +371,17 @@ pub fn cm_in(
     CmValue { loss: -(f[0] + f[1]), focus_fw: f[0], focus_bw: f[1] }
 }
 
-/// L_CM of a window between φ₀ and φ₁ and its gradients (∂L/∂φ₀, ∂L/∂φ₁).
-#[allow(clippy::too_many_arguments)]
+/// L_CM of the window `win` between its φ₀ and `p1` under the mesh flow, and its gradients
+/// (∂L/∂φ₀, ∂L/∂φ₁).
 pub fn cm_with_gradient(
-    model: &HandModel,
-    cam: &Camera,
-    w: &Window<'_>,
-    t0: i64,
-    t1: i64,
-    p0: &HandParams,
+    win: &FitWindow<'_>,
     p1: &HandParams,
     flow_cfg: &MeshFlowConfig,
     focus: Focus,
 ) -> (CmValue, [f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
-    let mf = MeshFlow::compute(model, cam, p0, p1, flow_cfg);
-    let (value, grad_field) = cm_from_field(w, t0, t1, mf.field(), focus);
+    let model = win.model;
+    let mf = MeshFlow::compute(model, &win.camera, &win.p0, p1, flow_cfg);
+    let (value, grad_field) = cm_from_field(&win.events(), win.t0, win.t1, mf.field(), focus);
     let (g0, g1) = mf.adjoint(model, &grad_field);
     (value, g0, g1)
 }
@@ -385,7 +397,7 @@ mod tests {
     const WINDOW: (i64, i64) = (100_000, 166_667);
 
     /// 0.3 s of a gesture simulated with the built-in hand at 0.4 m (seed 4).
-    fn simulated(gesture: Gesture) -> (HandModel, Motion, SimConfig, crate::sim::Simulation) {
+    fn simulated(gesture: Gesture) -> (hand_model::HandModel, Motion, SimConfig, crate::sim::Simulation) {
         let model = hand_model::builtin::load().unwrap();
         let motion = Motion::new(&model, gesture, 1.0, 0.4, 0.3, 4);
         let cfg = SimConfig::default();
@@ -421,7 +433,7 @@ mod tests {
             let mut field = FlowField::zeros(width, height);
             field.flow.iter_mut().for_each(|f| *f = [eps, 0.5 * eps]);
             field.covered.iter_mut().for_each(|c| *c = true);
-            cm_from_field_in(&w, t0, t1, &field, Focus::Variance, None, seed, 1).0.loss
+            cm_from_field_in(&w, (t0, t1), &field, Voting { focus: Focus::Variance, dither_seed: seed, scale: 1 }, None).0.loss
         };
         const H: f64 = 1e-3;
         for seed in [None, Some(3)] {
@@ -452,13 +464,13 @@ mod tests {
         let superset: Vec<u32> = events.iter().copied().chain((0..2000).map(|k| k * 37)).collect();
         let subset: Vec<u32> = events.iter().copied().filter(|k| k % 3 != 0).collect();
         let mut sd = CmScratch::default();
-        let vd = cm_in(&w, t0, t1, dense.field().into(), Focus::Variance, None, None, 1, &mut sd);
+        let vd = cm_in(&w, (t0, t1), dense.field().into(), Voting::variance(), None, &mut sd);
         let mut mf = MeshFlow::default();
         for (name, pixels) in [("events", &events), ("superset", &superset), ("subset", &subset)] {
-            mf.compute_at_into(&model, &cfg.camera, &p0, &p1, &fcfg, pixels);
+            mf.compute_at_into(&model, &cfg.camera, (&p0, &p1), &fcfg, pixels);
             let (mut a, mut b) = (CmScratch::default(), CmScratch::default());
-            let va = cm_in(&w, t0, t1, mf.at_set().unwrap().into(), Focus::Variance, None, None, 1, &mut a);
-            let vb = cm_in(&w, t0, t1, mf.field().into(), Focus::Variance, None, None, 1, &mut b);
+            let va = cm_in(&w, (t0, t1), mf.at_set().unwrap().into(), Voting::variance(), None, &mut a);
+            let vb = cm_in(&w, (t0, t1), mf.field().into(), Voting::variance(), None, &mut b);
             assert_eq!((&va, a.grad()), (&vb, b.grad()), "{name}");
             assert!(a.grad().len() > 1000, "{name}: {}", a.grad().len());
             if name == "subset" {
@@ -479,8 +491,14 @@ mod tests {
         let reversed = w.to_stream().select((0..w.len()).rev());
         let mf = MeshFlow::compute(&model, &cfg.camera, &motion.params_at(0.1), &motion.params_at(0.166667), &MeshFlowConfig::default());
         for seed in [None, Some(5)] {
-            let (a, ga) = cm_from_field_in(&w, t0, t1, mf.field(), Focus::Variance, None, seed, 1);
-            let (b, gb) = cm_from_field_in(&reversed.as_window(), t0, t1, mf.field(), Focus::Variance, None, seed, 1);
+            let (a, ga) = cm_from_field_in(&w, (t0, t1), mf.field(), Voting { focus: Focus::Variance, dither_seed: seed, scale: 1 }, None);
+            let (b, gb) = cm_from_field_in(
+                &reversed.as_window(),
+                (t0, t1),
+                mf.field(),
+                Voting { focus: Focus::Variance, dither_seed: seed, scale: 1 },
+                None,
+            );
             assert!((a.loss - b.loss).abs() <= 1e-12 * a.loss.abs(), "{seed:?}: {} vs {}", a.loss, b.loss);
             let scale = ga.iter().flatten().fold(0.0f64, |m, x| m.max(x.abs()));
             assert!(scale > 0.0);
@@ -496,7 +514,7 @@ mod tests {
         let (p0, p1) = (motion.params_at(0.1), motion.params_at(0.166667));
         let fcfg = MeshFlowConfig::default();
         let mf = MeshFlow::compute(&model, &cfg.camera, &p0, &p1, &fcfg);
-        let (value, gf) = cm_from_field_in(&w, t0, t1, mf.field(), Focus::Variance, None, seed, scale);
+        let (value, gf) = cm_from_field_in(&w, (t0, t1), mf.field(), Voting { focus: Focus::Variance, dither_seed: seed, scale }, None);
         let (g0, g1) = mf.adjoint(&model, &gf);
         let norm = g0.iter().chain(&g1).map(|x| x * x).sum::<f64>().sqrt();
         assert!(value.loss < 0.0 && norm > 0.0);
@@ -514,7 +532,7 @@ mod tests {
                 let a: Vec<f64> = p0.to_vec().iter().zip(&dir[..NUM_PARAMS]).map(|(x, d)| x + s * d).collect();
                 let b: Vec<f64> = p1.to_vec().iter().zip(&dir[NUM_PARAMS..]).map(|(x, d)| x + s * d).collect();
                 let field = mf.frozen(&model, &HandParams::try_from_slice(&a).unwrap(), &HandParams::try_from_slice(&b).unwrap(), &fcfg);
-                cm_from_field_in(&w, t0, t1, &field, Focus::Variance, Some(&cells), seed, scale).0.loss
+                cm_from_field_in(&w, (t0, t1), &field, Voting { focus: Focus::Variance, dither_seed: seed, scale }, Some(&cells)).0.loss
             };
             let fd = (at(H) - at(-H)) / (2.0 * H);
             let an: f64 = g0.iter().chain(&g1).zip(&dir).map(|(a, b)| a * b).sum();

@@ -17,7 +17,7 @@
 //! pixel u in its 12×12 window maximising IWE(u)/(‖π₁(v) − u‖² + 4);
 //! L = Σ_j IWE(u_j)‖π₁(v_j) − u_j‖² / Σ_j IWE(u_j).
 //!
-//! Frozen within one evaluation (DESIGN.md): key pixels, visibility, correspondences and weights.
+//! Frozen within one evaluation (docs/ARCHITECTURE.md): key pixels, visibility, correspondences and weights.
 //! The gradient flows through π₁(v) only, so ∂L/∂φ₀ = 0 and ∂L/∂φ₁ = Σ (∂L/∂π₁)·(∂π₁/∂X)·(∂X/∂φ₁).
 
 use hand_model::{HandJacobian, HandModel, HandOutput, HandParams, NUM_PARAMS};
@@ -183,7 +183,15 @@ pub fn correspondences_from(
     cfg: &EdgeConfig,
 ) -> Vec<Correspondence> {
     let plane = iwe_fw.width * iwe_fw.height;
-    correspondences_impl(model, cam, v0, out1, &DepthAt::Raster(raster), iwe_fw, &|_| (0..plane).collect(), cfg)
+    correspondences_impl(
+        model,
+        cam,
+        v0,
+        out1,
+        &DepthAt::Raster(raster),
+        KeySource { iwe: iwe_fw, candidates: &|_| (0..plane).collect() },
+        cfg,
+    )
 }
 
 /// [`correspondences_from`] for an IWE voted in place: the key pixels are looked for among the
@@ -204,7 +212,7 @@ pub fn correspondences_sparse(
             None => iwe_fw.pixels(),
         }
     };
-    correspondences_impl(model, cam, v0, out1, depth, &iwe_fw.iwe, &candidates, cfg)
+    correspondences_impl(model, cam, v0, out1, depth, KeySource { iwe: &iwe_fw.iwe, candidates: &candidates }, cfg)
 }
 
 /// For each key pixel k (flat y·W + x, W = `w`), the visible vertex j within its window
@@ -323,19 +331,25 @@ fn value_bin(v: f64) -> usize {
     b.clamp(0, VALUE_BINS as i64 - 1) as usize
 }
 
-/// The correspondences, key pixels looked for among `candidates(Some(c))` (pixel indices of
-/// channel c) or `candidates(None)` (pixels, both channels summed).
-#[allow(clippy::too_many_arguments)]
+/// Where the key pixels come from: the forward IWE, and the pixels to look among,
+/// `candidates(Some(c))` (pixel indices of channel c) or `candidates(None)` (pixels, both
+/// channels summed).
+struct KeySource<'a> {
+    iwe: &'a Iwe,
+    candidates: &'a dyn Fn(Option<usize>) -> Vec<usize>,
+}
+
+/// The correspondences, key pixels looked for among `keys`' candidates.
 fn correspondences_impl(
     model: &HandModel,
     cam: &Camera,
     v0: &[[f64; 3]],
     out1: &HandOutput,
     depth: &DepthAt<'_>,
-    iwe_fw: &Iwe,
-    candidates: &dyn Fn(Option<usize>) -> Vec<usize>,
+    keys: KeySource<'_>,
     cfg: &EdgeConfig,
 ) -> Vec<Correspondence> {
+    let KeySource { iwe: iwe_fw, candidates } = keys;
     // (A point raster at the vertices was computed from this mesh, with its normals.)
     let computed;
     let normals: &[[f64; 3]] = match depth {

@@ -4,24 +4,24 @@
 //!
 //! Presets: `paper` (λ_CM 3 on −Var, λ_edge 0.2, λ_smooth 0.1, IWE-to-vertex with squared
 //! distances, paper smoothness) and `reference-code` (3 on −Var — the code's "−3 on +Var" —,
-//! 0.05, 0.2, unsquared edge distances, the code's smoothness). Events beyond `event_cap` are
-//! subsampled uniformly with a seed (the reference code caps at 10 000).
+//! 0.05, 0.2, unsquared edge distances, the code's smoothness). The window's events are capped
+//! at `event_cap` when its [`FitWindow`] is made.
 
 use hand_model::{HandModel, HandParams, NUM_PARAMS};
 
-use super::cm::{cm_in, CmScratch, CmValue};
+use super::cm::{cm_in, CmScratch, CmValue, Voting};
 use super::edge::{
     correspondences, correspondences_sparse, edge_loss_from, edge_loss_with_gradient, edge_residuals, Correspondence, DepthAt, EdgeConfig,
     EdgeForm, VertexDepth,
 };
 use super::smooth::{smooth_residuals, smooth_with_gradient, GroupScale, SmoothForm};
 use crate::camera::Camera;
-use crate::events::{filters, EventStream, Window};
 use crate::flow::baselines::BaselineFlow;
 use crate::flow::mesh::{MeshFlow, MeshFlowConfig};
 use crate::flow::{FlowField, FlowRepr};
 use crate::interp::{samples_paper, samples_reference, RotationSpace};
-use crate::iwe::{Focus, Iwe, SparseIwe};
+use crate::iwe::{Focus, Iwe, SparseIwe, Warp};
+use crate::window::FitWindow;
 
 /// Objective settings (serde: the config file users edit).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -55,13 +55,13 @@ pub struct ObjectiveConfig {
     /// Warp each event from a seeded uniform position within its pixel instead of its centre
     /// ([`crate::iwe::dither`]), for the CM term's IWEs (and the paper edge form when it reads
     /// the CM term's forward IWE). Off in every preset (the paper's objective); it removes the
-    /// objective's cusp at zero motion, where fits from a held start stop (docs/RESULTS.md).
+    /// objective's cusp at zero motion, where fits from a held start stop (docs/RESULTS.md, "Why the presets are what they are").
     pub dither: bool,
     /// The CM term's IWE grid: cells of s × s pixels (1: the pixel grid, every preset). Each
     /// warped position x′ votes at x′/s, and the focus is taken over the coarse image, weighted
     /// by its cell count over the image's pixel count. A coarser grid gathers the votes of few
     /// events (a capped window) into fewer, fuller cells: a smoother contrast with a wider basin
-    /// (docs/PERFORMANCE.md, "A coarser IWE grid").
+    /// (docs/PERFORMANCE.md, "Fitting").
     pub iwe_scale: usize,
 }
 
@@ -115,7 +115,7 @@ impl ObjectiveConfig {
     /// network: fitted directly, its edge term is driven below its ground-truth value by
     /// contorting the fingers onto bright IWE pixels, and its sigmoid-bounded smoothness lets
     /// contrast maximisation pull translation and rotation away (event collapse).
-    /// `docs/RESULTS.md` ("Fitting presets") has the measurements.
+    /// docs/RESULTS.md ("The loss ablation", "Why the presets are what they are") has the measurements.
     pub fn fit() -> Self {
         Self { lambda_edge: 0.0, lambda_smooth: 10.0, smooth: SmoothForm::Quadratic, samples: samples_reference(), ..Self::paper() }
     }
@@ -324,41 +324,24 @@ pub fn gauss_newton_1(
     h
 }
 
-/// The objective of the window [t0, t1) between φ₀ and φ₁, and its gradients.
-#[allow(clippy::too_many_arguments)]
+/// The objective of the window `win` between its φ₀ and `p1`, and its gradients ∂L/∂φ₀, ∂L/∂φ₁.
 pub fn objective_with_gradient(
-    model: &HandModel,
-    cam: &Camera,
-    events: &Window<'_>,
-    t0: i64,
-    t1: i64,
-    p0: &HandParams,
+    win: &FitWindow<'_>,
     p1: &HandParams,
     cfg: &ObjectiveConfig,
 ) -> (Terms, [f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
-    objective_with_gradient_in(&mut ObjectiveScratch::default(), model, cam, events, t0, t1, p0, p1, cfg)
+    objective_with_gradient_in(&mut ObjectiveScratch::default(), win, p1, cfg)
 }
 
 /// [`objective_with_gradient`] with reused buffers.
-#[allow(clippy::too_many_arguments)]
 pub fn objective_with_gradient_in(
     sc: &mut ObjectiveScratch,
-    model: &HandModel,
-    cam: &Camera,
-    events: &Window<'_>,
-    t0: i64,
-    t1: i64,
-    p0: &HandParams,
+    win: &FitWindow<'_>,
     p1: &HandParams,
     cfg: &ObjectiveConfig,
 ) -> (Terms, [f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
-    let capped: EventStream;
-    let w = if events.len() > cfg.event_cap {
-        capped = filters::subsample_window(events, cfg.event_cap, cfg.seed);
-        capped.as_window()
-    } else {
-        *events
-    };
+    let (model, cam, t0, t1, p0) = (win.model, &win.camera, win.t0, win.t1, &win.p0);
+    let w = win.events();
     let (mut g0, mut g1) = ([0.0; NUM_PARAMS], [0.0; NUM_PARAMS]);
     let add = |g: &mut [f64; NUM_PARAMS], d: &[f64; NUM_PARAMS], s: f64| g.iter_mut().zip(d).for_each(|(a, b)| *a += s * b);
     // The mesh flow: for the CM term (unless it warps by a baseline) and the edge term.
@@ -372,7 +355,7 @@ pub fn objective_with_gradient_in(
         sc.event_pixels.extend((0..w.len()).map(|i| w.y[i] as u32 * width + w.x[i] as u32));
         // (The edge term reads φ₁'s depth at its vertices' pixels: a point raster of its own,
         // below.)
-        sc.flow.compute_at_into(model, cam, p0, p1, &cfg.flow_config(), &sc.event_pixels);
+        sc.flow.compute_at_into(model, cam, (p0, p1), &cfg.flow_config(), &sc.event_pixels);
     }
     let mf = &sc.flow;
     let mut cm = CmValue { loss: 0.0, focus_fw: 0.0, focus_bw: 0.0 };
@@ -384,18 +367,39 @@ pub fn objective_with_gradient_in(
             let seed = cfg.dither.then_some(cfg.seed);
             match mf.at_set() {
                 Some(set) => {
-                    cm = cm_in(&w, t0, t1, set.into(), cfg.focus, None, seed, cfg.iwe_scale, &mut sc.cm);
+                    cm = cm_in(
+                        &w,
+                        (t0, t1),
+                        set.into(),
+                        Voting { focus: cfg.focus, dither_seed: seed, scale: cfg.iwe_scale },
+                        None,
+                        &mut sc.cm,
+                    );
                     let (pixels, grad) = sc.cm.slot_gradient();
                     mf.adjoint_listed_with(model, pixels, grad, sc.phi0_gradient)
                 }
                 None => {
-                    cm = cm_in(&w, t0, t1, mf.field().into(), cfg.focus, None, seed, cfg.iwe_scale, &mut sc.cm);
+                    cm = cm_in(
+                        &w,
+                        (t0, t1),
+                        mf.field().into(),
+                        Voting { focus: cfg.focus, dither_seed: seed, scale: cfg.iwe_scale },
+                        None,
+                        &mut sc.cm,
+                    );
                     mf.adjoint_sparse_with(model, sc.cm.grad(), sc.phi0_gradient)
                 }
             }
         } else {
             let bf = BaselineFlow::compute(model, cam, p0, p1, cfg.flow, &cfg.samples);
-            cm = cm_in(&w, t0, t1, (&bf.field).into(), cfg.focus, None, cfg.dither.then_some(cfg.seed), cfg.iwe_scale, &mut sc.cm);
+            cm = cm_in(
+                &w,
+                (t0, t1),
+                (&bf.field).into(),
+                Voting { focus: cfg.focus, dither_seed: cfg.dither.then_some(cfg.seed), scale: cfg.iwe_scale },
+                None,
+                &mut sc.cm,
+            );
             let g = bf.adjoint_sparse(&model.faces, sc.cm.grad());
             sc.baseline = Some(bf);
             g
@@ -438,7 +442,12 @@ pub fn objective_with_gradient_in(
             sc.tt.extend(we.t.iter().map(|&t| (t - t0) as f64 / span));
             sc.event_flow.clear();
             sc.event_flow.extend((0..we.len()).map(|i| mf.flow_at(we.x[i] as usize, we.y[i] as usize)));
-            sc.edge_iwe.vote(&we, &sc.tt, &sc.event_flow, 1.0, cam.width as usize, cam.height as usize, None, None);
+            sc.edge_iwe.vote(
+                &Warp { events: we, tt: &sc.tt, flow: &sc.event_flow, offset: None },
+                1.0,
+                (cam.width as usize, cam.height as usize),
+                None,
+            );
             &sc.edge_iwe
         };
         // The mesh flow's first and last samples are the meshes at φ₀ and φ₁ (when the samples
@@ -504,7 +513,7 @@ mod tests {
         let (p0, mut p1) = (motion.params_at(0.066667), motion.params_at(0.133333));
         p1.trans[1] += 0.003;
         let cfg = ObjectiveConfig { lambda_cm: 0.0, lambda_smooth: 0.0, lambda_edge: 1.0, ..ObjectiveConfig::paper() };
-        let (terms, g0, g1) = objective_with_gradient(&model, &sc.camera, &w, t0, t1, &p0, &p1, &cfg);
+        let (terms, g0, g1) = objective_with_gradient(&FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg), &p1, &cfg);
         let mf = MeshFlow::compute(&model, &sc.camera, &p0, &p1, &cfg.flow_config());
         let iwe = warp_and_vote(&w, &normalised_times(&w, t0, t1), &event_flow(&w, mf.field()), 1.0, 346, 260);
         let corr = correspondences(&model, &sc.camera, &p0, &p1, &iwe, &cfg.edge);
@@ -530,8 +539,9 @@ mod tests {
             let w = sim.events.window(t0, t1);
             let (p0, p1) = (motion.params_at(0.066667), motion.params_at(0.133333));
             for cfg in [ObjectiveConfig::paper(), ObjectiveConfig::reference_code()] {
-                let fresh = objective_with_gradient(&model, &sc.camera, &w, t0, t1, &p0, &p1, &cfg);
-                let reused = objective_with_gradient_in(&mut scratch, &model, &sc.camera, &w, t0, t1, &p0, &p1, &cfg);
+                let fresh = objective_with_gradient(&FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg), &p1, &cfg);
+                let reused =
+                    objective_with_gradient_in(&mut scratch, &FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg), &p1, &cfg);
                 assert_eq!(fresh.0.edge_pairs, reused.0.edge_pairs);
                 assert!((fresh.0.total - reused.0.total).abs() < 1e-12 * fresh.0.total.abs().max(1.0), "{gesture:?}");
                 assert!(fresh
@@ -562,15 +572,15 @@ mod tests {
             let w = sim.events.window(t0, t1);
             let (p0, p1) = (motion.params_at(0.066667), motion.params_at(0.133333));
             for cfg in [ObjectiveConfig::paper(), ObjectiveConfig::reference_code(), ObjectiveConfig::fit()] {
-                let a = objective_with_gradient_in(&mut sparse, &model, &sc.camera, &w, t0, t1, &p0, &p1, &cfg);
-                let b = objective_with_gradient_in(&mut dense, &model, &sc.camera, &w, t0, t1, &p0, &p1, &cfg);
+                let a = objective_with_gradient_in(&mut sparse, &FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg), &p1, &cfg);
+                let b = objective_with_gradient_in(&mut dense, &FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg), &p1, &cfg);
                 assert_eq!(a, b, "{gesture:?}");
                 // Holding φ₀: the same value and ∂L/∂φ₁, no ∂L/∂φ₀.
-                let c = objective_with_gradient_in(&mut held, &model, &sc.camera, &w, t0, t1, &p0, &p1, &cfg);
+                let c = objective_with_gradient_in(&mut held, &FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg), &p1, &cfg);
                 assert_eq!((&c.0, c.1, c.2), (&a.0, [0.0; NUM_PARAMS], a.2), "{gesture:?}");
                 let (fs, fd) = (&sparse.images().unwrap().2, &dense.images().unwrap().2);
                 // The events the objective sees (capped with its seed).
-                let seen = filters::subsample_window(&w, cfg.event_cap, cfg.seed);
+                let seen = crate::events::filters::subsample_window(&w, cfg.event_cap, cfg.seed);
                 let mut at_event = vec![false; fs.flow.len()];
                 (0..seen.len()).for_each(|i| at_event[seen.y[i] as usize * fs.width + seen.x[i] as usize] = true);
                 assert!(fd.covered.iter().filter(|&&c| c).count() > fs.covered.iter().filter(|&&c| c).count());

@@ -20,13 +20,12 @@ use argmin::core::observers::{Observe, ObserverMode};
 use argmin::core::{Executor, State, KV};
 use argmin::solver::linesearch::MoreThuenteLineSearch;
 use argmin::solver::quasinewton::LBFGS;
-use hand_model::{HandModel, HandParams, NUM_PARAMS};
+use hand_model::{HandParams, NUM_PARAMS};
 use nalgebra::DVector;
 
-use crate::camera::Camera;
-use crate::events::Window;
 use crate::objective::smooth::blended_centre;
 use crate::objective::total::{ObjectiveConfig, Terms};
+pub use crate::window::FitWindow;
 use problem::{Bounds, FitProblem, Projected};
 
 /// Which solver.
@@ -60,7 +59,7 @@ impl std::str::FromStr for SolverKind {
 pub enum PriorCentre {
     /// [`PriorCentre::Start`] when the fit starts from an absolute prediction of φ₁ (`track
     /// --init external`, `refine`), [`PriorCentre::Phi0`] otherwise (docs/RESULTS.md,
-    /// "Tracking from predictions").
+    /// "Refining predictions").
     #[default]
     Auto,
     /// φ₀, the previous frame: the prior penalises motion (the paper's smoothness).
@@ -111,10 +110,10 @@ pub struct FitConfig {
     pub tol_cost: f64,
     /// The trust region stops when its radius falls below this, in parameter-scale units
     /// ([`parameter_scales`]: 0.001 = 10 µm of translation, 0.1 mrad of rotation). 0.05 stops
-    /// at half the iterations, for 1–6 mm of accuracy (docs/PERFORMANCE.md, "Fitting").
+    /// at about half the iterations, slightly less accurate (docs/PERFORMANCE.md, "Fitting").
     pub tr_min_radius: f64,
     /// The trust region scales its curvature estimate by min(1, sᵀy/sᵀCs) before each update
-    /// ([`trust_region::BoxTrustRegion::self_scaling`]; off: the fits of stop 21 and before).
+    /// ([`trust_region::BoxTrustRegion::self_scaling`]; off: plain BFGS updates).
     pub tr_self_scaling: bool,
     /// Adam's step size.
     pub adam_lr: f64,
@@ -159,8 +158,7 @@ impl Default for FitConfig {
 }
 
 impl FitConfig {
-    /// The fast setting (`--fast`; docs/PERFORMANCE.md, "Three mesh-flow samples: the fast
-    /// setting"): these settings with 3 mesh-flow samples {0, ½, 1}, at most 1 500 events, the
+    /// The fast setting (`--fast`; docs/PERFORMANCE.md, "Fitting"): these settings with 3 mesh-flow samples {0, ½, 1}, at most 1 500 events, the
     /// trust region stopped at radius 0.05, the events dithered within their pixels (without
     /// the dither, starts without motion stay where they are at this event cap) and voted into
     /// 3 × 3-pixel IWE cells (the capped events of fast windows fill the pixel grid too thinly;
@@ -290,41 +288,27 @@ impl Observe<trust_region::State> for HookObserver {
     }
 }
 
-/// Fits φ₁ on the window [t0, t1) of `events`, φ₀ held, from `init`.
-#[allow(clippy::too_many_arguments)]
-pub fn fit_window(
-    model: &HandModel,
-    cam: &Camera,
-    events: &Window<'_>,
-    t0: i64,
-    t1: i64,
-    p0: &HandParams,
-    init: &HandParams,
-    cfg: &FitConfig,
-) -> Result<FitResult, argmin::core::Error> {
-    fit_window_with(model, cam, events, t0, t1, p0, init, cfg, None)
+/// Fits φ₁ on `win` (its φ₀ held) from `init`. Make the window with `cfg.objective` (its
+/// event cap): [`FitWindow::new`].
+pub fn fit_window(win: &FitWindow<'_>, init: &HandParams, cfg: &FitConfig) -> Result<FitResult, argmin::core::Error> {
+    fit_window_with(win, init, cfg, None)
 }
 
 /// [`fit_window`] with a hook called after every iteration.
-#[allow(clippy::too_many_arguments)]
 pub fn fit_window_with(
-    model: &HandModel,
-    cam: &Camera,
-    events: &Window<'_>,
-    t0: i64,
-    t1: i64,
-    p0: &HandParams,
+    win: &FitWindow<'_>,
     init: &HandParams,
     cfg: &FitConfig,
     hook: Option<IterationHook>,
 ) -> Result<FitResult, argmin::core::Error> {
+    let (model, p0) = (win.model, &win.p0);
     crate::interp::check_samples(&cfg.objective.samples).map_err(|e| argmin::core::Error::msg(e.to_string()))?;
     let hook = hook.map(HookObserver::new);
     let start = std::time::Instant::now();
     let bounds =
         if cfg.unconstrained { Bounds::none() } else { Bounds::anatomical(model, init, cfg.trans_bound_m, cfg.shape_bound, cfg.fix_shape) };
     let x0 = DVector::from_vec(bounds.clamp(&init.to_vec()));
-    let mut problem = FitProblem::new(model, cam, events, t0, t1, p0, &cfg.objective, bounds.clone());
+    let mut problem = FitProblem::new(win.clone(), &cfg.objective, bounds.clone());
     if cfg.prior_centre == PriorCentre::Start {
         let w = cfg.prior_start_weight;
         if !(0.0..=1.0).contains(&w) {

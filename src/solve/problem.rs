@@ -12,10 +12,9 @@ use argmin::core::{CostFunction, Error, Gradient, Hessian};
 use hand_model::{HandModel, HandParams, JointLimits, NUM_PARAMS};
 use nalgebra::{DMatrix, DVector};
 
-use crate::camera::Camera;
-use crate::events::{filters, EventStream, Window};
 use crate::objective::edge::Correspondence;
 use crate::objective::total::{gauss_newton_1, objective_with_gradient_in, ObjectiveConfig, ObjectiveScratch, Terms};
+use crate::window::FitWindow;
 
 /// Box bounds on φ₁ (lower ≤ φ ≤ upper, per component; equal bounds hold a component).
 #[derive(Debug, Clone, PartialEq)]
@@ -90,12 +89,7 @@ pub struct Evaluation {
 /// The problem: fit φ₁ on one window with φ₀ held.
 #[derive(Debug)]
 pub struct FitProblem<'a> {
-    model: &'a HandModel,
-    camera: Camera,
-    events: EventStream,
-    t0: i64,
-    t1: i64,
-    p0: HandParams,
+    win: FitWindow<'a>,
     cfg: ObjectiveConfig,
     /// The box.
     pub bounds: Bounds,
@@ -105,34 +99,11 @@ pub struct FitProblem<'a> {
 }
 
 impl<'a> FitProblem<'a> {
-    /// The window [t0, t1) of `events` (capped once here at `cfg.event_cap` with its seed).
-    #[allow(clippy::too_many_arguments)]
-    pub fn new(
-        model: &'a HandModel,
-        camera: &Camera,
-        events: &Window<'_>,
-        t0: i64,
-        t1: i64,
-        p0: &HandParams,
-        cfg: &ObjectiveConfig,
-        bounds: Bounds,
-    ) -> Self {
-        let events = filters::subsample_window(events, cfg.event_cap, cfg.seed);
+    /// The fit of φ₁ on `win` (its φ₀ held) under the objective `cfg`, inside `bounds`.
+    pub fn new(win: FitWindow<'a>, cfg: &ObjectiveConfig, bounds: Bounds) -> Self {
         let mut scratch = SPARE_SCRATCH.with(|s| s.borrow_mut().take()).unwrap_or_else(ObjectiveScratch::holding_phi0);
         scratch.centre_prior_on(None);
-        Self {
-            model,
-            camera: *camera,
-            events,
-            t0,
-            t1,
-            p0: *p0,
-            cfg: cfg.clone(),
-            bounds,
-            scratch: RefCell::new(scratch),
-            cache: RefCell::new(Vec::new()),
-            evaluations: Cell::new(0),
-        }
+        Self { win, cfg: cfg.clone(), bounds, scratch: RefCell::new(scratch), cache: RefCell::new(Vec::new()), evaluations: Cell::new(0) }
     }
 
     /// Number of objective evaluations so far.
@@ -142,7 +113,7 @@ impl<'a> FitProblem<'a> {
 
     /// Number of events the objective sees.
     pub fn n_events(&self) -> usize {
-        self.events.len()
+        self.win.len()
     }
 
     /// The objective settings.
@@ -152,7 +123,7 @@ impl<'a> FitProblem<'a> {
 
     /// φ₀.
     pub fn p0(&self) -> &HandParams {
-        &self.p0
+        &self.win.p0
     }
 
     /// Centres the smoothness term on `c` instead of φ₀ (at or towards an absolute prediction
@@ -170,17 +141,7 @@ impl<'a> FitProblem<'a> {
         }
         let p1 = HandParams::try_from_slice(x).map_err(|e| Error::msg(e.to_string()))?;
         let mut sc = self.scratch.borrow_mut();
-        let (terms, _, grad) = objective_with_gradient_in(
-            &mut sc,
-            self.model,
-            &self.camera,
-            &self.events.as_window(),
-            self.t0,
-            self.t1,
-            &self.p0,
-            &p1,
-            &self.cfg,
-        );
+        let (terms, _, grad) = objective_with_gradient_in(&mut sc, &self.win, &p1, &self.cfg);
         self.evaluations.set(self.evaluations.get() + 1);
         let e = Evaluation { x: x.to_vec(), terms, grad, cm_grad: *sc.cm_gradient_1(), corr: sc.correspondences().to_vec() };
         let mut cache = self.cache.borrow_mut();
@@ -221,8 +182,8 @@ impl<'a> FitProblem<'a> {
     pub fn gauss_newton(&self, x: &[f64]) -> Result<DMatrix<f64>, Error> {
         let e = self.evaluate(x)?;
         let p1 = HandParams::try_from_slice(x).map_err(|e| Error::msg(e.to_string()))?;
-        let centre = self.scratch.borrow().prior_centre().unwrap_or(self.p0);
-        let h = gauss_newton_1(self.model, &self.camera, &centre, &p1, &e.corr, &self.cfg);
+        let centre = self.scratch.borrow().prior_centre().unwrap_or(self.win.p0);
+        let h = gauss_newton_1(self.win.model, &self.win.camera, &centre, &p1, &e.corr, &self.cfg);
         Ok(DMatrix::from_row_slice(NUM_PARAMS, NUM_PARAMS, &h))
     }
 }
@@ -338,9 +299,12 @@ pub(crate) mod tests {
             .collect()
     }
 
+    /// f(x) and ∇f(x) of a function under test.
+    pub(crate) type ValueAndGradient<'a> = dyn Fn(&[f64]) -> (f64, Vec<f64>) + 'a;
+
     /// The largest |central difference − ∇f·d| / (|∇f|·|d|) over 8 random directions d at x
     /// (h = 1e-6), f and ∇f as `eval` gives them.
-    pub(crate) fn worst_relative_error(x: &[f64], eval: &dyn Fn(&[f64]) -> (f64, Vec<f64>)) -> f64 {
+    pub(crate) fn worst_relative_error(x: &[f64], eval: &ValueAndGradient<'_>) -> f64 {
         let (_, g) = eval(x);
         let gn = g.iter().map(|v| v * v).sum::<f64>().sqrt();
         assert!(gn > 0.0);
@@ -390,7 +354,7 @@ pub(crate) mod tests {
                         (lambda_cm, lambda_edge, lambda_smooth, SmoothForm::Quadratic);
                     cfg.edge.form = form;
                     cfg.event_cap = w.len() / 2;
-                    let mut prob = FitProblem::new(&model, &sc.camera, &w, t0, t1, &p0, &cfg, Bounds::none());
+                    let mut prob = FitProblem::new(FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg), &cfg, Bounds::none());
                     if centred {
                         prob = prob.centre_prior_on(&start);
                     }
@@ -420,7 +384,7 @@ pub(crate) mod tests {
         let w = sim.events.window(t0, t1);
         let cfg = ObjectiveConfig { lambda_cm: 0.0, lambda_edge: 0.0, lambda_smooth: 10.0, ..ObjectiveConfig::preset("fit").unwrap() };
         let bounds = Bounds::anatomical(&model, &p1, 0.01, 1.0, false);
-        let prob = FitProblem::new(&model, &sc.camera, &w, t0, t1, &p0, &cfg, bounds.clone());
+        let prob = FitProblem::new(FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg), &cfg, bounds.clone());
         let mut x = p1.to_vec();
         x[0] += 0.03; // translation 2 cm above its bound
         x[51] = -1.5; // a shape coefficient 0.5 below its bound
@@ -449,7 +413,7 @@ pub(crate) mod tests {
         let w = sim.events.window(t0, t1);
         let problem = |p1: &HandParams| {
             let bounds = Bounds::anatomical(&model, p1, 0.05, 3.0, false);
-            FitProblem::new(&model, &sc.camera, &w, t0, t1, &p0, &cfg, bounds)
+            FitProblem::new(FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg), &cfg, bounds)
         };
         let fit = problem(&p1);
         let x = p1.to_vec();
@@ -480,7 +444,13 @@ pub(crate) mod tests {
         let (model, sc, sim, [t0, t1], [p0, p1]) = grab_window();
         let cfg = ObjectiveConfig::preset("fit").unwrap();
         let w = sim.events.window(t0, t1);
-        let problem = || FitProblem::new(&model, &sc.camera, &w, t0, t1, &p0, &cfg, Bounds::anatomical(&model, &p1, 0.05, 3.0, false));
+        let problem = || {
+            FitProblem::new(
+                FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg),
+                &cfg,
+                Bounds::anatomical(&model, &p1, 0.05, 3.0, false),
+            )
+        };
         let mut c = p1;
         c.pose[4] += 0.2;
         c.trans[2] -= 0.01;

@@ -11,7 +11,7 @@
 //! Al-Baali's 1998 τ, which only shrinks C): a C that overstates the curvature along the step
 //! is shrunk as a whole, not only along s, so that steps are not held short. With the fast
 //! setting this takes a quarter to a third fewer iterations, 6–35 % across the studies
-//! (docs/PERFORMANCE.md, "Self-scaled curvature", also where it is less accurate).
+//! (docs/PERFORMANCE.md, "Fitting").
 //! The step solves min m(s) s.t. max(lower − x, −Δ·D) ≤ s ≤ min(upper − x, Δ·D) — the box of
 //! the bounds intersected with a scaled ∞-norm trust region — and is clamped into those bounds
 //! (clarabel's interior point can sit a hair outside). ρ = (f(x) − f(x + s))/(−m(s)): accept if

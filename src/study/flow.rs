@@ -16,7 +16,7 @@ use crate::flow::{FlowField, FlowRepr};
 use crate::metrics::{mpjpe_mm, pa_mpjpe_mm, RootInMean};
 use crate::objective::cm::cm_from_field;
 use crate::sim::{simulate, Gesture, Motion, SimConfig};
-use crate::solve::{fit_window, perturb, FitConfig};
+use crate::solve::{fit_window, perturb, FitConfig, FitWindow};
 
 /// The simulated scene types (EvRealHands splits its sequences by motion: "fixed" moves only
 /// the fingers, "random" the whole hand; "fast" is its fast-motion scene).
@@ -181,10 +181,10 @@ pub fn run_sample(model: &HandModel, cfg: &FlowStudyConfig, s: &FlowSample, i: u
     let contrast_gt = contrast(&field);
     let contrast_zero = contrast(&FlowField::zeros(cam.width as usize, cam.height as usize));
     let start = perturb(&p1, cfg.sigma, cfg.seed.wrapping_add(1_000 * i as u64 + 7));
-    let r = fit_window(model, &cam, &w, t0, t1, &p0, &start, &fit).map_err(|e| e.to_string())?;
+    let r = fit_window(&FitWindow::new(model, &cam, w, (t0, t1), &p0, &fit.objective), &start, &fit).map_err(|e| e.to_string())?;
     let mut fit0 = cfg.fit_phi0.clone();
     fit0.objective.flow = flow;
-    let r0 = fit_window(model, &cam, &w, t0, t1, &p0, &p0, &fit0).map_err(|e| e.to_string())?;
+    let r0 = fit_window(&FitWindow::new(model, &cam, w, (t0, t1), &p0, &fit0.objective), &p0, &fit0).map_err(|e| e.to_string())?;
     let kp = |p: &HandParams| model.forward(p).keypoints(KeypointOrder::OpenPose);
     let err = |p: &HandParams| mpjpe_mm(&kp(p), &kp(&p1), 0, RootInMean::Exclude).map_err(|e| e.to_string());
     Ok(FlowResult {

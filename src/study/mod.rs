@@ -1,4 +1,4 @@
-//! The paper's fitting studies (issue 7): [`noise`], the σ-noise ablation (and, with other
+//! The paper's fitting studies: [`noise`], the σ-noise ablation (and, with other
 //! rows, the loss ablation); [`flow`], mesh vs linear vs vertex flow. Each study is a set of
 //! (group, row, sample) results kept in a [`journal::Journal`] (resumable, shardable,
 //! mergeable) and summarised into tables ([`noise::markdown`], [`flow::markdown`]) and a

@@ -29,7 +29,7 @@ use crate::objective::total::ObjectiveConfig;
 use crate::sim::{simulate, Gesture, Motion, SimConfig};
 use crate::solve::joint::fit_constant_velocity;
 use crate::solve::problem::Bounds;
-use crate::solve::{fit_window, perturb, FitConfig, SolverKind};
+use crate::solve::{fit_window, perturb, FitConfig, FitWindow, SolverKind};
 use crate::track::constant_velocity;
 
 pub use crate::events::reversed;
@@ -424,7 +424,8 @@ pub fn run_sample(
             // No fit, or one fit of both windows below.
             (start, 0, 0.0)
         } else {
-            let fit = fit_window(model, &cam, &w, t0, t1, &tr.gt[1], &start, &row.fit).map_err(|e| e.to_string())?;
+            let fit = fit_window(&FitWindow::new(model, &cam, w, (t0, t1), &tr.gt[1], &row.fit.objective), &start, &row.fit)
+                .map_err(|e| e.to_string())?;
             (fit.params, fit.iterations, fit.seconds)
         };
         r.before_mm += err(&perturbed, &gt)? / 2.0;

@@ -132,6 +132,39 @@ pub enum Value {
 }
 
 impl Value {
+    /// The address of a mutable container or object (what a cycle would go through).
+    fn container(&self) -> Option<usize> {
+        match self {
+            Value::List(l) => Some(Rc::as_ptr(l) as *const () as usize),
+            Value::Dict(d) => Some(Rc::as_ptr(d) as *const () as usize),
+            Value::Object(o) => Some(Rc::as_ptr(o) as *const () as usize),
+            _ => None,
+        }
+    }
+
+    /// Whether the container at address `target` is `self` or is reachable from it. Each
+    /// container is visited once (`seen`), so shared sub-values cost nothing more.
+    fn reaches(&self, target: usize, seen: &mut std::collections::HashSet<usize>) -> bool {
+        if let Some(a) = self.container() {
+            if a == target {
+                return true;
+            }
+            if !seen.insert(a) {
+                return false;
+            }
+        }
+        match self {
+            Value::Tuple(t) => t.iter().any(|v| v.reaches(target, seen)),
+            Value::List(l) => l.borrow().iter().any(|v| v.reaches(target, seen)),
+            Value::Dict(d) => d.borrow().iter().any(|(k, v)| k.reaches(target, seen) || v.reaches(target, seen)),
+            Value::Object(o) => {
+                let o = o.borrow();
+                o.args.iter().any(|v| v.reaches(target, seen)) || o.state.as_ref().is_some_and(|v| v.reaches(target, seen))
+            }
+            _ => false,
+        }
+    }
+
     /// The bytes of a `Bytes` or `Str` value.
     pub fn as_bytes(&self) -> Option<&[u8]> {
         match self {
@@ -289,9 +322,11 @@ impl<'a> Machine<'a> {
         if !items.len().is_multiple_of(2) {
             return Err(self.malformed("odd number of items for SETITEMS"));
         }
-        let Value::Dict(d) = self.top()?.clone() else {
+        let target = self.top()?.clone();
+        let Value::Dict(d) = &target else {
             return Err(self.malformed("SETITEM(S) on a non-dict"));
         };
+        self.refuse_cycle(&target, &items)?;
         let mut it = items.into_iter();
         while let (Some(k), Some(v)) = (it.next(), it.next()) {
             d.borrow_mut().push((k, v));
@@ -300,10 +335,25 @@ impl<'a> Machine<'a> {
     }
 
     fn append(&mut self, items: Vec<Value>) -> Result<(), PickleError> {
-        let Value::List(l) = self.top()?.clone() else {
+        let target = self.top()?.clone();
+        let Value::List(l) = &target else {
             return Err(self.malformed("APPEND(S) on a non-list"));
         };
+        self.refuse_cycle(&target, &items)?;
         l.borrow_mut().extend(items);
+        Ok(())
+    }
+
+    /// A container that would contain itself (a reference cycle: Python allows it, a data file
+    /// never needs it, and shared `Rc`s would leak it) is refused.
+    fn refuse_cycle(&self, target: &Value, added: &[Value]) -> Result<(), PickleError> {
+        let Some(t) = target.container() else {
+            return Ok(());
+        };
+        let mut seen = std::collections::HashSet::new();
+        if added.iter().any(|v| v.reaches(t, &mut seen)) {
+            return Err(self.malformed("a container that contains itself"));
+        }
         Ok(())
     }
 
@@ -505,9 +555,11 @@ impl<'a> Machine<'a> {
                 }
                 b'b' => {
                     let state = self.pop()?;
-                    let Value::Object(o) = self.top()?.clone() else {
+                    let target = self.top()?.clone();
+                    let Value::Object(o) = &target else {
                         return Err(self.malformed("BUILD on a non-object"));
                     };
+                    self.refuse_cycle(&target, std::slice::from_ref(&state))?;
                     o.borrow_mut().state = Some(state);
                 }
                 _ => return Err(PickleError::UnsupportedOpcode { opcode: op, offset: self.op_at }),
@@ -552,5 +604,19 @@ mod tests {
         assert!(matches!(parse(b"\x80\x02\xff"), Err(PickleError::UnsupportedOpcode { opcode: 0xff, offset: 2 })));
         assert!(matches!(parse(b"\x80\x02h\x07."), Err(PickleError::Malformed { .. })));
         assert!(matches!(parse(b"\x80\x02t."), Err(PickleError::Malformed { .. })));
+    }
+
+    /// A list appended into itself, a dict holding itself and an object built with itself as
+    /// its state are refused (found by fuzzing: such cycles of `Rc`s leaked); a list shared by
+    /// two others through the memo is not a cycle.
+    #[test]
+    fn a_container_that_contains_itself_is_refused() {
+        let cycle =
+            |e: Result<Value, PickleError>| matches!(e, Err(PickleError::Malformed { ref why, .. }) if why.contains("contains itself"));
+        assert!(cycle(parse(b"\x80\x02]q\x00h\x00a.")), "list");
+        assert!(cycle(parse(b"\x80\x02]q\x00]q\x01h\x00aa.")), "through another list");
+        assert!(cycle(parse(b"\x80\x02}q\x00U\x01kh\x00s.")), "dict");
+        let Value::List(l) = parse(b"\x80\x02]q\x00(h\x00h\x00l.").unwrap() else { panic!("not a list") };
+        assert_eq!(l.borrow().len(), 2, "one list twice in another is fine");
     }
 }

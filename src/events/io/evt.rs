@@ -14,6 +14,11 @@
 //!   y 10–0), 0x8 TIME_HIGH (bits 27–0 = time bits 33–6), 0xA EXT_TRIGGER, 0xE, 0xF (skipped).
 //!
 //! Events before the first TIME_HIGH have no time and are dropped (as Metavision's decoder does).
+//!
+//! Headers written by older Metavision software (e.g. a Gen3.1 VGA camera's: `% evt 2.0`,
+//! `% plugin_name hal_plugin_gen31_fx3`, `% system_ID 28`) name the camera instead of the
+//! geometry; the sensor size is then the one OpenEB gives that system id or plugin
+//! ([`sensor_of`]), unless the header's integrator is not Prophesee.
 
 use std::io::{BufRead, Write};
 use std::path::Path;
@@ -30,6 +35,37 @@ struct Header {
     version: Format,
     width: Option<u16>,
     height: Option<u16>,
+    /// `% system_ID n` (decimal).
+    system_id: Option<i64>,
+    /// `% plugin_name …`.
+    plugin: Option<String>,
+    /// `% integrator_name …`.
+    integrator: Option<String>,
+}
+
+/// The sensor (width, height) of a Prophesee camera from the header's system id, else its
+/// plugin name, as OpenEB's table of systems gives them: the Gen3 / Gen3.1 VGA cameras
+/// 640 × 480, the Gen4 / Gen4.1 HD cameras 1280 × 720. None for other integrators and for
+/// unknown cameras.
+fn sensor_of(h: &Header) -> Option<(u16, u16)> {
+    if h.integrator.as_deref().is_some_and(|i| !i.eq_ignore_ascii_case("prophesee")) {
+        return None;
+    }
+    const VGA: (u16, u16) = (640, 480);
+    const HD: (u16, u16) = (1280, 720);
+    let by_id = h.system_id.and_then(|id| match id {
+        // CCAM3 Gen3, Gen3.1; CCAM4 Gen3 (rev A, rev B, their EVK proxies, the bridge); CCAM5
+        // Gen3.1; VisionCam Gen3, Gen3.1 (and EVK proxies); EVK2 Gen3.1; EVK3 Gen3.1 (EVT3).
+        0x15 | 0x1C | 0x17 | 0x97 | 0x19 | 0x99 | 0x1D | 0x23 | 0x21 | 0xA1 | 0x22 | 0xA2 | 0x29 | 0x28 => Some(VGA),
+        // CCAM3 Gen4; CCAM5 Gen4 (and fixed frame); EVK2 Gen4, Gen4.1; EVK3 Gen4.1.
+        0x1A | 0x1E | 0x2E | 0x1F | 0x27 | 0x30 => Some(HD),
+        _ => None,
+    });
+    by_id.or_else(|| match h.plugin.as_deref()? {
+        "hal_plugin_gen3_fx3" | "hal_plugin_gen31_fx3" | "hal_plugin_gen31_evk2" | "hal_plugin_gen31_evk3" => Some(VGA),
+        "hal_plugin_gen4_fx3" | "hal_plugin_gen4_evk2" | "hal_plugin_gen41_evk2" | "hal_plugin_gen41_evk3" => Some(HD),
+        _ => None,
+    })
 }
 
 fn parse_header_line(line: &str, h: &mut Header) {
@@ -55,6 +91,12 @@ fn parse_header_line(line: &str, h: &mut Header) {
                 h.height = v.trim().parse().ok();
             }
         }
+    } else if let Some(v) = lower.strip_prefix("system_id") {
+        h.system_id = v.trim().parse().ok();
+    } else if lower.starts_with("plugin_name") {
+        h.plugin = body.split_whitespace().nth(1).map(str::to_string);
+    } else if lower.starts_with("integrator_name") {
+        h.integrator = body.split_whitespace().nth(1).map(str::to_string);
     } else if let Some(g) = lower.strip_prefix("geometry") {
         if let Some((w, hh)) = g.trim().split_once('x') {
             h.width = w.trim().parse().ok();
@@ -65,7 +107,7 @@ fn parse_header_line(line: &str, h: &mut Header) {
 
 /// Reads the `% ` header lines, leaving the reader at the first data byte.
 fn read_header(r: &mut impl BufRead) -> Result<(Header, u64), EventIoError> {
-    let mut h = Header { version: Format::Evt3, width: None, height: None };
+    let mut h = Header { version: Format::Evt3, width: None, height: None, system_id: None, plugin: None, integrator: None };
     let mut consumed = 0u64;
     let mut saw_version = false;
     loop {
@@ -126,13 +168,20 @@ pub struct EvtReader<R> {
 }
 
 impl<R: BufRead> EvtReader<R> {
-    /// Reads the header. `sensor_size` is used when the header gives no geometry.
+    /// Reads the header. `sensor_size` is used when the header gives no geometry; without
+    /// either, the sensor the header's camera has ([`sensor_of`]).
     pub fn new(mut r: R, sensor_size: Option<(u16, u16)>) -> Result<Self, EventIoError> {
         let (h, consumed) = read_header(&mut r)?;
-        let (width, height) = match (h.width, h.height, sensor_size) {
-            (Some(w), Some(hh), _) if w > 0 && hh > 0 => (w, hh),
-            (_, _, Some((w, hh))) if w > 0 && hh > 0 => (w, hh),
-            _ => return Err(EventIoError::BadHeader { format: "EVT", what: "no geometry in the header (pass the sensor size)".into() }),
+        let (width, height) = match (h.width, h.height, sensor_size, sensor_of(&h)) {
+            (Some(w), Some(hh), _, _) if w > 0 && hh > 0 => (w, hh),
+            (_, _, Some((w, hh)), _) if w > 0 && hh > 0 => (w, hh),
+            (_, _, _, Some(size)) => size,
+            _ => {
+                return Err(EventIoError::BadHeader {
+                    format: "EVT",
+                    what: "no geometry in the header and no known camera (pass the sensor size)".into(),
+                })
+            }
         };
         Ok(Self { r, version: h.version, width, height, state: State::default(), bytes: vec![], pos: consumed })
     }
@@ -364,6 +413,30 @@ mod tests {
         assert_eq!(s.x, vec![100, 102, 111, 112, 113, 7]);
         assert_eq!(s.y, vec![7; 6]);
         assert_eq!(s.p, vec![true, true, true, true, true, false]);
+    }
+
+    /// A header that names the camera but not the geometry (older Metavision software) gives
+    /// that camera's sensor; an unknown camera or another integrator's keeps the error.
+    #[test]
+    fn the_sensor_size_comes_from_the_headers_camera_when_it_has_no_geometry() {
+        let with = |header: &str| {
+            let mut b = header.as_bytes().to_vec();
+            // TIME_HIGH, then one CD_ON event at (600, 470): inside a VGA sensor.
+            b.extend_from_slice(&(0x8000_0001u32).to_le_bytes());
+            b.extend_from_slice(&(0x1000_0000u32 | (600 << 11) | 470).to_le_bytes());
+            read(&b)
+        };
+        let gen31 = "% evt 2.0\n% integrator_name Prophesee\n% plugin_name hal_plugin_gen31_fx3\n% system_ID 28\n% end\n";
+        let s = with(gen31).unwrap();
+        assert_eq!((s.width, s.height, s.x[0], s.y[0]), (640, 480, 600, 470));
+        let by_plugin = with("% evt 2.0\n% plugin_name hal_plugin_gen4_evk2\n% end\n").unwrap();
+        assert_eq!((by_plugin.width, by_plugin.height), (1280, 720));
+        for unknown in ["% evt 2.0\n% system_ID 3\n% end\n", "% evt 2.0\n% integrator_name Acme\n% system_ID 28\n% end\n"] {
+            assert!(matches!(with(unknown), Err(EventIoError::BadHeader { .. })), "{unknown}");
+        }
+        // A geometry in the header wins over the camera's.
+        let s = with("% evt 2.0\n% system_ID 28\n% geometry 1280x720\n% end\n").unwrap();
+        assert_eq!((s.width, s.height), (1280, 720));
     }
 
     #[test]

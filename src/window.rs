@@ -1,0 +1,80 @@
+//! [`FitWindow`]: one window of a fit as every stage sees it — the hand model, the camera, the
+//! window's events (capped once, here), its span [t0, t1) and φ₀, the parameters at t0 that the
+//! fit holds. The objective, the solvers' problem, the Rerun log and the commands all take it.
+
+use hand_model::{HandModel, HandParams};
+
+use crate::camera::Camera;
+use crate::events::{filters, EventStream, Window};
+use crate::objective::total::ObjectiveConfig;
+
+/// The events of a [`FitWindow`]: the caller's, or the seeded subsample of them.
+#[derive(Debug, Clone)]
+enum Events<'a> {
+    All(Window<'a>),
+    Capped(EventStream),
+}
+
+/// One window to fit (module doc).
+#[derive(Debug, Clone)]
+pub struct FitWindow<'a> {
+    /// The hand model.
+    pub model: &'a HandModel,
+    /// The (undistorted) camera.
+    pub camera: Camera,
+    /// Window start (µs): the time of φ₀.
+    pub t0: i64,
+    /// Window end (µs): the time of the fitted φ₁.
+    pub t1: i64,
+    /// φ₀, held.
+    pub p0: HandParams,
+    events: Events<'a>,
+}
+
+impl<'a> FitWindow<'a> {
+    /// The window `(t0, t1)` of `events`, from φ₀ = `p0`, its events capped at
+    /// `cfg.event_cap`: beyond the cap a uniform subsample seeded by `cfg.seed`, in time order
+    /// (the reference code caps at 10 000).
+    pub fn new(
+        model: &'a HandModel,
+        camera: &Camera,
+        events: Window<'a>,
+        (t0, t1): (i64, i64),
+        p0: &HandParams,
+        cfg: &ObjectiveConfig,
+    ) -> Self {
+        let events = if events.len() > cfg.event_cap {
+            Events::Capped(filters::subsample_window(&events, cfg.event_cap, cfg.seed))
+        } else {
+            Events::All(events)
+        };
+        Self { model, camera: *camera, t0, t1, p0: *p0, events }
+    }
+
+    /// The window `(t0, t1)` of `events` from φ₀ = `p0` with all its events (for what does not
+    /// cap them: the learned initialiser).
+    pub fn uncapped(model: &'a HandModel, camera: &Camera, events: Window<'a>, (t0, t1): (i64, i64), p0: &HandParams) -> Self {
+        Self { model, camera: *camera, t0, t1, p0: *p0, events: Events::All(events) }
+    }
+
+    /// The events the objective sees (after the cap).
+    pub fn events(&self) -> Window<'_> {
+        match &self.events {
+            Events::All(w) => *w,
+            Events::Capped(s) => s.as_window(),
+        }
+    }
+
+    /// How many events the objective sees.
+    pub fn len(&self) -> usize {
+        match &self.events {
+            Events::All(w) => w.len(),
+            Events::Capped(s) => s.len(),
+        }
+    }
+
+    /// Whether the window has no events.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
