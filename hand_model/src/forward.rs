@@ -22,6 +22,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use crate::blocks::{Lane, LANES};
 use crate::kernels::{self, Scratch};
+use crate::kinematics::{Flat, Kinematics};
 use crate::model::{HandModel, NUM_BETAS, NUM_JOINTS, NUM_POSE_FEATURES};
 use crate::params::{HandParams, BETAS, GLOBAL_ORIENT, NUM_PARAMS, TRANS};
 use crate::rotation;
@@ -117,57 +118,6 @@ impl HandJacobian {
             }
         }
         acc.map(|o| o.iter().sum())
-    }
-}
-
-/// Everything that depends on φ but not on the vertex: computed once per evaluation.
-pub(crate) struct Kinematics {
-    /// World rotations R^w_k.
-    pub(crate) rw: [Matrix3<f64>; NUM_JOINTS],
-    /// World joint positions t^w_k (without trans).
-    pub(crate) tw: [Vector3<f64>; NUM_JOINTS],
-    /// T_k = t^w_k − R^w_k J_k, so y_ik = R^w_k v_p + T_k.
-    pub(crate) tk: [Vector3<f64>; NUM_JOINTS],
-    /// Pose feature vec(R_k − I), k = 1..15, row-major 3×3 each.
-    pub(crate) feat: [f64; NUM_POSE_FEATURES],
-    /// ω_kp: world axes of the 48 rotation parameters.
-    pub(crate) omega: [[Vector3<f64>; 3]; NUM_JOINTS],
-    /// [D_k | f_k] per joint k ≥ 1 (index k − 1), row e = 3a + b: columns 0..3 = vec(∂R_k/∂θ_kq),
-    /// column 3 = vec(R_k − I), so one 9×4 product per posedirs block gives the corrective and
-    /// its derivatives.
-    pub(crate) df: [[[f64; 4]; 9]; NUM_JOINTS - 1],
-    /// ∂t^w_k/∂β_b [k][b].
-    pub(crate) dtw: [[Vector3<f64>; NUM_BETAS]; NUM_JOINTS],
-    /// ∂T_k/∂β as [k][a][b] (betas contiguous).
-    pub(crate) dtk: [[[f64; NUM_BETAS]; 3]; NUM_JOINTS],
-}
-
-/// The nalgebra parts of [`Kinematics`] as plain arrays for the per-vertex loops.
-pub(crate) struct Flat<'a> {
-    /// R^w_j row-major.
-    pub(crate) rw: [[f64; 9]; NUM_JOINTS],
-    /// T_j.
-    pub(crate) tk: [[f64; 3]; NUM_JOINTS],
-    /// t^w_k.
-    pub(crate) tw: [[f64; 3]; NUM_JOINTS],
-    /// ω_kq.
-    pub(crate) omega: [[[f64; 3]; 3]; NUM_JOINTS],
-    /// The rest of the kinematics (`df`, `dtk`, `feat`).
-    pub(crate) kin: &'a Kinematics,
-    /// The model's kinematic tree.
-    pub(crate) parents: &'a [Option<usize>; NUM_JOINTS],
-}
-
-impl<'a> Flat<'a> {
-    pub(crate) fn new(kin: &'a Kinematics, parents: &'a [Option<usize>; NUM_JOINTS]) -> Self {
-        Flat {
-            rw: kin.rw.map(|m| [m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 0)], m[(1, 1)], m[(1, 2)], m[(2, 0)], m[(2, 1)], m[(2, 2)]]),
-            tk: kin.tk.map(Into::into),
-            tw: kin.tw.map(Into::into),
-            omega: kin.omega.map(|o| o.map(Into::into)),
-            kin,
-            parents,
-        }
     }
 }
 
@@ -349,6 +299,7 @@ mod tests {
     use super::*;
     use crate::model::LoadOptions;
     use crate::params::NUM_PARAMS;
+    use crate::testing::central_each;
 
     fn fixture_model() -> HandModel {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/mano_format_small_right.pkl");
@@ -414,17 +365,21 @@ mod tests {
             }
             let phi = p.to_vec();
             for col in 0..NUM_PARAMS {
-                let mut a = phi.clone();
-                let mut b = phi.clone();
-                a[col] += H;
-                b[col] -= H;
-                let fa = model.forward(&HandParams::try_from_slice(&a).unwrap());
-                let fb = model.forward(&HandParams::try_from_slice(&b).unwrap());
+                // The vertices, then the joints, by central differences along φ_col.
+                let fd = central_each(
+                    |s| {
+                        let mut a = phi.clone();
+                        a[col] += s;
+                        let f = model.forward(&HandParams::try_from_slice(&a).unwrap());
+                        f.vertices.iter().chain(&f.joints).flatten().copied().collect()
+                    },
+                    H,
+                );
                 let mut scale = 1e-3f64;
                 let mut err = 0.0f64;
                 for v in 0..model.n_vertices {
                     for c in 0..3 {
-                        let fd = (fa.vertices[v][c] - fb.vertices[v][c]) / (2.0 * H);
+                        let fd = fd[3 * v + c];
                         let an = jac.vertex_entry(v, c, col);
                         scale = scale.max(an.abs());
                         err = err.max((fd - an).abs());
@@ -433,7 +388,7 @@ mod tests {
                 }
                 for k in 0..NUM_JOINTS {
                     for c in 0..3 {
-                        let fd = (fa.joints[k][c] - fb.joints[k][c]) / (2.0 * H);
+                        let fd = fd[3 * (model.n_vertices + k) + c];
                         let an = jac.joints()[(3 * k + c) * NUM_PARAMS + col];
                         err = err.max((fd - an).abs());
                         assert!((fd - an).abs() < 1e-8, "joint {k}.{c} column {col}: analytic {an:e} fd {fd:e}");

@@ -7,9 +7,8 @@
 
 use crate::blocks::{Blocks, Lane, Pattern, LANES};
 use crate::dims::{NUM_BETAS, NUM_JOINTS};
-use crate::forward::Flat;
+use crate::kinematics::Flat;
 use crate::params::{BETAS, GLOBAL_ORIENT, NUM_PARAMS};
-use crate::vjp::{sums_blocks, Sums};
 
 use crate::cpu::has_avx2_fma;
 
@@ -479,5 +478,100 @@ fn block_with_jacobian<M: Madd>(g: &Pattern, data: &[Lane], betas: &[f64; NUM_BE
 fn store_vertices(v: &[Lane; 3], trans: &[f64; 3], out: &mut [[f64; 3]]) {
     for (l, x) in out.iter_mut().enumerate() {
         *x = [v[0][l] + trans[0], v[1][l] + trans[1], v[2][l] + trans[2]];
+    }
+}
+
+/// Lane-wise sums over the blocks (summed across lanes once at the end).
+pub(crate) struct Sums {
+    /// Z_j.
+    pub(crate) z: [[Lane; 3]; NUM_JOINTS],
+    /// b_j.
+    pub(crate) b: [[Lane; 3]; NUM_JOINTS],
+    /// Q_k (k = 1..15 at k − 1).
+    pub(crate) q: [[Lane; 9]; NUM_JOINTS - 1],
+    /// Σ h_c S[c][b].
+    pub(crate) shape: [Lane; NUM_BETAS],
+    /// Σ g.
+    pub(crate) trans: [Lane; 3],
+}
+
+/// The lane sums of every block with a non-zero g.
+#[inline(always)]
+pub(crate) fn sums_blocks<M: Madd>(
+    blocks: &Blocks,
+    betas: &[f64; NUM_BETAS],
+    f: &Flat,
+    g: &[[f64; 3]],
+    rest: Option<&[[Lane; 3]]>,
+    s: &mut Sums,
+) {
+    for (b, gb) in g.chunks(LANES).enumerate() {
+        let mut gl = [[0.0f64; LANES]; 3];
+        for (l, v) in gb.iter().enumerate() {
+            for a in 0..3 {
+                gl[a][l] = v[a];
+            }
+        }
+        if gl.iter().flatten().all(|&x| x == 0.0) {
+            continue;
+        }
+        let (pattern, data, _) = blocks.block(b);
+        let parts = match rest {
+            Some(r) => block_parts_given(pattern, data, r[b]),
+            None => block_vertex_parts::<M>(pattern, data, betas, f),
+        };
+        // Σ g, and per weighted joint Z_j += w (y × g), b_j += w g; M = Σ w R^w_j.
+        let mut m = [[0.0; LANES]; 9];
+        for a in 0..3 {
+            for l in 0..LANES {
+                s.trans[a][l] += gl[a][l];
+            }
+        }
+        for (wj, &j) in parts.w.iter().zip(&pattern.weighted) {
+            let j = j as usize;
+            let y = transformed::<M>(f, j, &parts.vp);
+            let (zj, bj) = (&mut s.z[j], &mut s.b[j]);
+            for l in 0..LANES {
+                let w = wj[l];
+                let cross = [
+                    y[1][l] * gl[2][l] - y[2][l] * gl[1][l],
+                    y[2][l] * gl[0][l] - y[0][l] * gl[2][l],
+                    y[0][l] * gl[1][l] - y[1][l] * gl[0][l],
+                ];
+                for a in 0..3 {
+                    zj[a][l] = M::madd(w, cross[a], zj[a][l]);
+                    bj[a][l] = M::madd(w, gl[a][l], bj[a][l]);
+                }
+            }
+            let r = &f.rw[j];
+            for e in 0..9 {
+                for l in 0..LANES {
+                    m[e][l] = M::madd(wj[l], r[e], m[e][l]);
+                }
+            }
+        }
+        // h = Mᵀ g.
+        let mut h = [[0.0; LANES]; 3];
+        for c in 0..3 {
+            for l in 0..LANES {
+                h[c][l] = M::madd(m[c][l], gl[0][l], M::madd(m[3 + c][l], gl[1][l], m[6 + c][l] * gl[2][l]));
+            }
+        }
+        for (&k, pd) in pattern.blocks.iter().zip(parts.pd.chunks_exact(27)) {
+            let qk = &mut s.q[k as usize];
+            for e in 0..9 {
+                for l in 0..LANES {
+                    qk[e][l] = M::madd(h[0][l], pd[e][l], M::madd(h[1][l], pd[9 + e][l], M::madd(h[2][l], pd[18 + e][l], qk[e][l])));
+                }
+            }
+        }
+        for c in 0..3 {
+            for b in 0..NUM_BETAS {
+                let sd = &parts.sd[c * NUM_BETAS + b];
+                for l in 0..LANES {
+                    s.shape[b][l] = M::madd(h[c][l], sd[l], s.shape[b][l]);
+                }
+            }
+        }
     }
 }

@@ -25,6 +25,7 @@ pub mod forward;
 pub mod io;
 mod kernels;
 pub mod keypoints;
+mod kinematics;
 pub mod limits;
 pub mod model;
 pub mod params;

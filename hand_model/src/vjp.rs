@@ -15,9 +15,9 @@
 //! whose g is zero are skipped (a window's events touch part of the mesh).
 
 use crate::blocks::{Blocks, Lane, LANES};
-use crate::forward::Flat;
 use crate::forward::HandOutput;
-use crate::kernels::{block_parts_given, block_vertex_parts, transformed, Madd};
+use crate::kernels::Sums;
+use crate::kinematics::Flat;
 use crate::model::{HandModel, NUM_BETAS, NUM_JOINTS};
 use crate::params::{HandParams, BETAS, GLOBAL_ORIENT, NUM_PARAMS, TRANS};
 
@@ -26,20 +26,6 @@ type SumsKernel = fn(&Blocks, &[f64; NUM_BETAS], &Flat, &[[f64; 3]], Option<&[La
 
 /// A block's v_p, as the forward pass keeps it.
 type Lane3 = [Lane; 3];
-
-/// Lane-wise sums over the blocks (summed across lanes once at the end).
-pub(crate) struct Sums {
-    /// Z_j.
-    z: [[Lane; 3]; NUM_JOINTS],
-    /// b_j.
-    b: [[Lane; 3]; NUM_JOINTS],
-    /// Q_k (k = 1..15 at k − 1).
-    q: [[Lane; 9]; NUM_JOINTS - 1],
-    /// Σ h_c S[c][b].
-    shape: [Lane; NUM_BETAS],
-    /// Σ g.
-    trans: [Lane; 3],
-}
 
 impl HandModel {
     /// ∂L/∂φ = Σ_i g_iᵀ ∂v_i/∂φ at φ = `p` for g = ∂L/∂v (`[V][3]`), the same product as
@@ -122,91 +108,11 @@ impl HandModel {
     }
 }
 
-/// The lane sums of every block with a non-zero g.
-#[inline(always)]
-pub(crate) fn sums_blocks<M: Madd>(
-    blocks: &Blocks,
-    betas: &[f64; NUM_BETAS],
-    f: &Flat,
-    g: &[[f64; 3]],
-    rest: Option<&[Lane3]>,
-    s: &mut Sums,
-) {
-    for (b, gb) in g.chunks(LANES).enumerate() {
-        let mut gl = [[0.0f64; LANES]; 3];
-        for (l, v) in gb.iter().enumerate() {
-            for a in 0..3 {
-                gl[a][l] = v[a];
-            }
-        }
-        if gl.iter().flatten().all(|&x| x == 0.0) {
-            continue;
-        }
-        let (pattern, data, _) = blocks.block(b);
-        let parts = match rest {
-            Some(r) => block_parts_given(pattern, data, r[b]),
-            None => block_vertex_parts::<M>(pattern, data, betas, f),
-        };
-        // Σ g, and per weighted joint Z_j += w (y × g), b_j += w g; M = Σ w R^w_j.
-        let mut m = [[0.0; LANES]; 9];
-        for a in 0..3 {
-            for l in 0..LANES {
-                s.trans[a][l] += gl[a][l];
-            }
-        }
-        for (wj, &j) in parts.w.iter().zip(&pattern.weighted) {
-            let j = j as usize;
-            let y = transformed::<M>(f, j, &parts.vp);
-            let (zj, bj) = (&mut s.z[j], &mut s.b[j]);
-            for l in 0..LANES {
-                let w = wj[l];
-                let cross = [
-                    y[1][l] * gl[2][l] - y[2][l] * gl[1][l],
-                    y[2][l] * gl[0][l] - y[0][l] * gl[2][l],
-                    y[0][l] * gl[1][l] - y[1][l] * gl[0][l],
-                ];
-                for a in 0..3 {
-                    zj[a][l] = M::madd(w, cross[a], zj[a][l]);
-                    bj[a][l] = M::madd(w, gl[a][l], bj[a][l]);
-                }
-            }
-            let r = &f.rw[j];
-            for e in 0..9 {
-                for l in 0..LANES {
-                    m[e][l] = M::madd(wj[l], r[e], m[e][l]);
-                }
-            }
-        }
-        // h = Mᵀ g.
-        let mut h = [[0.0; LANES]; 3];
-        for c in 0..3 {
-            for l in 0..LANES {
-                h[c][l] = M::madd(m[c][l], gl[0][l], M::madd(m[3 + c][l], gl[1][l], m[6 + c][l] * gl[2][l]));
-            }
-        }
-        for (&k, pd) in pattern.blocks.iter().zip(parts.pd.chunks_exact(27)) {
-            let qk = &mut s.q[k as usize];
-            for e in 0..9 {
-                for l in 0..LANES {
-                    qk[e][l] = M::madd(h[0][l], pd[e][l], M::madd(h[1][l], pd[9 + e][l], M::madd(h[2][l], pd[18 + e][l], qk[e][l])));
-                }
-            }
-        }
-        for c in 0..3 {
-            for b in 0..NUM_BETAS {
-                let sd = &parts.sd[c * NUM_BETAS + b];
-                for l in 0..LANES {
-                    s.shape[b][l] = M::madd(h[c][l], sd[l], s.shape[b][l]);
-                }
-            }
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::model::LoadOptions;
+    use crate::testing::central;
     use crate::testing::XorShift;
 
     fn models() -> Vec<HandModel> {
@@ -239,7 +145,7 @@ mod tests {
                 let want = jac.vertex_vjp(&g);
                 let scale = want.iter().fold(0.0f64, |m, x| m.max(x.abs()));
                 // The dispatched build (AVX2 + FMA where the CPU has them) and the baseline one.
-                let baseline = model.vertex_vjp_with(&p, &g, None, super::sums_blocks::<crate::kernels::Separate>);
+                let baseline = model.vertex_vjp_with(&p, &g, None, crate::kernels::sums_blocks::<crate::kernels::Separate>);
                 for got in [model.vertex_vjp(&p, &g), baseline] {
                     for c in 0..NUM_PARAMS {
                         assert!((got[c] - want[c]).abs() <= 1e-12 * scale.max(1.0), "column {c}: {} vs {}", got[c], want[c]);
@@ -301,7 +207,7 @@ mod tests {
                 y[c] += d;
                 loss(&HandParams::try_from_slice(&y).unwrap())
             };
-            let fd = (at(h) - at(-h)) / (2.0 * h);
+            let fd = central(at, h);
             assert!((got[c] - fd).abs() <= 1e-6 * fd.abs().max(1.0), "column {c}: {} vs {fd}", got[c]);
         }
     }
