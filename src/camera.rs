@@ -366,6 +366,7 @@ impl Camera {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hand_model::testing::central;
 
     /// A DAVIS346-like camera with realistic, fairly strong distortion, every one of OpenCV's 14
     /// coefficients non-zero (thin prism and sensor tilt included).
@@ -423,8 +424,8 @@ mod tests {
             let (_, j) = c.project_with_jacobian(&p).unwrap();
             for k in 0..3 {
                 let mut e = Vector3::zeros();
-                e[k] = 1e-7;
-                let fd = (c.project(&(p + e)).unwrap() - c.project(&(p - e)).unwrap()) / 2e-7;
+                e[k] = 1.0;
+                let fd = central(|s| c.project(&(p + s * e)).unwrap(), 1e-7);
                 let err = (fd - j.column(k)).norm();
                 worst = worst.max(err / j.norm());
                 assert!(err < 1e-4, "point {i} axis {k}: {err}");

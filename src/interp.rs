@@ -240,6 +240,7 @@ pub fn interpolate(model: &HandModel, p0: &HandParams, p1: &HandParams, c: f64, 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hand_model::testing::central_each;
     use hand_model::testing::XorShift;
 
     /// Each way a sample list can be wrong gets its own error; the presets' lists and the
@@ -335,9 +336,9 @@ mod tests {
                                 )
                                 .to_vec()
                             };
-                            let (fa, fb) = (perturbed(H), perturbed(-H));
+                            let fd = central_each(perturbed, H);
                             for row in 0..NUM_PARAMS {
-                                let fd = (fa[row] - fb[row]) / (2.0 * H);
+                                let fd = fd[row];
                                 let err = (fd - d[row * NUM_PARAMS + col]).abs();
                                 worst = worst.max(err);
                                 assert!(

@@ -45,7 +45,7 @@ fn contrast_and_edge_loss_are_best_at_the_ground_truth() {
             let iwe = warp_and_vote(&w, &normalised_times(&w, t0, t1), &event_flow(&w, mf.field()), 1.0, 346, 260);
             let ecfg = EdgeConfig::default();
             let corr = correspondences(&model, &cfg.camera, a, b, &iwe, &ecfg);
-            edge_loss_with_gradient(&model, &cfg.camera, b, &corr, ecfg.form).0
+            edge_loss_with_gradient(&model, &cfg.camera, b, &corr, ecfg.form).loss
         };
         let sigma = 0.16 + 0.16 * g.uniform();
         let perturb = |p: &HandParams, rng: &mut rand_pcg::Pcg64Mcg| {

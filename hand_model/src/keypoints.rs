@@ -99,6 +99,7 @@ impl HandJacobian {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::testing::central_each;
 
     /// Central differences (h = 1e-6) of the OpenPose-ordered keypoints against the keypoint
     /// Jacobian; bound 1e-8 as in the forward tests (entries are O(0.01–0.1)).
@@ -111,14 +112,20 @@ mod tests {
         let jk = jac.keypoints(&m.fingertip_ids, KeypointOrder::OpenPose);
         let mut worst = 0.0f64;
         for col in 0..NUM_PARAMS {
-            let (mut a, mut b) = (phi.clone(), phi.clone());
-            a[col] += 1e-6;
-            b[col] -= 1e-6;
-            let ka = m.forward(&crate::HandParams::try_from_slice(&a).unwrap()).keypoints(KeypointOrder::OpenPose);
-            let kb = m.forward(&crate::HandParams::try_from_slice(&b).unwrap()).keypoints(KeypointOrder::OpenPose);
+            let at = |s: f64| {
+                let mut a = phi.clone();
+                a[col] += s;
+                m.forward(&crate::HandParams::try_from_slice(&a).unwrap())
+                    .keypoints(KeypointOrder::OpenPose)
+                    .iter()
+                    .flatten()
+                    .copied()
+                    .collect()
+            };
+            let fd = central_each(at, 1e-6);
             for k in 0..NUM_KEYPOINTS {
                 for c in 0..3 {
-                    let fd = (ka[k][c] - kb[k][c]) / 2e-6;
+                    let fd = fd[3 * k + c];
                     worst = worst.max((fd - jk[(3 * k + c) * NUM_PARAMS + col]).abs());
                 }
             }

@@ -238,6 +238,7 @@ pub fn quat_mul(a: &Vector4<f64>, b: &Vector4<f64>) -> Vector4<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::testing::central;
 
     /// Deterministic pseudo-random rotation vectors: small, generic, and near π.
     fn samples() -> Vec<Vector3<f64>> {
@@ -275,8 +276,8 @@ mod tests {
             // log(exp([δ]×) exp(r)) ≈ r + J_l⁻¹ δ, by central differences (h = 1e-6).
             for p in 0..3 {
                 let mut d = Vector3::zeros();
-                d[p] = 1e-6;
-                let fd = (log(&(exp(&d) * exp(&r))) - log(&(exp(&-d) * exp(&r)))) / 2e-6;
+                d[p] = 1.0;
+                let fd = central(|s| log(&(exp(&(s * d)) * exp(&r))), 1e-6);
                 assert!((fd - inv.column(p)).norm() < 1e-7, "{r:?} column {p}");
             }
         }
@@ -311,8 +312,8 @@ mod tests {
             let (_, d) = exp_and_derivatives(&r);
             for p in 0..3 {
                 let mut e = Vector3::zeros();
-                e[p] = H;
-                let fd = (exp(&(r + e)) - exp(&(r - e))) / (2.0 * H);
+                e[p] = 1.0;
+                let fd = central(|s| exp(&(r + s * e)), H);
                 worst = worst.max((fd - d[p]).norm());
             }
         }
@@ -326,16 +327,16 @@ mod tests {
             let j = quat_from_rotvec_jacobian(&r);
             for p in 0..3 {
                 let mut e = Vector3::zeros();
-                e[p] = H;
-                let fd = (quat_from_rotvec(&(r + e)) - quat_from_rotvec(&(r - e))) / (2.0 * H);
+                e[p] = 1.0;
+                let fd = central(|s| quat_from_rotvec(&(r + s * e)), H);
                 worst = worst.max((fd - j.column(p)).norm());
             }
             let jm = matrix_from_quat_jacobian(&quat_from_rotvec(&r));
             for p in 0..4 {
                 let mut e = Vector4::zeros();
-                e[p] = H;
+                e[p] = 1.0;
                 let q = quat_from_rotvec(&r);
-                let fd = (matrix_from_quat(&(q + e)) - matrix_from_quat(&(q - e))) / (2.0 * H);
+                let fd = central(|s| matrix_from_quat(&(q + s * e)), H);
                 worst = worst.max((fd - jm[p]).norm());
             }
             // rotvec_from_quat: away from θ = π where the canonical branch switches.
@@ -346,8 +347,8 @@ mod tests {
             let jq = rotvec_from_quat_jacobian(&q);
             for p in 0..4 {
                 let mut e = Vector4::zeros();
-                e[p] = H;
-                let fd = (rotvec_from_quat(&(q + e)) - rotvec_from_quat(&(q - e))) / (2.0 * H);
+                e[p] = 1.0;
+                let fd = central(|s| rotvec_from_quat(&(q + s * e)), H);
                 worst = worst.max((fd - jq.column(p)).norm());
             }
         }

@@ -314,6 +314,7 @@ mod tests {
     use super::*;
     use crate::interp::samples_paper;
     use crate::sim::{Gesture, Motion, SimConfig};
+    use hand_model::testing::central;
 
     /// The adjoints against central differences of the frozen field: for a random G on the
     /// covered pixels, ⟨∂L/∂φ, δ⟩ vs (L(φ + hδ) − L(φ − hδ))/2h for random directions δ at both
@@ -345,13 +346,10 @@ mod tests {
                         v.iter_mut().zip(&dir).for_each(|(a, d)| *a += s * d);
                         HandParams::try_from_slice(&v).unwrap()
                     };
-                    let h = 1e-5;
-                    let (a, b) = if end == 0 {
-                        (bf.frozen(&model, &step(h), &p1), bf.frozen(&model, &step(-h), &p1))
-                    } else {
-                        (bf.frozen(&model, &p0, &step(h)), bf.frozen(&model, &p0, &step(-h)))
-                    };
-                    let fd = (loss(&a) - loss(&b)) / (2.0 * h);
+                    let fd = central(
+                        |s| loss(&if end == 0 { bf.frozen(&model, &step(s), &p1) } else { bf.frozen(&model, &p0, &step(s)) }),
+                        1e-5,
+                    );
                     let an: f64 = (if end == 0 { &g0 } else { &g1 }).iter().zip(&dir).map(|(g, d)| g * d).sum();
                     assert!((fd - an).abs() <= 1e-5 * fd.abs().max(an.abs()).max(1e-3), "{kind:?} end {end}: fd {fd} vs adjoint {an}");
                 }

@@ -7,7 +7,7 @@
 //! those events are not moved. Chain: ∂L/∂F_i from the voting adjoint ([`crate::iwe`]), summed
 //! per pixel into ∂L/∂F(x), then the mesh-flow adjoint ([`crate::flow::mesh`]).
 
-use hand_model::{HandParams, NUM_PARAMS};
+use hand_model::HandParams;
 
 use crate::ascending::for_each_ascending_unique;
 use crate::events::Window;
@@ -15,6 +15,8 @@ use crate::flow::mesh::{MeshFlow, MeshFlowConfig, SetFlow};
 use crate::flow::FlowField;
 use crate::iwe::{dither, focus_with_gradient, Focus, Iwe, SparseIwe, VarianceGradient, Warp};
 use crate::window::FitWindow;
+
+use super::Term;
 
 /// The CM term's value and parts.
 #[derive(Debug, Clone, PartialEq)]
@@ -373,17 +375,12 @@ pub fn cm_in(
 
 /// L_CM of the window `win` between its φ₀ and `p1` under the mesh flow, and its gradients
 /// (∂L/∂φ₀, ∂L/∂φ₁).
-pub fn cm_with_gradient(
-    win: &FitWindow<'_>,
-    p1: &HandParams,
-    flow_cfg: &MeshFlowConfig,
-    focus: Focus,
-) -> (CmValue, [f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
+pub fn cm_with_gradient(win: &FitWindow<'_>, p1: &HandParams, flow_cfg: &MeshFlowConfig, focus: Focus) -> Term {
     let model = win.model;
     let mf = MeshFlow::compute(model, &win.camera, &win.p0, p1, flow_cfg);
     let (value, grad_field) = cm_from_field(&win.events(), win.t0, win.t1, mf.field(), focus);
-    let (g0, g1) = mf.adjoint(model, &grad_field);
-    (value, g0, g1)
+    let (d_phi0, d_phi1) = mf.adjoint(model, &grad_field);
+    Term { loss: value.loss, d_phi0, d_phi1 }
 }
 
 #[cfg(test)]
@@ -391,7 +388,9 @@ mod tests {
     use super::*;
     use crate::iwe::normalised_times;
     use crate::sim::{simulate, Gesture, Motion, SimConfig};
+    use hand_model::testing::central;
     use hand_model::testing::XorShift;
+    use hand_model::NUM_PARAMS;
 
     /// The 66.67 ms window the tests read, µs.
     const WINDOW: (i64, i64) = (100_000, 166_667);
@@ -534,7 +533,7 @@ mod tests {
                 let field = mf.frozen(&model, &HandParams::try_from_slice(&a).unwrap(), &HandParams::try_from_slice(&b).unwrap(), &fcfg);
                 cm_from_field_in(&w, (t0, t1), &field, Voting { focus: Focus::Variance, dither_seed: seed, scale }, Some(&cells)).0.loss
             };
-            let fd = (at(H) - at(-H)) / (2.0 * H);
+            let fd = central(at, H);
             let an: f64 = g0.iter().chain(&g1).zip(&dir).map(|(a, b)| a * b).sum();
             assert!(
                 (fd - an).abs() < 1e-6 * norm * dn,

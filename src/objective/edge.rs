@@ -27,6 +27,8 @@ use crate::flow::mesh::SIDES;
 use crate::iwe::{Iwe, SparseIwe};
 use crate::raster::{floor_i, rasterize, rasterize_at_into, PixelSet, PointRaster, Raster};
 
+use super::Term;
+
 /// Which edge term.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum EdgeForm {
@@ -423,14 +425,8 @@ fn correspondences_impl(
     }
 }
 
-/// L_edge for frozen correspondences at φ₁, and ∂L/∂φ₁.
-pub fn edge_loss_with_gradient(
-    model: &HandModel,
-    cam: &Camera,
-    p1: &HandParams,
-    corr: &[Correspondence],
-    form: EdgeForm,
-) -> (f64, [f64; NUM_PARAMS]) {
+/// L_edge for frozen correspondences at φ₁, and ∂L/∂φ₁ (a term of φ₁ alone).
+pub fn edge_loss_with_gradient(model: &HandModel, cam: &Camera, p1: &HandParams, corr: &[Correspondence], form: EdgeForm) -> Term {
     let mut out = HandOutput::default();
     model.forward_into(p1, &mut out);
     edge_loss_from(model, cam, &out, p1, corr, form)
@@ -445,12 +441,12 @@ pub fn edge_loss_from(
     p1: &HandParams,
     corr: &[Correspondence],
     form: EdgeForm,
-) -> (f64, [f64; NUM_PARAMS]) {
+) -> Term {
     let vertices = &out1.vertices;
     let wsum: f64 = corr.iter().map(|c| c.weight).sum();
     let mut gx = vec![[0.0f64; 3]; vertices.len()];
     if corr.is_empty() || wsum <= 0.0 {
-        return (0.0, [0.0; NUM_PARAMS]);
+        return Term::of_phi1(0.0, [0.0; NUM_PARAMS]);
     }
     let mut loss = 0.0;
     for c in corr {
@@ -469,7 +465,7 @@ pub fn edge_loss_from(
             gx[c.vertex][a] += c.weight / wsum * (dl[0] * j[0][a] + dl[1] * j[1][a]);
         }
     }
-    (loss, model.vertex_vjp_at(out1, p1, &gx))
+    Term::of_phi1(loss, model.vertex_vjp_at(out1, p1, &gx))
 }
 
 /// L_edge as a least-squares residual vector at φ₁, with the rows ∂r/∂φ₁ (correspondences
@@ -521,6 +517,7 @@ mod tests {
     use crate::iwe::{normalised_times, warp_and_vote};
     use crate::objective::cm::event_flow;
     use crate::sim::{simulate, Gesture, Motion, SimConfig};
+    use hand_model::testing::{central, central_each};
 
     /// The bucketed search for each key pixel's vertex picks what a scan over every vertex
     /// picks (random projections, some invisible, windows at the image's edges, ties).
@@ -613,7 +610,7 @@ mod tests {
             assert!(corr.len() > 20, "{form:?}");
             let (out, jac) = model.forward_with_jacobian(&q1);
             let (r, rows) = edge_residuals(&cfg.camera, &out.vertices, &jac, &corr, form);
-            let (l, g) = edge_loss_from(&model, &cfg.camera, &out, &q1, &corr, form);
+            let Term { loss: l, d_phi1: g, .. } = edge_loss_from(&model, &cfg.camera, &out, &q1, &corr, form);
             let l2: f64 = r.iter().map(|x| x * x).sum();
             assert!((l - l2).abs() < 1e-9 * l.max(1.0), "{form:?}: {l} vs {l2}");
             let g2: Vec<f64> = (0..NUM_PARAMS).map(|k| 2.0 * r.iter().zip(&rows).map(|(ri, row)| ri * row[k]).sum::<f64>()).collect();
@@ -628,10 +625,10 @@ mod tests {
                     let (o, j) = model.forward_with_jacobian(&p);
                     edge_residuals(&cfg.camera, &o.vertices, &j, &corr, form).0
                 };
-                let (a, b) = (at(H), at(-H));
+                let fd = central_each(at, H);
                 let scale = rows.iter().fold(0.0f64, |m, row| m.max(row[k].abs())).max(1e-9);
                 for i in 0..r.len() {
-                    let fd = (a[i] - b[i]) / (2.0 * H);
+                    let fd = fd[i];
                     assert!((fd - rows[i][k]).abs() < 1e-6 * scale, "{form:?} residual {i} param {k}: {} vs {fd}", rows[i][k]);
                 }
             }
@@ -649,7 +646,7 @@ mod tests {
             let ecfg = EdgeConfig { form, ..Default::default() };
             let corr = correspondences(&model, &cfg.camera, &p0, &q1, &iwe, &ecfg);
             assert!(corr.len() > 20, "{form:?}: {} correspondences", corr.len());
-            let (l, g) = edge_loss_with_gradient(&model, &cfg.camera, &q1, &corr, form);
+            let Term { loss: l, d_phi1: g, .. } = edge_loss_with_gradient(&model, &cfg.camera, &q1, &corr, form);
             let norm = g.iter().map(|x| x * x).sum::<f64>().sqrt();
             assert!(l > 0.0 && norm > 0.0);
             const H: f64 = 1e-6;
@@ -657,9 +654,9 @@ mod tests {
                 let at = |s: f64| {
                     let mut v = q1.to_vec();
                     v[i] += s;
-                    edge_loss_with_gradient(&model, &cfg.camera, &HandParams::try_from_slice(&v).unwrap(), &corr, form).0
+                    edge_loss_with_gradient(&model, &cfg.camera, &HandParams::try_from_slice(&v).unwrap(), &corr, form).loss
                 };
-                let fd = (at(H) - at(-H)) / (2.0 * H);
+                let fd = central(at, H);
                 assert!((fd - g[i]).abs() < 1e-6 * norm, "{form:?} ∂L/∂φ[{i}]: analytic {} fd {fd}", g[i]);
             }
         }

@@ -10,6 +10,8 @@
 use hand_model::params::{BETAS, GLOBAL_ORIENT, POSE, TRANS};
 use hand_model::{HandParams, NUM_PARAMS};
 
+use super::Term;
+
 /// Which smoothness term.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum SmoothForm {
@@ -99,12 +101,7 @@ pub fn blended_centre(p0: &HandParams, s: &HandParams, w: f64) -> HandParams {
 }
 
 /// L_smooth(φ₀, φ₁) and (∂L/∂φ₀, ∂L/∂φ₁).
-pub fn smooth_with_gradient(
-    p0: &HandParams,
-    p1: &HandParams,
-    form: SmoothForm,
-    scale: &GroupScale,
-) -> (f64, [f64; NUM_PARAMS], [f64; NUM_PARAMS]) {
+pub fn smooth_with_gradient(p0: &HandParams, p1: &HandParams, form: SmoothForm, scale: &GroupScale) -> Term {
     let (a, b) = (p0.to_vec(), p1.to_vec());
     let d: Vec<f64> = b.iter().zip(&a).map(|(x, y)| x - y).collect();
     // z = Σ_i w_i d_i² − margin, with per-component weights w_i.
@@ -112,13 +109,13 @@ pub fn smooth_with_gradient(
     if form == SmoothForm::Quadratic {
         let v: f64 = w.iter().zip(&d).map(|(wi, di)| wi * di * di).sum();
         let g1: [f64; NUM_PARAMS] = std::array::from_fn(|i| 2.0 * w[i] * d[i]);
-        return (v, g1.map(|x| -x), g1);
+        return Term { loss: v, d_phi0: g1.map(|x| -x), d_phi1: g1 };
     }
     let margin = MARGIN;
     let z: f64 = w.iter().zip(&d).map(|(wi, di)| wi * di * di).sum::<f64>() - margin;
     let (mut g0, mut g1) = ([0.0; NUM_PARAMS], [0.0; NUM_PARAMS]);
     if z <= 0.0 {
-        return (0.5, g0, g1);
+        return Term { loss: 0.5, d_phi0: g0, d_phi1: g1 };
     }
     let s = sigmoid(z);
     let ds = s * (1.0 - s);
@@ -126,12 +123,13 @@ pub fn smooth_with_gradient(
         g1[i] = ds * 2.0 * w[i] * d[i];
         g0[i] = -g1[i];
     }
-    (s, g0, g1)
+    Term { loss: s, d_phi0: g0, d_phi1: g1 }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hand_model::testing::central;
     use hand_model::testing::XorShift;
 
     #[test]
@@ -143,7 +141,7 @@ mod tests {
                 let p1 = HandParams::try_from_slice(&p0.to_vec().iter().map(|x| x + scale * g.symmetric()).collect::<Vec<_>>()).unwrap();
                 // Unit group multipliers, and uneven ones.
                 let gs: GroupScale = if scale < 0.1 { [1.0; 4] } else { [0.05, 2.0, 0.5, 3.0] };
-                let (v, g0, g1) = smooth_with_gradient(&p0, &p1, form, &gs);
+                let Term { loss: v, d_phi0: g0, d_phi1: g1 } = smooth_with_gradient(&p0, &p1, form, &gs);
                 if scale < 0.1 && form == SmoothForm::Paper {
                     assert_eq!(v, 0.5);
                     assert!(g1.iter().all(|&x| x == 0.0));
@@ -164,9 +162,9 @@ mod tests {
                                 form,
                                 &gs,
                             )
-                            .0
+                            .loss
                         };
-                        let fd = (at(H) - at(-H)) / (2.0 * H);
+                        let fd = central(at, H);
                         let an = if end == 0 { g0[i] } else { g1[i] };
                         assert!((fd - an).abs() < 1e-7, "{form:?} scale {scale} end {end} component {i}: {an} vs {fd}");
                     }
@@ -182,7 +180,7 @@ mod tests {
         let mut p1 = HandParams::zeros();
         p1.trans[0] = 0.01;
         p1.pose[4] = 0.2;
-        let at = |gs: GroupScale| smooth_with_gradient(&p0, &p1, SmoothForm::Quadratic, &gs).0;
+        let at = |gs: GroupScale| smooth_with_gradient(&p0, &p1, SmoothForm::Quadratic, &gs).loss;
         let (t, a) = (at([1.0, 0.0, 0.0, 0.0]), at([0.0, 0.0, 1.0, 0.0]));
         assert!((t - 1000.0 / 3.0 * 1e-4).abs() < 1e-12 && (a - 0.04 / 45.0).abs() < 1e-12);
         assert!((at([0.1, 1.0, 1.0, 1.0]) - (0.1 * t + a)).abs() < 1e-12);
@@ -197,7 +195,7 @@ mod tests {
             let p0 = HandParams::try_from_slice(&(0..NUM_PARAMS).map(|_| g.symmetric()).collect::<Vec<_>>()).unwrap();
             let p1 = HandParams::try_from_slice(&p0.to_vec().iter().map(|x| x + 0.5 * g.symmetric()).collect::<Vec<_>>()).unwrap();
             let gs: GroupScale = [0.1, 1.0, 2.0, 1.0];
-            let (v, _, g1) = smooth_with_gradient(&p0, &p1, form, &gs);
+            let Term { loss: v, d_phi1: g1, .. } = smooth_with_gradient(&p0, &p1, form, &gs);
             let (r, jd, outer) = smooth_residuals(&p0, &p1, form, &gs);
             let z = r.iter().map(|x| x * x).sum::<f64>() - 0.5;
             let value = if form == SmoothForm::Quadratic { z + 0.5 } else { sigmoid(z) };
@@ -220,10 +218,11 @@ mod tests {
         assert_eq!(blended_centre(&p0, &s, 1.0), s);
         for w in [0.25, 0.5, 0.8] {
             let c = blended_centre(&p0, &s, w);
-            let ((v0, _, g0), (vs, _, gs_), (vc, _, gc)) = (q(&p0, &p1), q(&s, &p1), q(&c, &p1));
-            let pair = (1.0 - w) * v0 + w * vs;
-            assert!((pair - (vc + w * (1.0 - w) * q(&p0, &s).0)).abs() < 1e-12 * pair.max(1.0), "w {w}");
-            assert!((0..NUM_PARAMS).all(|i| ((1.0 - w) * g0[i] + w * gs_[i] - gc[i]).abs() < 1e-12 * (1.0 + gc[i].abs())));
+            let (a, b, centred) = (q(&p0, &p1), q(&s, &p1), q(&c, &p1));
+            let pair = (1.0 - w) * a.loss + w * b.loss;
+            assert!((pair - (centred.loss + w * (1.0 - w) * q(&p0, &s).loss)).abs() < 1e-12 * pair.max(1.0), "w {w}");
+            let gc = centred.d_phi1;
+            assert!((0..NUM_PARAMS).all(|i| ((1.0 - w) * a.d_phi1[i] + w * b.d_phi1[i] - gc[i]).abs() < 1e-12 * (1.0 + gc[i].abs())));
         }
     }
 }

@@ -418,12 +418,13 @@ pub fn objective_with_gradient_in(
         // then a smooth least-squares function of φ₁ and needs no IWE.
         let (l, g) = if needs_flow && mf.sample(mf.n_samples() - 1).0 == 1.0 {
             let last = mf.sample(mf.n_samples() - 1);
-            let (l, g) = edge_loss_from(model, cam, last.1, last.2, &sc.corr, cfg.edge.form);
-            let (g0_edge, g1_edge) = mf.sample_vjp(mf.n_samples() - 1, &g);
+            let t = edge_loss_from(model, cam, last.1, last.2, &sc.corr, cfg.edge.form);
+            let (g0_edge, g1_edge) = mf.sample_vjp(mf.n_samples() - 1, &t.d_phi1);
             add(&mut g0, &g0_edge, cfg.lambda_edge);
-            (l, g1_edge)
+            (t.loss, g1_edge)
         } else {
-            edge_loss_with_gradient(model, cam, p1, &sc.corr, cfg.edge.form)
+            let t = edge_loss_with_gradient(model, cam, p1, &sc.corr, cfg.edge.form);
+            (t.loss, t.d_phi1)
         };
         add(&mut g1, &g, cfg.lambda_edge);
         edge = l;
@@ -463,14 +464,14 @@ pub fn objective_with_gradient_in(
             let corr = correspondences_sparse(model, cam, &first.1.vertices, last.1, &depth, iwe, &cfg.edge);
             // ∂L/∂φ(1) → ∂L/∂φ₁ through the interpolation (the identity unless a rotation
             // vector was re-canonicalised).
-            let (l, g) = edge_loss_from(model, cam, last.1, last.2, &corr, cfg.edge.form);
-            let (g0_edge, g1_edge) = mf.sample_vjp(mf.n_samples() - 1, &g);
+            let t = edge_loss_from(model, cam, last.1, last.2, &corr, cfg.edge.form);
+            let (g0_edge, g1_edge) = mf.sample_vjp(mf.n_samples() - 1, &t.d_phi1);
             add(&mut g0, &g0_edge, cfg.lambda_edge);
-            (corr, (l, g1_edge))
+            (corr, (t.loss, g1_edge))
         } else {
             let corr = correspondences(model, cam, p0, p1, &iwe.iwe, &cfg.edge);
-            let lg = edge_loss_with_gradient(model, cam, p1, &corr, cfg.edge.form);
-            (corr, lg)
+            let t = edge_loss_with_gradient(model, cam, p1, &corr, cfg.edge.form);
+            (corr, (t.loss, t.d_phi1))
         };
         add(&mut g1, &b, cfg.lambda_edge);
         edge = v;
@@ -479,12 +480,12 @@ pub fn objective_with_gradient_in(
     }
     let mut smooth = 0.0;
     if cfg.lambda_smooth != 0.0 {
-        let (v, a, b) = smooth_with_gradient(sc.prior_centre.as_ref().unwrap_or(p0), p1, cfg.smooth, &cfg.smooth_scale);
+        let t = smooth_with_gradient(sc.prior_centre.as_ref().unwrap_or(p0), p1, cfg.smooth, &cfg.smooth_scale);
         if sc.prior_centre.is_none() {
-            add(&mut g0, &a, cfg.lambda_smooth);
+            add(&mut g0, &t.d_phi0, cfg.lambda_smooth);
         }
-        add(&mut g1, &b, cfg.lambda_smooth);
-        smooth = v;
+        add(&mut g1, &t.d_phi1, cfg.lambda_smooth);
+        smooth = t.loss;
     }
     if !sc.phi0_gradient {
         g0 = [0.0; NUM_PARAMS];
@@ -498,6 +499,7 @@ mod tests {
     use super::*;
     use crate::iwe::{normalised_times, warp_and_vote};
     use crate::objective::cm::event_flow;
+    use crate::objective::Term;
 
     /// The edge term computed from the mesh flow's shared first/last samples equals the
     /// standalone computation (own forward passes and raster).
@@ -517,7 +519,7 @@ mod tests {
         let mf = MeshFlow::compute(&model, &sc.camera, &p0, &p1, &cfg.flow_config());
         let iwe = warp_and_vote(&w, &normalised_times(&w, t0, t1), &event_flow(&w, mf.field()), 1.0, 346, 260);
         let corr = correspondences(&model, &sc.camera, &p0, &p1, &iwe, &cfg.edge);
-        let (l, g) = edge_loss_with_gradient(&model, &sc.camera, &p1, &corr, cfg.edge.form);
+        let Term { loss: l, d_phi1: g, .. } = edge_loss_with_gradient(&model, &sc.camera, &p1, &corr, cfg.edge.form);
         assert_eq!(terms.edge_pairs, corr.len());
         assert!((terms.edge - l).abs() < 1e-9 * l.max(1.0), "{} vs {l}", terms.edge);
         assert!(g.iter().zip(&g1).all(|(a, b)| (a - b).abs() < 1e-7 * (1.0 + a.abs())));

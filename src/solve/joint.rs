@@ -159,7 +159,8 @@ mod tests {
     use crate::objective::smooth::SmoothForm;
     use crate::objective::total::ObjectiveConfig;
     use crate::sim::{simulate, Gesture, Motion, SimConfig, Simulation};
-    use crate::solve::problem::tests::worst_relative_error;
+    use hand_model::testing::central;
+    use hand_model::testing::worst_relative_error;
 
     /// A simulated grab at half speed around its middle frame: the model, the camera, the
     /// simulation, the times [t_{k−1}, t_k, t_{k+1}] and φ_k.
@@ -182,7 +183,7 @@ mod tests {
     }
 
     /// The assembled cost and gradient against central differences along 8 pseudo-random
-    /// directions (the helper of `problem.rs`'s gradient tests), at a point off φ_k, with the
+    /// directions (`hand_model::testing::worst_relative_error`), at a point off φ_k, with the
     /// smooth terms of both windows: agreement to 1e-7 of |∇L|·|d|. The same check with the
     /// before-window's gradient added unmirrored (D = I) fails.
     #[test]
@@ -226,7 +227,7 @@ mod tests {
         let h = problem.hessian(&x).unwrap();
         let d = DVector::from_iterator(NUM_PARAMS, (0..NUM_PARAMS).map(|i| ((i * 13 % 7) as f64 - 3.0) / 3.0));
         const E: f64 = 1e-6;
-        let dg = (problem.gradient(&(&x + E * &d)).unwrap() - problem.gradient(&(&x - E * &d)).unwrap()) / (2.0 * E);
+        let dg = central(|s| problem.gradient(&(&x + s * &d)).unwrap(), E);
         let err = (&h * &d - &dg).norm() / dg.norm();
         assert!(err < 1e-5, "relative error {err:e}");
     }

@@ -271,9 +271,10 @@ impl Gradient for Projected<'_, '_> {
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
     use crate::sim::{simulate, Gesture, Motion, SimConfig, Simulation};
+    use hand_model::testing::worst_relative_error;
 
     /// A simulated grab at half speed: the model, the simulator's settings, its events, the
     /// window [t0, t1) and the ground truth (φ₀, φ₁) at its ends.
@@ -285,41 +286,6 @@ pub(crate) mod tests {
         let (t0, t1) = (66_667, 133_334);
         let ends = [motion.params_at(t0 as f64 * 1e-6), motion.params_at(t1 as f64 * 1e-6)];
         (model, sc, sim, [t0, t1], ends)
-    }
-
-    /// A pseudo-random direction in parameter space (components in [−1, 1]).
-    fn direction(seed: &mut u64) -> Vec<f64> {
-        (0..NUM_PARAMS)
-            .map(|_| {
-                *seed ^= *seed << 13;
-                *seed ^= *seed >> 7;
-                *seed ^= *seed << 17;
-                (*seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-            })
-            .collect()
-    }
-
-    /// f(x) and ∇f(x) of a function under test.
-    pub(crate) type ValueAndGradient<'a> = dyn Fn(&[f64]) -> (f64, Vec<f64>) + 'a;
-
-    /// The largest |central difference − ∇f·d| / (|∇f|·|d|) over 8 random directions d at x
-    /// (h = 1e-6), f and ∇f as `eval` gives them.
-    pub(crate) fn worst_relative_error(x: &[f64], eval: &ValueAndGradient<'_>) -> f64 {
-        let (_, g) = eval(x);
-        let gn = g.iter().map(|v| v * v).sum::<f64>().sqrt();
-        assert!(gn > 0.0);
-        let mut seed = 12345u64;
-        (0..8)
-            .map(|_| {
-                let d = direction(&mut seed);
-                let dn = d.iter().map(|v| v * v).sum::<f64>().sqrt();
-                const H: f64 = 1e-6;
-                let f = |s: f64| eval(&x.iter().zip(&d).map(|(a, b)| a + s * b).collect::<Vec<_>>()).0;
-                let fd = (f(H) - f(-H)) / (2.0 * H);
-                let an: f64 = g.iter().zip(&d).map(|(a, b)| a * b).sum();
-                (fd - an).abs() / (gn * dn)
-            })
-            .fold(0.0, f64::max)
     }
 
     /// The gradient the solvers use — `FitProblem`'s, the λ-weighted total of every term over
@@ -440,7 +406,7 @@ pub(crate) mod tests {
     /// is centred on φ₀ again.
     #[test]
     fn a_prior_centred_on_the_start_replaces_the_motion_prior_only() {
-        use crate::objective::smooth::smooth_with_gradient;
+        use crate::objective::{smooth::smooth_with_gradient, Term};
         let (model, sc, sim, [t0, t1], [p0, p1]) = grab_window();
         let cfg = ObjectiveConfig::preset("fit").unwrap();
         let w = sim.events.window(t0, t1);
@@ -459,8 +425,8 @@ pub(crate) mod tests {
         let plain = problem().evaluate(&x).unwrap();
         let centred_problem = problem().centre_prior_on(&c);
         let centred = centred_problem.evaluate(&x).unwrap();
-        let (s0, _, g0) = smooth_with_gradient(&p0, &p1, cfg.smooth, &cfg.smooth_scale);
-        let (sc_, _, gc) = smooth_with_gradient(&c, &p1, cfg.smooth, &cfg.smooth_scale);
+        let Term { loss: s0, d_phi1: g0, .. } = smooth_with_gradient(&p0, &p1, cfg.smooth, &cfg.smooth_scale);
+        let Term { loss: sc_, d_phi1: gc, .. } = smooth_with_gradient(&c, &p1, cfg.smooth, &cfg.smooth_scale);
         assert!(sc_ > 0.0 && (sc_ - s0).abs() > 1e-3, "the two centres give different priors");
         assert_eq!(centred.terms.smooth, sc_);
         assert_eq!(centred.terms.cm, plain.terms.cm);

@@ -4,6 +4,7 @@
 use super::*;
 use crate::sim::{davis346, Gesture, Motion};
 use hand_model::testing::XorShift;
+use hand_model::testing::{central, central_each};
 
 /// Reusing the held φ₀ mesh across calls gives what a fresh computation gives, and a
 /// different model (or camera) is not mistaken for the cached one.
@@ -125,7 +126,7 @@ fn adjoint_matches_central_differences_of_the_frozen_flow() {
             let b: Vec<f64> = p1.to_vec().iter().zip(&dir[NUM_PARAMS..]).map(|(x, d)| x + s * d).collect();
             functional(&mf.frozen(&model, &HandParams::try_from_slice(&a).unwrap(), &HandParams::try_from_slice(&b).unwrap(), &cfg))
         };
-        let fd = (shifted(H) - shifted(-H)) / (2.0 * H);
+        let fd = central(shifted, H);
         let an: f64 = g0.iter().chain(&g1).zip(&dir).map(|(a, b)| a * b).sum();
         let err = (fd - an).abs() / scale;
         worst = worst.max(err);
@@ -159,10 +160,10 @@ fn phi1_jacobian_matches_central_differences_of_the_frozen_flow() {
             v.iter_mut().zip(&dir).for_each(|(x, d)| *x += s * d);
             mf.frozen(&model, &p0, &HandParams::try_from_slice(&v).unwrap(), &cfg)
         };
-        let (fp, fm) = (shifted(H), shifted(-H));
+        let fd = central_each(|s| shifted(s).flow.iter().flatten().copied().collect(), H);
         for (j, &p) in jac.iter().zip(&pixels) {
             for a in 0..2 {
-                let fd = (fp.flow[p as usize][a] - fm.flow[p as usize][a]) / (2.0 * H);
+                let fd = fd[2 * p as usize + a];
                 let an: f64 = (0..NUM_PARAMS).map(|c| j[a][c] * dir[c]).sum();
                 worst = worst.max((fd - an).abs() / scale);
             }

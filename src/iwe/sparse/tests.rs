@@ -4,6 +4,7 @@
 use super::*;
 use crate::events::EventStream;
 use crate::iwe::*;
+use hand_model::testing::central;
 use hand_model::testing::XorShift;
 
 fn events(g: &mut XorShift, n: usize) -> (EventStream, Vec<[f64; 2]>) {
@@ -264,7 +265,7 @@ fn adjoint_gradients_match_central_differences() {
                         fl[i][d] += delta;
                         focus_with_gradient(&warp_and_vote(&w, &tt, &fl, t_ref, 32, 24), kind).0
                     };
-                    let fd = (f(H) - f(-H)) / (2.0 * H);
+                    let fd = central(f, H);
                     assert!(
                         (fd - an[i][d]).abs() <= 1e-6 * scale.max(1e-12),
                         "{kind:?} t_ref {t_ref} event {i} dim {d}: analytic {} fd {fd}",
