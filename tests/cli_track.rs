@@ -191,15 +191,16 @@ fn bad_inputs_answer_with_one_line_errors() {
     std::fs::remove_dir_all(&root).ok();
 }
 
-/// `simulate --left --distorted` records the hand as EvRealHands records a left hand through a
-/// distorted lens (raw events, `K_old` + `dist`, `manos_flip`); the loader undoes both, and
-/// `track` on it matches its right-hand, undistorted twin within 0.5 mm.
+/// `simulate --left --distorted --distinct-k-new` records the hand as EvRealHands records a left
+/// hand through a distorted lens (raw events, `K_old` + `dist`, `K_new` ≠ `K`, `manos_flip`);
+/// the loader undoes it all, and `track` on it matches its right-hand, undistorted twin within
+/// 0.5 mm.
 #[test]
 fn a_left_distorted_folder_tracks_as_its_right_undistorted_twin() {
     let root = std::env::temp_dir().join(format!("evhandfit-cli-twin-{}", std::process::id()));
     std::fs::create_dir_all(&root).unwrap();
     let mut mpjpe = vec![];
-    for (name, extra) in [("right", &[][..]), ("left", &["--left", "--distorted"][..])] {
+    for (name, extra) in [("right", &[][..]), ("left", &["--left", "--distorted", "--distinct-k-new"][..])] {
         let dir = root.join(name);
         let d = dir.to_str().unwrap();
         let (ok, _, err) = run(&[&["simulate", "--gesture", "grab", "--seconds", "0.5", "--seed", "3", "--out", d][..], extra].concat());
@@ -207,6 +208,8 @@ fn a_left_distorted_folder_tracks_as_its_right_undistorted_twin() {
         let annot: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("annot.json")).unwrap()).unwrap();
         assert_eq!(annot["hand_type"], if name == "left" { "left" } else { "right" });
         assert_eq!(annot.get("manos_flip").is_some(), name == "left");
+        let cam = &annot["camera_info"]["event"];
+        assert_eq!(cam["K"] != cam["K_new"], name == "left", "K ≠ K_new in the left folder only");
         let out = root.join(format!("track-{name}"));
         let (ok, stdout, err) = run(&["track", "--sequence", d, "--out", out.to_str().unwrap(), "--max-frames", "6", "--json"]);
         assert!(ok, "{err}");

@@ -37,10 +37,15 @@ pub struct SimulateArgs {
     /// the left hand's parameters, `manos_flip` the right hand the loader reads back.
     #[arg(long)]
     pub left: bool,
-    /// Record through a distorted DAVIS346-like raw camera (`K_old` + 5 coefficients;
-    /// `K` = `K_new` the simulation's pinhole), as a real recording is: the loader undistorts.
+    /// Record through a distorted DAVIS346-like raw camera (`K_old` + 5 coefficients; `K` the
+    /// simulation's pinhole), as a real recording is: the loader undistorts.
     #[arg(long)]
     pub distorted: bool,
+    /// Write a `K_new` (the undistortion's target) that differs from `K`: 3 % shorter focal
+    /// lengths, the principal point 0.8/0.6 px off; the events are recorded so that the loader
+    /// (undistort onto `K_new`, project with `K`) sees them where the simulation did.
+    #[arg(long)]
+    pub distinct_k_new: bool,
     /// No shot/leak noise and no threshold mismatch.
     #[arg(long)]
     pub noiseless: bool,
@@ -80,6 +85,7 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         aedat4: a.aedat4,
         left: a.left,
         raw_camera: a.distorted.then(|| evhandfit::dataset::davis346_raw_camera(&sim.camera)),
+        undistorted_camera: a.distinct_k_new.then(|| evhandfit::dataset::davis346_undistorted_camera(&sim.camera)),
     };
     let events = evhandfit::dataset::write_simulated(&a.out, &model, &sim, &motion, &style).context("writing the sequence folder")?;
     eprintln!(

@@ -422,10 +422,21 @@ pub struct FolderStyle {
     /// parameters, `manos_flip` the simulated right hand, `3d_joints` and `2d_joints` mirrored.
     /// The loader turns it back into the simulated right hand.
     pub left: bool,
-    /// Record through this raw, distorted camera (`K_old` + `dist`; `K` = `K_new` = the
-    /// simulation's pinhole camera): each event moves to the raw pixel nearest to where the
-    /// distortion puts it (dropped outside the sensor), and `2d_joints` are distorted too.
+    /// Record through this raw, distorted camera (`K_old` + `dist`; `K` = the simulation's
+    /// pinhole camera): each event moves to the raw pixel nearest to where the distortion puts
+    /// it (dropped outside the sensor), and `2d_joints` are distorted too.
     pub raw_camera: Option<Camera>,
+    /// Write this `K_new` (the undistortion's target; `K` where None): events and `2d_joints`
+    /// are recorded so that undistortion onto `K_new` puts them where the simulation saw them in
+    /// `K`'s image, which the loader projects with.
+    pub undistorted_camera: Option<Camera>,
+}
+
+/// A `K_new` for [`FolderStyle::undistorted_camera`] that differs from the simulation's
+/// pinhole `K` as `cv2.getOptimalNewCameraMatrix` makes one differ: 3 % shorter focal lengths,
+/// the principal point 0.8 px and 0.6 px off.
+pub fn davis346_undistorted_camera(pinhole: &Camera) -> Camera {
+    Camera { fx: pinhole.fx * 0.97, fy: pinhole.fy * 0.97, cx: pinhole.cx - 0.8, cy: pinhole.cy + 0.6, ..*pinhole }
 }
 
 /// A DAVIS346-like raw camera for [`FolderStyle::raw_camera`]: the simulation's pinhole with
@@ -455,20 +466,25 @@ pub fn write_simulated(
     std::fs::create_dir_all(dir).map_err(|source| DatasetError::Io { path: dir.into(), source })?;
     let events_path = dir.join(if style.aedat4 { "events.aedat4" } else { "events.npz" });
     let c = sim.camera;
+    // K_new's image is where the loader's undistortion puts the events: a simulated pixel u
+    // (K's image) is recorded at the raw pixel of u read as a K_new pixel.
+    let k_new = style.undistorted_camera.unwrap_or(c);
+    let raw_camera = style.raw_camera.or(style.undistorted_camera.map(|_| c));
     let mut events = if style.left { sim.events.mirrored_x(c.cx) } else { sim.events.clone() };
-    if let Some(raw) = &style.raw_camera {
+    if let Some(raw) = &raw_camera {
         let mut out = EventStream::new(events.width, events.height);
         for i in 0..events.len() {
-            if let Some(q) = distort_pixel(&c, raw, events.x[i] as f64, events.y[i] as f64) {
+            if let Some(q) = distort_pixel(&k_new, raw, events.x[i] as f64, events.y[i] as f64) {
                 out.push(events.t[i], q[0].round() as u16, q[1].round() as u16, events.p[i]);
             }
         }
         events = out;
     }
     eio::write(&events_path, &events)?;
-    let k = json!([[c.fx, 0.0, c.cx], [0.0, c.fy, c.cy], [0.0, 0.0, 1.0]]);
-    let (k_old, dist) = match &style.raw_camera {
-        Some(r) => (json!([[r.fx, 0.0, r.cx], [0.0, r.fy, r.cy], [0.0, 0.0, 1.0]]), json!(r.distortion.to_opencv()[..5].to_vec())),
+    let matrix = |c: &Camera| json!([[c.fx, 0.0, c.cx], [0.0, c.fy, c.cy], [0.0, 0.0, 1.0]]);
+    let (k, kn) = (matrix(&c), matrix(&k_new));
+    let (k_old, dist) = match &raw_camera {
+        Some(r) => (matrix(r), json!(r.distortion.to_opencv()[..5].to_vec())),
         None => (k.clone(), json!([0.0, 0.0, 0.0, 0.0, 0.0])),
     };
     let t_first = sim.events.t.first().copied().unwrap_or(0);
@@ -493,8 +509,8 @@ pub fn write_simulated(
             .map(|p| {
                 let q = c.pinhole_project(p);
                 let q = if style.left { [2.0 * c.cx - q[0], q[1]] } else { q };
-                match &style.raw_camera {
-                    Some(r) => distort_pixel(&c, r, q[0], q[1]).unwrap_or(q),
+                match &raw_camera {
+                    Some(r) => distort_pixel(&k_new, r, q[0], q[1]).unwrap_or(q),
                     None => q,
                 }
             })
@@ -518,7 +534,7 @@ pub fn write_simulated(
         "annoted": sim.annotations.iter().map(|a| a.id.to_string()).collect::<Vec<_>>(),
         // Annotation k at t_first + delta_time + k·10⁶/15 µs; the simulation's frames are at k·10⁶/15.
         "delta_time": -(t_first as f64),
-        "camera_info": { "event": { "K": k, "K_old": k_old, "K_new": k, "dist": dist, "R": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], "T": [0.0, 0.0, 0.0] } },
+        "camera_info": { "event": { "K": k, "K_old": k_old, "K_new": kn, "dist": dist, "R": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], "T": [0.0, 0.0, 0.0] } },
         "manos": manos,
         "3d_joints": j3,
         "2d_joints": { "event": j2 },
@@ -593,6 +609,45 @@ mod tests {
                 assert_eq!(ev, right.mirrored_x(seq.camera.cx));
             }
         }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A simulation written as a left hand through a distorted raw camera with K_new ≠ K reads
+    /// back as the simulation: K and K_new as written, and the events where the simulator put
+    /// them in K's image (most exactly, the rest one pixel off from rounding to the raw pixel
+    /// and back; a few dropped at the border).
+    #[test]
+    fn a_simulation_written_with_k_new_distinct_from_k_reads_back_as_simulated() {
+        let model = hand_model::builtin::load().unwrap();
+        let motion = Motion::new(&model, crate::sim::Gesture::Wave, 1.0, 0.45, 0.3, 5);
+        let sim = crate::sim::simulate(&model, &motion, &crate::sim::SimConfig::default(), 0.3, 5);
+        let dir = std::env::temp_dir().join(format!("evhandfit-k-new-{}", std::process::id()));
+        let c = sim.camera;
+        let k_new = davis346_undistorted_camera(&c);
+        let style =
+            FolderStyle { left: true, raw_camera: Some(davis346_raw_camera(&c)), undistorted_camera: Some(k_new), ..Default::default() };
+        write_simulated(&dir, &model, &sim, &motion, &style).unwrap();
+        let seq = Sequence::load(&dir).unwrap();
+        assert_eq!((seq.camera.fx, seq.camera.cx, seq.camera.cy), (c.fx, c.cx, c.cy));
+        assert_eq!((seq.undistorted_camera.fx, seq.undistorted_camera.cx), (k_new.fx, k_new.cx));
+        let ev = seq.events().unwrap();
+        let n = sim.events.len();
+        assert!(ev.len() <= n && ev.len() * 100 >= n * 98, "{} of {n} kept", ev.len());
+        // Match by time (the simulator's times are distinct enough per pixel to pair them up).
+        let (mut same, mut near, mut j) = (0, 0, 0);
+        for i in 0..ev.len() {
+            while j < n && (sim.events.t[j], sim.events.p[j]) != (ev.t[i], ev.p[i]) {
+                j += 1;
+            }
+            if j == n {
+                break;
+            }
+            let (dx, dy) = (ev.x[i] as i32 - sim.events.x[j] as i32, ev.y[i] as i32 - sim.events.y[j] as i32);
+            same += usize::from(dx == 0 && dy == 0);
+            near += usize::from(dx.abs() <= 1 && dy.abs() <= 1);
+            j += 1;
+        }
+        assert!(same * 10 >= ev.len() * 7 && near * 100 >= ev.len() * 99, "{same} exact, {near} within 1 px of {}", ev.len());
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
