@@ -448,7 +448,11 @@ mod tests {
 
     /// [`Distortion::undistort_opencv`] against OpenCV's `cv2.undistortPoints` (P = K_new) on
     /// the pixels of a 346 × 260 sensor, for 5, 8, 12 and 14 coefficients
-    /// (`tests/fixtures/opencv/make_undistort_points.py` wrote the fixture): ≤ 0.01 px.
+    /// (`tests/fixtures/opencv/make_undistort_points.py` wrote the fixture): ≤ 0.01 px. The
+    /// same through an event stream: one event per pixel, undistorted
+    /// ([`crate::events::Undistorter`]) and then mirrored about a cx that is no whole or half
+    /// pixel, its positions (pixel + sub-pixel offset) equal OpenCV's and their mirror images to
+    /// ≤ 0.01 px, and every pixel whose nearest undistorted pixel is inside the image is kept.
     #[test]
     fn undistortion_equals_opencv_undistort_points() {
         use hand_model::io::ArrayData;
@@ -475,7 +479,47 @@ mod tests {
             }
             assert_eq!(2 * i, und.len(), "{case}");
             assert!(worst <= 0.01, "{case}: {worst} px from OpenCV");
-            eprintln!("{case}: {} coefficients, {i} pixels, worst {worst:.2e} px from OpenCV", dist.len());
+            // Through a stream: event k (time k) at the fixture's k-th pixel.
+            let mut raw = crate::events::EventStream::new(346, 260);
+            for v in (0..260u16).step_by(step) {
+                for u in (0..346u16).step_by(step) {
+                    raw.push(raw.len() as i64, u, v, true);
+                }
+            }
+            let raw_cam = Camera::new(k_old[0], k_old[4], k_old[2], k_old[5], 346, 260, d).unwrap();
+            let new_cam = Camera::new(k_new[0], k_new[4], k_new[2], k_new[5], 346, 260, Distortion::default()).unwrap();
+            let s = crate::events::Undistorter::new(&raw_cam, &new_cam).unwrap().apply(&raw, &new_cam);
+            s.validate().unwrap();
+            let inside = (0..i)
+                .filter(|&k| {
+                    und[2 * k].round() >= 0.0
+                        && und[2 * k + 1].round() >= 0.0
+                        && und[2 * k].round() < 346.0
+                        && und[2 * k + 1].round() < 260.0
+                })
+                .count();
+            assert_eq!(s.len(), inside, "{case}: the pixels kept");
+            assert!(!s.sub.is_empty(), "{case}: sub-pixel offsets kept");
+            let cx = 171.37;
+            let m = s.mirrored_x(cx);
+            let (mut worst_stream, mut worst_mirror, mut j) = (0.0f64, 0.0f64, 0);
+            for e in 0..s.len() {
+                let k = s.t[e] as usize;
+                let pos = [s.x[e] as f64 + s.sub[e][0] as f64, s.y[e] as f64 + s.sub[e][1] as f64];
+                worst_stream = worst_stream.max((pos[0] - und[2 * k]).abs()).max((pos[1] - und[2 * k + 1]).abs());
+                if m.t.get(j) == Some(&s.t[e]) {
+                    let mx = m.x[j] as f64 + m.sub[j][0] as f64;
+                    worst_mirror = worst_mirror.max((mx - (2.0 * cx - und[2 * k])).abs());
+                    assert_eq!((m.y[j], m.sub[j][1]), (s.y[e], s.sub[e][1]));
+                    j += 1;
+                }
+            }
+            assert_eq!(j, m.len(), "{case}: every mirrored event checked");
+            assert!(worst_stream <= 0.01 && worst_mirror <= 0.01, "{case}: stream {worst_stream}, mirrored {worst_mirror} px from OpenCV");
+            eprintln!(
+                "{case}: {} coefficients, {i} pixels, worst {worst:.2e} px from OpenCV; as events {worst_stream:.2e}, mirrored {worst_mirror:.2e}",
+                dist.len()
+            );
         }
     }
 

@@ -614,8 +614,7 @@ mod tests {
 
     /// A simulation written as a left hand through a distorted raw camera with K_new ≠ K reads
     /// back as the simulation: K and K_new as written, and the events where the simulator put
-    /// them in K's image (most exactly, the rest one pixel off from rounding to the raw pixel
-    /// and back; a few dropped at the border).
+    /// them in K's image up to the raw sensor's rounding (a few dropped at the border).
     #[test]
     fn a_simulation_written_with_k_new_distinct_from_k_reads_back_as_simulated() {
         let model = hand_model::builtin::load().unwrap();
@@ -633,21 +632,28 @@ mod tests {
         let ev = seq.events().unwrap();
         let n = sim.events.len();
         assert!(ev.len() <= n && ev.len() * 100 >= n * 98, "{} of {n} kept", ev.len());
-        // Match by time (the simulator's times are distinct enough per pixel to pair them up).
-        let (mut same, mut near, mut j) = (0, 0, 0);
+        // The loaded events are the simulated ones in order, less those dropped at the border:
+        // pair them by time and polarity within 2 px, then measure how far each loaded position
+        // (pixel + sub-pixel offset) is from its simulated pixel.
+        assert!(!ev.sub.is_empty(), "sub-pixel positions kept");
+        let (mut j, mut paired, mut sum, mut worst) = (0, 0, 0.0f64, 0.0f64);
         for i in 0..ev.len() {
-            while j < n && (sim.events.t[j], sim.events.p[j]) != (ev.t[i], ev.p[i]) {
+            let pos = [ev.x[i] as f64 + ev.sub[i][0] as f64, ev.y[i] as f64 + ev.sub[i][1] as f64];
+            let err = |j: usize| (pos[0] - sim.events.x[j] as f64).abs().max((pos[1] - sim.events.y[j] as f64).abs());
+            while j < n && ((sim.events.t[j], sim.events.p[j]) != (ev.t[i], ev.p[i]) || err(j) > 2.0) {
                 j += 1;
             }
             if j == n {
                 break;
             }
-            let (dx, dy) = (ev.x[i] as i32 - sim.events.x[j] as i32, ev.y[i] as i32 - sim.events.y[j] as i32);
-            same += usize::from(dx == 0 && dy == 0);
-            near += usize::from(dx.abs() <= 1 && dy.abs() <= 1);
+            (paired, sum, worst) = (paired + 1, sum + err(j), worst.max(err(j)));
             j += 1;
         }
-        assert!(same * 10 >= ev.len() * 7 && near * 100 >= ev.len() * 99, "{same} exact, {near} within 1 px of {}", ev.len());
+        let mean = sum / paired as f64;
+        eprintln!("{paired} of {} paired: position error mean {mean:.3} px, worst {worst:.3} px", ev.len());
+        // Half a raw pixel is 0.47 K_new pixels at the centre, more towards the corners where the
+        // barrel distortion magnifies; positions rounded to pixels would be 1 px off in places.
+        assert!(paired == ev.len() && mean < 0.4 && worst < 0.7, "{paired} paired, mean {mean}, worst {worst}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -42,7 +42,7 @@ impl BackgroundActivity {
                 .any(|&k| t - last[k] <= self.support_us);
             last[c] = t;
             if supported {
-                out.push(t, s.x[i], s.y[i], s.p[i]);
+                out.push_sub(t, s.x[i], s.y[i], s.p[i], s.sub.get(i).copied().unwrap_or_default());
             }
         }
         out
@@ -110,6 +110,7 @@ pub fn subsample_window(w: &Window<'_>, cap: usize, seed: u64) -> EventStream {
         x: idx.iter().map(|&i| w.x[i]).collect(),
         y: idx.iter().map(|&i| w.y[i]).collect(),
         p: idx.iter().map(|&i| w.p[i]).collect(),
+        sub: if w.sub.is_empty() { vec![] } else { idx.iter().map(|&i| w.sub[i]).collect() },
         width: w.width,
         height: w.height,
     }

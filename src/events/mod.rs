@@ -3,7 +3,9 @@
 //!
 //! Conventions: time `t` in µs (i64, as AEDAT4 stores it), pixel coordinates `x`, `y` with
 //! integer centres, polarity `true` = ON (brightness increase). A stream knows its sensor size;
-//! every event lies inside it.
+//! every event lies inside it. Positions that are not whole pixels (undistorted events, and
+//! mirrored ones about a cx that is not a whole or half pixel) keep their sub-pixel part
+//! beside the pixel: position = (x + δx, y + δy), |δ| ≤ ½ (`EventStream::sub`).
 
 pub mod filters;
 pub mod io;
@@ -39,6 +41,12 @@ pub enum EventError {
         /// The previous event's time.
         previous: i64,
     },
+    /// Sub-pixel offsets that are not one per event, or not in [−½, ½].
+    #[error("sub-pixel offsets: {what}")]
+    BadSubPixel {
+        /// What is wrong.
+        what: String,
+    },
     /// An event outside the sensor.
     #[error("event {index} at ({x}, {y}) lies outside the {width}×{height} sensor")]
     OutOfBounds {
@@ -72,6 +80,10 @@ pub struct EventStream {
     pub y: Vec<u16>,
     /// Polarity, `true` = ON.
     pub p: Vec<bool>,
+    /// Sub-pixel offsets (δx, δy) of the positions from the pixels, |δ| ≤ ½: one per event, or
+    /// none where every position is a whole pixel (sensor files, the simulator). Event files
+    /// store the pixels.
+    pub sub: Vec<[f32; 2]>,
     /// Sensor width (px).
     pub width: u16,
     /// Sensor height (px).
@@ -86,7 +98,7 @@ impl EventStream {
 
     /// A validated stream: equal lengths, sorted times, every event inside the sensor.
     pub fn from_columns(t: Vec<i64>, x: Vec<u16>, y: Vec<u16>, p: Vec<bool>, width: u16, height: u16) -> Result<Self, EventError> {
-        let s = Self { t, x, y, p, width, height };
+        let s = Self { t, x, y, p, width, height, sub: vec![] };
         s.validate()?;
         Ok(s)
     }
@@ -100,6 +112,9 @@ impl EventStream {
             order.sort_by_key(|&i| self.t[i as usize]);
             let pick = |v: &[u16]| order.iter().map(|&i| v[i as usize]).collect::<Vec<u16>>();
             let (x, y) = (pick(&self.x), pick(&self.y));
+            if !self.sub.is_empty() {
+                self.sub = order.iter().map(|&i| self.sub[i as usize]).collect();
+            }
             self.p = order.iter().map(|&i| self.p[i as usize]).collect();
             self.t = order.iter().map(|&i| self.t[i as usize]).collect();
             (self.x, self.y) = (x, y);
@@ -115,6 +130,14 @@ impl EventStream {
         }
         if self.width == 0 || self.height == 0 {
             return Err(EventError::EmptyGeometry { what: format!("sensor {}×{}", self.width, self.height) });
+        }
+        if !self.sub.is_empty() && self.sub.len() != t {
+            return Err(EventError::BadSubPixel { what: format!("{} offsets for {t} events", self.sub.len()) });
+        }
+        if let Some(i) = self.sub.iter().position(|d| !d.iter().all(|v| v.abs() <= 0.5)) {
+            return Err(EventError::BadSubPixel {
+                what: format!("event {i}: ({}, {}) is not in [−½, ½]", self.sub[i][0], self.sub[i][1])
+            });
         }
         if let Some(i) = (1..t).find(|&i| self.t[i] < self.t[i - 1]) {
             return Err(EventError::NotSorted { index: i, t: self.t[i], previous: self.t[i - 1] });
@@ -141,17 +164,51 @@ impl EventStream {
         self.t.is_empty()
     }
 
-    /// Appends one event (the caller keeps the invariants; [`EventStream::validate`] checks).
+    /// Appends one event at a whole pixel (the caller keeps the invariants;
+    /// [`EventStream::validate`] checks).
     #[inline]
     pub fn push(&mut self, t: i64, x: u16, y: u16, p: bool) {
         self.t.push(t);
         self.x.push(x);
         self.y.push(y);
         self.p.push(p);
+        if !self.sub.is_empty() {
+            self.sub.push([0.0; 2]);
+        }
+    }
+
+    /// Appends one event at pixel (x, y) with sub-pixel offset δ (|δ| ≤ ½).
+    #[inline]
+    pub fn push_sub(&mut self, t: i64, x: u16, y: u16, p: bool, d: [f32; 2]) {
+        if !self.sub.is_empty() || d != [0.0; 2] {
+            // Whole pixels (zero offsets) for the events before the first offset.
+            self.sub.resize(self.t.len(), [0.0; 2]);
+            self.sub.push(d);
+        }
+        self.t.push(t);
+        self.x.push(x);
+        self.y.push(y);
+        self.p.push(p);
+    }
+
+    /// Appends one event at position `pos` (px): the nearest pixel and the remainder as its
+    /// sub-pixel offset. The caller keeps the pixel inside the sensor.
+    #[inline]
+    pub fn push_at(&mut self, t: i64, pos: [f64; 2], p: bool) {
+        let (u, v) = (pos[0].round(), pos[1].round());
+        self.push_sub(t, u as u16, v as u16, p, [(pos[0] - u) as f32, (pos[1] - v) as f32]);
     }
 
     /// Appends another stream of the same sensor (its events must not be earlier than ours).
     pub fn extend_from(&mut self, other: &EventStream) {
+        if !self.sub.is_empty() || !other.sub.is_empty() {
+            self.sub.resize(self.t.len(), [0.0; 2]);
+            if other.sub.is_empty() {
+                self.sub.resize(self.t.len() + other.len(), [0.0; 2]);
+            } else {
+                self.sub.extend_from_slice(&other.sub);
+            }
+        }
         self.t.extend_from_slice(&other.t);
         self.x.extend_from_slice(&other.x);
         self.y.extend_from_slice(&other.y);
@@ -176,6 +233,7 @@ impl EventStream {
             t: &self.t[r.clone()],
             x: &self.x[r.clone()],
             y: &self.y[r.clone()],
+            sub: if self.sub.is_empty() { &[] } else { &self.sub[r.clone()] },
             p: &self.p[r],
             width: self.width,
             height: self.height,
@@ -191,7 +249,7 @@ impl EventStream {
     pub fn select(&self, idx: impl IntoIterator<Item = usize>) -> EventStream {
         let mut out = EventStream::new(self.width, self.height);
         for i in idx {
-            out.push(self.t[i], self.x[i], self.y[i], self.p[i]);
+            out.push_sub(self.t[i], self.x[i], self.y[i], self.p[i], self.sub.get(i).copied().unwrap_or_default());
         }
         out
     }
@@ -213,6 +271,8 @@ pub struct Window<'a> {
     pub y: &'a [u16],
     /// Polarity.
     pub p: &'a [bool],
+    /// Sub-pixel offsets, one per event or none ([`EventStream::sub`]).
+    pub sub: &'a [[f32; 2]],
     /// Sensor width (px).
     pub width: u16,
     /// Sensor height (px).
@@ -223,7 +283,8 @@ impl<'a> Window<'a> {
     /// The events from index `start` on.
     pub fn slice_from(&self, start: usize) -> Window<'a> {
         let s = start.min(self.len());
-        Window { t: &self.t[s..], x: &self.x[s..], y: &self.y[s..], p: &self.p[s..], width: self.width, height: self.height }
+        let sub = if self.sub.is_empty() { self.sub } else { &self.sub[s..] };
+        Window { t: &self.t[s..], x: &self.x[s..], y: &self.y[s..], p: &self.p[s..], sub, width: self.width, height: self.height }
     }
 
     /// Number of events.
@@ -243,9 +304,15 @@ impl<'a> Window<'a> {
             x: self.x.to_vec(),
             y: self.y.to_vec(),
             p: self.p.to_vec(),
+            sub: self.sub.to_vec(),
             width: self.width,
             height: self.height,
         }
+    }
+
+    /// The sub-pixel offsets as the IWE's per-event offsets δ (`None` at whole pixels).
+    pub fn subpixel_offsets(&self) -> Option<Vec<[f64; 2]>> {
+        (!self.sub.is_empty()).then(|| self.sub.iter().map(|d| [d[0] as f64, d[1] as f64]).collect())
     }
 }
 
@@ -386,6 +453,9 @@ impl<S: io::EventSource> Iterator for Windows<S> {
             b.x.drain(..keep);
             b.y.drain(..keep);
             b.p.drain(..keep);
+            if !b.sub.is_empty() {
+                b.sub.drain(..keep);
+            }
         }
         self.next_t0 = Some(next);
         Some(Ok((t0, w)))
@@ -441,6 +511,47 @@ mod tests {
         for (t0, w) in &got {
             assert_eq!(*w, s.window(*t0, t0 + 10).to_stream(), "window at {t0}");
         }
+    }
+
+    /// Sub-pixel offsets stay with their events through every operation that moves, picks or
+    /// drops events (a stream that starts at whole pixels gains zero offsets for its earlier
+    /// events), and `validate` refuses offsets that are not one per event or not in [−½, ½].
+    #[test]
+    fn sub_pixel_offsets_travel_with_their_events() {
+        let mut s = EventStream::new(8, 8);
+        s.push(4, 1, 1, true);
+        s.push_at(2, [2.25, 3.0], false);
+        s.push_at(6, [4.0, 4.6], true);
+        s.push(1, 5, 5, false);
+        assert_eq!(s.sub, vec![[0.0; 2], [0.25, 0.0], [0.0, -0.4], [0.0; 2]]);
+        assert_eq!(s.sort_stable(), 2);
+        assert_eq!((s.t.clone(), s.x.clone()), (vec![1, 2, 4, 6], vec![5, 2, 1, 4]));
+        assert_eq!(s.sub, vec![[0.0; 2], [0.25, 0.0], [0.0; 2], [0.0, -0.4]]);
+        s.validate().unwrap();
+        assert_eq!(s.window(2, 7).sub, &s.sub[1..]);
+        assert_eq!(s.window(2, 7).slice_from(2).sub, &s.sub[3..]);
+        assert_eq!(s.select([1, 3]).sub, vec![[0.25, 0.0], [0.0, -0.4]]);
+        assert_eq!(s.window(2, 7).to_stream().sub, s.sub[1..].to_vec());
+        let mut whole = EventStream::new(8, 8);
+        whole.push(0, 0, 0, true);
+        whole.extend_from(&s);
+        assert_eq!(whole.sub.len(), 5);
+        assert_eq!(whole.sub[2], [0.25, 0.0]);
+        whole.extend_from(&EventStream::from_columns(vec![9], vec![1], vec![1], vec![true], 8, 8).unwrap());
+        assert_eq!(whole.sub.len(), 6);
+        whole.validate().unwrap();
+        // Streamed windows (the buffer drops what no later window needs).
+        let got: Vec<(i64, EventStream)> =
+            Windows::new(io::ChunkedStream::new(whole.clone(), 2), 3, 2, None).collect::<Result<_, _>>().unwrap();
+        for (t0, w) in &got {
+            assert_eq!(*w, whole.window(*t0, t0 + 3).to_stream(), "window at {t0}");
+        }
+        let mut bad = s.clone();
+        bad.sub.pop();
+        assert!(matches!(bad.validate(), Err(EventError::BadSubPixel { .. })));
+        bad = s.clone();
+        bad.sub[0] = [0.7, 0.0];
+        assert!(matches!(bad.validate(), Err(EventError::BadSubPixel { .. })));
     }
 
     #[test]

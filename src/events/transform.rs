@@ -10,7 +10,7 @@ use crate::camera::Camera;
 pub fn reversed(w: &Window<'_>, t0: i64, t1: i64) -> EventStream {
     let mut s = EventStream::new(w.width, w.height);
     for i in (0..w.len()).rev() {
-        s.push(t0 + t1 - w.t[i], w.x[i], w.y[i], !w.p[i]);
+        s.push_sub(t0 + t1 - w.t[i], w.x[i], w.y[i], !w.p[i], w.sub.get(i).copied().unwrap_or_default());
     }
     s
 }
@@ -41,20 +41,24 @@ impl EventStream {
         for i in 0..self.len() {
             let (x, y) = (self.x[i] as u32, self.y[i] as u32);
             if x >= b.x0 as u32 && x < x1 && y >= b.y0 as u32 && y < y1 {
-                out.push(self.t[i], (x - b.x0 as u32) as u16, (y - b.y0 as u32) as u16, self.p[i]);
+                let d = self.sub.get(i).copied().unwrap_or_default();
+                out.push_sub(self.t[i], (x - b.x0 as u32) as u16, (y - b.y0 as u32) as u16, self.p[i], d);
             }
         }
         Ok(out)
     }
 
-    /// Left-hand mirroring about the principal point's column: x ← round(2·cx − x); events that
-    /// leave the sensor are dropped (EvRealHands' left-hand convention, REFERENCE.md §2).
+    /// Left-hand mirroring about the principal point's column: position x ← 2·cx − x, the
+    /// sub-pixel part kept (EvRealHands' left-hand convention, REFERENCE.md §2); events whose
+    /// pixel leaves the sensor are dropped.
     pub fn mirrored_x(&self, cx: f64) -> EventStream {
         let mut out = EventStream::new(self.width, self.height);
         for i in 0..self.len() {
-            let x = (2.0 * cx - self.x[i] as f64).round();
-            if x >= 0.0 && x < self.width as f64 {
-                out.push(self.t[i], x as u16, self.y[i], self.p[i]);
+            let d = self.sub.get(i).copied().unwrap_or_default();
+            let x = 2.0 * cx - (self.x[i] as f64 + d[0] as f64);
+            let u = x.round();
+            if u >= 0.0 && u < self.width as f64 {
+                out.push_sub(self.t[i], u as u16, self.y[i], self.p[i], [(x - u) as f32, d[1]]);
             }
         }
         out
@@ -62,30 +66,29 @@ impl EventStream {
 }
 
 /// Undistortion as a per-pixel lookup table: raw pixel (camera with distortion, e.g.
-/// EvRealHands' `K_old` + `dist`) → the nearest pixel of the undistorted pinhole camera (`K_new`)
-/// or none when it leaves the image or the distortion cannot be inverted there. Rounding to
-/// the integer pixel grid is the price of the `u16` coordinates (≤ 0.5 px).
+/// EvRealHands' `K_old` + `dist`) → its position in the undistorted pinhole camera (`K_new`),
+/// kept to the sub-pixel (as `cv2.undistortPoints` returns it), or none when its nearest pixel
+/// leaves the image.
 #[derive(Debug, Clone)]
 pub struct Undistorter {
-    /// Per raw pixel (row-major): the undistorted pixel, or `u32::MAX` for none.
-    lut: Vec<u32>,
+    /// Per raw pixel (row-major): the undistorted position, or NaN for none.
+    lut: Vec<[f64; 2]>,
     width: u16,
     height: u16,
-    out_width: u16,
 }
 
 impl Undistorter {
     /// The table for a raw camera and the pinhole camera of the undistorted image: each raw
     /// pixel through OpenCV's `undistortPoints` ([`crate::camera::Distortion::undistort_opencv`],
-    /// as EvHandPose's loader calls it), rounded to the nearest undistorted pixel; pixels that
-    /// land outside the undistorted image are dropped.
+    /// as EvHandPose's loader calls it); pixels whose nearest undistorted pixel is outside the
+    /// undistorted image are dropped.
     pub fn new(raw: &Camera, undistorted: &Camera) -> Result<Self, EventError> {
         let (w, h) = (raw.width, raw.height);
         if w == 0 || h == 0 || w > u16::MAX as u32 || h > u16::MAX as u32 {
             return Err(EventError::EmptyGeometry { what: format!("camera {w}×{h}") });
         }
         let (ow, oh) = (undistorted.width.min(u16::MAX as u32), undistorted.height.min(u16::MAX as u32));
-        let mut lut = vec![u32::MAX; (w * h) as usize];
+        let mut lut = vec![[f64::NAN; 2]; (w * h) as usize];
         for v in 0..h {
             for u in 0..w {
                 let xd = Vector2::new((u as f64 - raw.cx) / raw.fx, (v as f64 - raw.cy) / raw.fy);
@@ -93,29 +96,36 @@ impl Undistorter {
                 let uv = Vector2::new(undistorted.fx * x.x + undistorted.cx, undistorted.fy * x.y + undistorted.cy);
                 let (ur, vr) = (uv.x.round(), uv.y.round());
                 if ur >= 0.0 && vr >= 0.0 && ur < ow as f64 && vr < oh as f64 {
-                    lut[(v * w + u) as usize] = vr as u32 * ow + ur as u32;
+                    lut[(v * w + u) as usize] = [uv.x, uv.y];
                 }
             }
         }
-        Ok(Self { lut, width: w as u16, height: h as u16, out_width: ow as u16 })
+        Ok(Self { lut, width: w as u16, height: h as u16 })
     }
 
-    /// The undistorted pixel of raw pixel (x, y), if it stays in the image.
+    /// The undistorted position of raw pixel (x, y), if its nearest pixel stays in the image.
     #[inline]
-    pub fn map(&self, x: u16, y: u16) -> Option<(u16, u16)> {
+    pub fn position(&self, x: u16, y: u16) -> Option<[f64; 2]> {
         if x >= self.width || y >= self.height {
             return None;
         }
-        let k = self.lut[y as usize * self.width as usize + x as usize];
-        (k != u32::MAX).then(|| ((k % self.out_width as u32) as u16, (k / self.out_width as u32) as u16))
+        let q = self.lut[y as usize * self.width as usize + x as usize];
+        (!q[0].is_nan()).then_some(q)
     }
 
-    /// The stream undistorted (order kept; dropped events removed).
+    /// The undistorted pixel of raw pixel (x, y) (the nearest to its position), if it stays in
+    /// the image.
+    #[inline]
+    pub fn map(&self, x: u16, y: u16) -> Option<(u16, u16)> {
+        self.position(x, y).map(|q| (q[0].round() as u16, q[1].round() as u16))
+    }
+
+    /// The stream undistorted, positions to the sub-pixel (order kept; dropped events removed).
     pub fn apply(&self, s: &EventStream, undistorted: &Camera) -> EventStream {
         let mut out = EventStream::new(undistorted.width as u16, undistorted.height as u16);
         for i in 0..s.len() {
-            if let Some((x, y)) = self.map(s.x[i], s.y[i]) {
-                out.push(s.t[i], x, y, s.p[i]);
+            if let Some(q) = self.position(s.x[i], s.y[i]) {
+                out.push_at(s.t[i], q, s.p[i]);
             }
         }
         out

@@ -106,10 +106,12 @@ pub struct Warp<'a> {
 }
 
 /// The IWE at `t_ref` of the events with per-event flow `flow` (px per window) and normalised
-/// times `tt`, on a `width`×`height` image.
+/// times `tt`, on a `width`×`height` image, each event warped from its position (its pixel
+/// and sub-pixel offset).
 pub fn warp_and_vote(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64, width: usize, height: usize) -> Iwe {
     let mut s = SparseIwe::default();
-    s.vote(&Warp { events: *w, tt, flow, offset: None }, t_ref, (width, height), None);
+    let offset = w.subpixel_offsets();
+    s.vote(&Warp { events: *w, tt, flow, offset: offset.as_deref() }, t_ref, (width, height), None);
     s.iwe
 }
 

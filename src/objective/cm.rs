@@ -88,6 +88,7 @@ struct WindowKey {
     t: Vec<i64>,
     x: Vec<u16>,
     y: Vec<u16>,
+    sub: Vec<[f32; 2]>,
 }
 
 /// Buffers of the CM term, reused across evaluations (see [`cm_in`]).
@@ -157,6 +158,7 @@ impl CmScratch {
             && k.t[..] == w.t[..]
             && k.x[..] == w.x[..]
             && k.y[..] == w.y[..]
+            && k.sub[..] == w.sub[..]
         {
             return;
         }
@@ -209,10 +211,17 @@ impl CmScratch {
         let span = (t1 - t0).max(1) as f64;
         self.tt.clear();
         self.tt.extend(self.ev_t.iter().map(|&t| (t - t0) as f64 / span));
+        // Each event's offset from its pixel centre: its sub-pixel position, plus the dither.
         self.offset.clear();
-        if let Some(seed) = seed {
+        if seed.is_some() || !w.sub.is_empty() {
             let (t, x, y, p) = (&self.ev_t, &self.ev_x, &self.ev_y, &self.ev_p);
-            self.offset.extend((0..t.len()).map(|i| dither(t[i], x[i], y[i], p[i], seed)));
+            self.offset.extend((0..t.len()).map(|j| {
+                let mut d = seed.map_or([0.0; 2], |s| dither(t[j], x[j], y[j], p[j], s));
+                if let Some(s) = w.sub.get(order[j] as usize) {
+                    d = [d[0] + s[0] as f64, d[1] + s[1] as f64];
+                }
+                d
+            }));
         }
         let k = &mut self.window;
         (k.span, k.image, k.dither) = ((t0, t1), (width, height), seed);
@@ -222,6 +231,8 @@ impl CmScratch {
         k.x.extend_from_slice(w.x);
         k.y.clear();
         k.y.extend_from_slice(w.y);
+        k.sub.clear();
+        k.sub.extend_from_slice(w.sub);
     }
 }
 
@@ -328,7 +339,8 @@ pub fn cm_in(
     {
         // Both IWEs, their writes interleaved event by event.
         let CmScratch { ev_t, ev_x, ev_y, ev_p, tt, offset, flow, iwe, .. } = &mut *sc;
-        let ordered = Window { t: ev_t, x: ev_x, y: ev_y, p: ev_p, width: w.width, height: w.height };
+        // Sub-pixel positions are in the offsets.
+        let ordered = Window { t: ev_t, x: ev_x, y: ev_y, p: ev_p, sub: &[], width: w.width, height: w.height };
         let offset = (!offset.is_empty()).then_some(&offset[..]);
         let warp = Warp { events: ordered, tt, flow, offset };
         SparseIwe::vote_pair(iwe, &warp, (width, height), cells.as_ref().map(|c| [&c[0][..], &c[1][..]]), scale);
@@ -386,6 +398,7 @@ pub fn cm_with_gradient(win: &FitWindow<'_>, p1: &HandParams, flow_cfg: &MeshFlo
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::events::EventStream;
     use crate::iwe::normalised_times;
     use crate::sim::{simulate, Gesture, Motion, SimConfig};
     use hand_model::testing::central;
@@ -402,6 +415,43 @@ mod tests {
         let cfg = SimConfig::default();
         let sim = simulate(&model, &motion, &cfg, 0.3, 4);
         (model, motion, cfg, sim)
+    }
+
+    /// Events with sub-pixel positions (undistorted ones) are warped from those positions: the
+    /// CM term of such a window is −(Var(IWE₁) + Var(IWE₀)) of the images `warp_and_vote`
+    /// votes from the positions, equal to the votes of the whole-pixel events with the offsets
+    /// given as the warp's δ, and not the CM term of the whole-pixel events.
+    #[test]
+    fn sub_pixel_positions_are_warped_from_where_they_are() {
+        let mut g = XorShift::new(31);
+        let (mut at, mut whole) = (EventStream::new(40, 30), EventStream::new(40, 30));
+        for i in 0..400 {
+            let pos = [5.0 + 30.0 * g.uniform(), 5.0 + 20.0 * g.uniform()];
+            let on = g.uniform() < 0.5;
+            at.push_at(i, pos, on);
+            whole.push(i, pos[0].round() as u16, pos[1].round() as u16, on);
+        }
+        assert_eq!(at.sub.len(), 400);
+        let (wa, ww) = (at.as_window(), whole.as_window());
+        let mut field = FlowField::zeros(40, 30);
+        field.flow.iter_mut().for_each(|f| *f = [1.3, -0.7]);
+        field.covered.iter_mut().for_each(|c| *c = true);
+        let tt = normalised_times(&wa, 0, 400);
+        let flow = vec![[1.3, -0.7]; 400];
+        let offsets = wa.subpixel_offsets().unwrap();
+        let mut manual = 0.0;
+        for t_ref in [1.0, 0.0] {
+            let img = crate::iwe::warp_and_vote(&wa, &tt, &flow, t_ref, 40, 30);
+            let mut s = SparseIwe::default();
+            s.vote(&Warp { events: ww, tt: &tt, flow: &flow, offset: Some(&offsets) }, t_ref, (40, 30), None);
+            assert_eq!(img.data, s.iwe.data, "t_ref {t_ref}");
+            manual -= focus_with_gradient(&img, Focus::Variance).0;
+        }
+        let voting = Voting { focus: Focus::Variance, dither_seed: None, scale: 1 };
+        let (got, _) = cm_from_field_in(&wa, (0, 400), &field, voting, None);
+        let (pixels, _) = cm_from_field_in(&ww, (0, 400), &field, voting, None);
+        assert!((got.loss - manual).abs() < 1e-12 * manual.abs(), "{} vs {manual}", got.loss);
+        assert!((pixels.loss - manual).abs() > 1e-6 * manual.abs(), "the offsets change the term");
     }
 
     /// The gradient of L_CM (frozen rasters and voting cells, as documented) against central

@@ -443,8 +443,9 @@ pub fn objective_with_gradient_in(
             sc.tt.extend(we.t.iter().map(|&t| (t - t0) as f64 / span));
             sc.event_flow.clear();
             sc.event_flow.extend((0..we.len()).map(|i| mf.flow_at(we.x[i] as usize, we.y[i] as usize)));
+            let offset = we.subpixel_offsets();
             sc.edge_iwe.vote(
-                &Warp { events: we, tt: &sc.tt, flow: &sc.event_flow, offset: None },
+                &Warp { events: we, tt: &sc.tt, flow: &sc.event_flow, offset: offset.as_deref() },
                 1.0,
                 (cam.width as usize, cam.height as usize),
                 None,
