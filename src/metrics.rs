@@ -8,6 +8,8 @@
 //! - PCK(τ): fraction of non-root joint errors ≤ τ; AUC = mean PCK over the thresholds.
 //! - 2D-MPJPE: wrist-aligned pixel error; the normalised variant first divides each skeleton by
 //!   its own palm length (wrist to middle MCP).
+//! - Camera-frame error: the unaligned mean (1/N) Σ ‖p_i − g_i‖ over all N joints, in 3-D (mm)
+//!   or in the image (px): what a tracker gets wrong in the hand's position as well as its pose.
 
 use nalgebra::{Matrix3, Vector3};
 
@@ -53,6 +55,14 @@ fn check<const D: usize>(pred: &[[f64; D]], gt: &[[f64; D]], idx: &[usize]) -> R
         Some(&index) => Err(MetricsError::BadIndex { index, n: pred.len() }),
         None => Ok(()),
     }
+}
+
+/// The camera-frame (unaligned) mean joint error (1/N) Σ ‖p_i − g_i‖, in the inputs' unit × `scale`
+/// (1000: metres → mm; 1: pixels).
+pub fn camera_error<const D: usize>(pred: &[[f64; D]], gt: &[[f64; D]], scale: f64) -> Result<f64, MetricsError> {
+    check(pred, gt, &[])?;
+    let sum: f64 = pred.iter().zip(gt).map(|(p, g)| (0..D).map(|a| (p[a] - g[a]).powi(2)).sum::<f64>().sqrt()).sum();
+    Ok(scale * sum / pred.len() as f64)
 }
 
 /// Per-joint root-aligned errors (mm), root included (its error is 0).
@@ -195,6 +205,23 @@ mod tests {
         let l = (100.0f64 + 1e-3).sqrt();
         assert!((scaled - 4.0 / l / 21.0).abs() < 1e-12, "{scaled}");
         assert!(matches!(reference_2d_errors(&pred[..20], &gt, 0, 9), Err(MetricsError::SizeMismatch { .. })));
+    }
+
+    /// Camera-frame errors keep what root alignment removes: a 5 cm shift is 50 mm at every
+    /// joint (0 root-aligned), in 3-D and in pixels alike.
+    #[test]
+    fn camera_frame_errors_by_hand() {
+        let gt = skeleton();
+        let shifted: Vec<[f64; 3]> = gt.iter().map(|g| [g[0] + 0.03, g[1] - 0.04, g[2]]).collect();
+        assert!((camera_error(&shifted, &gt, 1000.0).unwrap() - 50.0).abs() < 1e-9);
+        assert!(mpjpe_mm(&shifted, &gt, 0, RootInMean::Include).unwrap() < 1e-9);
+        let mut one = gt.clone();
+        one[7][2] += 0.021;
+        assert!((camera_error(&one, &gt, 1000.0).unwrap() - 1.0).abs() < 1e-9);
+        let px: Vec<[f64; 2]> = (0..21).map(|i| [i as f64, 2.0 * i as f64]).collect();
+        let moved: Vec<[f64; 2]> = px.iter().map(|p| [p[0] + 3.0, p[1] + 4.0]).collect();
+        assert!((camera_error(&moved, &px, 1.0).unwrap() - 5.0).abs() < 1e-12);
+        assert!(matches!(camera_error(&moved[..3], &px, 1.0), Err(MetricsError::SizeMismatch { .. })));
     }
 
     fn skeleton() -> Vec<[f64; 3]> {

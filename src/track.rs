@@ -8,7 +8,8 @@ use hand_model::{HandModel, HandParams, KeypointOrder, NUM_PARAMS};
 use crate::dataset::{GtFrame, Sequence};
 use crate::events::EventStream;
 use crate::metrics::{
-    auc, default_thresholds_mm, joint_errors_mm, mpjpe_2d_px, mpjpe_mm, pa_mpjpe_mm, pck_curve, reference_2d_errors, RootInMean,
+    auc, camera_error, default_thresholds_mm, joint_errors_mm, mpjpe_2d_px, mpjpe_mm, pa_mpjpe_mm, pck_curve, reference_2d_errors,
+    RootInMean,
 };
 use crate::objective::total::Terms;
 use crate::solve::uncertainty::Uncertainty;
@@ -96,6 +97,18 @@ pub struct FrameMetrics {
     pub mpjpe_2d_px: f64,
     /// MPJPE of the initialiser (21 joints).
     pub init_mpjpe_mm: f64,
+    /// Camera-frame (unaligned) keypoint error, mean over 21 joints (mm).
+    #[serde(default)]
+    pub camera_mm: f64,
+    /// Unaligned 2-D keypoint error in the image, mean over 21 joints (px).
+    #[serde(default)]
+    pub camera_2d_px: f64,
+    /// The no-event baseline: the start pose held to this frame, root-aligned MPJPE (21 joints).
+    #[serde(default)]
+    pub hold_mpjpe_mm: f64,
+    /// … and its camera-frame keypoint error (mm).
+    #[serde(default)]
+    pub hold_camera_mm: f64,
 }
 
 /// One tracked window.
@@ -179,6 +192,22 @@ pub struct Summary {
     pub mpjpe_2d_px: f64,
     /// Mean MPJPE of the initialisers (mm).
     pub init_mpjpe_mm: f64,
+    /// Mean camera-frame (unaligned) keypoint error (mm).
+    #[serde(default)]
+    pub camera_mm: f64,
+    /// Mean unaligned 2-D keypoint error (px).
+    #[serde(default)]
+    pub camera_2d_px: f64,
+    /// The no-event baseline, the start pose held: mean MPJPE (mm) …
+    #[serde(default)]
+    pub hold_mpjpe_mm: f64,
+    /// … and mean camera-frame keypoint error (mm).
+    #[serde(default)]
+    pub hold_camera_mm: f64,
+    /// Mean MPJPE over the first, middle and last third of the frames with ground truth (mm):
+    /// whether the error grows along the sequence.
+    #[serde(default)]
+    pub thirds_mpjpe_mm: [f64; 3],
     /// Fast-motion frames scored in 2-D.
     #[serde(default)]
     pub fast_frames: usize,
@@ -228,12 +257,28 @@ pub fn summarise(frames: &[FrameResult], gt_keypoints: &dyn Fn(&FrameResult) -> 
         auc: auc(&pck_curve(&errors, &default_thresholds_mm())),
         mpjpe_2d_px: mean(&|m| m.mpjpe_2d_px),
         init_mpjpe_mm: mean(&|m| m.init_mpjpe_mm),
+        camera_mm: mean(&|m| m.camera_mm),
+        camera_2d_px: mean(&|m| m.camera_2d_px),
+        hold_mpjpe_mm: mean(&|m| m.hold_mpjpe_mm),
+        hold_camera_mm: mean(&|m| m.hold_camera_mm),
+        thirds_mpjpe_mm: thirds(&with.iter().filter_map(|f| f.metrics.map(|m| m.mpjpe_mm)).collect::<Vec<_>>()),
         fast_frames: fast.len(),
         fast_mpjpe_2d_px: fast_mean(0),
         fast_mpjpe_2d_scaled: fast_mean(1),
         median_ms: ms.get(ms.len() / 2).copied().unwrap_or(0.0),
         mean_iterations: frames.iter().map(|f| f.iterations as f64).sum::<f64>() / frames.len().max(1) as f64,
     })
+}
+
+/// The means of the first, middle and last third of `v` (in order; a third of k = ⌊n/3⌋ values
+/// each for the first and last, the middle the rest; all zero for fewer than three values).
+pub fn thirds(v: &[f64]) -> [f64; 3] {
+    let k = v.len() / 3;
+    if k == 0 {
+        return [0.0; 3];
+    }
+    let mean = |s: &[f64]| s.iter().sum::<f64>() / s.len() as f64;
+    [mean(&v[..k]), mean(&v[k..v.len() - k]), mean(&v[v.len() - k..])]
 }
 
 /// The ground-truth keypoints of annotation `id` (OpenPose order), from its joints or its MANO
@@ -330,6 +375,8 @@ impl Tracker<'_> {
         let param_of = |f: &FrameResult| HandParams::try_from_slice(&f.params).unwrap_or(*start);
         let mut prev = out.last().map(param_of).unwrap_or(*start);
         let mut prev2 = if out.len() >= 2 { param_of(&out[out.len() - 2]) } else { prev };
+        // The no-event baseline every frame is scored beside: the start pose held.
+        let hold_kp = model.forward(start).keypoints(KeypointOrder::OpenPose);
         for (frame, &t1) in ends.iter().enumerate().skip(out.len()) {
             let t0 = t1 - cfg.window_us;
             let w = events.window(t0, t1);
@@ -387,6 +434,10 @@ impl Tracker<'_> {
                     pa_mpjpe_mm: pa_mpjpe_mm(&keypoints, &gt).ok()?,
                     mpjpe_2d_px: mpjpe_2d_px(&px(&keypoints), &px(&gt), 0).ok()?,
                     init_mpjpe_mm: mpjpe_mm(&init_kp, &gt, 0, RootInMean::Include).ok()?,
+                    camera_mm: camera_error(&keypoints, &gt, 1000.0).ok()?,
+                    camera_2d_px: camera_error(&px(&keypoints), &px(&gt), 1.0).ok()?,
+                    hold_mpjpe_mm: mpjpe_mm(&hold_kp, &gt, 0, RootInMean::Include).ok()?,
+                    hold_camera_mm: camera_error(&hold_kp, &gt, 1000.0).ok()?,
                 })
             });
             let fast_2d = match (annotation.and_then(|id| seq.frames.iter().find(|f| f.id == id)), &seq.fast_camera) {
@@ -425,6 +476,14 @@ impl Tracker<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Thirds: ⌊n/3⌋ values at each end, the rest in the middle; nothing below three values.
+    #[test]
+    fn thirds_split_the_frames_in_order() {
+        assert_eq!(thirds(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]), [1.5, 4.0, 6.5]);
+        assert_eq!(thirds(&[1.0, 2.0, 3.0]), [1.0, 2.0, 3.0]);
+        assert_eq!(thirds(&[1.0, 2.0]), [0.0; 3]);
+    }
 
     #[test]
     fn window_ends_step_by_the_stride_and_stop_at_the_data() {

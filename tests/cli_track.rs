@@ -226,3 +226,37 @@ fn left_and_distorted_folders_track_as_their_right_undistorted_twin() {
     eprintln!("right {:.2} mm, left {:.2} mm, left distorted {:.2} mm", mpjpe[0], mpjpe[1], mpjpe[2]);
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+/// `track` scores every frame beside the no-event baseline of holding its start pose, in the
+/// root-aligned MPJPE and in the camera frame (unaligned): the baseline equals what `track`
+/// gives when it does not fit (`--max-iters 0` keeps each frame's initialiser, the previous
+/// frame, so the start is held); the camera-frame errors and the thirds of the sequence are
+/// reported beside them.
+#[test]
+fn tracking_is_scored_beside_the_start_held() {
+    let root = std::env::temp_dir().join(format!("evhandfit-cli-hold-{}", std::process::id()));
+    std::fs::create_dir_all(&root).unwrap();
+    let d = sequence(&root, "seq_h", 3);
+    let summary = |extra: &[&str], out: &str| -> serde_json::Value {
+        let out = root.join(out);
+        let (ok, stdout, err) =
+            run(&[&["track", "--sequence", d.to_str().unwrap(), "--out", out.to_str().unwrap(), "--max-frames", "4", "--json"][..], extra]
+                .concat());
+        assert!(ok, "{err}");
+        let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+        v[0][1].clone()
+    };
+    // (With the events' dither: without it the fits at zero motion do not move on this slow grab.)
+    let (fitted, held) = (summary(&["--dither"], "fitted"), summary(&["--max-iters", "0"], "held"));
+    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} missing in {v}"));
+    assert_eq!(f(&fitted, "frames"), 4.0);
+    assert!((f(&fitted, "hold_mpjpe_mm") - f(&held, "mpjpe_mm")).abs() < 1e-9, "{fitted} vs {held}");
+    assert!((f(&fitted, "hold_camera_mm") - f(&held, "camera_mm")).abs() < 1e-9, "{fitted} vs {held}");
+    assert_eq!(f(&held, "hold_mpjpe_mm"), f(&held, "mpjpe_mm"));
+    assert!(f(&fitted, "camera_mm") > 0.0 && f(&fitted, "camera_2d_px") > 0.0);
+    assert!(f(&fitted, "mpjpe_mm") != f(&held, "mpjpe_mm"), "the fit moved the hand");
+    let thirds = fitted["thirds_mpjpe_mm"].as_array().unwrap();
+    assert_eq!(thirds.len(), 3);
+    assert!(thirds.iter().all(|t| t.as_f64().unwrap() > 0.0));
+    std::fs::remove_dir_all(&root).unwrap();
+}

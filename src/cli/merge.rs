@@ -49,6 +49,11 @@ fn pooled(with: &[&Summary]) -> Option<Summary> {
             auc: w(&|s| s.auc),
             mpjpe_2d_px: w(&|s| s.mpjpe_2d_px),
             init_mpjpe_mm: w(&|s| s.init_mpjpe_mm),
+            camera_mm: w(&|s| s.camera_mm),
+            camera_2d_px: w(&|s| s.camera_2d_px),
+            hold_mpjpe_mm: w(&|s| s.hold_mpjpe_mm),
+            hold_camera_mm: w(&|s| s.hold_camera_mm),
+            thirds_mpjpe_mm: [0, 1, 2].map(|k| w(&|s| s.thirds_mpjpe_mm[k])),
             fast_frames: nf,
             fast_mpjpe_2d_px: wf(&|s| s.fast_mpjpe_2d_px),
             fast_mpjpe_2d_scaled: wf(&|s| s.fast_mpjpe_2d_scaled),
@@ -97,11 +102,14 @@ pub fn run(a: &MergeArgs) -> Result<()> {
     }
     if let Some(s) = &summary {
         println!(
-            "{} sequences, {} frames with ground truth: MPJPE {:.2} mm (21 joints; {:.2} over 20), PA-MPJPE {:.2} mm, AUC {:.3}",
+            "{} sequences, {} frames with ground truth: MPJPE {:.2} mm (21 joints; {:.2} over 20), camera-frame keypoints {:.2} mm; the start held: MPJPE {:.2} mm, camera-frame {:.2} mm; PA-MPJPE {:.2} mm, AUC {:.3}",
             seqs.len(),
             s.frames,
             s.mpjpe_mm,
             s.mpjpe20_mm,
+            s.camera_mm,
+            s.hold_mpjpe_mm,
+            s.hold_camera_mm,
             s.pa_mpjpe_mm,
             s.auc
         );
