@@ -33,8 +33,7 @@ fn main() -> Result<()> {
     };
 
     // The folder's events, undistorted and (for a left hand) mirrored, and its annotations.
-    let seq = Sequence::load(&dir).with_context(|| format!("loading {}", dir.display()))?;
-    let events = seq.events()?;
+    let (seq, events) = Sequence::load_with_events(&dir).with_context(|| format!("loading {}", dir.display()))?;
     let annotation = |id: usize| seq.frames.iter().find(|f| f.id == id).with_context(|| format!("no annotation {id}"));
     let (f0, f1) = (annotation(frame - 1)?, annotation(frame)?);
     let (p0, truth) = (f0.params.context("φ₀ needs MANO ground truth")?, f1.params.context("no ground truth to score")?);

@@ -36,8 +36,7 @@ fn main() -> Result<()> {
     let dir = args.first().cloned().unwrap_or_else(|| PathBuf::from("data/sample_grab"));
     let out = args.get(2).cloned().unwrap_or_else(|| std::env::temp_dir().join("refined.npz"));
     let model = hand_model::builtin::load()?;
-    let seq = Sequence::load(&dir).with_context(|| format!("loading {}", dir.display()))?;
-    let events = seq.events()?;
+    let (seq, events) = Sequence::load_with_events(&dir).with_context(|| format!("loading {}", dir.display()))?;
 
     let input = match args.get(1) {
         Some(path) => path.clone(),

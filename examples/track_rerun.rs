@@ -29,8 +29,7 @@ fn main() -> Result<()> {
         Some(file) => Target::Save(PathBuf::from(file)),
     };
     let model = hand_model::builtin::load()?;
-    let seq = Sequence::load(&dir).with_context(|| format!("loading {}", dir.display()))?;
-    let events = seq.events()?;
+    let (seq, events) = Sequence::load_with_events(&dir).with_context(|| format!("loading {}", dir.display()))?;
     let first = seq.frames.iter().find(|f| f.params.is_some()).context("no annotated frame to start from")?;
     let start = first.params.context("no start")?;
 

@@ -64,7 +64,7 @@ pub fn run(a: &FitArgs) -> Result<()> {
         }
     }
     let model = a.model.load()?;
-    let seq = Sequence::load(&a.sequence).with_context(|| format!("loading {}", a.sequence.display()))?;
+    let (seq, events) = Sequence::load_with_events(&a.sequence).with_context(|| format!("loading {}", a.sequence.display()))?;
     let frame =
         |id: usize| seq.frames.iter().find(|f| f.id == id).with_context(|| format!("no annotation {id} in {}", a.sequence.display()));
     let (f0, f1) = (frame(a.frame - 1)?, frame(a.frame)?);
@@ -73,7 +73,6 @@ pub fn run(a: &FitArgs) -> Result<()> {
         None => f0.params.with_context(|| format!("frame {} has no MANO annotation; pass --params-prev", f0.id))?,
     };
     let gt = f1.params;
-    let events = seq.events()?;
     let w = events.window(f0.t_us, f1.t_us);
     let init: HandParams = if a.start == "flownet" || cfg.init == evhandfit::track::InitKind::FlowNet {
         let f = super::common::learned_init(a.solve.flownet_weights.as_deref(), &model, &seq.camera, &cfg)?;

@@ -99,8 +99,7 @@ pub fn run(a: &RefineArgs) -> Result<()> {
         bail!("{} exists (pass --force to overwrite)", a.out.display());
     }
     let model = a.model.load()?;
-    let seq = Sequence::load(&a.sequence).with_context(|| format!("loading {}", a.sequence.display()))?;
-    let events = seq.events()?;
+    let (seq, events) = Sequence::load_with_events(&a.sequence).with_context(|| format!("loading {}", a.sequence.display()))?;
     let preds = predictions::read_with_camera(&a.predictions, Some(&seq.camera))?;
     if preds.is_empty() {
         bail!("{}: no predictions to refine", a.predictions.display());

@@ -179,8 +179,7 @@ fn run_one(dir: &Path, a: &TrackArgs, cfg: &TrackConfig, logger: Option<&Logger>
         eprintln!("{name}: {} exists, skipped (--force to redo)", json_out.display());
         return Ok(None);
     }
-    let seq = Sequence::load(dir).with_context(|| format!("loading {}", dir.display()))?;
-    let events = seq.events().with_context(|| format!("reading the events of {}", dir.display()))?;
+    let (seq, events) = Sequence::load_with_events(dir).with_context(|| format!("loading {}", dir.display()))?;
     let preds = match &a.predictions {
         Some(p) => predictions::read_with_camera(p, Some(&seq.camera))?,
         None => vec![],

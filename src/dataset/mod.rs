@@ -207,9 +207,22 @@ fn find_events(dir: &Path) -> Result<PathBuf, DatasetError> {
 }
 
 impl Sequence {
-    /// Loads `dir/annot.json` and finds the event file. The first event's time is read from the
-    /// event file (one chunk) to place the annotations.
+    /// Loads `dir/annot.json` and finds the event file, which is read once (sorted) for its
+    /// earliest event (time zero, where the annotations are placed) and its backward steps.
+    /// [`Sequence::load_with_events`] keeps what that reading gives.
     pub fn load(dir: &Path) -> Result<Self, DatasetError> {
+        Self::load_raw(dir).map(|(seq, _)| seq)
+    }
+
+    /// [`Sequence::load`] and [`Sequence::events`] from one reading of the event file.
+    pub fn load_with_events(dir: &Path) -> Result<(Self, EventStream), DatasetError> {
+        let (seq, raw) = Self::load_raw(dir)?;
+        let events = seq.prepare(&raw);
+        Ok((seq, events))
+    }
+
+    /// The sequence and its event file's events as read (sorted, raw camera).
+    fn load_raw(dir: &Path) -> Result<(Self, EventStream), DatasetError> {
         let path = dir.join("annot.json");
         let text = std::fs::read_to_string(&path).map_err(|source| DatasetError::Io { path: path.clone(), source })?;
         let v: Value = serde_json::from_str(&text).map_err(|e| DatasetError::Json { path: path.clone(), message: e.to_string() })?;
@@ -249,7 +262,7 @@ impl Sequence {
             get(&v, "delta_time")?.as_f64().ok_or_else(|| DatasetError::Bad { key: "delta_time".into(), what: "not a number".into() })?;
         let t_first = read.stream.t.first().copied().unwrap_or(0);
         let backward_steps = read.backward_steps;
-        drop(read);
+        let raw = read.stream;
         // A left hand: the right-hand fit of the mirrored hand where the file has it.
         let (mano_key, mirror) = match (left, v.get("manos_flip").and_then(Value::as_object).is_some()) {
             (true, true) => ("manos_flip", false),
@@ -319,7 +332,7 @@ impl Sequence {
                     .map_err(|e| DatasetError::Bad { key: "camera_info.event".into(), what: e.to_string() })?,
             )
         };
-        Ok(Self {
+        let seq = Self {
             dir: dir.into(),
             events_path,
             hand_type,
@@ -339,7 +352,8 @@ impl Sequence {
             delta_time_us,
             frames,
             undistorter,
-        })
+        };
+        Ok((seq, raw))
     }
 
     /// Whether the recorded hand is a left hand (events and frames are mirrored to right).

@@ -79,6 +79,9 @@ fn a_simulation_written_with_k_new_distinct_from_k_reads_back_as_simulated() {
     assert_eq!((seq.camera.fx, seq.camera.cx, seq.camera.cy), (c.fx, c.cx, c.cy));
     assert_eq!((seq.undistorted_camera.fx, seq.undistorted_camera.cx), (k_new.fx, k_new.cx));
     let ev = seq.events().unwrap();
+    // One reading of the file gives the same sequence and events.
+    let (again, events) = Sequence::load_with_events(&dir).unwrap();
+    assert_eq!((again.frames.len(), again.backward_steps, &events), (seq.frames.len(), seq.backward_steps, &ev));
     let n = sim.events.len();
     assert!(ev.len() <= n && ev.len() * 100 >= n * 98, "{} of {n} kept", ev.len());
     // The loaded events are the simulated ones in order, less those dropped at the border:
