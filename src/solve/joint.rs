@@ -136,8 +136,9 @@ pub fn fit_constant_velocity(
     let bounds = || Bounds::anatomical(model, phi_k, cfg.trans_bound_m, cfg.shape_bound, cfg.fix_shape);
     let rev = reversed(before, t[0], t[1]);
     let o = &cfg.objective;
-    let pa = FitProblem::new(FitWindow::new(model, cam, *after, (t[1], t[2]), phi_k, o), o, bounds());
-    let pb = FitProblem::new(FitWindow::new(model, cam, rev.as_window(), (t[0], t[1]), phi_k, o), o, bounds());
+    let (wa, wb) =
+        (FitWindow::new(model, cam, *after, (t[1], t[2]), phi_k, o), FitWindow::new(model, cam, rev.as_window(), (t[0], t[1]), phi_k, o));
+    let (pa, pb) = (FitProblem::new(&wa, o, bounds()), FitProblem::new(&wb, o, bounds()));
     let problem = ConstantVelocity { after: &pa, before: &pb, centre: phi_k.to_vec().try_into().map_err(|_| Error::msg("φ_k"))? };
     let b = problem.bounds();
     let x0 = DVector::from_vec(b.clamp(&phi_k.to_vec()));
@@ -191,9 +192,9 @@ mod tests {
         let (model, cam, sim, t, phi_k) = triple();
         let cfg = smooth_terms(0.2);
         let rev = reversed(&sim.events.window(t[0], t[1]), t[0], t[1]);
-        let pa =
-            FitProblem::new(FitWindow::new(&model, &cam, sim.events.window(t[1], t[2]), (t[1], t[2]), &phi_k, &cfg), &cfg, Bounds::none());
-        let pb = FitProblem::new(FitWindow::new(&model, &cam, rev.as_window(), (t[0], t[1]), &phi_k, &cfg), &cfg, Bounds::none());
+        let wa = FitWindow::new(&model, &cam, sim.events.window(t[1], t[2]), (t[1], t[2]), &phi_k, &cfg);
+        let wb = FitWindow::new(&model, &cam, rev.as_window(), (t[0], t[1]), &phi_k, &cfg);
+        let (pa, pb) = (FitProblem::new(&wa, &cfg, Bounds::none()), FitProblem::new(&wb, &cfg, Bounds::none()));
         let problem = ConstantVelocity { after: &pa, before: &pb, centre: phi_k.to_vec().try_into().unwrap() };
         let mut x = phi_k.to_vec();
         for (i, v) in x.iter_mut().enumerate() {
@@ -219,9 +220,9 @@ mod tests {
         let (model, cam, sim, t, phi_k) = triple();
         let cfg = smooth_terms(0.0);
         let rev = reversed(&sim.events.window(t[0], t[1]), t[0], t[1]);
-        let pa =
-            FitProblem::new(FitWindow::new(&model, &cam, sim.events.window(t[1], t[2]), (t[1], t[2]), &phi_k, &cfg), &cfg, Bounds::none());
-        let pb = FitProblem::new(FitWindow::new(&model, &cam, rev.as_window(), (t[0], t[1]), &phi_k, &cfg), &cfg, Bounds::none());
+        let wa = FitWindow::new(&model, &cam, sim.events.window(t[1], t[2]), (t[1], t[2]), &phi_k, &cfg);
+        let wb = FitWindow::new(&model, &cam, rev.as_window(), (t[0], t[1]), &phi_k, &cfg);
+        let (pa, pb) = (FitProblem::new(&wa, &cfg, Bounds::none()), FitProblem::new(&wb, &cfg, Bounds::none()));
         let problem = ConstantVelocity { after: &pa, before: &pb, centre: phi_k.to_vec().try_into().unwrap() };
         let x = DVector::from_vec(phi_k.to_vec()).add_scalar(0.01);
         let h = problem.hessian(&x).unwrap();

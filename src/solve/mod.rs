@@ -308,7 +308,7 @@ pub fn fit_window_with(
     let bounds =
         if cfg.unconstrained { Bounds::none() } else { Bounds::anatomical(model, init, cfg.trans_bound_m, cfg.shape_bound, cfg.fix_shape) };
     let x0 = DVector::from_vec(bounds.clamp(&init.to_vec()));
-    let mut problem = FitProblem::new(win.clone(), &cfg.objective, bounds.clone());
+    let mut problem = FitProblem::new(win, &cfg.objective, bounds.clone());
     if cfg.prior_centre == PriorCentre::Start {
         let w = cfg.prior_start_weight;
         if !(0.0..=1.0).contains(&w) {

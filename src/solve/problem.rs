@@ -89,7 +89,7 @@ pub struct Evaluation {
 /// The problem: fit φ₁ on one window with φ₀ held.
 #[derive(Debug)]
 pub struct FitProblem<'a> {
-    win: FitWindow<'a>,
+    win: &'a FitWindow<'a>,
     cfg: ObjectiveConfig,
     /// The box.
     pub bounds: Bounds,
@@ -100,7 +100,7 @@ pub struct FitProblem<'a> {
 
 impl<'a> FitProblem<'a> {
     /// The fit of φ₁ on `win` (its φ₀ held) under the objective `cfg`, inside `bounds`.
-    pub fn new(win: FitWindow<'a>, cfg: &ObjectiveConfig, bounds: Bounds) -> Self {
+    pub fn new(win: &'a FitWindow<'a>, cfg: &ObjectiveConfig, bounds: Bounds) -> Self {
         let mut scratch = SPARE_SCRATCH.with(|s| s.borrow_mut().take()).unwrap_or_else(ObjectiveScratch::holding_phi0);
         scratch.centre_prior_on(None);
         Self { win, cfg: cfg.clone(), bounds, scratch: RefCell::new(scratch), cache: RefCell::new(Vec::new()), evaluations: Cell::new(0) }
@@ -141,7 +141,7 @@ impl<'a> FitProblem<'a> {
         }
         let p1 = HandParams::try_from_slice(x).map_err(|e| Error::msg(e.to_string()))?;
         let mut sc = self.scratch.borrow_mut();
-        let (terms, _, grad) = objective_with_gradient_in(&mut sc, &self.win, &p1, &self.cfg);
+        let (terms, _, grad) = objective_with_gradient_in(&mut sc, self.win, &p1, &self.cfg);
         self.evaluations.set(self.evaluations.get() + 1);
         let e = Evaluation { x: x.to_vec(), terms, grad, cm_grad: *sc.cm_gradient_1(), corr: sc.correspondences().to_vec() };
         let mut cache = self.cache.borrow_mut();
@@ -320,7 +320,8 @@ mod tests {
                         (lambda_cm, lambda_edge, lambda_smooth, SmoothForm::Quadratic);
                     cfg.edge.form = form;
                     cfg.event_cap = w.len() / 2;
-                    let mut prob = FitProblem::new(FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg), &cfg, Bounds::none());
+                    let win = FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg);
+                    let mut prob = FitProblem::new(&win, &cfg, Bounds::none());
                     if centred {
                         prob = prob.centre_prior_on(&start);
                     }
@@ -350,7 +351,8 @@ mod tests {
         let w = sim.events.window(t0, t1);
         let cfg = ObjectiveConfig { lambda_cm: 0.0, lambda_edge: 0.0, lambda_smooth: 10.0, ..ObjectiveConfig::preset("fit").unwrap() };
         let bounds = Bounds::anatomical(&model, &p1, 0.01, 1.0, false);
-        let prob = FitProblem::new(FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg), &cfg, bounds.clone());
+        let win = FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg);
+        let prob = FitProblem::new(&win, &cfg, bounds.clone());
         let mut x = p1.to_vec();
         x[0] += 0.03; // translation 2 cm above its bound
         x[51] = -1.5; // a shape coefficient 0.5 below its bound
@@ -376,11 +378,8 @@ mod tests {
         let (model, sc, sim, [t0, t1], [p0, p1]) = grab_window();
         let mut cfg = ObjectiveConfig::preset("fit").unwrap();
         cfg.lambda_edge = 0.2;
-        let w = sim.events.window(t0, t1);
-        let problem = |p1: &HandParams| {
-            let bounds = Bounds::anatomical(&model, p1, 0.05, 3.0, false);
-            FitProblem::new(FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg), &cfg, bounds)
-        };
+        let win = FitWindow::new(&model, &sc.camera, sim.events.window(t0, t1), (t0, t1), &p0, &cfg);
+        let problem = |p1: &HandParams| FitProblem::new(&win, &cfg, Bounds::anatomical(&model, p1, 0.05, 3.0, false));
         let fit = problem(&p1);
         let x = p1.to_vec();
         let free = fit.evaluate(&x).unwrap();
@@ -409,14 +408,8 @@ mod tests {
         use crate::objective::{smooth::smooth_with_gradient, Term};
         let (model, sc, sim, [t0, t1], [p0, p1]) = grab_window();
         let cfg = ObjectiveConfig::preset("fit").unwrap();
-        let w = sim.events.window(t0, t1);
-        let problem = || {
-            FitProblem::new(
-                FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg),
-                &cfg,
-                Bounds::anatomical(&model, &p1, 0.05, 3.0, false),
-            )
-        };
+        let win = FitWindow::new(&model, &sc.camera, sim.events.window(t0, t1), (t0, t1), &p0, &cfg);
+        let problem = || FitProblem::new(&win, &cfg, Bounds::anatomical(&model, &p1, 0.05, 3.0, false));
         let mut c = p1;
         c.pose[4] += 0.2;
         c.trans[2] -= 0.01;
