@@ -208,6 +208,10 @@ pub struct Summary {
     /// whether the error grows along the sequence.
     #[serde(default)]
     pub thirds_mpjpe_mm: [f64; 3],
+    /// How well the per-frame keypoint σ (`--uncertainty`) covers the camera-frame keypoint
+    /// errors (None without σ).
+    #[serde(default)]
+    pub calibration: Option<Calibration>,
     /// Fast-motion frames scored in 2-D.
     #[serde(default)]
     pub fast_frames: usize,
@@ -221,6 +225,38 @@ pub struct Summary {
     pub median_ms: f64,
     /// Mean iterations.
     pub mean_iterations: f64,
+}
+
+/// The calibration of keypoint standard deviations σ_k = sqrt(trace Σ_k) against the
+/// camera-frame keypoint errors e_k = ‖p_k − g_k‖. A calibrated Gaussian of equal spread in each
+/// axis puts P(χ²₃ ≤ 3) = 61 % of the errors within 1σ and P(χ²₃ ≤ 12) = 99 % within 2σ.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Calibration {
+    /// Keypoints with both a σ and ground truth.
+    pub keypoints: usize,
+    /// The share with e ≤ σ.
+    pub within_1sigma: f64,
+    /// The share with e ≤ 2σ.
+    pub within_2sigma: f64,
+    /// Pearson's correlation of σ with e over those keypoints (None where it is undefined, and
+    /// for pooled summaries).
+    pub correlation: Option<f64>,
+}
+
+/// [`Calibration`] of (σ, e) pairs (mm); None for none.
+pub fn calibration(pairs: &[(f64, f64)]) -> Option<Calibration> {
+    if pairs.is_empty() {
+        return None;
+    }
+    let n = pairs.len() as f64;
+    let share = |k: f64| pairs.iter().filter(|(s, e)| *e <= k * s).count() as f64 / n;
+    let (ms, me) = (pairs.iter().map(|p| p.0).sum::<f64>() / n, pairs.iter().map(|p| p.1).sum::<f64>() / n);
+    let (mut sse, mut sss, mut sxy) = (0.0, 0.0, 0.0);
+    for (s, e) in pairs {
+        (sss, sse, sxy) = (sss + (s - ms).powi(2), sse + (e - me).powi(2), sxy + (s - ms) * (e - me));
+    }
+    let correlation = (sss > 0.0 && sse > 0.0).then(|| sxy / (sss * sse).sqrt());
+    Some(Calibration { keypoints: pairs.len(), within_1sigma: share(1.0), within_2sigma: share(2.0), correlation })
 }
 
 /// Summary of `frames` (None when none has ground truth).
@@ -247,6 +283,14 @@ pub fn summarise(frames: &[FrameResult], gt_keypoints: &dyn Fn(&FrameResult) -> 
             }
         }
     }
+    let mut sigma_error = vec![];
+    for f in &with {
+        if let (Some(gt), Some(sd)) = (gt_keypoints(f), &f.keypoint_std_mm) {
+            for ((k, g), s) in f.keypoints.iter().zip(&gt).zip(sd) {
+                sigma_error.push((*s, 1000.0 * ((k[0] - g[0]).powi(2) + (k[1] - g[1]).powi(2) + (k[2] - g[2]).powi(2)).sqrt()));
+            }
+        }
+    }
     let mut ms: Vec<f64> = frames.iter().filter(|f| f.terms.is_some()).map(|f| f.seconds * 1e3).collect();
     ms.sort_by(f64::total_cmp);
     Some(Summary {
@@ -262,6 +306,7 @@ pub fn summarise(frames: &[FrameResult], gt_keypoints: &dyn Fn(&FrameResult) -> 
         hold_mpjpe_mm: mean(&|m| m.hold_mpjpe_mm),
         hold_camera_mm: mean(&|m| m.hold_camera_mm),
         thirds_mpjpe_mm: thirds(&with.iter().filter_map(|f| f.metrics.map(|m| m.mpjpe_mm)).collect::<Vec<_>>()),
+        calibration: calibration(&sigma_error),
         fast_frames: fast.len(),
         fast_mpjpe_2d_px: fast_mean(0),
         fast_mpjpe_2d_scaled: fast_mean(1),
@@ -476,6 +521,17 @@ impl Tracker<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The calibration by hand: errors 1, 3, 5 against σ 2, 2, 2 are 1/3 within 1σ and 2/3
+    /// within 2σ; σ proportional to the errors correlates exactly; equal σ has no correlation.
+    #[test]
+    fn calibration_by_hand() {
+        let c = calibration(&[(2.0, 1.0), (2.0, 3.0), (2.0, 5.0)]).unwrap();
+        assert_eq!((c.keypoints, c.within_1sigma, c.within_2sigma, c.correlation), (3, 1.0 / 3.0, 2.0 / 3.0, None));
+        let c = calibration(&[(1.0, 2.0), (2.0, 4.0), (4.0, 8.0)]).unwrap();
+        assert!((c.correlation.unwrap() - 1.0).abs() < 1e-12 && c.within_1sigma == 0.0 && c.within_2sigma == 1.0);
+        assert!(calibration(&[]).is_none());
+    }
 
     /// Thirds: ⌊n/3⌋ values at each end, the rest in the middle; nothing below three values.
     #[test]

@@ -230,8 +230,8 @@ fn left_and_distorted_folders_track_as_their_right_undistorted_twin() {
 /// `track` scores every frame beside the no-event baseline of holding its start pose, in the
 /// root-aligned MPJPE and in the camera frame (unaligned): the baseline equals what `track`
 /// gives when it does not fit (`--max-iters 0` keeps each frame's initialiser, the previous
-/// frame, so the start is held); the camera-frame errors and the thirds of the sequence are
-/// reported beside them.
+/// frame, so the start is held); the camera-frame errors, the thirds of the sequence and, with
+/// `--uncertainty`, the calibration of the keypoint σ are reported beside them.
 #[test]
 fn tracking_is_scored_beside_the_start_held() {
     let root = std::env::temp_dir().join(format!("evhandfit-cli-hold-{}", std::process::id()));
@@ -247,7 +247,7 @@ fn tracking_is_scored_beside_the_start_held() {
         v[0][1].clone()
     };
     // (With the events' dither: without it the fits at zero motion do not move on this slow grab.)
-    let (fitted, held) = (summary(&["--dither"], "fitted"), summary(&["--max-iters", "0"], "held"));
+    let (fitted, held) = (summary(&["--dither", "--uncertainty"], "fitted"), summary(&["--max-iters", "0"], "held"));
     let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} missing in {v}"));
     assert_eq!(f(&fitted, "frames"), 4.0);
     assert!((f(&fitted, "hold_mpjpe_mm") - f(&held, "mpjpe_mm")).abs() < 1e-9, "{fitted} vs {held}");
@@ -255,6 +255,12 @@ fn tracking_is_scored_beside_the_start_held() {
     assert_eq!(f(&held, "hold_mpjpe_mm"), f(&held, "mpjpe_mm"));
     assert!(f(&fitted, "camera_mm") > 0.0 && f(&fitted, "camera_2d_px") > 0.0);
     assert!(f(&fitted, "mpjpe_mm") != f(&held, "mpjpe_mm"), "the fit moved the hand");
+    // With `--uncertainty`, the σ's calibration over the 4 × 21 keypoints (none without).
+    let c = &fitted["calibration"];
+    assert_eq!(c["keypoints"].as_u64(), Some(84), "{fitted}");
+    let (w1, w2) = (f(c, "within_1sigma"), f(c, "within_2sigma"));
+    assert!((0.0..=1.0).contains(&w1) && w1 <= w2 && w2 <= 1.0, "{c}");
+    assert!(held["calibration"].is_null());
     let thirds = fitted["thirds_mpjpe_mm"].as_array().unwrap();
     assert_eq!(thirds.len(), 3);
     assert!(thirds.iter().all(|t| t.as_f64().unwrap() > 0.0));

@@ -34,6 +34,19 @@ struct Merged {
     per_scene: std::collections::BTreeMap<String, Summary>,
 }
 
+/// The sequences' calibrations pooled by keypoint (exact for the shares; no correlation).
+fn pooled_calibration(with: &[&Summary]) -> Option<evhandfit::track::Calibration> {
+    let all: Vec<evhandfit::track::Calibration> = with.iter().filter_map(|s| s.calibration).collect();
+    let n: usize = all.iter().map(|c| c.keypoints).sum();
+    let share = |g: &dyn Fn(&evhandfit::track::Calibration) -> f64| all.iter().map(|c| g(c) * c.keypoints as f64).sum::<f64>() / n as f64;
+    (n > 0).then(|| evhandfit::track::Calibration {
+        keypoints: n,
+        within_1sigma: share(&|c| c.within_1sigma),
+        within_2sigma: share(&|c| c.within_2sigma),
+        correlation: None,
+    })
+}
+
 /// The frame-weighted summary of several sequences' summaries.
 fn pooled(with: &[&Summary]) -> Option<Summary> {
     let n: usize = with.iter().map(|s| s.frames).sum();
@@ -54,6 +67,7 @@ fn pooled(with: &[&Summary]) -> Option<Summary> {
             hold_mpjpe_mm: w(&|s| s.hold_mpjpe_mm),
             hold_camera_mm: w(&|s| s.hold_camera_mm),
             thirds_mpjpe_mm: [0, 1, 2].map(|k| w(&|s| s.thirds_mpjpe_mm[k])),
+            calibration: pooled_calibration(with),
             fast_frames: nf,
             fast_mpjpe_2d_px: wf(&|s| s.fast_mpjpe_2d_px),
             fast_mpjpe_2d_scaled: wf(&|s| s.fast_mpjpe_2d_scaled),

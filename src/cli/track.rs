@@ -321,6 +321,15 @@ pub fn run(a: &TrackArgs) -> Result<()> {
                         s.mean_iterations
                     );
                 }
+                if let (false, Some(c)) = (a.json, &s.calibration) {
+                    println!(
+                        "{name}: keypoint σ against the camera-frame errors of {} keypoints: {:.1} % within 1σ, {:.1} % within 2σ (a calibrated σ: 61 %, 99 %), correlation {}",
+                        c.keypoints,
+                        100.0 * c.within_1sigma,
+                        100.0 * c.within_2sigma,
+                        c.correlation.map_or("—".into(), |r| format!("{r:.2}"))
+                    );
+                }
                 if !a.json && s.fast_frames > 0 {
                     println!(
                         "{name}: {} fast-motion frames scored in 2-D, 2D-MPJPE {:.2} px, palm-scaled {:.4}",
