@@ -8,8 +8,9 @@
 //!
 //! Images are `[channel][row][column]` f32 (bulk storage). Pixel centres are integers in both
 //! grids; a crop pixel (u, v) of an N×N output covers the sensor area of the box scaled by
-//! box/N: sensor x ↦ (x − x0 + ½)·N/w − ½. ECI, LNES and the time surface take the nearest
-//! output pixel; the voxel grid splats bilinearly.
+//! box/N: sensor x ↦ (x − x0 + ½)·N/w − ½. An event is at its position (its pixel plus its
+//! sub-pixel offset, where it has one). ECI, LNES and the time surface take the nearest output
+//! pixel; the voxel grid splats bilinearly.
 
 use crate::events::{CropBox, Window};
 
@@ -83,16 +84,18 @@ impl Grid {
         }
     }
 
-    /// Continuous output coordinates of a sensor pixel.
+    /// Continuous output coordinates of event i's position.
     #[inline]
-    fn map(&self, x: u16, y: u16) -> (f64, f64) {
-        ((x as f64 - self.x0 + 0.5) * self.sx - 0.5, (y as f64 - self.y0 + 0.5) * self.sy - 0.5)
+    fn map(&self, w: &Window<'_>, i: usize) -> (f64, f64) {
+        let d = w.sub.get(i).copied().unwrap_or_default();
+        let (x, y) = (w.x[i] as f64 + d[0] as f64, w.y[i] as f64 + d[1] as f64);
+        ((x - self.x0 + 0.5) * self.sx - 0.5, (y - self.y0 + 0.5) * self.sy - 0.5)
     }
 
-    /// Nearest output pixel index, if inside.
+    /// Nearest output pixel index of event i, if inside.
     #[inline]
-    fn nearest(&self, x: u16, y: u16) -> Option<usize> {
-        let (u, v) = self.map(x, y);
+    fn nearest(&self, w: &Window<'_>, i: usize) -> Option<usize> {
+        let (u, v) = self.map(w, i);
         let (u, v) = (u.round(), v.round());
         (u >= 0.0 && v >= 0.0 && u < self.width as f64 && v < self.height as f64).then(|| v as usize * self.width + u as usize)
     }
@@ -114,7 +117,7 @@ pub fn eci(w: &Window<'_>, region: Region) -> Frame {
     let mut f = Frame::zeros(2, g.width, g.height);
     let plane = g.width * g.height;
     for i in 0..w.len() {
-        if let Some(k) = g.nearest(w.x[i], w.y[i]) {
+        if let Some(k) = g.nearest(w, i) {
             f.data[if w.p[i] { k } else { plane + k }] += 1.0;
         }
     }
@@ -127,7 +130,7 @@ pub fn lnes(w: &Window<'_>, t0: i64, t1: i64, region: Region) -> Frame {
     let mut f = Frame::zeros(2, g.width, g.height);
     let plane = g.width * g.height;
     for i in 0..w.len() {
-        if let Some(k) = g.nearest(w.x[i], w.y[i]) {
+        if let Some(k) = g.nearest(w, i) {
             let v = &mut f.data[if w.p[i] { k } else { plane + k }];
             *v = v.max(normalised(w.t[i], t0, t1) as f32);
         }
@@ -144,7 +147,7 @@ pub fn voxel_grid(w: &Window<'_>, t0: i64, t1: i64, bins: usize, region: Region)
     for i in 0..w.len() {
         let pol = if w.p[i] { 1.0 } else { -1.0 };
         let tb = normalised(w.t[i], t0, t1).clamp(0.0, 1.0) * (bins - 1) as f64;
-        let (u, v) = g.map(w.x[i], w.y[i]);
+        let (u, v) = g.map(w, i);
         let (u0, v0) = (u.floor(), v.floor());
         let (fu, fv) = (u - u0, v - v0);
         let b0 = tb.floor() as usize;
@@ -175,7 +178,7 @@ pub fn time_surface(w: &Window<'_>, t_ref: i64, tau_us: f64, region: Region) -> 
         if w.t[i] > t_ref {
             break;
         }
-        if let Some(k) = g.nearest(w.x[i], w.y[i]) {
+        if let Some(k) = g.nearest(w, i) {
             last[if w.p[i] { k } else { plane + k }] = w.t[i];
         }
     }
@@ -219,6 +222,21 @@ mod tests {
         assert!((v.at(0, 1, 1) - 1.0).abs() < 1e-6 && (v.at(1, 1, 1) - 1.0).abs() < 1e-6);
         // t = 50 → bin 2, OFF.
         assert!((v.at(2, 0, 2) + 1.0).abs() < 1e-6);
+    }
+
+    /// An event with a sub-pixel offset is binned at its position: nearest pixel for the ECI,
+    /// bilinear weights from the offset for the voxel grid.
+    #[test]
+    fn sub_pixel_positions_are_binned_where_they_are() {
+        let mut s = EventStream::new(6, 4);
+        s.push_sub(0, 2, 1, true, [0.25, 0.0]);
+        s.push_sub(0, 4, 2, true, [-0.5, 0.5]);
+        let v = voxel_grid(&s.as_window(), 0, 1, 1, Region::Full);
+        assert_eq!((v.at(0, 1, 2), v.at(0, 1, 3)), (0.75, 0.25));
+        // (4, 2) + (−½, ½) = (3.5, 2.5): a quarter at each of its four pixels.
+        assert_eq!((v.at(0, 2, 3), v.at(0, 2, 4), v.at(0, 3, 3), v.at(0, 3, 4)), (0.25, 0.25, 0.25, 0.25));
+        let e = eci(&s.as_window(), Region::Full);
+        assert_eq!((e.at(0, 1, 2), e.at(0, 3, 4), e.data.iter().sum::<f32>()), (1.0, 1.0, 2.0));
     }
 
     #[test]
