@@ -310,9 +310,12 @@ impl<'a> Window<'a> {
         }
     }
 
-    /// The sub-pixel offsets as the IWE's per-event offsets δ (`None` at whole pixels).
-    pub fn subpixel_offsets(&self) -> Option<Vec<[f64; 2]>> {
-        (!self.sub.is_empty()).then(|| self.sub.iter().map(|d| [d[0] as f64, d[1] as f64]).collect())
+    /// The sub-pixel offsets as the IWE's per-event offsets δ, written into `out` (reused
+    /// across calls); `None` at whole pixels.
+    pub fn subpixel_offsets<'o>(&self, out: &'o mut Vec<[f64; 2]>) -> Option<&'o [[f64; 2]]> {
+        out.clear();
+        out.extend(self.sub.iter().map(|d| [d[0] as f64, d[1] as f64]));
+        (!self.sub.is_empty()).then_some(&out[..])
     }
 }
 

@@ -110,8 +110,8 @@ pub struct Warp<'a> {
 /// and sub-pixel offset).
 pub fn warp_and_vote(w: &Window<'_>, tt: &[f64], flow: &[[f64; 2]], t_ref: f64, width: usize, height: usize) -> Iwe {
     let mut s = SparseIwe::default();
-    let offset = w.subpixel_offsets();
-    s.vote(&Warp { events: *w, tt, flow, offset: offset.as_deref() }, t_ref, (width, height), None);
+    let mut offsets = vec![];
+    s.vote(&Warp { events: *w, tt, flow, offset: w.subpixel_offsets(&mut offsets) }, t_ref, (width, height), None);
     s.iwe
 }
 

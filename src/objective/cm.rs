@@ -438,12 +438,13 @@ mod tests {
         field.covered.iter_mut().for_each(|c| *c = true);
         let tt = normalised_times(&wa, 0, 400);
         let flow = vec![[1.3, -0.7]; 400];
-        let offsets = wa.subpixel_offsets().unwrap();
+        let mut buffer = vec![];
+        let offsets = wa.subpixel_offsets(&mut buffer).unwrap();
         let mut manual = 0.0;
         for t_ref in [1.0, 0.0] {
             let img = crate::iwe::warp_and_vote(&wa, &tt, &flow, t_ref, 40, 30);
             let mut s = SparseIwe::default();
-            s.vote(&Warp { events: ww, tt: &tt, flow: &flow, offset: Some(&offsets) }, t_ref, (40, 30), None);
+            s.vote(&Warp { events: ww, tt: &tt, flow: &flow, offset: Some(offsets) }, t_ref, (40, 30), None);
             assert_eq!(img.data, s.iwe.data, "t_ref {t_ref}");
             manual -= focus_with_gradient(&img, Focus::Variance).0;
         }

@@ -176,6 +176,8 @@ pub struct ObjectiveScratch {
     edge_iwe: SparseIwe,
     tt: Vec<f64>,
     event_flow: Vec<[f64; 2]>,
+    /// The edge IWE's events' sub-pixel offsets.
+    edge_offset: Vec<[f64; 2]>,
     /// The last evaluation's edge correspondences.
     corr: Vec<Correspondence>,
     /// The last evaluation's λ_CM ∂L_CM/∂φ₁.
@@ -207,6 +209,7 @@ impl Default for ObjectiveScratch {
             edge_iwe: SparseIwe::default(),
             tt: vec![],
             event_flow: vec![],
+            edge_offset: vec![],
             corr: vec![],
             cm_grad1: [0.0; NUM_PARAMS],
             frozen: false,
@@ -443,9 +446,9 @@ pub fn objective_with_gradient_in(
             sc.tt.extend(we.t.iter().map(|&t| (t - t0) as f64 / span));
             sc.event_flow.clear();
             sc.event_flow.extend((0..we.len()).map(|i| mf.flow_at(we.x[i] as usize, we.y[i] as usize)));
-            let offset = we.subpixel_offsets();
+            let offset = we.subpixel_offsets(&mut sc.edge_offset);
             sc.edge_iwe.vote(
-                &Warp { events: we, tt: &sc.tt, flow: &sc.event_flow, offset: offset.as_deref() },
+                &Warp { events: we, tt: &sc.tt, flow: &sc.event_flow, offset },
                 1.0,
                 (cam.width as usize, cam.height as usize),
                 None,
