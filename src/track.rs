@@ -13,6 +13,7 @@ use crate::metrics::{
 };
 use crate::objective::total::Terms;
 use crate::solve::uncertainty::Uncertainty;
+use crate::solve::lag::{fit_fixed_lag, LagConfig};
 use crate::solve::{fit_window_with, FitConfig, FitResult, FitWindow, IterationHook};
 
 /// How each window's fit starts.
@@ -65,6 +66,9 @@ pub struct TrackConfig {
     pub max_frames: usize,
     /// The flow → pose step of the FlowNet initialiser.
     pub flownet: crate::flownet::init::FlowInitConfig,
+    /// Fixed-lag smoothing: the last N windows fitted together ([`crate::solve::lag`]; N = 1,
+    /// the default, fits each window alone).
+    pub lag: LagConfig,
 }
 
 impl Default for TrackConfig {
@@ -78,6 +82,7 @@ impl Default for TrackConfig {
             uncertainty: false,
             max_frames: 0,
             flownet: Default::default(),
+            lag: LagConfig::default(),
         }
     }
 }
@@ -397,11 +402,109 @@ pub fn no_predictions(_: i64) -> Option<HandParams> {
     None
 }
 
+/// Where a frame sits: its window, events, annotation and the initialiser's time.
+#[derive(Debug, Clone, Copy)]
+struct Span {
+    frame: usize,
+    t0: i64,
+    t1: i64,
+    events: usize,
+    annotation: Option<usize>,
+    init_seconds: f64,
+}
+
+/// What the fit of a frame reports.
+#[derive(Debug, Clone, Default)]
+struct Fitted {
+    terms: Option<Terms>,
+    iterations: u64,
+    seconds: f64,
+    keypoint_std_mm: Option<Vec<f64>>,
+}
+
 impl Tracker<'_> {
+    /// The frame's result: its parameters and keypoints, scored against the ground truth where
+    /// the folder has it (beside the start held, `hold_kp`).
+    fn score(&self, hold_kp: &[[f64; 3]; 21], at: Span, (init, params): (&HandParams, &HandParams), fitted: Fitted, status: String) -> FrameResult {
+        let Tracker { model, seq, .. } = *self;
+        let cam = seq.camera;
+        let Span { frame, t0, t1, events, annotation, init_seconds } = at;
+        let keypoints = model.forward(params).keypoints(KeypointOrder::OpenPose);
+        let metrics = annotation.and_then(|id| gt_keypoints(model, seq, id)).and_then(|gt| {
+            let init_kp = model.forward(init).keypoints(KeypointOrder::OpenPose);
+            let px = |k: &[[f64; 3]; 21]| -> Vec<[f64; 2]> { k.iter().map(|x| cam.pinhole_project(x)).collect() };
+            Some(FrameMetrics {
+                mpjpe_mm: mpjpe_mm(&keypoints, &gt, 0, RootInMean::Include).ok()?,
+                mpjpe20_mm: mpjpe_mm(&keypoints, &gt, 0, RootInMean::Exclude).ok()?,
+                pa_mpjpe_mm: pa_mpjpe_mm(&keypoints, &gt).ok()?,
+                mpjpe_2d_px: mpjpe_2d_px(&px(&keypoints), &px(&gt), 0).ok()?,
+                init_mpjpe_mm: mpjpe_mm(&init_kp, &gt, 0, RootInMean::Include).ok()?,
+                camera_mm: camera_error(&keypoints, &gt, 1000.0).ok()?,
+                camera_2d_px: camera_error(&px(&keypoints), &px(&gt), 1.0).ok()?,
+                hold_mpjpe_mm: mpjpe_mm(hold_kp, &gt, 0, RootInMean::Include).ok()?,
+                hold_camera_mm: camera_error(hold_kp, &gt, 1000.0).ok()?,
+            })
+        });
+        let fast_2d = match (annotation.and_then(|id| seq.frames.iter().find(|f| f.id == id)), &seq.fast_camera) {
+            (Some(GtFrame { joints_2d: Some(gt), .. }), Some(fc)) => {
+                let px: Vec<[f64; 2]> = keypoints.iter().map(|x| fc.pinhole_project(x)).collect();
+                reference_2d_errors(&px, gt, 0, 9).ok().map(|(a, b)| [a, b])
+            }
+            _ => None,
+        };
+        FrameResult {
+            fast_2d,
+            frame,
+            t0,
+            t1,
+            annotation,
+            events,
+            params: params.to_vec(),
+            keypoints: keypoints.to_vec(),
+            terms: fitted.terms,
+            iterations: fitted.iterations,
+            seconds: fitted.seconds,
+            init_seconds,
+            status,
+            keypoint_std_mm: fitted.keypoint_std_mm,
+            metrics,
+        }
+    }
+
+    /// The start of window (t0, t1)'s fit from the initialiser, with the prediction it used
+    /// (External) and a note when it fell back on the previous frame.
+    fn start_of(&self, w: &crate::events::Window<'_>, (t0, t1): (i64, i64), prev: &HandParams, prev2: &HandParams) -> (HandParams, Option<HandParams>, Option<String>) {
+        let cfg = self.cfg;
+        let prediction = if cfg.init == InitKind::External { (self.external)(t1) } else { None };
+        let (init, note) = match cfg.init {
+            InitKind::Previous => (*prev, None),
+            InitKind::ConstantVelocity => (constant_velocity(prev2, prev), None),
+            InitKind::External => (prediction.unwrap_or(*prev), None),
+            InitKind::FlowNet if w.len() < cfg.min_events => (*prev, None),
+            InitKind::FlowNet => match self.learned.map(|f| f(w, t0, t1, prev)) {
+                Some(Ok(p)) => (p, None),
+                Some(Err(e)) => (*prev, Some(format!("flownet initialiser failed ({e}); previous frame used"))),
+                None => (*prev, Some("no flownet initialiser given; previous frame used".into())),
+            },
+        };
+        (init, prediction, note)
+    }
+
+    /// Whether any vertex of the hand at `p` projects inside the image.
+    fn in_image(&self, p: &HandParams) -> bool {
+        let cam = self.seq.camera;
+        self.model.forward(p).vertices.iter().any(|v| {
+            let q = cam.pinhole_project(v);
+            v[2] > 0.0 && q[0] >= 0.0 && q[1] >= 0.0 && q[0] < cam.width as f64 && q[1] < cam.height as f64
+        })
+    }
+
     /// Tracks from `start` at `start_us`. `done` holds frames finished by an earlier,
     /// interrupted run: tracking resumes after the last of them. `hook_for` may give each fit a
     /// per-iteration hook (a live view). `on_frame` sees every new frame as it is finished, with
-    /// its fit (to save it, log it, show progress).
+    /// its fit (to save it, log it, show progress). With fixed-lag smoothing (`cfg.lag.frames`
+    /// above 1) a frame is finished when it leaves the lag, and its result is the last joint
+    /// fit's estimate of it: `on_frame` gets no fit and `hook_for` is not asked.
     pub fn run(
         &self,
         (start, start_us): (&HandParams, i64),
@@ -409,7 +512,7 @@ impl Tracker<'_> {
         hook_for: &mut HookFor<'_>,
         on_frame: &mut OnFrame<'_>,
     ) -> Result<Vec<FrameResult>, TrackError> {
-        let Tracker { model, seq, events, cfg, external, learned } = *self;
+        let Tracker { model, seq, events, cfg, .. } = *self;
         if cfg.window_us <= 0 || cfg.stride_us <= 0 {
             return Err(TrackError::Settings(format!("window {} µs and stride {} µs must be positive", cfg.window_us, cfg.stride_us)));
         }
@@ -418,43 +521,26 @@ impl Tracker<'_> {
         let ends = window_ends(start_us, last, cfg);
         let mut out: Vec<FrameResult> = done.to_vec();
         let param_of = |f: &FrameResult| HandParams::try_from_slice(&f.params).unwrap_or(*start);
-        let mut prev = out.last().map(param_of).unwrap_or(*start);
-        let mut prev2 = if out.len() >= 2 { param_of(&out[out.len() - 2]) } else { prev };
+        let prev = out.last().map(param_of).unwrap_or(*start);
+        let prev2 = if out.len() >= 2 { param_of(&out[out.len() - 2]) } else { prev };
         // The no-event baseline every frame is scored beside: the start pose held.
         let hold_kp = model.forward(start).keypoints(KeypointOrder::OpenPose);
+        if cfg.lag.frames > 1 {
+            self.run_lag(&ends, [prev2, prev], &hold_kp, &mut out, on_frame)?;
+            return Ok(out);
+        }
+        let (mut prev, mut prev2) = (prev, prev2);
         for (frame, &t1) in ends.iter().enumerate().skip(out.len()) {
             let t0 = t1 - cfg.window_us;
             let w = events.window(t0, t1);
             let t_init = std::time::Instant::now();
-            let mut init_note = None;
-            let prediction = if cfg.init == InitKind::External { external(t1) } else { None };
-            let init = match cfg.init {
-                InitKind::Previous => prev,
-                InitKind::ConstantVelocity => constant_velocity(&prev2, &prev),
-                InitKind::External => prediction.unwrap_or(prev),
-                InitKind::FlowNet if w.len() < cfg.min_events => prev,
-                InitKind::FlowNet => match learned.map(|f| f(&w, t0, t1, &prev)) {
-                    Some(Ok(p)) => p,
-                    Some(Err(e)) => {
-                        init_note = Some(format!("flownet initialiser failed ({e}); previous frame used"));
-                        prev
-                    }
-                    None => {
-                        init_note = Some("no flownet initialiser given; previous frame used".into());
-                        prev
-                    }
-                },
-            };
+            let (init, prediction, init_note) = self.start_of(&w, (t0, t1), &prev, &prev2);
             let init_seconds = t_init.elapsed().as_secs_f64();
             let annotation = seq.frames.iter().find(|f| (f.t_us - t1).abs() <= 500).map(|f| f.id);
             let (params, fit, status) = if w.len() < cfg.min_events {
                 (init, None, format!("not fitted: {} events (< {})", w.len(), cfg.min_events))
             } else {
-                let out1 = model.forward(&init);
-                if !out1.vertices.iter().any(|v| {
-                    let p = cam.pinhole_project(v);
-                    v[2] > 0.0 && p[0] >= 0.0 && p[1] >= 0.0 && p[0] < cam.width as f64 && p[1] < cam.height as f64
-                }) {
+                if !self.in_image(&init) {
                     return Err(TrackError::HandLeftImage { frame });
                 }
                 let mut fcfg = cfg.fit.clone();
@@ -469,52 +555,93 @@ impl Tracker<'_> {
                 Some(n) => format!("{status}; {n}"),
                 None => status,
             };
-            let keypoints = model.forward(&params).keypoints(KeypointOrder::OpenPose);
-            let metrics = annotation.and_then(|id| gt_keypoints(model, seq, id)).and_then(|gt| {
-                let init_kp = model.forward(&init).keypoints(KeypointOrder::OpenPose);
-                let px = |k: &[[f64; 3]; 21]| -> Vec<[f64; 2]> { k.iter().map(|x| cam.pinhole_project(x)).collect() };
-                Some(FrameMetrics {
-                    mpjpe_mm: mpjpe_mm(&keypoints, &gt, 0, RootInMean::Include).ok()?,
-                    mpjpe20_mm: mpjpe_mm(&keypoints, &gt, 0, RootInMean::Exclude).ok()?,
-                    pa_mpjpe_mm: pa_mpjpe_mm(&keypoints, &gt).ok()?,
-                    mpjpe_2d_px: mpjpe_2d_px(&px(&keypoints), &px(&gt), 0).ok()?,
-                    init_mpjpe_mm: mpjpe_mm(&init_kp, &gt, 0, RootInMean::Include).ok()?,
-                    camera_mm: camera_error(&keypoints, &gt, 1000.0).ok()?,
-                    camera_2d_px: camera_error(&px(&keypoints), &px(&gt), 1.0).ok()?,
-                    hold_mpjpe_mm: mpjpe_mm(&hold_kp, &gt, 0, RootInMean::Include).ok()?,
-                    hold_camera_mm: camera_error(&hold_kp, &gt, 1000.0).ok()?,
-                })
-            });
-            let fast_2d = match (annotation.and_then(|id| seq.frames.iter().find(|f| f.id == id)), &seq.fast_camera) {
-                (Some(GtFrame { joints_2d: Some(gt), .. }), Some(fc)) => {
-                    let px: Vec<[f64; 2]> = keypoints.iter().map(|x| fc.pinhole_project(x)).collect();
-                    reference_2d_errors(&px, gt, 0, 9).ok().map(|(a, b)| [a, b])
-                }
-                _ => None,
-            };
-            let result = FrameResult {
-                fast_2d,
-                frame,
-                t0,
-                t1,
-                annotation,
-                events: w.len(),
-                params: params.to_vec(),
-                keypoints: keypoints.to_vec(),
+            let fitted = Fitted {
                 terms: fit.as_ref().map(|r| r.terms.clone()),
                 iterations: fit.as_ref().map_or(0, |r| r.iterations),
                 seconds: fit.as_ref().map_or(0.0, |r| r.seconds),
-                init_seconds,
-                status,
                 keypoint_std_mm: fit.as_ref().and_then(|r| r.uncertainty.as_ref().map(|u: &Uncertainty| u.keypoint_std_mm.clone())),
-                metrics,
             };
+            let at = Span { frame, t0, t1, events: w.len(), annotation, init_seconds };
+            let result = self.score(&hold_kp, at, (&init, &params), fitted, status);
             on_frame(&result, fit.as_ref(), &prev, &init);
             out.push(result);
             prev2 = prev;
             prev = params;
         }
         Ok(out)
+    }
+
+    /// [`Tracker::run`] with fixed-lag smoothing ([`crate::solve::lag`]): each new window joins
+    /// the last N − 1 in one fit, from their current estimates and the new window's
+    /// initialiser, with the two frames before them held; a frame leaving the lag is finished.
+    fn run_lag(
+        &self,
+        ends: &[i64],
+        mut held: [HandParams; 2],
+        hold_kp: &[[f64; 3]; 21],
+        out: &mut Vec<FrameResult>,
+        on_frame: &mut OnFrame<'_>,
+    ) -> Result<(), TrackError> {
+        let Tracker { model, seq, events, cfg, .. } = *self;
+        let cam = seq.camera;
+        struct Pending<'e> {
+            at: Span,
+            init: HandParams,
+            win: FitWindow<'e>,
+            estimate: HandParams,
+            fitted: Fitted,
+            status: String,
+        }
+        let mut pending: std::collections::VecDeque<Pending<'_>> = std::collections::VecDeque::new();
+        let mut finish = |p: Pending<'_>, out: &mut Vec<FrameResult>| {
+            let result = self.score(hold_kp, p.at, (&p.init, &p.estimate), p.fitted, p.status);
+            on_frame(&result, None, &p.win.p0, &p.init);
+            out.push(result);
+        };
+        for (frame, &t1) in ends.iter().enumerate().skip(out.len()) {
+            let t0 = t1 - cfg.window_us;
+            let w = events.window(t0, t1);
+            let t_init = std::time::Instant::now();
+            let prev = pending.back().map_or(held[1], |p| p.estimate);
+            let prev2 = match pending.len() {
+                0 => held[0],
+                1 => held[1],
+                n => pending[n - 2].estimate,
+            };
+            let (init, _, note) = self.start_of(&w, (t0, t1), &prev, &prev2);
+            let init_seconds = t_init.elapsed().as_secs_f64();
+            if !self.in_image(&init) {
+                return Err(TrackError::HandLeftImage { frame });
+            }
+            let annotation = seq.frames.iter().find(|f| (f.t_us - t1).abs() <= 500).map(|f| f.id);
+            let at = Span { frame, t0, t1, events: w.len(), annotation, init_seconds };
+            let win = FitWindow::new(model, &cam, w, (t0, t1), &prev, &cfg.fit.objective);
+            pending.push_back(Pending { at, init, win, estimate: init, fitted: Fitted::default(), status: note.unwrap_or_default() });
+            if pending.len() > cfg.lag.frames {
+                if let Some(p) = pending.pop_front() {
+                    held = [held[1], p.estimate];
+                    finish(p, out);
+                }
+            }
+            let starts: Vec<HandParams> = pending.iter().map(|p| p.estimate).collect();
+            let r = fit_fixed_lag(pending.iter_mut().map(|p| &mut p.win).collect(), held, &starts, &cfg.fit, cfg.lag.lambda_cv)
+                .map_err(|e| TrackError::Solver { frame, message: e.to_string() })?;
+            let n = pending.len();
+            for (k, (p, (e, t))) in pending.iter_mut().zip(r.params.iter().zip(r.terms)).enumerate() {
+                p.estimate = *e;
+                p.fitted.terms = Some(t);
+                if k + 1 == n {
+                    // The newest frame carries the joint fit's cost: one fit per frame.
+                    (p.fitted.iterations, p.fitted.seconds) = (r.iterations, r.seconds);
+                    let lag = format!("fixed lag {n}: {} iterations", r.iterations);
+                    p.status = if p.status.is_empty() { lag } else { format!("{lag}; {}", p.status) };
+                }
+            }
+        }
+        while let Some(p) = pending.pop_front() {
+            finish(p, out);
+        }
+        Ok(())
     }
 }
 

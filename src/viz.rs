@@ -14,6 +14,7 @@ use crate::flow::mesh::{MeshFlow, MeshFlowConfig};
 use crate::flow::FlowField;
 use crate::iwe::{normalised_times, warp_and_vote, Iwe};
 use crate::objective::cm::event_flow;
+use crate::objective::contour::ContourPairs;
 use crate::objective::total::{ObjectiveConfig, Terms};
 use crate::preview::{flow_image, iwe_image};
 use crate::window::FitWindow;
@@ -54,6 +55,10 @@ pub mod paths {
     pub const KEYPOINTS_2D_GT: &str = "world/camera/keypoints_gt";
     /// Edge correspondences (vertex → key pixel) as line strips.
     pub const CORRESPONDENCES: &str = "world/camera/correspondences";
+    /// The contour term's silhouette vertices of the iterate (magenta).
+    pub const CONTOUR: &str = "world/camera/contour";
+    /// The contour term's edge map: the pixels of the window's latest events (cyan).
+    pub const EDGE_MAP: &str = "world/camera/edge_map";
     /// The iterate's mesh in 3-D.
     pub const MESH: &str = "world/hand/mesh";
     /// The iterate's keypoints in 3-D.
@@ -66,7 +71,7 @@ pub mod paths {
     pub const IWE_BW: &str = "images/iwe_bw";
     /// Mesh flow (colour wheel).
     pub const FLOW: &str = "images/flow";
-    /// Loss scalars: `loss/{total,cm,edge,smooth}`.
+    /// Loss scalars: `loss/{total,cm,edge,smooth,contour}`.
     pub const LOSS: &str = "loss";
     /// MPJPE of the iterate against the ground truth (mm).
     pub const MPJPE: &str = "metrics/mpjpe_mm";
@@ -147,7 +152,7 @@ impl Recorder {
         let tris: Vec<[u32; 3]> = model.faces.clone();
         rec.log_static(paths::MESH, &rerun::Mesh3D::new(vec![[0.0f32; 3]; model.v_template.len() / 3]).with_triangle_indices(tris))
             .map_err(err)?;
-        for name in ["total", "cm", "edge", "smooth"] {
+        for name in ["total", "cm", "edge", "smooth", "contour"] {
             rec.log_static(format!("{}/{name}", paths::LOSS), &rerun::SeriesLines::new().with_names([name])).map_err(err)?;
         }
         Ok(Self { rec, remote: matches!(target, Target::Connect(_)) })
@@ -252,6 +257,23 @@ impl Recorder {
         Ok(())
     }
 
+    /// The contour term at an iterate: its silhouette vertices `pairs.contour`, the window's edge
+    /// map and `loss/contour` (unweighted).
+    pub fn log_contour(&self, ctx: &FrameContext<'_>, iteration: i64, p1: &HandParams, pairs: &ContourPairs, loss: f64) -> Result<(), VizError> {
+        self.set_time(ctx, iteration);
+        let out = ctx.win.model.forward(p1);
+        let px: Vec<[f32; 2]> = pairs.contour.iter().map(|&j| ctx.win.camera.pinhole_project(&out.vertices[j]).map(|x| x as f32)).collect();
+        self.rec
+            .log(paths::CONTOUR, &rerun::Points2D::new(px).with_radii([1.0f32]).with_colors([rerun::Color::from_rgb(255, 0, 255)]))
+            .map_err(err)?;
+        let edges: Vec<[f32; 2]> = ctx.win.edge_map(&ctx.objective.contour).edges.iter().map(|e| [e[0] as f32, e[1] as f32]).collect();
+        self.rec
+            .log(paths::EDGE_MAP, &rerun::Points2D::new(edges).with_radii([0.5f32]).with_colors([rerun::Color::from_rgb(0, 220, 255)]))
+            .map_err(err)?;
+        self.rec.log(format!("{}/contour", paths::LOSS), &rerun::Scalars::single(loss)).map_err(err)?;
+        Ok(())
+    }
+
     /// Logs the window's events and the fit's start (iteration 0), and returns the hook for
     /// [`crate::solve::fit_window_with`] that logs each iterate as the solver makes it: its
     /// mesh, keypoints, IWEs, flow and per-term losses. The hook owns copies of what it logs;
@@ -272,7 +294,11 @@ impl Recorder {
             }
             let terms = objective_with_gradient_in(&mut sc, &win, p, &objective).0;
             let corr: Vec<(usize, [f64; 2])> = sc.correspondences().iter().map(|c| (c.vertex, c.target)).collect();
-            rec.log_iterate(&ctx, it, p, &terms, &corr, sc.images())
+            rec.log_iterate(&ctx, it, p, &terms, &corr, sc.images())?;
+            if objective.lambda_contour != 0.0 {
+                rec.log_contour(&ctx, it, p, sc.contour_pairs(), terms.contour)?;
+            }
+            Ok(())
         };
         log(0, init)?;
         Ok(Box::new(move |it, x, _| {

@@ -2,10 +2,13 @@
 //! window's events (capped once, here), its span [t0, t1) and φ₀, the parameters at t0 that the
 //! fit holds. The objective, the solvers' problem, the Rerun log and the commands all take it.
 
+use std::sync::OnceLock;
+
 use hand_model::{HandModel, HandParams};
 
 use crate::camera::Camera;
 use crate::events::{filters, EventStream, Window};
+use crate::objective::contour::{ContourConfig, EdgeMap};
 use crate::objective::total::ObjectiveConfig;
 
 /// The events of a [`FitWindow`]: the caller's, or the seeded subsample of them.
@@ -29,6 +32,8 @@ pub struct FitWindow<'a> {
     /// φ₀, held.
     pub p0: HandParams,
     events: Events<'a>,
+    /// The latest events' edge map, made on first use ([`FitWindow::edge_map`]).
+    edge_map: OnceLock<EdgeMap>,
 }
 
 impl<'a> FitWindow<'a> {
@@ -48,13 +53,13 @@ impl<'a> FitWindow<'a> {
         } else {
             Events::All(events)
         };
-        Self { model, camera: *camera, t0, t1, p0: *p0, events }
+        Self { model, camera: *camera, t0, t1, p0: *p0, events, edge_map: OnceLock::new() }
     }
 
     /// The window `(t0, t1)` of `events` from φ₀ = `p0` with all its events (for what does not
     /// cap them: the learned initialiser).
     pub fn uncapped(model: &'a HandModel, camera: &Camera, events: Window<'a>, (t0, t1): (i64, i64), p0: &HandParams) -> Self {
-        Self { model, camera: *camera, t0, t1, p0: *p0, events: Events::All(events) }
+        Self { model, camera: *camera, t0, t1, p0: *p0, events: Events::All(events), edge_map: OnceLock::new() }
     }
 
     /// The events the objective sees (after the cap).
@@ -71,6 +76,12 @@ impl<'a> FitWindow<'a> {
             Events::All(w) => w.len(),
             Events::Capped(s) => s.len(),
         }
+    }
+
+    /// The edge map of the window's latest events for the contour term, made on the first call
+    /// (with that call's `cfg`; a window is fitted under one objective).
+    pub fn edge_map(&self, cfg: &ContourConfig) -> &EdgeMap {
+        self.edge_map.get_or_init(|| EdgeMap::of_window(&self.events(), (self.t0, self.t1), cfg))
     }
 
     /// Whether the window has no events.

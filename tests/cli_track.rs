@@ -178,6 +178,8 @@ fn bad_inputs_answer_with_one_line_errors() {
         (vec!["fit", "--sequence", sa, "--frame", "2", "--prior-centre", "middle"], "unknown prior centre"),
         (vec!["fit", "--sequence", sa, "--frame", "2", "--samples", "0,0.6,0.3,1"], "strictly ascending (sample 2: 0.3 after 0.6)"),
         (vec!["fit", "--sequence", sa, "--frame", "2", "--samples", "0,0.5"], "the last sample must be 1"),
+        (vec!["track", "--sequence", sa, "--out", "/tmp/x", "--lag", "0"], "--lag counts windows"),
+        (vec!["track", "--sequence", sa, "--out", "/tmp/x", "--lambda-cv=-1"], "--lambda-cv must be"),
         (
             vec!["refine", "--sequence", sa, "--predictions", "/tmp/p.json", "--out", "/tmp/r.json", "--passes", "sideways"],
             "possible values: forward, backward, both",
@@ -265,4 +267,39 @@ fn tracking_is_scored_beside_the_start_held() {
     assert_eq!(thirds.len(), 3);
     assert!(thirds.iter().all(|t| t.as_f64().unwrap() > 0.0));
     std::fs::remove_dir_all(&root).unwrap();
+}
+
+/// `--lag N` fits the last N windows together: every frame is scored once, when it leaves the
+/// lag, and says so; the past frames are re-estimated (the result differs from fitting each
+/// window alone), `--lag 1` is fitting each window alone exactly, and with no iterations the
+/// start is held as without the lag.
+#[test]
+fn fixed_lag_tracking_re_estimates_the_past_frames() {
+    let root = std::env::temp_dir().join(format!("evhandfit-cli-lag-{}", std::process::id()));
+    std::fs::create_dir_all(&root).unwrap();
+    let d = sequence(&root, "seq_l", 4);
+    let frames = |extra: &[&str], out: &str| -> Vec<serde_json::Value> {
+        let dir = root.join(out);
+        let (ok, _, err) =
+            run(&[&["track", "--sequence", d.to_str().unwrap(), "--out", dir.to_str().unwrap(), "--max-frames", "5", "--dither"][..], extra]
+                .concat());
+        assert!(ok, "{err}");
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("seq_l.json")).unwrap()).unwrap();
+        v["frames"].as_array().unwrap().clone()
+    };
+    let params = |f: &[serde_json::Value]| -> Vec<Vec<f64>> {
+        f.iter().map(|x| x["params"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect()).collect()
+    };
+    let (alone, one, lag) = (frames(&[], "alone"), frames(&["--lag", "1"], "one"), frames(&["--lag", "3"], "lag"));
+    assert_eq!(params(&one), params(&alone));
+    assert_eq!(lag.len(), 5);
+    assert!(lag.iter().all(|f| f["status"].as_str().unwrap().contains("fixed lag")), "{lag:?}");
+    assert!(lag.iter().all(|f| f["metrics"]["mpjpe_mm"].as_f64().unwrap().is_finite()));
+    assert_ne!(params(&lag), params(&alone));
+    let held = frames(&["--lag", "3", "--max-iters", "0"], "held");
+    for f in &held {
+        let m = &f["metrics"];
+        assert!((m["mpjpe_mm"].as_f64().unwrap() - m["hold_mpjpe_mm"].as_f64().unwrap()).abs() < 1e-9, "{m}");
+    }
+    std::fs::remove_dir_all(&root).ok();
 }

@@ -39,6 +39,11 @@ fn a_fit_log_decodes_with_the_documented_entities_and_timelines() {
             assert!(scratch.images().is_some());
             rec.log_iterate(&ctx, e.iter as i64, &p, &terms, &[], scratch.images()).unwrap();
         }
+        // The contour term at the result (the CLI logs it at every iterate when λ_contour > 0).
+        let with_contour = evhandfit::objective::total::ObjectiveConfig { lambda_contour: 0.01, ..cfg.objective.clone() };
+        let terms = objective_with_gradient_in(&mut scratch, &win, &r.params, &with_contour).0;
+        assert!(!scratch.contour_pairs().contour.is_empty());
+        rec.log_contour(&ctx, r.iterations as i64, &r.params, scratch.contour_pairs(), terms.contour).unwrap();
         rec.flush().unwrap();
     }
     let bytes = std::fs::read(&path).unwrap();
@@ -55,6 +60,8 @@ fn a_fit_log_decodes_with_the_documented_entities_and_timelines() {
         paths::KEYPOINTS_2D,
         paths::KEYPOINTS_2D_GT,
         paths::CORRESPONDENCES,
+        paths::CONTOUR,
+        paths::EDGE_MAP,
         paths::IWE_FW,
         paths::IWE_BW,
         paths::FLOW,
@@ -62,6 +69,7 @@ fn a_fit_log_decodes_with_the_documented_entities_and_timelines() {
         "loss/cm",
         "loss/edge",
         "loss/smooth",
+        "loss/contour",
         paths::MPJPE,
     ] {
         assert!(entities.contains(e), "missing entity {e}; found {entities:?}");

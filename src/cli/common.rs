@@ -50,6 +50,10 @@ pub struct SolveArgs {
     /// λ_smooth.
     #[arg(long)]
     pub lambda_smooth: Option<f64>,
+    /// λ_contour: the hand's occluding contour against the window's latest events (absolute
+    /// evidence of φ₁; 0 by default).
+    #[arg(long)]
+    pub lambda_contour: Option<f64>,
     /// Multipliers of the smoothness weights per group: translation, global rotation,
     /// articulation, shape (e.g. `0.01,1,1,1` lets the hand translate freely).
     #[arg(long, value_delimiter = ',')]
@@ -103,6 +107,14 @@ pub struct SolveArgs {
     /// At most this many windows.
     #[arg(long)]
     pub max_frames: Option<usize>,
+    /// Fixed-lag smoothing (`track`): fit the last N windows together, re-estimating the past
+    /// frames as new events arrive, under a constant-velocity motion model (1, the default:
+    /// each window alone).
+    #[arg(long)]
+    pub lag: Option<usize>,
+    /// λ_cv, the constant-velocity model's weight with `--lag` (default 10).
+    #[arg(long)]
+    pub lambda_cv: Option<f64>,
 }
 
 impl SolveArgs {
@@ -124,7 +136,12 @@ impl SolveArgs {
         }
         let o = &mut c.fit.objective;
         for (v, slot) in
-            [(self.lambda_cm, &mut o.lambda_cm), (self.lambda_edge, &mut o.lambda_edge), (self.lambda_smooth, &mut o.lambda_smooth)]
+            [
+            (self.lambda_cm, &mut o.lambda_cm),
+            (self.lambda_edge, &mut o.lambda_edge),
+            (self.lambda_smooth, &mut o.lambda_smooth),
+            (self.lambda_contour, &mut o.lambda_contour),
+        ]
         {
             if let Some(v) = v {
                 if !v.is_finite() || v < 0.0 {
@@ -192,6 +209,18 @@ impl SolveArgs {
         }
         if let Some(n) = self.max_frames {
             c.max_frames = n;
+        }
+        if let Some(n) = self.lag {
+            if n == 0 {
+                bail!("--lag counts windows: at least 1 (1: each window alone)");
+            }
+            c.lag.frames = n;
+        }
+        if let Some(v) = self.lambda_cv {
+            if !v.is_finite() || v < 0.0 {
+                bail!("--lambda-cv must be finite and ≥ 0 (got {v})");
+            }
+            c.lag.lambda_cv = v;
         }
         Ok(c)
     }

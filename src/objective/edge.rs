@@ -110,6 +110,13 @@ impl VertexDepth {
     }
 }
 
+impl VertexDepth {
+    /// The vertex normals of the last mesh [`VertexDepth::compute`] saw.
+    pub fn normals(&self) -> &[[f64; 3]] {
+        &self.normals
+    }
+}
+
 impl DepthAt<'_> {
     /// The front-most depth at pixel (x, y), if the mesh covers it (and, for a point raster,
     /// the set holds it).
@@ -140,7 +147,7 @@ fn front_facing(x: &[f64; 3], n: &[f64; 3]) -> bool {
 }
 
 /// Visible vertices: front-facing and not occluded in `depth`.
-fn visible(cam: &Camera, out: &HandOutput, normals: &[[f64; 3]], depth: &DepthAt<'_>) -> Vec<bool> {
+pub(crate) fn visible(cam: &Camera, out: &HandOutput, normals: &[[f64; 3]], depth: &DepthAt<'_>) -> Vec<bool> {
     let width = cam.width as usize;
     out.vertices
         .iter()

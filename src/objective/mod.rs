@@ -1,11 +1,13 @@
 //! The Pose-to-IWE objectives (REFERENCE.md §5–8) with gradients w.r.t. both frames'
-//! parameters: contrast maximisation ([`cm`]), the hand-edge terms ([`edge`]), smoothness
+//! parameters: contrast maximisation ([`cm`]), the hand-edge terms ([`edge`]), the occluding contour
+//! against the latest events ([`contour`]), smoothness
 //! ([`smooth`]) and their weighted total with the paper's and the reference code's presets
 //! ([`total`]).
 
 use hand_model::NUM_PARAMS;
 
 pub mod cm;
+pub mod contour;
 pub mod edge;
 pub mod smooth;
 pub mod total;

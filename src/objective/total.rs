@@ -1,23 +1,24 @@
 //! The weighted Pose-to-IWE objective of one window (REFERENCE.md §8):
-//! L = λ_CM·L_CM + λ_edge·L_edge + λ_smooth·L_smooth, each term reported separately, any term
-//! switched off by a zero weight, with ∂L/∂φ₀ and ∂L/∂φ₁.
+//! L = λ_CM·L_CM + λ_edge·L_edge + λ_smooth·L_smooth + λ_contour·L_contour, each term reported
+//! separately, any term switched off by a zero weight, with ∂L/∂φ₀ and ∂L/∂φ₁.
 //!
 //! Presets: `paper` (λ_CM 3 on −Var, λ_edge 0.2, λ_smooth 0.1, IWE-to-vertex with squared
 //! distances, paper smoothness) and `reference-code` (3 on −Var — the code's "−3 on +Var" —,
 //! 0.05, 0.2, unsquared edge distances, the code's smoothness). The window's events are capped
 //! at `event_cap` when its [`FitWindow`] is made.
 
-use hand_model::{HandModel, HandParams, NUM_PARAMS};
+use hand_model::{HandOutput, HandParams, NUM_PARAMS};
 
 use super::cm::{cm_in, CmScratch, CmValue, Voting};
+use super::contour::{contour_loss_from, contour_pairs, contour_rows, ContourConfig, ContourPairs};
 use super::edge::{
     correspondences, correspondences_sparse, edge_loss_from, edge_loss_with_gradient, edge_residuals, Correspondence, DepthAt, EdgeConfig,
     EdgeForm, VertexDepth,
 };
 use super::smooth::{smooth_residuals, smooth_with_gradient, GroupScale, SmoothForm};
-use crate::camera::Camera;
 use crate::flow::baselines::BaselineFlow;
-use crate::flow::mesh::{MeshFlow, MeshFlowConfig};
+use crate::flow::mesh::{MeshFlow, MeshFlowConfig, SIDES};
+use crate::raster::{rasterize_into, Raster};
 use crate::flow::{FlowField, FlowRepr};
 use crate::interp::{samples_paper, samples_reference, RotationSpace};
 use crate::iwe::{Focus, Iwe, SparseIwe, Warp};
@@ -33,10 +34,15 @@ pub struct ObjectiveConfig {
     pub lambda_edge: f64,
     /// λ_smooth.
     pub lambda_smooth: f64,
+    /// λ_contour: the occluding contour against the latest events ([`super::contour`]; 0 in
+    /// every preset).
+    pub lambda_contour: f64,
     /// Focus measure of the CM term.
     pub focus: Focus,
     /// Edge term settings.
     pub edge: EdgeConfig,
+    /// Contour term settings.
+    pub contour: ContourConfig,
     /// Smoothness form.
     pub smooth: SmoothForm,
     /// Multipliers of the smoothness weights per group: translation, global rotation,
@@ -80,8 +86,10 @@ impl ObjectiveConfig {
             lambda_cm: 3.0,
             lambda_edge: 0.2,
             lambda_smooth: 0.1,
+            lambda_contour: 0.0,
             focus: Focus::Variance,
             edge: EdgeConfig::default(),
+            contour: ContourConfig::default(),
             smooth: SmoothForm::Paper,
             smooth_scale: [1.0; 4],
             samples: samples_paper(4),
@@ -162,7 +170,13 @@ pub struct Terms {
     pub edge_pairs: usize,
     /// L_smooth.
     pub smooth: f64,
-    /// λ_CM L_CM + λ_edge L_edge + λ_smooth L_smooth.
+    /// L_contour (px², Cauchy).
+    #[serde(default)]
+    pub contour: f64,
+    /// Contour vertices plus data→model pairs.
+    #[serde(default)]
+    pub contour_pairs: usize,
+    /// λ_CM L_CM + λ_edge L_edge + λ_smooth L_smooth + λ_contour L_contour.
     pub total: f64,
 }
 
@@ -199,6 +213,12 @@ pub struct ObjectiveScratch {
     vertex_depth: VertexDepth,
     /// The smoothness term's reference, when it is not φ₀ ([`Self::centre_prior_on`]).
     prior_centre: Option<HandParams>,
+    /// The last evaluation's contour pairs (held with the edge correspondences).
+    contour: ContourPairs,
+    /// φ₁'s forward pass for the contour term.
+    contour_out: HandOutput,
+    /// … and its raster.
+    contour_raster: Raster,
 }
 
 impl Default for ObjectiveScratch {
@@ -220,6 +240,9 @@ impl Default for ObjectiveScratch {
             phi0_gradient: true,
             vertex_depth: VertexDepth::default(),
             prior_centre: None,
+            contour: ContourPairs::default(),
+            contour_out: HandOutput::default(),
+            contour_raster: Raster::default(),
         }
     }
 }
@@ -258,8 +281,14 @@ impl ObjectiveScratch {
         &self.corr
     }
 
-    /// Holds `corr` as the edge correspondences of the following evaluations (ICP-style: the
-    /// edge term becomes a smooth least-squares function of φ₁), until [`Self::release`].
+    /// The last evaluation's contour vertices and data→model pairs.
+    pub fn contour_pairs(&self) -> &ContourPairs {
+        &self.contour
+    }
+
+    /// Holds `corr` as the edge correspondences of the following evaluations, and the last
+    /// evaluation's contour pairs (ICP-style: both terms become smooth functions of φ₁), until
+    /// [`Self::release`].
     pub fn hold_correspondences(&mut self, corr: Vec<Correspondence>) {
         self.corr = corr;
         self.frozen = true;
@@ -289,33 +318,43 @@ impl ObjectiveScratch {
     }
 }
 
-/// The Gauss–Newton Hessian w.r.t. φ₁ of λ_edge L_edge + λ_smooth L_smooth at φ₁ with frozen
-/// correspondences: 2 λ_edge J_eᵀJ_e + 2 λ_smooth σ′ diag(w), row-major 61×61 (see
-/// [`edge_residuals`], [`smooth_residuals`]); `centre` is the smoothness term's reference
-/// (φ₀, or the centre of [`ObjectiveScratch::centre_prior_on`]).
+/// The Gauss–Newton Hessian w.r.t. φ₁ of λ_edge L_edge + λ_smooth L_smooth + λ_contour
+/// L_contour at φ₁ with frozen correspondences: 2 λ_edge J_eᵀJ_e + 2 λ_smooth σ′ diag(w) +
+/// 2 λ_contour Σ rowᵀrow, row-major 61×61 (see [`edge_residuals`], [`smooth_residuals`],
+/// [`contour_rows`]); `centre` is the smoothness term's reference (φ₀, or the centre of
+/// [`ObjectiveScratch::centre_prior_on`]).
 pub fn gauss_newton_1(
-    model: &HandModel,
-    cam: &Camera,
+    win: &FitWindow<'_>,
     centre: &HandParams,
     p1: &HandParams,
-    corr: &[Correspondence],
+    (corr, contour): (&[Correspondence], &ContourPairs),
     cfg: &ObjectiveConfig,
 ) -> Vec<f64> {
+    let (model, cam) = (win.model, &win.camera);
     let n = NUM_PARAMS;
     let mut h = vec![0.0; n * n];
-    if cfg.lambda_edge != 0.0 && !corr.is_empty() {
-        let (out, jac) = model.forward_with_jacobian(p1);
-        let (_, rows) = edge_residuals(cam, &out.vertices, &jac, corr, cfg.edge.form);
-        for row in &rows {
+    let mut add_rows = |rows: &[[f64; NUM_PARAMS]], lambda: f64| {
+        for row in rows {
             for a in 0..n {
                 if row[a] == 0.0 {
                     continue;
                 }
-                let f = 2.0 * cfg.lambda_edge * row[a];
+                let f = 2.0 * lambda * row[a];
                 for b in 0..n {
                     h[a * n + b] += f * row[b];
                 }
             }
+        }
+    };
+    let with_edge = cfg.lambda_edge != 0.0 && !corr.is_empty();
+    let with_contour = cfg.lambda_contour != 0.0 && !contour.is_empty();
+    if with_edge || with_contour {
+        let (out, jac) = model.forward_with_jacobian(p1);
+        if with_edge {
+            add_rows(&edge_residuals(cam, &out.vertices, &jac, corr, cfg.edge.form).1, cfg.lambda_edge);
+        }
+        if with_contour {
+            add_rows(&contour_rows(cam, &out.vertices, &jac, contour, win.edge_map(&cfg.contour), &cfg.contour), cfg.lambda_contour);
         }
     }
     if cfg.lambda_smooth != 0.0 {
@@ -482,6 +521,19 @@ pub fn objective_with_gradient_in(
         edge_pairs = corr.len();
         sc.corr = corr;
     }
+    let (mut contour, mut n_contour) = (0.0, 0);
+    if cfg.lambda_contour != 0.0 {
+        let map = win.edge_map(&cfg.contour);
+        model.forward_into(p1, &mut sc.contour_out);
+        if !sc.frozen {
+            rasterize_into(cam, &sc.contour_out.vertices, &model.faces, SIDES, &mut sc.contour_raster);
+            let normals = sc.contour_out.vertex_normals(&model.faces);
+            sc.contour = contour_pairs(cam, &sc.contour_out, &normals, &sc.contour_raster, map, &cfg.contour);
+        }
+        let t = contour_loss_from(model, cam, (&sc.contour_out, p1), &sc.contour, map, &cfg.contour);
+        add(&mut g1, &t.d_phi1, cfg.lambda_contour);
+        (contour, n_contour) = (t.loss, sc.contour.len());
+    }
     let mut smooth = 0.0;
     if cfg.lambda_smooth != 0.0 {
         let t = smooth_with_gradient(sc.prior_centre.as_ref().unwrap_or(p0), p1, cfg.smooth, &cfg.smooth_scale);
@@ -494,8 +546,9 @@ pub fn objective_with_gradient_in(
     if !sc.phi0_gradient {
         g0 = [0.0; NUM_PARAMS];
     }
-    let total = cfg.lambda_cm * cm.loss + cfg.lambda_edge * edge + cfg.lambda_smooth * smooth;
-    (Terms { cm: cm.loss, focus_fw: cm.focus_fw, focus_bw: cm.focus_bw, edge, edge_pairs, smooth, total }, g0, g1)
+    let total = cfg.lambda_cm * cm.loss + cfg.lambda_edge * edge + cfg.lambda_smooth * smooth + cfg.lambda_contour * contour;
+    let terms = Terms { cm: cm.loss, focus_fw: cm.focus_fw, focus_bw: cm.focus_bw, edge, edge_pairs, smooth, contour, contour_pairs: n_contour, total };
+    (terms, g0, g1)
 }
 
 #[cfg(test)]

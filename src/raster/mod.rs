@@ -373,6 +373,8 @@ pub fn reference(
     Ok((0..w * h).map(hit).collect())
 }
 
+pub mod distance;
 mod points;
 
+pub use distance::DistanceMap;
 pub use points::{rasterize_at_into, PixelSet, PointRaster};

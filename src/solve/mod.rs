@@ -10,6 +10,7 @@
 
 pub mod adam;
 pub mod joint;
+pub mod lag;
 pub mod problem;
 pub mod trust_region;
 pub mod uncertainty;

@@ -12,6 +12,7 @@ use argmin::core::{CostFunction, Error, Gradient, Hessian};
 use hand_model::{HandModel, HandParams, JointLimits, NUM_PARAMS};
 use nalgebra::{DMatrix, DVector};
 
+use crate::objective::contour::ContourPairs;
 use crate::objective::edge::Correspondence;
 use crate::objective::total::{gauss_newton_1, objective_with_gradient_in, ObjectiveConfig, ObjectiveScratch, Terms};
 use crate::window::FitWindow;
@@ -84,6 +85,8 @@ pub struct Evaluation {
     pub cm_grad: [f64; NUM_PARAMS],
     /// The edge correspondences chosen there.
     pub corr: Vec<Correspondence>,
+    /// The contour pairs chosen there.
+    pub contour: ContourPairs,
 }
 
 /// The problem: fit φ₁ on one window with φ₀ held.
@@ -143,7 +146,14 @@ impl<'a> FitProblem<'a> {
         let mut sc = self.scratch.borrow_mut();
         let (terms, _, grad) = objective_with_gradient_in(&mut sc, self.win, &p1, &self.cfg);
         self.evaluations.set(self.evaluations.get() + 1);
-        let e = Evaluation { x: x.to_vec(), terms, grad, cm_grad: *sc.cm_gradient_1(), corr: sc.correspondences().to_vec() };
+        let e = Evaluation {
+            x: x.to_vec(),
+            terms,
+            grad,
+            cm_grad: *sc.cm_gradient_1(),
+            corr: sc.correspondences().to_vec(),
+            contour: sc.contour_pairs().clone(),
+        };
         let mut cache = self.cache.borrow_mut();
         if cache.len() >= CACHED {
             cache.remove(0);
@@ -155,7 +165,7 @@ impl<'a> FitProblem<'a> {
     /// Re-chooses the edge correspondences at x and holds them for the evaluations that follow
     /// (ICP-style: between anchors the objective is smooth in φ₁); returns x's evaluation.
     pub fn anchor(&self, x: &[f64]) -> Result<Evaluation, Error> {
-        if self.cfg.lambda_edge == 0.0 {
+        if self.cfg.lambda_edge == 0.0 && self.cfg.lambda_contour == 0.0 {
             // No correspondences to re-choose.
             return self.evaluate(x);
         }
@@ -183,7 +193,7 @@ impl<'a> FitProblem<'a> {
         let e = self.evaluate(x)?;
         let p1 = HandParams::try_from_slice(x).map_err(|e| Error::msg(e.to_string()))?;
         let centre = self.scratch.borrow().prior_centre().unwrap_or(self.win.p0);
-        let h = gauss_newton_1(self.win.model, &self.win.camera, &centre, &p1, &e.corr, &self.cfg);
+        let h = gauss_newton_1(self.win, &centre, &p1, (&e.corr, &e.contour), &self.cfg);
         Ok(DMatrix::from_row_slice(NUM_PARAMS, NUM_PARAMS, &h))
     }
 }
