@@ -14,7 +14,7 @@ use crate::metrics::{
 use crate::objective::total::Terms;
 use crate::solve::uncertainty::Uncertainty;
 use crate::solve::lag::{fit_fixed_lag, LagConfig};
-use crate::solve::{fit_window_with, FitConfig, FitResult, FitWindow, IterationHook};
+use crate::solve::{fit_window_with, FitConfig, FitResult, FitWindow, IterationHook, PriorCentre};
 
 /// How each window's fit starts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -587,6 +587,7 @@ impl Tracker<'_> {
         struct Pending<'e> {
             at: Span,
             init: HandParams,
+            towards: crate::solve::lag::Towards,
             win: FitWindow<'e>,
             estimate: HandParams,
             fitted: Fitted,
@@ -608,7 +609,13 @@ impl Tracker<'_> {
                 1 => held[1],
                 n => pending[n - 2].estimate,
             };
-            let (init, _, note) = self.start_of(&w, (t0, t1), &prev, &prev2);
+            let (init, prediction, note) = self.start_of(&w, (t0, t1), &prev, &prev2);
+            // A prediction splits the window's motion prior as the single-window fit's centre
+            // between φ₀ and the start does.
+            let towards = match cfg.fit.prior_centre.resolve(prediction.is_some()) {
+                PriorCentre::Start => Some((init, cfg.fit.prior_start_weight)),
+                _ => None,
+            };
             let init_seconds = t_init.elapsed().as_secs_f64();
             if !self.in_image(&init) {
                 return Err(TrackError::HandLeftImage { frame });
@@ -616,7 +623,7 @@ impl Tracker<'_> {
             let annotation = seq.frames.iter().find(|f| (f.t_us - t1).abs() <= 500).map(|f| f.id);
             let at = Span { frame, t0, t1, events: w.len(), annotation, init_seconds };
             let win = FitWindow::new(model, &cam, w, (t0, t1), &prev, &cfg.fit.objective);
-            pending.push_back(Pending { at, init, win, estimate: init, fitted: Fitted::default(), status: note.unwrap_or_default() });
+            pending.push_back(Pending { at, init, towards, win, estimate: init, fitted: Fitted::default(), status: note.unwrap_or_default() });
             if pending.len() > cfg.lag.frames {
                 if let Some(p) = pending.pop_front() {
                     held = [held[1], p.estimate];
@@ -624,7 +631,8 @@ impl Tracker<'_> {
                 }
             }
             let starts: Vec<HandParams> = pending.iter().map(|p| p.estimate).collect();
-            let r = fit_fixed_lag(pending.iter_mut().map(|p| &mut p.win).collect(), held, &starts, &cfg.fit, cfg.lag.lambda_cv)
+            let towards = pending.iter().map(|p| p.towards).collect();
+            let r = fit_fixed_lag(pending.iter_mut().map(|p| &mut p.win).collect(), held, (&starts, towards), &cfg.fit, cfg.lag.lambda_cv)
                 .map_err(|e| TrackError::Solver { frame, message: e.to_string() })?;
             let n = pending.len();
             for (k, (p, (e, t))) in pending.iter_mut().zip(r.params.iter().zip(r.terms)).enumerate() {

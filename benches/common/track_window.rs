@@ -19,6 +19,8 @@ pub struct TrackWindow {
     pub p0: HandParams,
     pub gt: HandParams,
     pub init: HandParams,
+    /// The simulated motion (the ground truth at any time).
+    pub motion: Motion,
 }
 
 pub fn track_window() -> TrackWindow {
@@ -28,7 +30,7 @@ pub fn track_window() -> TrackWindow {
     let sim = simulate(&model, &motion, &sim_cfg, 0.4, 21);
     let (p0, gt) = (motion.params_at(0.133333), motion.params_at(0.2));
     let init = perturb(&gt, 0.16, 8842);
-    TrackWindow { model, sim_cfg, sim, t0: 133_333, t1: 200_000, p0, gt, init }
+    TrackWindow { model, sim_cfg, sim, t0: 133_333, t1: 200_000, p0, gt, init, motion }
 }
 
 /// The fit settings of a solver named as the bench's arguments.

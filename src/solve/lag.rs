@@ -9,7 +9,9 @@
 //!   L(x) = Σ_{i=1..N} L_i(φ_{i−1}, φ_i) + λ_cv Σ_{i=1..N} S(2φ_{i−1} − φ_{i−2}, φ_i),
 //!
 //! the second sum a constant-velocity motion model: the squared accelerations
-//! φ_i − 2φ_{i−1} + φ_{i−2}. Every window's φ₀ is now a variable, so ∂L_i/∂φ₀ is used. The
+//! φ_i − 2φ_{i−1} + φ_{i−2}. A window with an absolute prediction s_i of φ_i (a network's)
+//! splits its motion prior as the single-window fit centred between φ₀ and the start does:
+//! (1 − w)·λ_smooth·L_smooth(φ_{i−1}, φ_i) + w·λ_smooth·L_smooth(s_i, φ_i). Every window's φ₀ is now a variable, so ∂L_i/∂φ₀ is used. The
 //! Gauss–Newton matrix holds each window's least-squares terms in its φ_i block and the motion
 //! model exactly (a banded quadratic); the trust region's curvature estimate learns the rest.
 
@@ -24,7 +26,7 @@ use super::{parameter_scales, trust_region, FitConfig};
 use crate::objective::contour::ContourPairs;
 use crate::objective::edge::Correspondence;
 use crate::objective::smooth::{smooth_residuals, smooth_with_gradient, SmoothForm};
-use crate::objective::total::{gauss_newton_1, objective_with_gradient_in, ObjectiveScratch, Terms};
+use crate::objective::total::{gauss_newton_1, objective_with_gradient_in, ObjectiveConfig, ObjectiveScratch, Terms};
 use crate::window::FitWindow;
 
 /// Fixed-lag settings (serde: the `[track.lag]` part of a config file).
@@ -51,12 +53,17 @@ struct WindowEval {
     contour: ContourPairs,
 }
 
+/// A window's prediction s_i and the weight w of the motion prior's share towards it.
+pub type Towards = Option<(HandParams, f64)>;
+
 /// The last evaluation: x, the total, the gradient, each window's terms and pairs.
 type Cached = (Vec<f64>, f64, Vec<f64>, Vec<WindowEval>);
 
 /// The joint problem of N windows (module doc).
 pub struct FixedLag<'w, 'a> {
     windows: RefCell<Vec<(&'w mut FitWindow<'a>, ObjectiveScratch)>>,
+    /// Per window: its prediction s_i and the weight w, or None.
+    predictions: Vec<Towards>,
     held: [HandParams; 2],
     cfg: FitConfig,
     lambda_cv: f64,
@@ -80,8 +87,31 @@ impl<'w, 'a> FixedLag<'w, 'a> {
     /// The problem over `windows` (in time order; window i's φ₀ is set to φ_{i−1} at every
     /// evaluation), with `held` = [φ_−1, φ_0].
     pub fn new(windows: Vec<&'w mut FitWindow<'a>>, held: [HandParams; 2], cfg: &FitConfig, lambda_cv: f64) -> Self {
+        let predictions = vec![None; windows.len()];
         let windows = windows.into_iter().map(|w| (w, ObjectiveScratch::default())).collect();
-        Self { windows: RefCell::new(windows), held, cfg: cfg.clone(), lambda_cv, cache: RefCell::new(None) }
+        Self { windows: RefCell::new(windows), predictions, held, cfg: cfg.clone(), lambda_cv, cache: RefCell::new(None) }
+    }
+
+    /// Splits the motion prior of each window i with a prediction `predictions[i]` = (s_i, w)
+    /// between φ_{i−1} and s_i (module doc).
+    pub fn with_predictions(mut self, predictions: Vec<Towards>) -> Self {
+        self.predictions = predictions;
+        self.predictions.resize(self.frames(), None);
+        *self.cache.get_mut() = None;
+        self
+    }
+
+    /// Window i's objective: the configured one, its motion prior's weight times 1 − w where
+    /// it has a prediction.
+    fn objective(&self, i: usize) -> std::borrow::Cow<'_, ObjectiveConfig> {
+        match self.predictions.get(i).copied().flatten() {
+            Some((_, w)) => {
+                let mut o = self.cfg.objective.clone();
+                o.lambda_smooth *= 1.0 - w;
+                std::borrow::Cow::Owned(o)
+            }
+            None => std::borrow::Cow::Borrowed(&self.cfg.objective),
+        }
     }
 
     /// N.
@@ -100,14 +130,23 @@ impl<'w, 'a> FixedLag<'w, 'a> {
         let mut grad = vec![0.0; n * NUM_PARAMS];
         let mut total = 0.0;
         let mut evals = Vec::with_capacity(n);
-        let o = &self.cfg.objective;
         let mut windows = self.windows.borrow_mut();
         for (i, (win, sc)) in windows.iter_mut().enumerate() {
             let i1 = i as isize + 1;
             let (p0, p1) = (frame(x, &self.held, i1 - 1)?, frame(x, &self.held, i1)?);
             win.p0 = p0;
-            let (terms, g0, g1) = objective_with_gradient_in(sc, win, &p1, o);
+            let o = self.objective(i);
+            let (terms, g0, g1) = objective_with_gradient_in(sc, win, &p1, &o);
             total += terms.total;
+            // The prediction's share of the motion prior: w·λ_smooth·L_smooth(s_i, φ_i).
+            if let Some((s, w)) = self.predictions[i] {
+                let t = smooth_with_gradient(&s, &p1, o.smooth, &o.smooth_scale);
+                let lambda = w * self.cfg.objective.lambda_smooth;
+                total += lambda * t.loss;
+                for k in 0..NUM_PARAMS {
+                    grad[i * NUM_PARAMS + k] += lambda * t.d_phi1[k];
+                }
+            }
             for k in 0..NUM_PARAMS {
                 grad[i * NUM_PARAMS + k] += g1[k];
                 if i > 0 {
@@ -152,13 +191,20 @@ impl<'w, 'a> FixedLag<'w, 'a> {
         let cache = self.cache.borrow();
         let evals = cache.as_ref().map(|c| &c.3).ok_or_else(|| Error::msg("no evaluation"))?;
         let windows = self.windows.borrow();
-        let o = &self.cfg.objective;
         for (i, (win, _)) in windows.iter().enumerate() {
             let i1 = i as isize + 1;
             let (p0, p1) = (frame(x, &self.held, i1 - 1)?, frame(x, &self.held, i1)?);
             let e = &evals[i];
+            let o = self.objective(i);
+            let o = o.as_ref();
             // The window's own terms in its φ_i block (its smoothness with φ₀ held there)…
             let b = gauss_newton_1(win, &p0, &p1, (&e.corr, &e.contour), o);
+            if let Some((s, w)) = self.predictions[i] {
+                let (_, jd, outer) = smooth_residuals(&s, &p1, o.smooth, &o.smooth_scale);
+                for k in 0..NUM_PARAMS {
+                    h[(i * NUM_PARAMS + k, i * NUM_PARAMS + k)] += 2.0 * w * self.cfg.objective.lambda_smooth * outer * jd[k] * jd[k];
+                }
+            }
             for r in 0..NUM_PARAMS {
                 for c in 0..NUM_PARAMS {
                     h[(i * NUM_PARAMS + r, i * NUM_PARAMS + c)] += b[r * NUM_PARAMS + c];
@@ -248,13 +294,14 @@ pub struct LagFit {
     pub seconds: f64,
 }
 
-/// φ_1 … φ_N from `init` (one start per window) on `windows` with [φ_−1, φ_0] = `held`, by the
+/// φ_1 … φ_N from `init` (one start per window) on `windows` with [φ_−1, φ_0] = `held` and
+/// the windows' `predictions` ([`FixedLag::with_predictions`]), by the
 /// trust region on [`FixedLag`] inside each frame's box ([`Bounds::anatomical`] around its
 /// start), with `cfg`'s objective and stopping rules (its solver setting is not read).
 pub fn fit_fixed_lag(
     windows: Vec<&mut FitWindow<'_>>,
     held: [HandParams; 2],
-    init: &[HandParams],
+    (init, predictions): (&[HandParams], Vec<Towards>),
     cfg: &FitConfig,
     lambda_cv: f64,
 ) -> Result<LagFit, Error> {
@@ -272,7 +319,7 @@ pub fn fit_fixed_lag(
         upper.extend(b.upper);
         scale.extend(parameter_scales());
     }
-    let problem = FixedLag::new(windows, held, cfg, lambda_cv);
+    let problem = FixedLag::new(windows, held, cfg, lambda_cv).with_predictions(predictions);
     let mut s = trust_region::BoxTrustRegion::new(&lower, &upper, &scale);
     s.tol_cost = cfg.tol_cost;
     s.min_radius = cfg.tr_min_radius;
@@ -349,9 +396,9 @@ mod tests {
 
     /// The joint cost's gradient against central differences along 8 pseudo-random directions
     /// (`hand_model::testing::worst_relative_error`), at a point off the truth:
-    /// - with the windows' smoothness terms and the motion model (smooth functions, each
-    ///   window's ∂L/∂φ₀ carried to the frame before it): to 1e-9 of |∇L|·|d|; the same gradient
-    ///   without the windows' ∂L/∂φ₀ fails;
+    /// - with the windows' smoothness terms (window 2's split towards a prediction) and the
+    ///   motion model (smooth functions, each window's ∂L/∂φ₀ carried to the frame before it):
+    ///   to 1e-9 of |∇L|·|d|; the same gradient without the windows' ∂L/∂φ₀ fails;
     /// - with the contrast term as well: to 5e-2, the bound of the single-window solver's total
     ///   gradient with the contrast on (`solve::problem`'s test: the bilinear votes are kinked
     ///   at pixel borders, which differences of 1e-6 cross). The contour term's gradient is
@@ -373,7 +420,10 @@ mod tests {
             let cfg = FitConfig { objective, ..FitConfig::default() };
             let mut wins: Vec<FitWindow> =
                 spans.iter().map(|&(a, b)| FitWindow::new(&model, &cam, sim.events.window(a, b), (a, b), &held[1], &cfg.objective)).collect();
-            let problem = problem_at(&mut wins, held, &cfg);
+            // Window 2 with a prediction (the truth moved), splitting its motion prior.
+            let mut s2 = at(&motion, spans[1].1);
+            s2.trans[1] += 0.004;
+            let problem = problem_at(&mut wins, held, &cfg).with_predictions(vec![None, Some((s2, 0.5)), None]);
             let err = worst_relative_error(&x, &|y| problem.evaluate(y).unwrap());
             assert!(err < bound, "λ_CM {}: relative error {err:e}", cfg.objective.lambda_cm);
             if cfg.objective.lambda_cm != 0.0 {
@@ -387,7 +437,9 @@ mod tests {
                     let (p0, p1) = (frame(y, &held, i as isize).unwrap(), frame(y, &held, i as isize + 1).unwrap());
                     let t = smooth_with_gradient(&p0, &p1, cfg.objective.smooth, &cfg.objective.smooth_scale);
                     for k in 0..NUM_PARAMS {
-                        g[(i - 1) * NUM_PARAMS + k] -= cfg.objective.lambda_smooth * t.d_phi0[k];
+                        // (Window 2's prior is split: 1 − w = ½ of it is towards φ₀.)
+                        let share = if i == 1 { 0.5 } else { 1.0 };
+                        g[(i - 1) * NUM_PARAMS + k] -= share * cfg.objective.lambda_smooth * t.d_phi0[k];
                     }
                 }
                 (f, g)
@@ -397,7 +449,8 @@ mod tests {
         }
     }
 
-    /// With the quadratic terms alone (the windows' smoothness and the motion model) the
+    /// With the quadratic terms alone (the windows' smoothness, split towards a prediction in
+    /// window 2, and the motion model) the
     /// Gauss–Newton matrix is the exact Hessian: its action on a direction matches the
     /// gradient's change along it.
     #[test]
@@ -408,7 +461,9 @@ mod tests {
         let held = [at(&motion, spans[0].0 - 66_667), at(&motion, spans[0].0)];
         let mut wins: Vec<FitWindow> =
             spans.iter().map(|&(a, b)| FitWindow::new(&model, &cam, sim.events.window(a, b), (a, b), &held[1], &cfg.objective)).collect();
-        let problem = problem_at(&mut wins, held, &cfg);
+        let mut s2 = at(&motion, spans[1].1);
+        s2.trans[1] += 0.004;
+        let problem = problem_at(&mut wins, held, &cfg).with_predictions(vec![None, Some((s2, 0.5)), None]);
         let x = DVector::from_iterator(3 * NUM_PARAMS, spans.iter().flat_map(|&(_, b)| at(&motion, b).to_vec())).add_scalar(0.01);
         let h = problem.hessian(&x).unwrap();
         let d = DVector::from_iterator(3 * NUM_PARAMS, (0..3 * NUM_PARAMS).map(|i| ((i * 13 % 7) as f64 - 3.0) / 3.0));
