@@ -48,7 +48,9 @@ fn fixed_lag_frame(b: Bencher, n: usize) {
     b.bench_local(|| {
         let mut wins: Vec<FitWindow> = ends
             .iter()
-            .map(|&t| FitWindow::new(&s.model, &s.sim_cfg.camera, s.sim.events.window(t - 66_667, t), (t - 66_667, t), &held[1], &cfg.objective))
+            .map(|&t| {
+                FitWindow::new(&s.model, &s.sim_cfg.camera, s.sim.events.window(t - 66_667, t), (t - 66_667, t), &held[1], &cfg.objective)
+            })
             .collect();
         let towards = starts.iter().map(|p| Some((*p, 0.5))).collect();
         black_box(fit_fixed_lag(wins.iter_mut().collect(), held, (&starts, towards), &cfg, 10.0).unwrap().iterations)

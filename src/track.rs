@@ -12,8 +12,8 @@ use crate::metrics::{
     RootInMean,
 };
 use crate::objective::total::Terms;
-use crate::solve::uncertainty::Uncertainty;
 use crate::solve::lag::{fit_fixed_lag, LagConfig};
+use crate::solve::uncertainty::Uncertainty;
 use crate::solve::{fit_window_with, FitConfig, FitResult, FitWindow, IterationHook, PriorCentre};
 
 /// How each window's fit starts.
@@ -425,7 +425,14 @@ struct Fitted {
 impl Tracker<'_> {
     /// The frame's result: its parameters and keypoints, scored against the ground truth where
     /// the folder has it (beside the start held, `hold_kp`).
-    fn score(&self, hold_kp: &[[f64; 3]; 21], at: Span, (init, params): (&HandParams, &HandParams), fitted: Fitted, status: String) -> FrameResult {
+    fn score(
+        &self,
+        hold_kp: &[[f64; 3]; 21],
+        at: Span,
+        (init, params): (&HandParams, &HandParams),
+        fitted: Fitted,
+        status: String,
+    ) -> FrameResult {
         let Tracker { model, seq, .. } = *self;
         let cam = seq.camera;
         let Span { frame, t0, t1, events, annotation, init_seconds } = at;
@@ -473,7 +480,13 @@ impl Tracker<'_> {
 
     /// The start of window (t0, t1)'s fit from the initialiser, with the prediction it used
     /// (External) and a note when it fell back on the previous frame.
-    fn start_of(&self, w: &crate::events::Window<'_>, (t0, t1): (i64, i64), prev: &HandParams, prev2: &HandParams) -> (HandParams, Option<HandParams>, Option<String>) {
+    fn start_of(
+        &self,
+        w: &crate::events::Window<'_>,
+        (t0, t1): (i64, i64),
+        prev: &HandParams,
+        prev2: &HandParams,
+    ) -> (HandParams, Option<HandParams>, Option<String>) {
         let cfg = self.cfg;
         let prediction = if cfg.init == InitKind::External { (self.external)(t1) } else { None };
         let (init, note) = match cfg.init {
@@ -623,7 +636,15 @@ impl Tracker<'_> {
             let annotation = seq.frames.iter().find(|f| (f.t_us - t1).abs() <= 500).map(|f| f.id);
             let at = Span { frame, t0, t1, events: w.len(), annotation, init_seconds };
             let win = FitWindow::new(model, &cam, w, (t0, t1), &prev, &cfg.fit.objective);
-            pending.push_back(Pending { at, init, towards, win, estimate: init, fitted: Fitted::default(), status: note.unwrap_or_default() });
+            pending.push_back(Pending {
+                at,
+                init,
+                towards,
+                win,
+                estimate: init,
+                fitted: Fitted::default(),
+                status: note.unwrap_or_default(),
+            });
             if pending.len() > cfg.lag.frames {
                 if let Some(p) = pending.pop_front() {
                     held = [held[1], p.estimate];

@@ -259,7 +259,14 @@ impl Recorder {
 
     /// The contour term at an iterate: its silhouette vertices `pairs.contour`, the window's edge
     /// map and `loss/contour` (unweighted).
-    pub fn log_contour(&self, ctx: &FrameContext<'_>, iteration: i64, p1: &HandParams, pairs: &ContourPairs, loss: f64) -> Result<(), VizError> {
+    pub fn log_contour(
+        &self,
+        ctx: &FrameContext<'_>,
+        iteration: i64,
+        p1: &HandParams,
+        pairs: &ContourPairs,
+        loss: f64,
+    ) -> Result<(), VizError> {
         self.set_time(ctx, iteration);
         let out = ctx.win.model.forward(p1);
         let px: Vec<[f32; 2]> = pairs.contour.iter().map(|&j| ctx.win.camera.pinhole_project(&out.vertices[j]).map(|x| x as f32)).collect();

@@ -280,9 +280,11 @@ fn fixed_lag_tracking_re_estimates_the_past_frames() {
     let d = sequence(&root, "seq_l", 4);
     let frames = |extra: &[&str], out: &str| -> Vec<serde_json::Value> {
         let dir = root.join(out);
-        let (ok, _, err) =
-            run(&[&["track", "--sequence", d.to_str().unwrap(), "--out", dir.to_str().unwrap(), "--max-frames", "5", "--dither"][..], extra]
-                .concat());
+        let (ok, _, err) = run(&[
+            &["track", "--sequence", d.to_str().unwrap(), "--out", dir.to_str().unwrap(), "--max-frames", "5", "--dither"][..],
+            extra,
+        ]
+        .concat());
         assert!(ok, "{err}");
         let v: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("seq_l.json")).unwrap()).unwrap();
         v["frames"].as_array().unwrap().clone()

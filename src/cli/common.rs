@@ -135,14 +135,12 @@ impl SolveArgs {
             c.fit = c.fit.fast();
         }
         let o = &mut c.fit.objective;
-        for (v, slot) in
-            [
+        for (v, slot) in [
             (self.lambda_cm, &mut o.lambda_cm),
             (self.lambda_edge, &mut o.lambda_edge),
             (self.lambda_smooth, &mut o.lambda_smooth),
             (self.lambda_contour, &mut o.lambda_contour),
-        ]
-        {
+        ] {
             if let Some(v) = v {
                 if !v.is_finite() || v < 0.0 {
                     bail!("weights must be finite and ≥ 0 (got {v})");

@@ -104,7 +104,14 @@ impl ContourPairs {
 
 /// The outer contour of the mesh `out1` (its vertex `normals`, its front-face `raster`) and
 /// the data→model pairs with the edges of `map` that lie off the silhouette.
-pub fn contour_pairs(cam: &Camera, out1: &HandOutput, normals: &[[f64; 3]], raster: &Raster, map: &EdgeMap, cfg: &ContourConfig) -> ContourPairs {
+pub fn contour_pairs(
+    cam: &Camera,
+    out1: &HandOutput,
+    normals: &[[f64; 3]],
+    raster: &Raster,
+    map: &EdgeMap,
+    cfg: &ContourConfig,
+) -> ContourPairs {
     let vis = visible(cam, out1, normals, &DepthAt::Raster(raster));
     let (w, h) = (cam.width as f64, cam.height as f64);
     let off_hand = |q: [f64; 2]| {
@@ -279,7 +286,11 @@ mod tests {
         for data_weight in [0.0, 1.0, 5.0] {
             let c = ContourConfig { data_weight, ..cfg };
             let (out, pairs) = pairs_at(&model, &cam, &p1, &map, &c);
-            assert!(pairs.contour.len() > 20 && (data_weight == 0.0 || pairs.data.len() > 20), "{:?}", (pairs.contour.len(), pairs.data.len()));
+            assert!(
+                pairs.contour.len() > 20 && (data_weight == 0.0 || pairs.data.len() > 20),
+                "{:?}",
+                (pairs.contour.len(), pairs.data.len())
+            );
             let t = contour_loss_from(&model, &cam, (&out, &p1), &pairs, &map, &c);
             let f = |x: &[f64]| {
                 let p = HandParams::try_from_slice(x).unwrap();

@@ -18,10 +18,10 @@ use super::edge::{
 use super::smooth::{smooth_residuals, smooth_with_gradient, GroupScale, SmoothForm};
 use crate::flow::baselines::BaselineFlow;
 use crate::flow::mesh::{MeshFlow, MeshFlowConfig, SIDES};
-use crate::raster::{rasterize_into, Raster};
 use crate::flow::{FlowField, FlowRepr};
 use crate::interp::{samples_paper, samples_reference, RotationSpace};
 use crate::iwe::{Focus, Iwe, SparseIwe, Warp};
+use crate::raster::{rasterize_into, Raster};
 use crate::window::FitWindow;
 
 /// Objective settings (serde: the config file users edit).
@@ -547,7 +547,17 @@ pub fn objective_with_gradient_in(
         g0 = [0.0; NUM_PARAMS];
     }
     let total = cfg.lambda_cm * cm.loss + cfg.lambda_edge * edge + cfg.lambda_smooth * smooth + cfg.lambda_contour * contour;
-    let terms = Terms { cm: cm.loss, focus_fw: cm.focus_fw, focus_bw: cm.focus_bw, edge, edge_pairs, smooth, contour, contour_pairs: n_contour, total };
+    let terms = Terms {
+        cm: cm.loss,
+        focus_fw: cm.focus_fw,
+        focus_bw: cm.focus_bw,
+        edge,
+        edge_pairs,
+        smooth,
+        contour,
+        contour_pairs: n_contour,
+        total,
+    };
     (terms, g0, g1)
 }
 

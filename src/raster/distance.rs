@@ -126,7 +126,11 @@ mod tests {
                         .iter()
                         .map(|&p| (((p as usize % w) as f64 - x as f64).powi(2) + ((p as usize / w) as f64 - y as f64).powi(2)).sqrt())
                         .fold(f64::INFINITY, f64::min);
-                    assert!((map.d[y * w + x] as f64 - brute).abs() < 1e-4, "({x}, {y}) density {density}: {} vs {brute}", map.d[y * w + x]);
+                    assert!(
+                        (map.d[y * w + x] as f64 - brute).abs() < 1e-4,
+                        "({x}, {y}) density {density}: {} vs {brute}",
+                        map.d[y * w + x]
+                    );
                 }
             }
         }

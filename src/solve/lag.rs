@@ -386,11 +386,7 @@ mod tests {
         motion.params_at(t as f64 * 1e-6)
     }
 
-    fn problem_at<'w, 'a>(
-        wins: &'w mut [FitWindow<'a>],
-        held: [HandParams; 2],
-        cfg: &FitConfig,
-    ) -> FixedLag<'w, 'a> {
+    fn problem_at<'w, 'a>(wins: &'w mut [FitWindow<'a>], held: [HandParams; 2], cfg: &FitConfig) -> FixedLag<'w, 'a> {
         FixedLag::new(wins.iter_mut().collect(), held, cfg, 10.0)
     }
 
@@ -418,8 +414,10 @@ mod tests {
             (ObjectiveConfig { dither: true, ..ObjectiveConfig::fit() }, 5e-2),
         ] {
             let cfg = FitConfig { objective, ..FitConfig::default() };
-            let mut wins: Vec<FitWindow> =
-                spans.iter().map(|&(a, b)| FitWindow::new(&model, &cam, sim.events.window(a, b), (a, b), &held[1], &cfg.objective)).collect();
+            let mut wins: Vec<FitWindow> = spans
+                .iter()
+                .map(|&(a, b)| FitWindow::new(&model, &cam, sim.events.window(a, b), (a, b), &held[1], &cfg.objective))
+                .collect();
             // Window 2 with a prediction (the truth moved), splitting its motion prior.
             let mut s2 = at(&motion, spans[1].1);
             s2.trans[1] += 0.004;
