@@ -180,6 +180,8 @@ fn bad_inputs_answer_with_one_line_errors() {
         (vec!["fit", "--sequence", sa, "--frame", "2", "--samples", "0,0.5"], "the last sample must be 1"),
         (vec!["track", "--sequence", sa, "--out", "/tmp/x", "--lag", "0"], "--lag counts windows"),
         (vec!["track", "--sequence", sa, "--out", "/tmp/x", "--lambda-cv=-1"], "--lambda-cv must be"),
+        (vec!["track", "--sequence", sa, "--out", "/tmp/x", "--lag", "3", "--uncertainty"], "not with --lag 3"),
+        (vec!["track", "--sequence", sa, "--out", "/tmp/x", "--lag", "3", "--rerun-save", "/tmp/x.rrd"], "not with --lag 3"),
         (
             vec!["refine", "--sequence", sa, "--predictions", "/tmp/p.json", "--out", "/tmp/r.json", "--passes", "sideways"],
             "possible values: forward, backward, both",

@@ -282,6 +282,9 @@ pub fn run(a: &TrackArgs) -> Result<()> {
     if a.json {
         bars.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
+    if a.viz.any() && cfg.lag.frames > 1 {
+        bail!("Rerun logging shows each window's fit as it iterates: not with --lag {} (use --lag 1)", cfg.lag.frames);
+    }
     let results: Vec<(String, Result<Option<Summary>>)> = if a.viz.any() {
         if seqs.len() != 1 {
             bail!("Rerun logging follows one sequence: pass one --sequence with --rerun-*");
