@@ -307,3 +307,32 @@ fn fixed_lag_tracking_re_estimates_the_past_frames() {
     }
     std::fs::remove_dir_all(&root).ok();
 }
+
+/// From σ = 0.16 predictions, fitting three windows at a time tracks better than fitting each
+/// window alone and better than the same smoother without the events (`--lambda-cm 0`), over a
+/// grab and a wave (docs/RESULTS.md has the six-sequence figures: 7.27 against 12.48 and 9.78).
+#[test]
+fn fixed_lag_tracking_from_predictions_beats_single_windows_and_no_events() {
+    let root = std::env::temp_dir().join(format!("evhandfit-cli-lag-pred-{}", std::process::id()));
+    std::fs::create_dir_all(&root).unwrap();
+    let mut means = [0.0; 3];
+    for (gesture, seed) in [("grab", "3"), ("wave", "5")] {
+        let d = root.join(gesture);
+        let ds = d.to_str().unwrap();
+        let (ok, _, err) =
+            run(&["simulate", "--gesture", gesture, "--seconds", "1", "--seed", seed, "--out", ds, "--predictions-sigma", "0.16"]);
+        assert!(ok, "{err}");
+        let preds = d.join("predictions.json");
+        for (k, extra) in [&["--lag", "1"][..], &["--lag", "3"], &["--lag", "3", "--lambda-cm", "0"]].iter().enumerate() {
+            let out = root.join(format!("{gesture}-{k}"));
+            let args = ["track", "--sequence", ds, "--out", out.to_str().unwrap(), "--max-frames", "10", "--json", "--fast"];
+            let (ok, stdout, err) = run(&[&args[..], &["--init", "external", "--predictions", preds.to_str().unwrap()], extra].concat());
+            assert!(ok, "{err}");
+            let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+            means[k] += v[0][1]["mpjpe_mm"].as_f64().unwrap() / 2.0;
+        }
+    }
+    let [alone, lag, no_events] = means;
+    assert!(lag < 0.85 * alone && lag < 0.85 * no_events, "lag 3: {lag:.2} mm; alone {alone:.2}; without events {no_events:.2}");
+    std::fs::remove_dir_all(&root).ok();
+}
