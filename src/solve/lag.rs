@@ -247,40 +247,6 @@ fn centre(a: &HandParams, b: &HandParams) -> Result<HandParams, Error> {
     HandParams::try_from_slice(&va.iter().zip(&vb).map(|(a, b)| 2.0 * a - b).collect::<Vec<_>>()).map_err(|e| Error::msg(e.to_string()))
 }
 
-impl CostFunction for FixedLag<'_, '_> {
-    type Param = DVector<f64>;
-    type Output = f64;
-
-    fn cost(&self, x: &Self::Param) -> Result<f64, Error> {
-        Ok(self.evaluate(x.as_slice())?.0)
-    }
-}
-
-impl Gradient for FixedLag<'_, '_> {
-    type Param = DVector<f64>;
-    type Gradient = DVector<f64>;
-
-    fn gradient(&self, x: &Self::Param) -> Result<Self::Gradient, Error> {
-        Ok(DVector::from_vec(self.evaluate(x.as_slice())?.1))
-    }
-}
-
-impl Hessian for FixedLag<'_, '_> {
-    type Param = DVector<f64>;
-    type Hessian = DMatrix<f64>;
-
-    fn hessian(&self, x: &Self::Param) -> Result<Self::Hessian, Error> {
-        self.gauss_newton(x.as_slice())
-    }
-}
-
-/// Every evaluation chooses its own correspondences (the paper's protocol): anchoring is the cost.
-impl Anchor for FixedLag<'_, '_> {
-    fn anchor(&self, x: &DVector<f64>) -> Result<f64, Error> {
-        self.cost(x)
-    }
-}
-
 /// The result of one fixed-lag fit.
 #[derive(Debug, Clone)]
 pub struct LagFit {
@@ -333,12 +299,13 @@ pub fn fit_fixed_lag(
     Ok(LagFit { params, terms, iterations, seconds: clock.elapsed().as_secs_f64() })
 }
 
+// The trust region runs on `&FixedLag` (the problem stays the caller's, for its terms after).
 impl CostFunction for &FixedLag<'_, '_> {
     type Param = DVector<f64>;
     type Output = f64;
 
     fn cost(&self, x: &Self::Param) -> Result<f64, Error> {
-        (*self).cost(x)
+        Ok(self.evaluate(x.as_slice())?.0)
     }
 }
 
@@ -347,7 +314,7 @@ impl Gradient for &FixedLag<'_, '_> {
     type Gradient = DVector<f64>;
 
     fn gradient(&self, x: &Self::Param) -> Result<Self::Gradient, Error> {
-        (*self).gradient(x)
+        Ok(DVector::from_vec(self.evaluate(x.as_slice())?.1))
     }
 }
 
@@ -356,13 +323,14 @@ impl Hessian for &FixedLag<'_, '_> {
     type Hessian = DMatrix<f64>;
 
     fn hessian(&self, x: &Self::Param) -> Result<Self::Hessian, Error> {
-        (*self).hessian(x)
+        self.gauss_newton(x.as_slice())
     }
 }
 
+/// Every evaluation chooses its own correspondences (the paper's protocol): anchoring is the cost.
 impl Anchor for &FixedLag<'_, '_> {
     fn anchor(&self, x: &DVector<f64>) -> Result<f64, Error> {
-        (*self).anchor(x)
+        self.cost(x)
     }
 }
 
@@ -463,9 +431,9 @@ mod tests {
         s2.trans[1] += 0.004;
         let problem = problem_at(&mut wins, held, &cfg).with_predictions(vec![None, Some((s2, 0.5)), None]);
         let x = DVector::from_iterator(3 * NUM_PARAMS, spans.iter().flat_map(|&(_, b)| at(&motion, b).to_vec())).add_scalar(0.01);
-        let h = problem.hessian(&x).unwrap();
+        let h = (&problem).hessian(&x).unwrap();
         let d = DVector::from_iterator(3 * NUM_PARAMS, (0..3 * NUM_PARAMS).map(|i| ((i * 13 % 7) as f64 - 3.0) / 3.0));
-        let dg = central(|s| problem.gradient(&(&x + s * &d)).unwrap(), 1e-6);
+        let dg = central(|s| (&problem).gradient(&(&x + s * &d)).unwrap(), 1e-6);
         let err = (&h * &d - &dg).norm() / dg.norm();
         assert!(err < 1e-6, "relative error {err:e}");
     }
