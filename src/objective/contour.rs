@@ -19,7 +19,7 @@
 
 use hand_model::{HandJacobian, HandModel, HandOutput, HandParams, NUM_PARAMS};
 
-use super::edge::{visible, DepthAt};
+use super::edge::{projection_rows, visible, DepthAt};
 use super::Term;
 use crate::camera::Camera;
 use crate::events::Window;
@@ -225,11 +225,7 @@ pub fn contour_rows(
     cfg: &ContourConfig,
 ) -> Vec<[f64; NUM_PARAMS]> {
     let (wc, wd) = normalisers(pairs, cfg);
-    let dpi = |j: usize| -> ([f64; 2], [[f64; NUM_PARAMS]; 2]) {
-        let (p, jc) = cam.pinhole_project_with_jacobian(&vertices[j]);
-        let vr = jac.vertex_rows(j);
-        (p, std::array::from_fn(|d| std::array::from_fn(|k| (0..3).map(|a| jc[d][a] * vr[a][k]).sum())))
-    };
+    let dpi = |j: usize| projection_rows(cam, vertices, jac, j);
     let mut rows = Vec::with_capacity(pairs.contour.len() + 2 * pairs.data.len());
     for &j in &pairs.contour {
         let (p, dp) = dpi(j);
@@ -267,7 +263,7 @@ mod tests {
 
     /// The edge map holds the latest events' pixels, D is zero on them, and the term's
     /// gradient matches central differences of its loss with the pairs held (both directions,
-    /// each alone and together).
+    /// each alone and together) to 1e-6 of its largest component (measured: 3.5e-10).
     #[test]
     fn the_contour_gradient_is_the_derivative_of_its_loss() {
         let (model, cam, events, motion) = setup();
@@ -311,7 +307,7 @@ mod tests {
                 .collect();
             let scale = t.d_phi1.iter().map(|g| g.abs()).fold(0.0, f64::max);
             for k in 0..NUM_PARAMS {
-                assert!((t.d_phi1[k] - fd[k]).abs() <= 2e-3 * scale + 1e-9, "w_d {data_weight}, ∂L/∂φ[{k}]: {} vs {}", t.d_phi1[k], fd[k]);
+                assert!((t.d_phi1[k] - fd[k]).abs() <= 1e-6 * scale, "w_d {data_weight}, ∂L/∂φ[{k}]: {} vs {}", t.d_phi1[k], fd[k]);
             }
         }
     }

@@ -475,6 +475,13 @@ pub fn edge_loss_from(
     Term::of_phi1(loss, model.vertex_vjp_at(out1, p1, &gx))
 }
 
+/// Vertex j's projection π(v_j) and its rows ∂π_d/∂φ = Σ_a ∂π_d/∂X_a ∂X_a/∂φ (d = x, y).
+pub(crate) fn projection_rows(cam: &Camera, vertices: &[[f64; 3]], jac: &HandJacobian, j: usize) -> ([f64; 2], [[f64; NUM_PARAMS]; 2]) {
+    let (p, jc) = cam.pinhole_project_with_jacobian(&vertices[j]);
+    let vr = jac.vertex_rows(j);
+    (p, std::array::from_fn(|d| std::array::from_fn(|k| (0..3).map(|a| jc[d][a] * vr[a][k]).sum())))
+}
+
 /// L_edge as a least-squares residual vector at φ₁, with the rows ∂r/∂φ₁ (correspondences
 /// frozen): L = Σ r². Squared forms: two residuals per pair, r = sqrt(w_i/W)·(π₁(v) − e_i).
 /// The reference code's form: one residual per pair, r = sqrt(w_i/W)·(‖π₁(v) − e_i‖² + 4)^¼.
@@ -492,10 +499,7 @@ pub fn edge_residuals(
     }
     for c in corr {
         let s = (c.weight / wsum).sqrt();
-        let (p, j) = cam.pinhole_project_with_jacobian(&vertices[c.vertex]);
-        let vr = jac.vertex_rows(c.vertex);
-        // ∂π_d/∂φ = Σ_a ∂π_d/∂X_a ∂X_a/∂φ.
-        let dp: [[f64; NUM_PARAMS]; 2] = std::array::from_fn(|d| std::array::from_fn(|k| (0..3).map(|a| j[d][a] * vr[a][k]).sum()));
+        let (p, dp) = projection_rows(cam, vertices, jac, c.vertex);
         let d = [p[0] - c.target[0], p[1] - c.target[1]];
         match form {
             EdgeForm::IweToVertexReference => {

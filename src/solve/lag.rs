@@ -64,6 +64,9 @@ pub struct FixedLag<'w, 'a> {
     windows: RefCell<Vec<(&'w mut FitWindow<'a>, ObjectiveScratch)>>,
     /// Per window: its prediction s_i and the weight w, or None.
     predictions: Vec<Towards>,
+    /// Per window: its objective, the motion prior's weight times 1 − w where it has a
+    /// prediction.
+    objectives: Vec<ObjectiveConfig>,
     held: [HandParams; 2],
     cfg: FitConfig,
     lambda_cv: f64,
@@ -87,9 +90,9 @@ impl<'w, 'a> FixedLag<'w, 'a> {
     /// The problem over `windows` (in time order; window i's φ₀ is set to φ_{i−1} at every
     /// evaluation), with `held` = [φ_−1, φ_0].
     pub fn new(windows: Vec<&'w mut FitWindow<'a>>, held: [HandParams; 2], cfg: &FitConfig, lambda_cv: f64) -> Self {
-        let predictions = vec![None; windows.len()];
+        let (predictions, objectives) = (vec![None; windows.len()], vec![cfg.objective.clone(); windows.len()]);
         let windows = windows.into_iter().map(|w| (w, ObjectiveScratch::default())).collect();
-        Self { windows: RefCell::new(windows), predictions, held, cfg: cfg.clone(), lambda_cv, cache: RefCell::new(None) }
+        Self { windows: RefCell::new(windows), predictions, objectives, held, cfg: cfg.clone(), lambda_cv, cache: RefCell::new(None) }
     }
 
     /// Splits the motion prior of each window i with a prediction `predictions[i]` = (s_i, w)
@@ -97,21 +100,11 @@ impl<'w, 'a> FixedLag<'w, 'a> {
     pub fn with_predictions(mut self, predictions: Vec<Towards>) -> Self {
         self.predictions = predictions;
         self.predictions.resize(self.frames(), None);
+        for (o, t) in self.objectives.iter_mut().zip(&self.predictions) {
+            o.lambda_smooth = self.cfg.objective.lambda_smooth * t.map_or(1.0, |(_, w)| 1.0 - w);
+        }
         *self.cache.get_mut() = None;
         self
-    }
-
-    /// Window i's objective: the configured one, its motion prior's weight times 1 − w where
-    /// it has a prediction.
-    fn objective(&self, i: usize) -> std::borrow::Cow<'_, ObjectiveConfig> {
-        match self.predictions.get(i).copied().flatten() {
-            Some((_, w)) => {
-                let mut o = self.cfg.objective.clone();
-                o.lambda_smooth *= 1.0 - w;
-                std::borrow::Cow::Owned(o)
-            }
-            None => std::borrow::Cow::Borrowed(&self.cfg.objective),
-        }
     }
 
     /// N.
@@ -135,8 +128,8 @@ impl<'w, 'a> FixedLag<'w, 'a> {
             let i1 = i as isize + 1;
             let (p0, p1) = (frame(x, &self.held, i1 - 1)?, frame(x, &self.held, i1)?);
             win.p0 = p0;
-            let o = self.objective(i);
-            let (terms, g0, g1) = objective_with_gradient_in(sc, win, &p1, &o);
+            let o = &self.objectives[i];
+            let (terms, g0, g1) = objective_with_gradient_in(sc, win, &p1, o);
             total += terms.total;
             // The prediction's share of the motion prior: w·λ_smooth·L_smooth(s_i, φ_i).
             if let Some((s, w)) = self.predictions[i] {
@@ -195,8 +188,7 @@ impl<'w, 'a> FixedLag<'w, 'a> {
             let i1 = i as isize + 1;
             let (p0, p1) = (frame(x, &self.held, i1 - 1)?, frame(x, &self.held, i1)?);
             let e = &evals[i];
-            let o = self.objective(i);
-            let o = o.as_ref();
+            let o = &self.objectives[i];
             // The window's own terms in its φ_i block (its smoothness with φ₀ held there)…
             let b = gauss_newton_1(win, &p0, &p1, (&e.corr, &e.contour), o);
             if let Some((s, w)) = self.predictions[i] {
