@@ -46,7 +46,16 @@ fn main() -> Result<()> {
             println!("frame {:>3}: {:>5} events, MPJPE {:6.2} mm, {} iterations", f.frame, f.events, m.mpjpe_mm, f.iterations);
         }
     };
-    let tracker = Tracker { model: &model, seq: &seq, events: &events, cfg: &cfg, external: &no_predictions, learned: None };
+    let tracker = Tracker {
+        model: &model,
+        seq: &seq,
+        events: &events,
+        cfg: &cfg,
+        external: &no_predictions,
+        learned: None,
+        detector: None,
+        restart: None,
+    };
     let frames = tracker.run((&start, first.t_us), &[], &mut hook_for, &mut on_frame)?;
     rec.flush()?;
 

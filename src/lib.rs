@@ -47,6 +47,7 @@ pub mod refine;
 pub mod repr;
 pub mod sim;
 pub mod solve;
+pub mod start;
 pub mod study;
 pub mod track;
 #[cfg(feature = "viz")]

@@ -11,6 +11,7 @@ use crate::metrics::{
     auc, camera_error, default_thresholds_mm, joint_errors_mm, mpjpe_2d_px, mpjpe_mm, pa_mpjpe_mm, pck_curve, reference_2d_errors,
     RootInMean,
 };
+use crate::objective::keypoints::Detections;
 use crate::objective::total::Terms;
 use crate::solve::lag::{fit_fixed_lag, LagConfig};
 use crate::solve::uncertainty::Uncertainty;
@@ -69,6 +70,28 @@ pub struct TrackConfig {
     /// Fixed-lag smoothing: the last N windows fitted together ([`crate::solve::lag`]; N = 1,
     /// the default, fits each window alone).
     pub lag: LagConfig,
+    /// The automatic start's lift ([`crate::start`]).
+    pub lift: crate::start::LiftConfig,
+    /// When a track counts as lost and is restarted (with a restart given, [`Tracker::restart`]).
+    pub lost: LostConfig,
+}
+
+/// A track is lost when the fitted keypoint term (mean ρ over the 21 keypoints, in σ²) stays
+/// above `keypoint_loss` for `frames` frames in a row, or when the start of a fit leaves the
+/// image; the next window is then started from a fresh lift of its own detections.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LostConfig {
+    /// The keypoint term's threshold (τ = 2: ρ = 4 ln(1 + d²/4σ²); 6 is a mean error of ≈ 4σ).
+    pub keypoint_loss: f64,
+    /// Frames in a row above it.
+    pub frames: usize,
+}
+
+impl Default for LostConfig {
+    fn default() -> Self {
+        Self { keypoint_loss: 6.0, frames: 3 }
+    }
 }
 
 impl Default for TrackConfig {
@@ -83,6 +106,8 @@ impl Default for TrackConfig {
             max_frames: 0,
             flownet: Default::default(),
             lag: LagConfig::default(),
+            lift: Default::default(),
+            lost: LostConfig::default(),
         }
     }
 }
@@ -139,7 +164,8 @@ pub struct FrameResult {
     pub iterations: u64,
     /// Wall time of the fit (s).
     pub seconds: f64,
-    /// Wall time of the initialiser (s; the FlowNet's inference and flow → pose).
+    /// Wall time of the initialiser and the keypoint detector (s; the networks' inference and
+    /// the FlowNet's flow → pose).
     #[serde(default)]
     pub init_seconds: f64,
     /// Why the solver stopped, or why the window was not fitted.
@@ -372,6 +398,14 @@ pub struct FrameStart<'a> {
 /// A learned initialiser: (window, t0, t1, φ₀) → the start of the fit, or a message why not.
 pub type LearnedInit<'a> = dyn Fn(&crate::events::Window<'_>, i64, i64, &HandParams) -> Result<HandParams, String> + 'a;
 
+/// A keypoint detector: (window, (t0, t1), the pose expected at t1, whose projected hand is
+/// the crop) → the keypoints at t1 ([`crate::flownet::keynet::KeypointNet::detect_around`]).
+pub type Detector<'a> = dyn Fn(&crate::events::Window<'_>, (i64, i64), &HandParams) -> Result<Detections, String> + 'a;
+
+/// A restart: (window, (t0, t1)) → a fresh pose at t1 from the window alone (the automatic
+/// start, [`crate::start::auto_start`]), None where it finds no hand.
+pub type Restart<'a> = dyn Fn(&crate::events::Window<'_>, (i64, i64)) -> Option<HandParams> + 'a;
+
 /// What [`Tracker::run`] asks before each fit for a per-iteration hook (None: no live view).
 pub type HookFor<'a> = dyn FnMut(&FrameStart<'_>) -> Option<IterationHook> + 'a;
 
@@ -395,6 +429,12 @@ pub struct Tracker<'a> {
     /// The initialiser of [`InitKind::FlowNet`] (where it fails, or is None, the previous
     /// result is used and the frame's status says so).
     pub learned: Option<&'a LearnedInit<'a>>,
+    /// The keypoint detector whose keypoints each window's fit reads (the keypoint term,
+    /// weighted by `cfg.fit.objective.lambda_keypoints`), None for none.
+    pub detector: Option<&'a Detector<'a>>,
+    /// How a lost track restarts ([`TrackConfig::lost`]); None: it does not (a start outside
+    /// the image is then an error).
+    pub restart: Option<&'a Restart<'a>>,
 }
 
 /// No predictions (every start other than [`InitKind::External`]).
@@ -503,6 +543,32 @@ impl Tracker<'_> {
         (init, prediction, note)
     }
 
+    /// The detector's keypoints of window `w` in the crop around `init` (None without a
+    /// detector, without λ_kp, or where it fails).
+    fn detect(&self, w: &crate::events::Window<'_>, span: (i64, i64), init: &HandParams) -> Option<Detections> {
+        let d = self.detector.filter(|_| self.cfg.fit.objective.lambda_keypoints != 0.0)?;
+        d(w, span, init).ok()
+    }
+
+    /// A restart's pose when the track is lost (`lost` frames in a row above the keypoint
+    /// threshold, or a start `init` outside the image), resetting the count; None otherwise.
+    fn restart_if_lost(&self, w: &crate::events::Window<'_>, span: (i64, i64), init: &HandParams, lost: &mut usize) -> Option<HandParams> {
+        let r = self.restart?;
+        if *lost < self.cfg.lost.frames.max(1) && self.in_image(init) {
+            return None;
+        }
+        let p = r(w, span)?;
+        *lost = 0;
+        Some(p)
+    }
+
+    /// Counts a frame whose fitted keypoint term is above the threshold (see [`LostConfig`]).
+    fn count_lost(&self, terms: &Terms, win: &FitWindow<'_>, lost: &mut usize) {
+        if win.detections().is_some() && self.cfg.fit.objective.lambda_keypoints != 0.0 {
+            *lost = if terms.keypoints > self.cfg.lost.keypoint_loss { *lost + 1 } else { 0 };
+        }
+    }
+
     /// Whether any vertex of the hand at `p` projects inside the image.
     fn in_image(&self, p: &HandParams) -> bool {
         let cam = self.seq.camera;
@@ -543,11 +609,17 @@ impl Tracker<'_> {
             return Ok(out);
         }
         let (mut prev, mut prev2) = (prev, prev2);
+        let mut lost = 0;
         for (frame, &t1) in ends.iter().enumerate().skip(out.len()) {
             let t0 = t1 - cfg.window_us;
             let w = events.window(t0, t1);
             let t_init = std::time::Instant::now();
-            let (init, prediction, init_note) = self.start_of(&w, (t0, t1), &prev, &prev2);
+            let (mut init, prediction, mut init_note) = self.start_of(&w, (t0, t1), &prev, &prev2);
+            if let Some(p) = self.restart_if_lost(&w, (t0, t1), &init, &mut lost) {
+                (init, prev) = (p, p);
+                init_note = Some(init_note.map_or_else(|| "restarted".to_string(), |n| format!("restarted; {n}")));
+            }
+            let detections = if w.len() >= cfg.min_events { self.detect(&w, (t0, t1), &init) } else { None };
             let init_seconds = t_init.elapsed().as_secs_f64();
             let annotation = seq.frames.iter().find(|f| (f.t_us - t1).abs() <= 500).map(|f| f.id);
             let (params, fit, status) = if w.len() < cfg.min_events {
@@ -559,9 +631,10 @@ impl Tracker<'_> {
                 let mut fcfg = cfg.fit.clone();
                 fcfg.uncertainty = cfg.uncertainty;
                 fcfg.prior_centre = cfg.fit.prior_centre.resolve(prediction.is_some());
-                let win = FitWindow::new(model, &cam, w, (t0, t1), &prev, &fcfg.objective);
+                let win = FitWindow::new(model, &cam, w, (t0, t1), &prev, &fcfg.objective).with_detections(detections);
                 let hook = hook_for(&FrameStart { frame, win: &win, annotation, init: &init });
                 let r = fit_window_with(&win, &init, &fcfg, hook).map_err(|e| TrackError::Solver { frame, message: e.to_string() })?;
+                self.count_lost(&r.terms, &win, &mut lost);
                 (r.params, Some(r.clone()), r.termination.clone())
             };
             let status = match init_note {
@@ -607,6 +680,7 @@ impl Tracker<'_> {
             status: String,
         }
         let mut pending: std::collections::VecDeque<Pending<'_>> = std::collections::VecDeque::new();
+        let mut lost = 0;
         let mut finish = |p: Pending<'_>, out: &mut Vec<FrameResult>| {
             let result = self.score(hold_kp, p.at, (&p.init, &p.estimate), p.fitted, p.status);
             on_frame(&result, None, &p.win.p0, &p.init);
@@ -622,20 +696,25 @@ impl Tracker<'_> {
                 1 => held[1],
                 n => pending[n - 2].estimate,
             };
-            let (init, prediction, note) = self.start_of(&w, (t0, t1), &prev, &prev2);
+            let (mut init, prediction, mut note) = self.start_of(&w, (t0, t1), &prev, &prev2);
+            if let Some(p) = self.restart_if_lost(&w, (t0, t1), &init, &mut lost) {
+                init = p;
+                note = Some(note.map_or_else(|| "restarted".to_string(), |n| format!("restarted; {n}")));
+            }
             // A prediction splits the window's motion prior as the single-window fit's centre
             // between φ₀ and the start does.
             let towards = match cfg.fit.prior_centre.resolve(prediction.is_some()) {
                 PriorCentre::Start => Some((init, cfg.fit.prior_start_weight)),
                 _ => None,
             };
+            let detections = if w.len() >= cfg.min_events { self.detect(&w, (t0, t1), &init) } else { None };
             let init_seconds = t_init.elapsed().as_secs_f64();
             if !self.in_image(&init) {
                 return Err(TrackError::HandLeftImage { frame });
             }
             let annotation = seq.frames.iter().find(|f| (f.t_us - t1).abs() <= 500).map(|f| f.id);
             let at = Span { frame, t0, t1, events: w.len(), annotation, init_seconds };
-            let win = FitWindow::new(model, &cam, w, (t0, t1), &prev, &cfg.fit.objective);
+            let win = FitWindow::new(model, &cam, w, (t0, t1), &prev, &cfg.fit.objective).with_detections(detections);
             pending.push_back(Pending {
                 at,
                 init,
@@ -660,6 +739,9 @@ impl Tracker<'_> {
                 p.estimate = *e;
                 p.fitted.terms = Some(t);
                 if k + 1 == n {
+                    if let Some(t) = &p.fitted.terms {
+                        self.count_lost(t, &p.win, &mut lost);
+                    }
                     // The newest frame carries the joint fit's cost: one fit per frame.
                     (p.fitted.iterations, p.fitted.seconds) = (r.iterations, r.seconds);
                     let lag = format!("fixed lag {n}: {} iterations", r.iterations);

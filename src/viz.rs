@@ -59,6 +59,8 @@ pub mod paths {
     pub const CONTOUR: &str = "world/camera/contour";
     /// The contour term's edge map: the pixels of the window's latest events (cyan).
     pub const EDGE_MAP: &str = "world/camera/edge_map";
+    /// The keypoint network's detections at t1 (2-D points, radius σ).
+    pub const KEYPOINTS_DETECTED: &str = "world/camera/keypoints_detected";
     /// The iterate's mesh in 3-D.
     pub const MESH: &str = "world/hand/mesh";
     /// The iterate's keypoints in 3-D.
@@ -281,6 +283,20 @@ impl Recorder {
         Ok(())
     }
 
+    /// Logs the window's detected keypoints (each a circle of radius σ_j) and the keypoint
+    /// term's value at `iteration`.
+    pub fn log_detections(&self, ctx: &FrameContext<'_>, iteration: i64, loss: f64) -> Result<(), VizError> {
+        let Some(det) = ctx.win.detections() else { return Ok(()) };
+        self.set_time(ctx, iteration);
+        let px: Vec<[f32; 2]> = det.uv.iter().map(|k| k.map(|x| x as f32)).collect();
+        let radii: Vec<f32> = det.sigma.iter().map(|&s| s as f32).collect();
+        self.rec
+            .log(paths::KEYPOINTS_DETECTED, &rerun::Points2D::new(px).with_radii(radii).with_colors([rerun::Color::from_rgb(255, 200, 0)]))
+            .map_err(err)?;
+        self.rec.log(format!("{}/keypoints", paths::LOSS), &rerun::Scalars::single(loss)).map_err(err)?;
+        Ok(())
+    }
+
     /// Logs the window's events and the fit's start (iteration 0), and returns the hook for
     /// [`crate::solve::fit_window_with`] that logs each iterate as the solver makes it: its
     /// mesh, keypoints, IWEs, flow and per-term losses. The hook owns copies of what it logs;
@@ -289,12 +305,12 @@ impl Recorder {
         use crate::objective::total::{objective_with_gradient_in, ObjectiveScratch};
         let w = ctx.win;
         let (model, camera, events, objective) = (w.model.clone(), w.camera, w.events().to_stream(), ctx.objective.clone());
-        let (t0, t1, p0, gt, frame) = (w.t0, w.t1, w.p0, ctx.gt.copied(), ctx.frame);
+        let (t0, t1, p0, gt, frame, det) = (w.t0, w.t1, w.p0, ctx.gt.copied(), ctx.frame, w.detections().copied());
         let rec = self.clone();
         let mut sc = ObjectiveScratch::with_dense_flow();
         let mut log = move |it: i64, p: &HandParams| -> Result<(), VizError> {
             // The events are already capped: the window holds them as they are.
-            let win = FitWindow::new(&model, &camera, events.as_window(), (t0, t1), &p0, &objective);
+            let win = FitWindow::new(&model, &camera, events.as_window(), (t0, t1), &p0, &objective).with_detections(det);
             let ctx = FrameContext { win: &win, gt: gt.as_ref(), objective: &objective, frame };
             if it == 0 {
                 rec.log_events(&ctx)?;
@@ -304,6 +320,9 @@ impl Recorder {
             rec.log_iterate(&ctx, it, p, &terms, &corr, sc.images())?;
             if objective.lambda_contour != 0.0 {
                 rec.log_contour(&ctx, it, p, sc.contour_pairs(), terms.contour)?;
+            }
+            if objective.lambda_keypoints != 0.0 {
+                rec.log_detections(&ctx, it, terms.keypoints)?;
             }
             Ok(())
         };

@@ -1,6 +1,7 @@
 //! [`FitWindow`]: one window of a fit as every stage sees it — the hand model, the camera, the
 //! window's events (capped once, here), its span [t0, t1) and φ₀, the parameters at t0 that the
-//! fit holds. The objective, the solvers' problem, the Rerun log and the commands all take it.
+//! fit holds, and the keypoints a detector found at t1 when one ran. The objective, the
+//! solvers' problem, the Rerun log and the commands all take it.
 
 use std::sync::OnceLock;
 
@@ -9,6 +10,7 @@ use hand_model::{HandModel, HandParams};
 use crate::camera::Camera;
 use crate::events::{filters, EventStream, Window};
 use crate::objective::contour::{ContourConfig, EdgeMap};
+use crate::objective::keypoints::Detections;
 use crate::objective::total::ObjectiveConfig;
 
 /// The events of a [`FitWindow`]: the caller's, or the seeded subsample of them.
@@ -34,6 +36,8 @@ pub struct FitWindow<'a> {
     events: Events<'a>,
     /// The latest events' edge map, made on first use ([`FitWindow::edge_map`]).
     edge_map: OnceLock<EdgeMap>,
+    /// The keypoints a detector found at t1 ([`FitWindow::with_detections`]).
+    detections: Option<Detections>,
 }
 
 impl<'a> FitWindow<'a> {
@@ -53,13 +57,13 @@ impl<'a> FitWindow<'a> {
         } else {
             Events::All(events)
         };
-        Self { model, camera: *camera, t0, t1, p0: *p0, events, edge_map: OnceLock::new() }
+        Self { model, camera: *camera, t0, t1, p0: *p0, events, edge_map: OnceLock::new(), detections: None }
     }
 
     /// The window `(t0, t1)` of `events` from φ₀ = `p0` with all its events (for what does not
     /// cap them: the learned initialiser).
     pub fn uncapped(model: &'a HandModel, camera: &Camera, events: Window<'a>, (t0, t1): (i64, i64), p0: &HandParams) -> Self {
-        Self { model, camera: *camera, t0, t1, p0: *p0, events: Events::All(events), edge_map: OnceLock::new() }
+        Self { model, camera: *camera, t0, t1, p0: *p0, events: Events::All(events), edge_map: OnceLock::new(), detections: None }
     }
 
     /// The events the objective sees (after the cap).
@@ -82,6 +86,18 @@ impl<'a> FitWindow<'a> {
     /// (with that call's `cfg`; a window is fitted under one objective).
     pub fn edge_map(&self, cfg: &ContourConfig) -> &EdgeMap {
         self.edge_map.get_or_init(|| EdgeMap::of_window(&self.events(), (self.t0, self.t1), cfg))
+    }
+
+    /// The same window carrying a detector's keypoints at t1, for the keypoint term
+    /// ([`crate::objective::keypoints`]).
+    pub fn with_detections(mut self, det: Option<Detections>) -> Self {
+        self.detections = det;
+        self
+    }
+
+    /// The detected keypoints at t1, if any.
+    pub fn detections(&self) -> Option<&Detections> {
+        self.detections.as_ref()
     }
 
     /// Whether the window has no events.

@@ -336,3 +336,41 @@ fn fixed_lag_tracking_from_predictions_beats_single_windows_and_no_events() {
     assert!(lag < 0.85 * alone && lag < 0.85 * no_events, "lag 3: {lag:.2} mm; alone {alone:.2}; without events {no_events:.2}");
     std::fs::remove_dir_all(&root).ok();
 }
+
+/// A folder with 3-D joints and no MANO annotation (nor predictions) is tracked from the
+/// automatic start, and scored on the joints; `--keypoints` adds the keypoint term; a lost-track
+/// threshold of 0 restarts every frame from a fresh lift, and the frames say so.
+#[cfg(feature = "flownet")]
+#[test]
+fn a_folder_without_a_start_pose_is_tracked_from_the_keypoint_network() {
+    let root = std::env::temp_dir().join(format!("evhandfit-cli-auto-{}", std::process::id()));
+    let d = root.join("seq");
+    let ds = d.to_str().unwrap();
+    let (ok, _, err) = run(&["simulate", "--gesture", "wave", "--seconds", "0.6", "--seed", "5", "--out", ds]);
+    assert!(ok, "{err}");
+    // Only `3d_joints` left: no MANO parameters anywhere.
+    let annot = d.join("annot.json");
+    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&annot).unwrap()).unwrap();
+    v.as_object_mut().unwrap().remove("manos");
+    std::fs::write(&annot, serde_json::to_string(&v).unwrap()).unwrap();
+    let out = root.join("out");
+    let args = ["track", "--sequence", ds, "--out", out.to_str().unwrap(), "--json", "--fast", "--force"];
+    let (ok, stdout, err) = run(&args);
+    assert!(ok, "{err}");
+    let s: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let mpjpe = s[0][1]["mpjpe_mm"].as_f64().unwrap();
+    assert!(mpjpe.is_finite() && s[0][1]["frames"].as_u64().unwrap() >= 5, "{stdout}");
+    // Without the network there is no start.
+    let (ok, _, err) = run(&[&args[..], &["--keynet-weights", "/nonexistent/keynet.safetensors"]].concat());
+    assert!(!ok && err.contains("/nonexistent"), "{err}");
+    // Every frame lost: each restarts.
+    let cfg = root.join("lost.toml");
+    std::fs::write(&cfg, "[lost]\nkeypoint_loss = 0.0\nframes = 1\n").unwrap();
+    let (ok, _, err) = run(&[&args[..], &["--keypoints", "--config", cfg.to_str().unwrap()]].concat());
+    assert!(ok, "{err}");
+    let frames: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("seq.json")).unwrap()).unwrap();
+    let statuses: Vec<&str> = frames["frames"].as_array().unwrap().iter().map(|f| f["status"].as_str().unwrap()).collect();
+    assert!(statuses.iter().skip(1).all(|s| s.contains("restarted")), "{statuses:?}");
+    assert!(frames["frames"].as_array().unwrap().iter().all(|f| f["terms"]["keypoints"].as_f64().unwrap() > 0.0));
+    std::fs::remove_dir_all(&root).ok();
+}

@@ -44,6 +44,13 @@ fn a_fit_log_decodes_with_the_documented_entities_and_timelines() {
         let terms = objective_with_gradient_in(&mut scratch, &win, &r.params, &with_contour).0;
         assert!(!scratch.contour_pairs().contour.is_empty());
         rec.log_contour(&ctx, r.iterations as i64, &r.params, scratch.contour_pairs(), terms.contour).unwrap();
+        // The keypoint network's detections (here the truth's, as a perfect detector gives them).
+        let det = evhandfit::objective::keypoints::exact_detections(&model, &sc.camera, &gt, 2.0);
+        let with_det = FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg.objective).with_detections(Some(det));
+        let terms = objective_with_gradient_in(&mut scratch, &with_det, &r.params, &cfg.objective).0;
+        assert!(terms.keypoints > 0.0);
+        let ctx = FrameContext { win: &with_det, gt: Some(&gt), objective: &cfg.objective, frame: 1 };
+        rec.log_detections(&ctx, r.iterations as i64, terms.keypoints).unwrap();
         rec.flush().unwrap();
     }
     let bytes = std::fs::read(&path).unwrap();
@@ -62,6 +69,7 @@ fn a_fit_log_decodes_with_the_documented_entities_and_timelines() {
         paths::CORRESPONDENCES,
         paths::CONTOUR,
         paths::EDGE_MAP,
+        paths::KEYPOINTS_DETECTED,
         paths::IWE_FW,
         paths::IWE_BW,
         paths::FLOW,
@@ -70,6 +78,7 @@ fn a_fit_log_decodes_with_the_documented_entities_and_timelines() {
         "loss/edge",
         "loss/smooth",
         "loss/contour",
+        "loss/keypoints",
         paths::MPJPE,
     ] {
         assert!(entities.contains(e), "missing entity {e}; found {entities:?}");

@@ -101,6 +101,19 @@ pub struct SolveArgs {
     /// shipped `data/flownet.safetensors`.
     #[arg(long)]
     pub flownet_weights: Option<PathBuf>,
+    /// The keypoint network's 2-D keypoints as absolute evidence in every window (`track`):
+    /// the shipped `data/keynet.safetensors`, or the weights given.
+    #[arg(long)]
+    pub keypoints: bool,
+    /// Keypoint network weights for `--keypoints` (safetensors, its .json beside it).
+    #[arg(long)]
+    pub keynet_weights: Option<PathBuf>,
+    /// λ_kp, the keypoint term's weight with `--keypoints` (default 1).
+    #[arg(long)]
+    pub lambda_keypoints: Option<f64>,
+    /// λ_pose, the pull of the articulation and shape towards the mean hand (default 0).
+    #[arg(long)]
+    pub lambda_pose: Option<f64>,
     /// Per-frame uncertainty (keypoint standard deviations, mm).
     #[arg(long)]
     pub uncertainty: bool,
@@ -141,6 +154,8 @@ impl SolveArgs {
             (self.lambda_edge, &mut o.lambda_edge),
             (self.lambda_smooth, &mut o.lambda_smooth),
             (self.lambda_contour, &mut o.lambda_contour),
+            (self.lambda_keypoints, &mut o.lambda_keypoints),
+            (self.lambda_pose, &mut o.lambda_pose),
         ] {
             if let Some(v) = v {
                 if !v.is_finite() || v < 0.0 {
@@ -245,6 +260,61 @@ pub fn load_flownet(weights: Option<&Path>) -> Result<evhandfit::flownet::infer:
     use evhandfit::flownet::infer::{FlowNet, SHIPPED_WEIGHTS};
     let path = weights.map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(SHIPPED_WEIGHTS));
     FlowNet::load(&path).with_context(|| format!("loading the FlowNet from {}", path.display()))
+}
+
+/// The keypoint network's tools for `track`: the detector of `--keypoints` (the network in the
+/// crop around the pose expected at the window's end) and the restart of a lost track (the
+/// automatic start on the window, [`evhandfit::start::auto_start`]: the network in the crop
+/// around the window's events, lifted to 3-D, detected again around that hand and lifted again).
+#[cfg(feature = "flownet")]
+pub fn keypoint_tools<'a>(
+    weights: Option<&Path>,
+    model: &'a hand_model::HandModel,
+    cam: &'a evhandfit::camera::Camera,
+    lift: evhandfit::start::LiftConfig,
+) -> Result<(Box<evhandfit::track::Detector<'a>>, Box<evhandfit::track::Restart<'a>>)> {
+    use evhandfit::flownet::keynet::{KeypointNet, SHIPPED_KEYNET};
+    use evhandfit::flownet::keypoints::crop_around_events;
+    let path = weights.map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(SHIPPED_KEYNET));
+    let net = std::rc::Rc::new(KeypointNet::load(&path).with_context(|| format!("loading the keypoint network from {}", path.display()))?);
+    let n = net.clone();
+    let detector = Box::new(move |w: &evhandfit::events::Window<'_>, span, p: &hand_model::HandParams| {
+        n.detect_around(model, cam, w, span, p).map_err(|e| e.to_string())
+    });
+    let restart = Box::new(move |w: &evhandfit::events::Window<'_>, span: (i64, i64)| {
+        let crop = crop_around_events(w, cam, net.info.size, net.info.margin)?;
+        let (det, _) = net.detect(w, span, &crop).ok()?;
+        let redetect = |p: &hand_model::HandParams| net.detect_around(model, cam, w, span, p).ok();
+        evhandfit::start::auto_start(model, cam, (*w, span), &det, &redetect, &lift).map(|l| l.params)
+    });
+    Ok((detector, restart))
+}
+
+/// Without the `flownet` feature there is no keypoint network.
+#[cfg(not(feature = "flownet"))]
+pub fn keypoint_tools<'a>(
+    _weights: Option<&Path>,
+    _model: &'a hand_model::HandModel,
+    _cam: &'a evhandfit::camera::Camera,
+    _lift: evhandfit::start::LiftConfig,
+) -> Result<(Box<evhandfit::track::Detector<'a>>, Box<evhandfit::track::Restart<'a>>)> {
+    bail!("--keypoints and the automatic start need a build with the `flownet` feature")
+}
+
+/// The automatic start: the restart of [`keypoint_tools`] on the first window that ends at an
+/// annotated frame (for the scores; the first window of events where none is). Returns the
+/// pose and the window's end.
+pub fn auto_start(
+    restart: &evhandfit::track::Restart<'_>,
+    seq: &evhandfit::dataset::Sequence,
+    events: &evhandfit::events::EventStream,
+    cfg: &TrackConfig,
+) -> Result<(hand_model::HandParams, i64)> {
+    let first = events.t.first().copied().context("no events")?;
+    let t1 = seq.frames.iter().map(|f| f.t_us).filter(|&t| t >= first + cfg.window_us).min().unwrap_or(first + cfg.window_us);
+    let span = (t1 - cfg.window_us, t1);
+    let p = restart(&events.window(span.0, span.1), span).context("the keypoint network found no hand in the first window")?;
+    Ok((p, t1))
 }
 
 /// The learned initialiser of `--init flownet`: the FlowNet's prediction on the window, then

@@ -90,7 +90,7 @@ pub fn run(c: FlownetCommand) -> Result<()> {
     }
 }
 
-fn bar(len: u64, what: &str) -> ProgressBar {
+pub(super) fn bar(len: u64, what: &str) -> ProgressBar {
     let b = ProgressBar::new(len);
     b.set_style(
         ProgressStyle::with_template(&format!("{{prefix:>10}} {{bar:30}} {{pos}}/{{len}} {what} {{msg}} [{{elapsed}}<{{eta}}]"))

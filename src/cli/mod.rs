@@ -7,6 +7,8 @@ mod fit;
 #[cfg(feature = "flownet")]
 mod flownet;
 mod inspect;
+#[cfg(feature = "flownet")]
+mod keynet;
 mod logging;
 mod merge;
 mod model;
@@ -56,6 +58,10 @@ enum Command {
     #[cfg(feature = "flownet")]
     #[command(subcommand)]
     Flownet(flownet::FlownetCommand),
+    /// The keypoint network: train on randomised simulated windows, evaluate on a held-out set.
+    #[cfg(feature = "flownet")]
+    #[command(subcommand)]
+    Keynet(keynet::KeynetCommand),
 }
 
 pub fn main() -> std::process::ExitCode {
@@ -73,6 +79,8 @@ pub fn main() -> std::process::ExitCode {
         Command::Study(c) => study::run(c),
         #[cfg(feature = "flownet")]
         Command::Flownet(c) => flownet::run(c),
+        #[cfg(feature = "flownet")]
+        Command::Keynet(c) => keynet::run(c),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -41,6 +41,16 @@ pub struct TrackArgs {
     /// Print the summaries as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Start from the keypoint network's estimate of the first window (its keypoints lifted to
+    /// 3-D) even where the folder has a MANO annotation or predictions; without either this is
+    /// the start anyway.
+    #[arg(long)]
+    pub auto_start: bool,
+    /// The keypoint term on the annotation's own keypoints, projected, with Gaussian noise of
+    /// this σ (px) and that σ: what the term gives with a detector of known accuracy (needs
+    /// 3-D annotations at the window ends; replaces `--keypoints`' network).
+    #[arg(long)]
+    pub oracle_keypoints: Option<f64>,
     #[command(flatten)]
     pub model: super::model::ModelArgs,
     #[command(flatten)]
@@ -194,12 +204,34 @@ fn run_one(dir: &Path, a: &TrackArgs, cfg: &TrackConfig, logger: Option<&Logger>
         InitKind::FlowNet => Some(super::common::learned_init(a.solve.flownet_weights.as_deref(), &model, &seq.camera, cfg)?),
         _ => None,
     };
-    // Start: the first annotated frame with MANO parameters, else the first prediction.
-    let (start, start_us) = match seq.frames.iter().find(|f| f.params.is_some()) {
-        Some(f) => (f.params.unwrap_or_else(HandParams::zeros), f.t_us),
-        None => {
-            preds.iter().find_map(|p| Some((p.params, pred_time(p)?))).context("no start pose: no MANO annotation and no prediction")?
-        }
+    let no_start = seq.frames.iter().all(|f| f.params.is_none()) && preds.is_empty();
+    let tools = if a.solve.keypoints || a.solve.keynet_weights.is_some() || a.auto_start || no_start {
+        Some(super::common::keypoint_tools(a.solve.keynet_weights.as_deref(), &model, &seq.camera, cfg.lift)?)
+    } else {
+        None
+    };
+    // The detector only with --keypoints (an automatic start alone does not add the term).
+    let keypoints_on = a.solve.keypoints || a.solve.keynet_weights.is_some();
+    let (mut detector, restart) = match &tools {
+        Some((d, r)) => (keypoints_on.then_some(&**d), Some(&**r)),
+        None => (None, None),
+    };
+    let oracle = a.oracle_keypoints.map(|sigma| oracle_detector(&model, &seq, sigma));
+    if let Some(o) = &oracle {
+        detector = Some(&**o);
+    }
+    // Start: the first annotated frame with MANO parameters, else the first prediction, else
+    // (or with --auto-start) the keypoint network's estimate of the first window.
+    let given = match seq.frames.iter().find(|f| f.params.is_some()) {
+        Some(f) => Some((f.params.unwrap_or_else(HandParams::zeros), f.t_us)),
+        None => preds.iter().find_map(|p| Some((p.params, pred_time(p)?))),
+    };
+    let (start, start_us) = match given.filter(|_| !a.auto_start) {
+        Some(s) => s,
+        None => match restart {
+            Some(r) => super::common::auto_start(r, &seq, &events, cfg)?,
+            None => bail!("no start pose: no MANO annotation and no prediction"),
+        },
     };
     // Resume.
     let done: Vec<FrameResult> = if partial.exists() && !a.force {
@@ -236,7 +268,8 @@ fn run_one(dir: &Path, a: &TrackArgs, cfg: &TrackConfig, logger: Option<&Logger>
         let entry = FrameLog { win: s.win, gt: gt.as_ref(), objective: &cfg.fit.objective, frame: s.frame as i64, init: s.init };
         lg.begin_frame(&entry).map_err(|e| log_err.get_or_insert(e)).ok().flatten()
     };
-    let tracker = Tracker { model: &model, seq: &seq, events: &events, cfg, external: &external, learned: learned.as_deref() };
+    let tracker =
+        Tracker { model: &model, seq: &seq, events: &events, cfg, external: &external, learned: learned.as_deref(), detector, restart };
     let frames = tracker.run((&start, start_us), &done, &mut hook_for, &mut |f, _fit, _p0, _init| {
         if let Err(e) = serde_json::to_string(f)
             .map_err(anyhow::Error::from)
@@ -355,4 +388,23 @@ pub fn run(a: &TrackArgs) -> Result<()> {
         bail!("{failed} sequence(s) failed");
     }
     Ok(())
+}
+
+/// The detector of `--oracle-keypoints`: the annotation's keypoints at the window's end,
+/// projected, each moved by Gaussian noise of σ `sigma` px (seeded by the annotation id).
+fn oracle_detector<'a>(model: &'a hand_model::HandModel, seq: &'a Sequence, sigma: f64) -> Box<evhandfit::track::Detector<'a>> {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+    Box::new(move |_w, (_, t1), _p| {
+        let f = seq.frames.iter().find(|f| (f.t_us - t1).abs() <= 500).ok_or("no annotation at the window's end")?;
+        let kp = gt_keypoints(model, seq, f.id).ok_or("no 3-D keypoints at the window's end")?;
+        let native = hand_model::keypoints::openpose_to_native(&kp);
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(f.id as u64);
+        let noise = Normal::new(0.0, sigma.max(1e-9)).map_err(|e| e.to_string())?;
+        let uv = native.map(|k| {
+            let q = seq.camera.pinhole_project(&k);
+            [q[0] + noise.sample(&mut rng), q[1] + noise.sample(&mut rng)]
+        });
+        Ok(evhandfit::objective::keypoints::Detections { uv, sigma: [sigma; 21] })
+    })
 }

@@ -6,12 +6,18 @@
 //! - [`data`]: the crop, the network's input and target, simulated training sets;
 //! - [`net`], [`train`], [`infer`]: the network in burn (CPU "flex" backend), its training and
 //!   inference (feature `flownet`);
-//! - [`init`]: flow → pose by Levenberg–Marquardt on the mesh flow (no network needed).
+//! - [`init`]: flow → pose by Levenberg–Marquardt on the mesh flow (no network needed);
+//! - [`keypoints`], [`keynet`]: the keypoint network (the same U-Net with 21 keypoint heatmaps
+//!   and the hand's mask out), its randomised simulated training sets, its training and
+//!   inference.
 
 pub mod data;
 #[cfg(feature = "flownet")]
 pub mod infer;
 pub mod init;
+#[cfg(feature = "flownet")]
+pub mod keynet;
+pub mod keypoints;
 #[cfg(feature = "flownet")]
 pub mod net;
 #[cfg(feature = "flownet")]

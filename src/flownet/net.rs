@@ -44,6 +44,12 @@ impl UNet {
     /// initialisers draw from its global generator: seed it first (`Device::seed`) for a
     /// reproducible start.
     pub fn new(bins: usize, c: usize, device: &Device) -> Self {
+        Self::with_outputs(bins, c, 2, device)
+    }
+
+    /// The same U-Net with `outputs` channels out (the keypoint network's heads,
+    /// [`super::keynet`]).
+    pub fn with_outputs(bins: usize, c: usize, outputs: usize, device: &Device) -> Self {
         Self {
             e1a: conv3(bins, c, 1, device),
             e1b: conv3(c, c, 1, device),
@@ -55,11 +61,11 @@ impl UNet {
             f2: conv3(4 * c, 2 * c, 1, device),
             u1: up(2 * c, c, device),
             f1: conv3(2 * c, c, 1, device),
-            out: Conv2dConfig::new([c, 2], [1, 1]).init(device),
+            out: Conv2dConfig::new([c, outputs], [1, 1]).init(device),
         }
     }
 
-    /// [batch, bins, N, N] → [batch, 2, N, N] (N divisible by 4).
+    /// [batch, bins, N, N] → [batch, outputs, N, N] (N divisible by 4).
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let s1 = relu(self.e1b.forward(relu(self.e1a.forward(x))));
         let s2 = relu(self.e2.forward(relu(self.d1.forward(s1.clone()))));

@@ -94,8 +94,13 @@ pub struct Trainer {
 }
 
 impl Trainer {
-    /// A fresh network seeded with `cfg.seed`.
+    /// A fresh FlowNet seeded with `cfg.seed`.
     pub fn new(cfg: TrainConfig) -> Self {
+        Self::with_outputs(cfg, 2)
+    }
+
+    /// A fresh U-Net of `outputs` channels out seeded with `cfg.seed` (the keypoint network).
+    pub fn with_outputs(cfg: TrainConfig, outputs: usize) -> Self {
         // burn's initialisers draw from one process-wide generator: seeding and drawing are one
         // critical section, so that networks made on other threads cannot interleave.
         static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
@@ -103,7 +108,7 @@ impl Trainer {
         let model = {
             let _guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
             device.seed(cfg.seed);
-            let m = UNet::new(BINS, cfg.width, &device);
+            let m = UNet::with_outputs(BINS, cfg.width, outputs, &device);
             // Parameters are initialised lazily, at first use: one forward pass draws them all
             // now, in the network's order.
             let _ = m.forward(Tensor::zeros([1, BINS, 4, 4], &device));
@@ -114,7 +119,12 @@ impl Trainer {
 
     /// Continues from saved weights at step `step`.
     pub fn resume(cfg: TrainConfig, weights: &[u8], step: usize) -> Result<Self, FlowNetError> {
-        let mut t = Self::new(cfg);
+        Self::resume_with_outputs(cfg, 2, weights, step)
+    }
+
+    /// [`Trainer::resume`] for a U-Net of `outputs` channels out.
+    pub fn resume_with_outputs(cfg: TrainConfig, outputs: usize, weights: &[u8], step: usize) -> Result<Self, FlowNetError> {
+        let mut t = Self::with_outputs(cfg, outputs);
         load_into(&mut t.model, weights)?;
         t.step = step;
         Ok(t)
@@ -135,12 +145,23 @@ impl Trainer {
         let idx = self.batch_indices(train.len(), self.step);
         let batch: Vec<&Sample> = idx.iter().map(|&i| &train[i]).collect();
         let (x, y, m) = batch_tensors(&batch, self.cfg.size, &self.device)?;
-        let l = loss(self.model.forward(x), y, m, self.cfg.off_weight);
+        let off_weight = self.cfg.off_weight;
+        Ok(self.step_on(x, |pred| loss(pred, y, m, off_weight)))
+    }
+
+    /// The device the network lives on (for the input tensors of [`Trainer::step_on`]).
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// One optimiser step on the batch `x` with the loss `loss(prediction)`; returns its value.
+    pub fn step_on(&mut self, x: Tensor<4>, loss: impl FnOnce(Tensor<4>) -> Tensor<1>) -> f64 {
+        let l = loss(self.model.forward(x));
         let value = l.clone().into_scalar::<f32>() as f64;
         let grads = GradientsParams::from_grads(l.backward(), &self.model);
         self.model = self.optim.step(self.cfg.lr, self.model.clone(), grads);
         self.step += 1;
-        Ok(value)
+        value
     }
 
     /// The mean loss over `set` (batches of 8, no update).

@@ -1,6 +1,6 @@
 //! The Pose-to-IWE objectives (REFERENCE.md §5–8) with gradients w.r.t. both frames'
 //! parameters: contrast maximisation ([`cm`]), the hand-edge terms ([`edge`]), the occluding contour
-//! against the latest events ([`contour`]), smoothness
+//! against the latest events ([`contour`]), the detected keypoints ([`keypoints`]), smoothness
 //! ([`smooth`]) and their weighted total with the paper's and the reference code's presets
 //! ([`total`]).
 
@@ -9,6 +9,7 @@ use hand_model::NUM_PARAMS;
 pub mod cm;
 pub mod contour;
 pub mod edge;
+pub mod keypoints;
 pub mod smooth;
 pub mod total;
 

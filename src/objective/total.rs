@@ -1,5 +1,5 @@
 //! The weighted Pose-to-IWE objective of one window (REFERENCE.md §8):
-//! L = λ_CM·L_CM + λ_edge·L_edge + λ_smooth·L_smooth + λ_contour·L_contour, each term reported
+//! L = λ_CM·L_CM + λ_edge·L_edge + λ_smooth·L_smooth + λ_contour·L_contour + λ_kp·L_kp, each term reported
 //! separately, any term switched off by a zero weight, with ∂L/∂φ₀ and ∂L/∂φ₁.
 //!
 //! Presets: `paper` (λ_CM 3 on −Var, λ_edge 0.2, λ_smooth 0.1, IWE-to-vertex with squared
@@ -7,7 +7,7 @@
 //! 0.05, 0.2, unsquared edge distances, the code's smoothness). The window's events are capped
 //! at `event_cap` when its [`FitWindow`] is made.
 
-use hand_model::{HandOutput, HandParams, NUM_PARAMS};
+use hand_model::{HandJacobian, HandOutput, HandParams, NUM_PARAMS};
 
 use super::cm::{cm_in, CmScratch, CmValue, Voting};
 use super::contour::{contour_loss_from, contour_pairs, contour_rows, ContourConfig, ContourPairs};
@@ -15,6 +15,7 @@ use super::edge::{
     correspondences, correspondences_sparse, edge_loss_from, edge_loss_with_gradient, edge_residuals, Correspondence, DepthAt, EdgeConfig,
     EdgeForm, VertexDepth,
 };
+use super::keypoints::{keypoint_loss_from, keypoint_rows, KeypointConfig};
 use super::smooth::{smooth_residuals, smooth_with_gradient, GroupScale, SmoothForm};
 use crate::flow::baselines::BaselineFlow;
 use crate::flow::mesh::{MeshFlow, MeshFlowConfig, SIDES};
@@ -37,6 +38,16 @@ pub struct ObjectiveConfig {
     /// λ_contour: the occluding contour against the latest events ([`super::contour`]; 0 in
     /// every preset).
     pub lambda_contour: f64,
+    /// λ_kp: the detected keypoints' reprojection error ([`super::keypoints`]; read only for a
+    /// window that carries detections, [`FitWindow::with_detections`]).
+    pub lambda_keypoints: f64,
+    /// Keypoint term settings.
+    pub keypoints: KeypointConfig,
+    /// λ_pose: a pull of φ₁'s articulation and shape towards the mean hand, L_pose = Σ w_i φ₁,i²
+    /// with the quadratic prior's weights on those two groups (1/45 per articulation angle, 0.02
+    /// per β). With the keypoint term it resolves what 2-D keypoints leave free (a finger's bend
+    /// towards or away from the camera), which a prior towards the previous frame passes on.
+    pub lambda_pose: f64,
     /// Focus measure of the CM term.
     pub focus: Focus,
     /// Edge term settings.
@@ -87,6 +98,9 @@ impl ObjectiveConfig {
             lambda_edge: 0.2,
             lambda_smooth: 0.1,
             lambda_contour: 0.0,
+            lambda_keypoints: 1.0,
+            keypoints: KeypointConfig::default(),
+            lambda_pose: 0.0,
             focus: Focus::Variance,
             edge: EdgeConfig::default(),
             contour: ContourConfig::default(),
@@ -155,6 +169,9 @@ impl ObjectiveConfig {
     }
 }
 
+/// The groups L_pose weighs (translation, global rotation, articulation, shape).
+const POSE_PRIOR_SCALE: GroupScale = [0.0, 0.0, 1.0, 1.0];
+
 /// Each term's value (unweighted) and the weighted total.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Terms {
@@ -176,7 +193,13 @@ pub struct Terms {
     /// Contour vertices plus data→model pairs.
     #[serde(default)]
     pub contour_pairs: usize,
-    /// λ_CM L_CM + λ_edge L_edge + λ_smooth L_smooth + λ_contour L_contour.
+    /// L_kp (Cauchy on σ-normalised squared reprojection errors; 0 without detections).
+    #[serde(default)]
+    pub keypoints: f64,
+    /// L_pose.
+    #[serde(default)]
+    pub pose: f64,
+    /// λ_CM L_CM + λ_edge L_edge + λ_smooth L_smooth + λ_contour L_contour + λ_kp L_kp.
     pub total: f64,
 }
 
@@ -217,6 +240,9 @@ pub struct ObjectiveScratch {
     contour: ContourPairs,
     /// φ₁'s forward pass for the contour term.
     contour_out: HandOutput,
+    /// φ₁'s forward pass and Jacobian for the keypoint term.
+    keypoint_out: HandOutput,
+    keypoint_jac: HandJacobian,
     /// … and its raster.
     contour_raster: Raster,
 }
@@ -242,6 +268,8 @@ impl Default for ObjectiveScratch {
             prior_centre: None,
             contour: ContourPairs::default(),
             contour_out: HandOutput::default(),
+            keypoint_out: HandOutput::default(),
+            keypoint_jac: HandJacobian::default(),
             contour_raster: Raster::default(),
         }
     }
@@ -319,9 +347,9 @@ impl ObjectiveScratch {
 }
 
 /// The Gauss–Newton Hessian w.r.t. φ₁ of λ_edge L_edge + λ_smooth L_smooth + λ_contour
-/// L_contour at φ₁ with frozen correspondences: 2 λ_edge J_eᵀJ_e + 2 λ_smooth σ′ diag(w) +
-/// 2 λ_contour Σ rowᵀrow, row-major 61×61 (see [`edge_residuals`], [`smooth_residuals`],
-/// [`contour_rows`]); `centre` is the smoothness term's reference (φ₀, or the centre of
+/// L_contour + λ_kp L_kp at φ₁ with frozen correspondences: 2 λ_edge J_eᵀJ_e + 2 λ_smooth σ′
+/// diag(w) + 2 λ Σ rowᵀrow for the contour and keypoint terms, row-major 61×61 (see
+/// [`edge_residuals`], [`smooth_residuals`], [`contour_rows`], [`keypoint_rows`]); `centre` is the smoothness term's reference (φ₀, or the centre of
 /// [`ObjectiveScratch::centre_prior_on`]).
 pub fn gauss_newton_1(
     win: &FitWindow<'_>,
@@ -348,8 +376,12 @@ pub fn gauss_newton_1(
     };
     let with_edge = cfg.lambda_edge != 0.0 && !corr.is_empty();
     let with_contour = cfg.lambda_contour != 0.0 && !contour.is_empty();
-    if with_edge || with_contour {
+    let detections = win.detections().filter(|_| cfg.lambda_keypoints != 0.0);
+    if with_edge || with_contour || detections.is_some() {
         let (out, jac) = model.forward_with_jacobian(p1);
+        if let Some(det) = detections {
+            add_rows(&keypoint_rows(cam, (&out, &jac), det, &cfg.keypoints), cfg.lambda_keypoints);
+        }
         if with_edge {
             add_rows(&edge_residuals(cam, &out.vertices, &jac, corr, cfg.edge.form).1, cfg.lambda_edge);
         }
@@ -361,6 +393,12 @@ pub fn gauss_newton_1(
         let (_, jd, outer) = smooth_residuals(centre, p1, cfg.smooth, &cfg.smooth_scale);
         for a in 0..n {
             h[a * n + a] += 2.0 * cfg.lambda_smooth * outer * jd[a] * jd[a];
+        }
+    }
+    if cfg.lambda_pose != 0.0 {
+        let (_, jd, _) = smooth_residuals(&HandParams::zeros(), p1, SmoothForm::Quadratic, &POSE_PRIOR_SCALE);
+        for a in 0..n {
+            h[a * n + a] += 2.0 * cfg.lambda_pose * jd[a] * jd[a];
         }
     }
     h
@@ -534,6 +572,19 @@ pub fn objective_with_gradient_in(
         add(&mut g1, &t.d_phi1, cfg.lambda_contour);
         (contour, n_contour) = (t.loss, sc.contour.len());
     }
+    let mut keypoints = 0.0;
+    if let Some(det) = win.detections().filter(|_| cfg.lambda_keypoints != 0.0) {
+        model.forward_with_jacobian_into(p1, &mut sc.keypoint_out, &mut sc.keypoint_jac);
+        let t = keypoint_loss_from(cam, (&sc.keypoint_out, &sc.keypoint_jac), det, &cfg.keypoints);
+        add(&mut g1, &t.d_phi1, cfg.lambda_keypoints);
+        keypoints = t.loss;
+    }
+    let mut pose = 0.0;
+    if cfg.lambda_pose != 0.0 {
+        let t = smooth_with_gradient(&HandParams::zeros(), p1, SmoothForm::Quadratic, &POSE_PRIOR_SCALE);
+        add(&mut g1, &t.d_phi1, cfg.lambda_pose);
+        pose = t.loss;
+    }
     let mut smooth = 0.0;
     if cfg.lambda_smooth != 0.0 {
         let t = smooth_with_gradient(sc.prior_centre.as_ref().unwrap_or(p0), p1, cfg.smooth, &cfg.smooth_scale);
@@ -546,7 +597,12 @@ pub fn objective_with_gradient_in(
     if !sc.phi0_gradient {
         g0 = [0.0; NUM_PARAMS];
     }
-    let total = cfg.lambda_cm * cm.loss + cfg.lambda_edge * edge + cfg.lambda_smooth * smooth + cfg.lambda_contour * contour;
+    let total = cfg.lambda_cm * cm.loss
+        + cfg.lambda_edge * edge
+        + cfg.lambda_smooth * smooth
+        + cfg.lambda_contour * contour
+        + cfg.lambda_keypoints * keypoints
+        + cfg.lambda_pose * pose;
     let terms = Terms {
         cm: cm.loss,
         focus_fw: cm.focus_fw,
@@ -556,6 +612,8 @@ pub fn objective_with_gradient_in(
         smooth,
         contour,
         contour_pairs: n_contour,
+        keypoints,
+        pose,
         total,
     };
     (terms, g0, g1)

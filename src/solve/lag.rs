@@ -352,8 +352,8 @@ mod tests {
 
     /// The joint cost's gradient against central differences along 8 pseudo-random directions
     /// (`hand_model::testing::worst_relative_error`), at a point off the truth:
-    /// - with the windows' smoothness terms (window 2's split towards a prediction) and the
-    ///   motion model (smooth functions, each window's ∂L/∂φ₀ carried to the frame before it):
+    /// - with the windows' smoothness terms (window 2's split towards a prediction), window 3's
+    ///   keypoint term and the motion model (smooth functions, each window's ∂L/∂φ₀ carried to the frame before it):
     ///   to 1e-9 of |∇L|·|d|; the same gradient without the windows' ∂L/∂φ₀ fails;
     /// - with the contrast term as well: to 5e-2, the bound of the single-window solver's total
     ///   gradient with the contrast on (`solve::problem`'s test: the bilinear votes are kinked
@@ -378,6 +378,10 @@ mod tests {
                 .iter()
                 .map(|&(a, b)| FitWindow::new(&model, &cam, sim.events.window(a, b), (a, b), &held[1], &cfg.objective))
                 .collect();
+            // Window 3 with detected keypoints (the truth's, a few px off).
+            let mut det = crate::objective::keypoints::exact_detections(&model, &cam, &at(&motion, spans[2].1), 2.0);
+            det.uv.iter_mut().enumerate().for_each(|(j, k)| k[1] += (j % 3) as f64 - 1.0);
+            wins[2] = wins[2].clone().with_detections(Some(det));
             // Window 2 with a prediction (the truth moved), splitting its motion prior.
             let mut s2 = at(&motion, spans[1].1);
             s2.trans[1] += 0.004;

@@ -300,7 +300,8 @@ mod tests {
 
     /// The gradient the solvers use — `FitProblem`'s, the λ-weighted total of every term over
     /// the capped events (half the window's), the edge term with its correspondences held
-    /// (as between the trust region's anchors), the prior centred on φ₀ or on a start —
+    /// (as between the trust region's anchors), the keypoint term on detections beside the
+    /// truth, the prior centred on φ₀ or on a start —
     /// against central differences of the same problem's cost, for every edge form.
     /// - Without the CM term the terms are smooth: agreement to 1e-7 of |∇L|·|d| (measured
     ///   ≤ 1.4e-8). A sign error in the smoothness weight gives 1.7e-2, in the edge weight 0.4.
@@ -314,6 +315,7 @@ mod tests {
         use crate::objective::edge::EdgeForm;
         use crate::objective::smooth::SmoothForm;
         let (model, sc, sim, [t0, t1], [p0, mut p1]) = grab_window();
+        let ends_truth = p1;
         let w = sim.events.window(t0, t1);
         p1.trans[0] += 0.004;
         p1.pose[4] += 0.1;
@@ -330,7 +332,12 @@ mod tests {
                         (lambda_cm, lambda_edge, lambda_smooth, SmoothForm::Quadratic);
                     cfg.edge.form = form;
                     cfg.event_cap = w.len() / 2;
-                    let win = FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg);
+                    // Detected keypoints: the truth's, a few px off, with unequal σ.
+                    let mut det = crate::objective::keypoints::exact_detections(&model, &sc.camera, &ends_truth, 2.0);
+                    det.uv.iter_mut().enumerate().for_each(|(j, k)| k[0] += (j % 5) as f64 - 2.0);
+                    det.sigma[4] = 5.0;
+                    cfg.lambda_keypoints = 0.5;
+                    let win = FitWindow::new(&model, &sc.camera, w, (t0, t1), &p0, &cfg).with_detections(Some(det));
                     let mut prob = FitProblem::new(&win, &cfg, Bounds::none());
                     if centred {
                         prob = prob.centre_prior_on(&start);

@@ -1,0 +1,264 @@
+//! The keypoint network: the FlowNet's U-Net ([`super::net`]) with 22 channels out, 21 keypoint
+//! heatmaps and the hand's mask, on the same voxel grid of the hand crop; its training loss and
+//! its inference.
+//!
+//! **Keypoints by soft-argmax.** Each heatmap's logits h_j are a distribution p_j = softmax(h_j)
+//! over the crop's pixels; the keypoint is its mean k̂_j = Σ p_j(u, v)·(u, v) and its spread
+//! s_j² = ½ Σ p_j ‖(u, v) − k̂_j‖² + s₀² (s₀ = ½ px) is the keypoint's σ², the confidence the fit
+//! weights it by.
+//!
+//! **Loss** per batch: the mean L1 keypoint error (crop px) plus `nll_weight` times the Gaussian
+//! negative log-likelihood of the true keypoint, ‖k̂ − k‖²/(2s²) + ln s² (which makes the spread
+//! match the error), plus `mask_weight` times the mask's mean binary cross-entropy (softplus(x) − y·x on
+//! its logit x).
+
+use burn::tensor::activation::{sigmoid, softmax, softplus};
+use burn::tensor::{Device, Tensor, TensorData};
+use hand_model::NUM_KEYPOINTS;
+
+use super::data::{input_of, Crop, BINS};
+use super::keypoints::KeySample;
+use super::net::UNet;
+use super::train::{load_into, FlowNetError, TrainConfig, Trainer};
+use crate::camera::Camera;
+use crate::events::Window;
+use crate::objective::keypoints::Detections;
+
+/// Channels out: the 21 heatmaps, then the mask.
+pub const OUTPUTS: usize = NUM_KEYPOINTS + 1;
+
+/// s₀² (crop px²): the spread's floor.
+const S0_SQ: f32 = 0.25;
+
+/// Weights of the loss's parts besides the L1 keypoint error.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct KeyLossWeights {
+    /// Of the keypoints' negative log-likelihood.
+    pub nll_weight: f64,
+    /// Of the mask's cross-entropy.
+    pub mask_weight: f64,
+}
+
+impl Default for KeyLossWeights {
+    fn default() -> Self {
+        Self { nll_weight: 0.1, mask_weight: 1.0 }
+    }
+}
+
+/// The heads of a prediction `[b, 22, N, N]`: keypoints k̂ `[b, 21, 2]` (crop px), spreads s²
+/// `[b, 21]` (crop px²) and mask logits `[b, 1, N, N]`.
+pub fn decode(pred: Tensor<4>) -> (Tensor<3>, Tensor<2>, Tensor<4>) {
+    let [b, _, n, _] = pred.dims();
+    let device = pred.device();
+    let heat = pred.clone().narrow(1, 0, NUM_KEYPOINTS).reshape([b, NUM_KEYPOINTS, n * n]);
+    let mask = pred.narrow(1, NUM_KEYPOINTS, 1);
+    let p = softmax(heat, 2);
+    let u: Vec<f32> = (0..n * n).map(|k| (k % n) as f32).collect();
+    let v: Vec<f32> = (0..n * n).map(|k| (k / n) as f32).collect();
+    let gu = Tensor::<3>::from_data(TensorData::new(u, [1, 1, n * n]), &device);
+    let gv = Tensor::<3>::from_data(TensorData::new(v, [1, 1, n * n]), &device);
+    let mu = (p.clone() * gu.clone()).sum_dim(2);
+    let mv = (p.clone() * gv.clone()).sum_dim(2);
+    let eu2 = (p.clone() * gu.powf_scalar(2.0)).sum_dim(2);
+    let ev2 = (p * gv.powf_scalar(2.0)).sum_dim(2);
+    let var = (eu2 - mu.clone().powf_scalar(2.0) + ev2 - mv.clone().powf_scalar(2.0)).mul_scalar(0.5).add_scalar(S0_SQ);
+    let k = Tensor::cat(vec![mu, mv], 2);
+    (k, var.reshape([b, NUM_KEYPOINTS]), mask)
+}
+
+/// The loss (module doc) of a prediction against keypoints `[b, 21, 2]` and masks `[b, 1, N, N]`.
+pub fn key_loss(pred: Tensor<4>, keypoints: Tensor<3>, mask: Tensor<4>, w: &KeyLossWeights) -> Tensor<1> {
+    let (k, var, logits) = decode(pred);
+    let d = k - keypoints;
+    let l1 = d.clone().abs().mean();
+    let sq = d.powf_scalar(2.0).sum_dim(2).squeeze_dim::<2>(2);
+    let nll = (sq / var.clone().mul_scalar(2.0) + var.log()).mean();
+    let bce = (softplus(logits.clone(), 1.0) - mask * logits).mean();
+    l1 + nll.mul_scalar(w.nll_weight) + bce.mul_scalar(w.mask_weight)
+}
+
+/// The tensors of a batch: input `[b, BINS, N, N]`, keypoints `[b, 21, 2]`, mask `[b, 1, N, N]`.
+pub type KeyBatch = (Tensor<4>, Tensor<3>, Tensor<4>);
+
+/// Stacks samples into a [`KeyBatch`].
+pub fn key_batch(samples: &[&KeySample], n: usize, device: &Device) -> Result<KeyBatch, FlowNetError> {
+    let b = samples.len();
+    let (mut x, mut k, mut m) = (vec![], vec![], vec![]);
+    for s in samples {
+        if s.input.len() != BINS * n * n || s.keypoints.len() != 2 * NUM_KEYPOINTS || s.mask.len() != n * n {
+            return Err(FlowNetError::Shape(format!("a sample of {} input values for a {n}×{n} network", s.input.len())));
+        }
+        x.extend_from_slice(&s.input);
+        k.extend_from_slice(&s.keypoints);
+        m.extend_from_slice(&s.mask);
+    }
+    Ok((
+        Tensor::from_data(TensorData::new(x, [b, BINS, n, n]), device),
+        Tensor::from_data(TensorData::new(k, [b, NUM_KEYPOINTS, 2]), device),
+        Tensor::from_data(TensorData::new(m, [b, 1, n, n]), device),
+    ))
+}
+
+/// A training run of the keypoint network: [`Trainer`] with 22 channels out and [`key_loss`].
+pub struct KeyTrainer {
+    /// The run.
+    pub inner: Trainer,
+    /// The loss's weights.
+    pub weights: KeyLossWeights,
+}
+
+impl KeyTrainer {
+    /// A fresh network seeded with `cfg.seed`.
+    pub fn new(cfg: TrainConfig, weights: KeyLossWeights) -> Self {
+        Self { inner: Trainer::with_outputs(cfg, OUTPUTS), weights }
+    }
+
+    /// Continues from saved weights at step `step`.
+    pub fn resume(cfg: TrainConfig, weights: KeyLossWeights, bytes: &[u8], step: usize) -> Result<Self, FlowNetError> {
+        Ok(Self { inner: Trainer::resume_with_outputs(cfg, OUTPUTS, bytes, step)?, weights })
+    }
+
+    /// One optimiser step on the next batch of `train`; returns the batch's loss.
+    pub fn step(&mut self, train: &[KeySample]) -> Result<f64, FlowNetError> {
+        let idx = self.inner.batch_indices(train.len(), self.inner.step);
+        let batch: Vec<&KeySample> = idx.iter().map(|&i| &train[i]).collect();
+        let (x, k, m) = key_batch(&batch, self.inner.cfg.size, self.inner.device())?;
+        let w = self.weights;
+        Ok(self.inner.step_on(x, |pred| key_loss(pred, k, m, &w)))
+    }
+}
+
+/// Errors of a keypoint network on a set: (mean keypoint error in crop px, the same for
+/// predicting every keypoint at the crop's centre, the share of errors within 1 s and within
+/// 2 s, the mask's intersection over union at logit 0).
+pub fn key_evaluate(model: &UNet, set: &[KeySample], size: usize, device: &Device) -> Result<KeyScores, FlowNetError> {
+    let mut sc = KeyScores::default();
+    let (mut inter, mut union) = (0.0, 0.0);
+    let c = 0.5 * (size as f64 - 1.0);
+    for chunk in set.chunks(8) {
+        let refs: Vec<&KeySample> = chunk.iter().collect();
+        let (x, _, _) = key_batch(&refs, size, device)?;
+        let (k, var, logits) = decode(model.forward(x));
+        let to_vec = |t: TensorData| t.try_to_vec::<f32>().map_err(|e| FlowNetError::Shape(format!("{e:?}")));
+        let (k, var, mask) = (to_vec(k.into_data())?, to_vec(var.into_data())?, to_vec(sigmoid(logits).into_data())?);
+        for (b, s) in chunk.iter().enumerate() {
+            for j in 0..NUM_KEYPOINTS {
+                let (du, dv) = (
+                    (k[(b * NUM_KEYPOINTS + j) * 2] - s.keypoints[2 * j]) as f64,
+                    (k[(b * NUM_KEYPOINTS + j) * 2 + 1] - s.keypoints[2 * j + 1]) as f64,
+                );
+                let e = du.hypot(dv);
+                // A 2-D isotropic Gaussian of per-axis σ: ‖d‖ ≤ rσ with probability 1 − exp(−r²/2).
+                let sigma = (var[b * NUM_KEYPOINTS + j] as f64).sqrt();
+                sc.error_px += e;
+                sc.centre_px += (s.keypoints[2 * j] as f64 - c).hypot(s.keypoints[2 * j + 1] as f64 - c);
+                sc.within_1s += f64::from(u8::from(e <= sigma));
+                sc.within_2s += f64::from(u8::from(e <= 2.0 * sigma));
+                sc.n += 1;
+            }
+            let plane = size * size;
+            for q in 0..plane {
+                let (p, t) = (mask[b * plane + q] > 0.5, s.mask[q] > 0.5);
+                inter += f64::from(u8::from(p && t));
+                union += f64::from(u8::from(p || t));
+            }
+        }
+    }
+    let n = sc.n.max(1) as f64;
+    sc.error_px /= n;
+    sc.centre_px /= n;
+    sc.within_1s /= n;
+    sc.within_2s /= n;
+    sc.mask_iou = if union > 0.0 { inter / union } else { 0.0 };
+    Ok(sc)
+}
+
+/// See [`key_evaluate`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct KeyScores {
+    /// Mean keypoint error (crop px).
+    pub error_px: f64,
+    /// The same for every keypoint at the crop's centre (the no-learning baseline).
+    pub centre_px: f64,
+    /// Share of keypoint errors within the predicted σ (a calibrated 2-D Gaussian: 0.39).
+    pub within_1s: f64,
+    /// Within 2σ (calibrated: 0.86).
+    pub within_2s: f64,
+    /// Mask intersection over union.
+    pub mask_iou: f64,
+    /// Keypoints scored.
+    pub n: usize,
+}
+
+/// Where the shipped keypoint network lives (in the source tree).
+pub const SHIPPED_KEYNET: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/data/keynet.safetensors");
+
+/// A loaded keypoint network.
+pub struct KeypointNet {
+    model: UNet,
+    /// Its shape.
+    pub info: super::infer::NetInfo,
+    device: Device,
+}
+
+impl KeypointNet {
+    /// From safetensors bytes and the network's shape.
+    pub fn from_bytes(bytes: &[u8], info: super::infer::NetInfo) -> Result<Self, FlowNetError> {
+        let device = Device::flex();
+        let mut model = UNet::with_outputs(BINS, info.width, OUTPUTS, &device);
+        load_into(&mut model, bytes)?;
+        Ok(Self { model, info, device })
+    }
+
+    /// From a weights file and its `.json` settings beside it (same stem).
+    pub fn load(weights: &std::path::Path) -> Result<Self, FlowNetError> {
+        let bytes = std::fs::read(weights).map_err(|e| FlowNetError::Weights(format!("{}: {e}", weights.display())))?;
+        let info_path = weights.with_extension("json");
+        let text = std::fs::read_to_string(&info_path).map_err(|e| FlowNetError::Weights(format!("{}: {e}", info_path.display())))?;
+        let info = serde_json::from_str(&text).map_err(|e| FlowNetError::Weights(format!("{}: {e}", info_path.display())))?;
+        Self::from_bytes(&bytes, info)
+    }
+
+    /// The weights shipped in `data/`.
+    pub fn shipped() -> Result<Self, FlowNetError> {
+        Self::load(std::path::Path::new(SHIPPED_KEYNET))
+    }
+
+    /// Scores on a set (see [`key_evaluate`]).
+    pub fn evaluate(&self, set: &[KeySample]) -> Result<KeyScores, FlowNetError> {
+        key_evaluate(&self.model, set, self.info.size, &self.device)
+    }
+
+    /// The keypoints of window [t0, t1] seen in `crop`, in sensor px with their σ (sensor px),
+    /// and the mask's probability per crop pixel `[N][N]`.
+    pub fn detect(&self, w: &Window<'_>, (t0, t1): (i64, i64), crop: &Crop) -> Result<(Detections, Vec<f32>), FlowNetError> {
+        let n = self.info.size;
+        if crop.size != n {
+            return Err(FlowNetError::Shape(format!("a {} px crop for a {n} px network", crop.size)));
+        }
+        let x = Tensor::<4>::from_data(TensorData::new(input_of(w, t0, t1, crop), [1, BINS, n, n]), &self.device);
+        let (k, var, logits) = decode(self.model.forward(x));
+        let to_vec = |t: TensorData| t.try_to_vec::<f32>().map_err(|e| FlowNetError::Shape(format!("{e:?}")));
+        let (k, var, mask) = (to_vec(k.into_data())?, to_vec(var.into_data())?, to_vec(sigmoid(logits).into_data())?);
+        let s = crop.scale();
+        let uv = std::array::from_fn(|j| crop.to_sensor(k[2 * j] as f64, k[2 * j + 1] as f64));
+        let sigma = std::array::from_fn(|j| (var[j] as f64).sqrt() * s);
+        Ok((Detections { uv, sigma }, mask))
+    }
+
+    /// [`KeypointNet::detect`] in the crop around φ's projected hand (at tracking time the
+    /// previous frame's estimate), with the margin the network was trained with.
+    pub fn detect_around(
+        &self,
+        model: &hand_model::HandModel,
+        cam: &Camera,
+        w: &Window<'_>,
+        span: (i64, i64),
+        p: &hand_model::HandParams,
+    ) -> Result<Detections, FlowNetError> {
+        let crop = Crop::around_hand(model, cam, p, self.info.size, self.info.margin)
+            .ok_or_else(|| FlowNetError::Shape("the hand projects outside the image".into()))?;
+        Ok(self.detect(w, span, &crop)?.0)
+    }
+}

@@ -1,0 +1,159 @@
+//! The automatic start: a pose from one window's detected keypoints alone, for a recording with
+//! no MANO annotation and no predictions.
+//!
+//! The 2-D keypoints are lifted to 3-D by fitting the hand model to them (the keypoint term,
+//! [`crate::objective::keypoints`]) from each of [`CANDIDATES`] global rotations — the palm to
+//! the camera with the fingers up, then turned about the optical axis by 0°, 90°, 180° and 270°,
+//! each with the palm or the back to the camera — in the mean pose, at the depth where the
+//! model's keypoint extent matches the detections' and on their centroid's ray. A quadratic
+//! prior of weight `lambda_prior` holds the articulation and the shape near the mean (2-D
+//! keypoints leave each finger's bend towards or away from the camera, and the hand's size
+//! against its depth, ambiguous); translation and global rotation are free. Each candidate is
+//! fitted twice, with a wide kernel (τ = `coarse_tau` σ) and then the objective's. The candidate
+//! whose fit has the lowest objective is the start.
+
+use hand_model::{rotation, HandModel, HandParams, KeypointOrder};
+use nalgebra::Vector3;
+
+use crate::camera::Camera;
+use crate::events::Window;
+use crate::objective::keypoints::Detections;
+use crate::objective::smooth::SmoothForm;
+use crate::objective::total::ObjectiveConfig;
+use crate::solve::{fit_window, FitConfig, FitWindow};
+
+/// Number of starting rotations tried.
+pub const CANDIDATES: usize = 8;
+
+/// Settings.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LiftConfig {
+    /// λ of the prior holding the articulation near the mean pose.
+    pub lambda_prior: f64,
+    /// Iterations per candidate and stage.
+    pub max_iters: u64,
+    /// The keypoint kernel's τ (in σ) of the first stage (the second uses the objective's).
+    pub coarse_tau: f64,
+}
+
+impl Default for LiftConfig {
+    fn default() -> Self {
+        Self { lambda_prior: 0.1, max_iters: 60, coarse_tau: 30.0 }
+    }
+}
+
+/// A lifted pose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Lifted {
+    /// φ at the window's end.
+    pub params: HandParams,
+    /// The objective there (keypoint term + prior).
+    pub cost: f64,
+    /// The keypoint term alone.
+    pub keypoint_loss: f64,
+    /// Which candidate it came from.
+    pub candidate: usize,
+}
+
+/// Candidate `k`'s global rotation (module doc).
+pub fn candidate_rotation(k: usize) -> HandParams {
+    use std::f64::consts::PI;
+    let base = rotation::exp(&(Vector3::z() * (PI / 2.0))) * rotation::exp(&(Vector3::x() * (PI / 2.0)));
+    let turn = rotation::exp(&(Vector3::z() * (PI / 2.0 * (k % 4) as f64)));
+    let flip = if k >= 4 { rotation::exp(&(Vector3::y() * PI)) } else { nalgebra::Matrix3::identity() };
+    let mut p = HandParams::zeros();
+    p.global_orient = rotation::log(&(turn * flip * base)).into();
+    p
+}
+
+/// Candidate `k` placed on the detections: its translation puts the keypoints' centroid on the
+/// detections' centroid ray, at the depth where the keypoints' spread (RMS distance from the
+/// centroid, across the image) matches the detections'.
+pub fn placed_candidate(model: &HandModel, cam: &Camera, det: &Detections, k: usize) -> HandParams {
+    let mut p = candidate_rotation(k);
+    let kp = model.forward(&p).keypoints(KeypointOrder::Native);
+    let n = kp.len() as f64;
+    let c3: [f64; 3] = std::array::from_fn(|a| kp.iter().map(|x| x[a]).sum::<f64>() / n);
+    let spread3 = (kp.iter().map(|x| (x[0] - c3[0]).powi(2) + (x[1] - c3[1]).powi(2)).sum::<f64>() / n).sqrt();
+    let c2: [f64; 2] = std::array::from_fn(|a| det.uv.iter().map(|x| x[a]).sum::<f64>() / n);
+    let spread2 = (det.uv.iter().map(|x| (x[0] - c2[0]).powi(2) + (x[1] - c2[1]).powi(2)).sum::<f64>() / n).sqrt();
+    let z = (0.5 * (cam.fx + cam.fy) * spread3 / spread2.max(1.0)).clamp(0.1, 3.0);
+    let target = [(c2[0] - cam.cx) / cam.fx * z, (c2[1] - cam.cy) / cam.fy * z, z];
+    p.trans = std::array::from_fn(|a| target[a] - c3[a]);
+    p
+}
+
+/// The pose at window `span`'s end from its detections `det` (module doc); `None` when no
+/// candidate's fit succeeds.
+pub fn lift(model: &HandModel, cam: &Camera, w: Window<'_>, span: (i64, i64), det: &Detections, cfg: &LiftConfig) -> Option<Lifted> {
+    let objective = ObjectiveConfig {
+        lambda_cm: 0.0,
+        lambda_edge: 0.0,
+        lambda_contour: 0.0,
+        lambda_keypoints: 1.0,
+        lambda_smooth: cfg.lambda_prior,
+        smooth: SmoothForm::Quadratic,
+        smooth_scale: [0.0, 0.0, 1.0, 1.0],
+        ..ObjectiveConfig::fit()
+    };
+    let fine = FitConfig { objective, max_iters: cfg.max_iters, fix_shape: false, trans_bound_m: 1.0, ..FitConfig::default() };
+    // A wide kernel first: a placed candidate is tens of σ off, in the fine kernel's flat tail.
+    let mut coarse = fine.clone();
+    coarse.objective.keypoints.tau = cfg.coarse_tau;
+    (0..CANDIDATES)
+        .filter_map(|k| {
+            let start = placed_candidate(model, cam, det, k);
+            let win = FitWindow::new(model, cam, w, span, &start, &coarse.objective).with_detections(Some(*det));
+            let r = fit_window(&win, &start, &coarse).ok()?;
+            let r = fit_window(&win, &r.params, &fine).ok()?;
+            Some(Lifted { params: r.params, cost: r.terms.total, keypoint_loss: r.terms.keypoints, candidate: k })
+        })
+        .min_by(|a, b| a.cost.total_cmp(&b.cost))
+}
+
+/// The automatic start from window `span` of `w`: a lift from `first`, the detections in the
+/// crop around the window's events, then a second lift from the detections `redetect` finds in
+/// the crop around the first lift's hand (the crop the network was trained on). The second
+/// replaces the first when `redetect` succeeds.
+pub fn auto_start(
+    model: &HandModel,
+    cam: &Camera,
+    (w, span): (Window<'_>, (i64, i64)),
+    first: &Detections,
+    redetect: &dyn Fn(&HandParams) -> Option<Detections>,
+    cfg: &LiftConfig,
+) -> Option<Lifted> {
+    let one = lift(model, cam, w, span, first, cfg)?;
+    Some(redetect(&one.params).and_then(|det| lift(model, cam, w, span, &det, cfg)).unwrap_or(one))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::metrics::{mpjpe_mm, RootInMean};
+    use crate::objective::keypoints::exact_detections;
+    use crate::sim::{davis346, Gesture, Motion};
+
+    /// From exact 2-D keypoints of simulated hands (three gestures, two turned away from the
+    /// candidates' rotations) the lift lands within 15 mm root-aligned, where the best candidate
+    /// merely placed on the detections is much farther off.
+    #[test]
+    fn the_lift_recovers_a_hand_from_its_keypoints() {
+        let model = hand_model::builtin::load().unwrap();
+        let cam = davis346();
+        let events = crate::events::EventStream::default();
+        for (g, seed, t) in [(Gesture::Grab, 1, 0.2), (Gesture::Wave, 2, 0.3), (Gesture::Count, 3, 0.9)] {
+            let truth = Motion::new(&model, g, 1.0, 0.45, 1.0, seed).params_at(t);
+            let det = exact_detections(&model, &cam, &truth, 2.0);
+            let gt = model.forward(&truth).keypoints(KeypointOrder::OpenPose);
+            let err = |p: &HandParams| mpjpe_mm(&model.forward(p).keypoints(KeypointOrder::OpenPose), &gt, 0, RootInMean::Include).unwrap();
+            let lifted = lift(&model, &cam, events.window(0, 1), (0, 1), &det, &LiftConfig::default()).unwrap();
+            let placed = (0..CANDIDATES).map(|k| err(&placed_candidate(&model, &cam, &det, k))).fold(f64::INFINITY, f64::min);
+            let e = err(&lifted.params);
+            let depth = (lifted.params.trans[2] - truth.trans[2]).abs();
+            assert!(e < 15.0 && e < 0.7 * placed, "{g:?}: lifted {e:.1} mm, best placed candidate {placed:.1} mm");
+            assert!(depth < 0.05, "{g:?}: depth off by {depth:.3} m");
+        }
+    }
+}

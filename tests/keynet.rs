@@ -1,0 +1,61 @@
+//! The keypoint network: training lowers the loss, the shipped weights load and reach their
+//! recorded held-out keypoint error, bad weights are refused with a typed error.
+#![cfg(feature = "flownet")]
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test scaffolding
+
+use evhandfit::flownet::data::{training_gestures, EVAL_SEED};
+use evhandfit::flownet::infer::NetInfo;
+use evhandfit::flownet::keynet::{KeyLossWeights, KeyTrainer, KeypointNet};
+use evhandfit::flownet::keypoints::{generate_keys, held_out_ranges, SceneRanges};
+use evhandfit::flownet::train::{FlowNetError, TrainConfig};
+
+/// 60 steps of batch 4 on 8 windows (32 px, width 8) lower the loss on those windows by ≥ 20 %.
+#[test]
+fn a_few_keypoint_training_steps_reduce_the_loss() {
+    let model = hand_model::builtin::load().unwrap();
+    let ranges = SceneRanges { size: 32, gestures: training_gestures(), ..SceneRanges::default() };
+    let set = generate_keys(&model, &ranges, 3, 0..8);
+    assert!(set.len() >= 6, "{} windows", set.len());
+    let cfg = TrainConfig { width: 8, size: 32, batch: 4, steps: 60, lr: 3e-3, seed: 1, ..TrainConfig::default() };
+    let mut t = KeyTrainer::new(cfg, KeyLossWeights::default());
+    let first: f64 = (0..2).map(|_| t.step(&set).unwrap()).sum::<f64>() / 2.0;
+    let mut last = 0.0;
+    for k in 2..60 {
+        let l = t.step(&set).unwrap();
+        if k >= 58 {
+            last += l / 2.0;
+        }
+    }
+    eprintln!("loss {first:.4} → {last:.4}");
+    assert!(last < 0.8 * first, "loss {first} → {last}");
+}
+
+/// The held-out keypoint error of the shipped weights on the first 40 windows of the held-out
+/// set (seed `EVAL_SEED`), recorded in docs/RESULTS.md (`evhandfit keynet eval --samples 40`:
+/// 4.9294 crop px);
+/// margin 3 % (f32 sums may differ between machines).
+const SHIPPED_ERROR_40: f64 = 4.9294;
+
+#[test]
+fn shipped_keypoint_weights_load_and_reach_the_recorded_error() {
+    let net = KeypointNet::shipped().unwrap();
+    let model = hand_model::builtin::load().unwrap();
+    let held = generate_keys(&model, &held_out_ranges(net.info.size), EVAL_SEED, 0..40);
+    assert!(held.len() >= 35);
+    let s = net.evaluate(&held).unwrap();
+    eprintln!("held-out keypoint error {:.4} (centre {:.4}) over {} windows", s.error_px, s.centre_px, held.len());
+    assert!((s.error_px - SHIPPED_ERROR_40).abs() <= 0.03 * SHIPPED_ERROR_40, "error {} vs recorded {SHIPPED_ERROR_40}", s.error_px);
+    assert!(s.error_px < 0.5 * s.centre_px, "the network must beat the crop's centre by 2×: {} vs {}", s.error_px, s.centre_px);
+    assert!(s.mask_iou > 0.5, "mask IoU {}", s.mask_iou);
+}
+
+#[test]
+fn bad_keypoint_weights_are_refused() {
+    let info = NetInfo { width: 16, size: 64, margin: 1.3 };
+    assert!(matches!(KeypointNet::from_bytes(b"not safetensors", info), Err(FlowNetError::Weights(_))));
+    // The FlowNet's weights have 2 channels out, not 22.
+    let flow = std::fs::read(evhandfit::flownet::infer::SHIPPED_WEIGHTS).unwrap();
+    assert!(matches!(KeypointNet::from_bytes(&flow, info), Err(FlowNetError::Weights(_))));
+    let missing = KeypointNet::load(std::path::Path::new("/nonexistent/keynet.safetensors"));
+    assert!(matches!(missing, Err(FlowNetError::Weights(m)) if m.contains("/nonexistent")));
+}
