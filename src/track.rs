@@ -61,7 +61,8 @@ pub struct TrackConfig {
     pub init: InitKind,
     /// Windows with fewer events are not fitted (the initialiser is kept, and the frame says so).
     pub min_events: usize,
-    /// Compute the per-frame uncertainty (2 × 61 extra evaluations per frame).
+    /// Compute the per-frame uncertainty (2 × 61 extra evaluations per frame; with the fixed lag,
+    /// 2 × N × 61 evaluations of the N windows).
     pub uncertainty: bool,
     /// At most this many windows (0: all).
     pub max_frames: usize,
@@ -732,12 +733,15 @@ impl Tracker<'_> {
             }
             let starts: Vec<HandParams> = pending.iter().map(|p| p.estimate).collect();
             let towards = pending.iter().map(|p| p.towards).collect();
-            let r = fit_fixed_lag(pending.iter_mut().map(|p| &mut p.win).collect(), held, (&starts, towards), &cfg.fit, cfg.lag.lambda_cv)
+            let fit_cfg = FitConfig { uncertainty: cfg.uncertainty, ..cfg.fit.clone() };
+            let r = fit_fixed_lag(pending.iter_mut().map(|p| &mut p.win).collect(), held, (&starts, towards), &fit_cfg, cfg.lag.lambda_cv)
                 .map_err(|e| TrackError::Solver { frame, message: e.to_string() })?;
             let n = pending.len();
             for (k, (p, (e, t))) in pending.iter_mut().zip(r.params.iter().zip(r.terms)).enumerate() {
                 p.estimate = *e;
                 p.fitted.terms = Some(t);
+                p.fitted.keypoint_std_mm =
+                    r.keypoint_std_mm.as_ref().and_then(|s| s.get(k)).map(|s| s.iter().map(|v| v * cfg.lag.sigma_scale).collect());
                 if k + 1 == n {
                     if let Some(t) = &p.fitted.terms {
                         self.count_lost(t, &p.win, &mut lost);

@@ -180,7 +180,6 @@ fn bad_inputs_answer_with_one_line_errors() {
         (vec!["fit", "--sequence", sa, "--frame", "2", "--samples", "0,0.5"], "the last sample must be 1"),
         (vec!["track", "--sequence", sa, "--out", "/tmp/x", "--lag", "0"], "--lag counts windows"),
         (vec!["track", "--sequence", sa, "--out", "/tmp/x", "--lambda-cv=-1"], "--lambda-cv must be"),
-        (vec!["track", "--sequence", sa, "--out", "/tmp/x", "--lag", "3", "--uncertainty"], "not with --lag 3"),
         (vec!["track", "--sequence", sa, "--out", "/tmp/x", "--lag", "3", "--rerun-save", "/tmp/x.rrd"], "not with --lag 3"),
         (
             vec!["refine", "--sequence", sa, "--predictions", "/tmp/p.json", "--out", "/tmp/r.json", "--passes", "sideways"],
@@ -235,7 +234,8 @@ fn left_and_distorted_folders_track_as_their_right_undistorted_twin() {
 /// root-aligned MPJPE and in the camera frame (unaligned): the baseline equals what `track`
 /// gives when it does not fit (`--max-iters 0` keeps each frame's initialiser, the previous
 /// frame, so the start is held); the camera-frame errors, the thirds of the sequence and, with
-/// `--uncertainty`, the calibration of the keypoint σ are reported beside them.
+/// `--uncertainty`, the calibration of the keypoint σ (of each window's fit, or of the fixed
+/// lag's) are reported beside them.
 #[test]
 fn tracking_is_scored_beside_the_start_held() {
     let root = std::env::temp_dir().join(format!("evhandfit-cli-hold-{}", std::process::id()));
@@ -265,6 +265,9 @@ fn tracking_is_scored_beside_the_start_held() {
     let (w1, w2) = (f(c, "within_1sigma"), f(c, "within_2sigma"));
     assert!((0.0..=1.0).contains(&w1) && w1 <= w2 && w2 <= 1.0, "{c}");
     assert!(held["calibration"].is_null());
+    // The smoother's σ (`--lag 3`): every frame has one.
+    let lagged = summary(&["--lag", "3", "--fast", "--uncertainty"], "lagged");
+    assert_eq!(lagged["calibration"]["keypoints"].as_u64(), Some(84), "{lagged}");
     let thirds = fitted["thirds_mpjpe_mm"].as_array().unwrap();
     assert_eq!(thirds.len(), 3);
     assert!(thirds.iter().all(|t| t.as_f64().unwrap() > 0.0));

@@ -122,8 +122,8 @@ pub struct SolveArgs {
     pub max_frames: Option<usize>,
     /// Fixed-lag smoothing (`track`): fit the last N windows together, re-estimating the past
     /// frames as new events arrive, under a constant-velocity motion model (1, the default:
-    /// each window alone; 3 tracks best, docs/RESULTS.md). Not with `--uncertainty` or Rerun
-    /// logging, which follow single-window fits.
+    /// each window alone; 3 tracks best, docs/RESULTS.md). Not with Rerun logging, which
+    /// follows single-window fits; with `--uncertainty` the σ is the smoother's.
     #[arg(long)]
     pub lag: Option<usize>,
     /// λ_cv, the constant-velocity model's weight with `--lag` (default 10).
@@ -235,9 +235,6 @@ impl SolveArgs {
                 bail!("--lambda-cv must be finite and ≥ 0 (got {v})");
             }
             c.lag.lambda_cv = v;
-        }
-        if c.lag.frames > 1 && c.uncertainty {
-            bail!("--uncertainty is the σ of a single-window fit: not with --lag {} (use --lag 1)", c.lag.frames);
         }
         Ok(c)
     }

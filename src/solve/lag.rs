@@ -37,11 +37,16 @@ pub struct LagConfig {
     pub frames: usize,
     /// λ_cv, the weight of the constant-velocity model (on the quadratic prior's squares).
     pub lambda_cv: f64,
+    /// The smoother's keypoint σ ([`frame_uncertainty`]) is multiplied by this: the objective is
+    /// not a negative log-likelihood, and its Laplace σ is ≈ 16× too wide. 0.064 puts 61 % of the
+    /// keypoint errors within 1σ (a calibrated 3-D Gaussian's share) on four tuning sequences
+    /// tracked from σ = 0.16 predictions with `--fast --lag 3` (docs/RESULTS.md).
+    pub sigma_scale: f64,
 }
 
 impl Default for LagConfig {
     fn default() -> Self {
-        Self { frames: 1, lambda_cv: 10.0 }
+        Self { frames: 1, lambda_cv: 10.0, sigma_scale: 0.064 }
     }
 }
 
@@ -250,6 +255,43 @@ pub struct LagFit {
     pub iterations: u64,
     /// Wall time (s).
     pub seconds: f64,
+    /// Per frame, the keypoint σ (mm, OpenPose order) of the joint fit, when asked for
+    /// (`cfg.uncertainty`, [`frame_uncertainty`]).
+    pub keypoint_std_mm: Option<Vec<Vec<f64>>>,
+}
+
+/// The smoother's σ: the Laplace approximation of the joint problem at x, H by central
+/// differences of its gradient (step 0.02 parameter scales) over the parameters the box leaves
+/// free (`free`, indices into x), Σ = H⁻¹ ([`super::uncertainty::laplace_covariance`]); per
+/// frame i its marginal block Σ_i and the keypoint σ sqrt(trace J_k Σ_i J_kᵀ) in mm (OpenPose
+/// order). 2·|free| evaluations of the N windows.
+pub fn frame_uncertainty(problem: &FixedLag<'_, '_>, x: &[f64], free: &[usize]) -> Result<Vec<Vec<f64>>, Error> {
+    use super::uncertainty::{keypoint_std_mm, laplace_covariance};
+    let scales = parameter_scales();
+    let mut h = DMatrix::<f64>::zeros(free.len(), free.len());
+    for (b, &j) in free.iter().enumerate() {
+        let step = 0.02 * scales[j % NUM_PARAMS];
+        let at = |s: f64| -> Result<Vec<f64>, Error> {
+            let mut v = x.to_vec();
+            v[j] += s;
+            Ok(problem.evaluate(&v)?.1)
+        };
+        let (gp, gm) = (at(step)?, at(-step)?);
+        for (a, &i) in free.iter().enumerate() {
+            h[(a, b)] = (gp[i] - gm[i]) / (2.0 * step);
+        }
+    }
+    let cov = laplace_covariance(&h);
+    let model = problem.windows.borrow()[0].0.model;
+    (0..problem.frames())
+        .map(|f| {
+            let local: Vec<(usize, usize)> =
+                free.iter().enumerate().filter(|(_, &i)| i / NUM_PARAMS == f).map(|(a, &i)| (a, i % NUM_PARAMS)).collect();
+            let block = DMatrix::from_fn(local.len(), local.len(), |r, c| cov[(local[r].0, local[c].0)]);
+            let idx: Vec<usize> = local.iter().map(|l| l.1).collect();
+            Ok(keypoint_std_mm(model, &frame(x, &problem.held, f as isize + 1)?, &block, &idx))
+        })
+        .collect()
 }
 
 /// φ_1 … φ_N from `init` (one start per window) on `windows` with [φ_−1, φ_0] = `held` and
@@ -288,7 +330,14 @@ pub fn fit_fixed_lag(
     let x = res.state.param.clone().unwrap_or(x0);
     let params = (1..=init.len() as isize).map(|i| frame(x.as_slice(), &problem.held, i)).collect::<Result<Vec<_>, _>>()?;
     let terms = problem.terms(x.as_slice())?;
-    Ok(LagFit { params, terms, iterations, seconds: clock.elapsed().as_secs_f64() })
+    let seconds = clock.elapsed().as_secs_f64();
+    let keypoint_std_mm = if cfg.uncertainty {
+        let free: Vec<usize> = (0..lower.len()).filter(|&i| upper[i] > lower[i]).collect();
+        Some(frame_uncertainty(&problem, x.as_slice(), &free)?)
+    } else {
+        None
+    };
+    Ok(LagFit { params, terms, iterations, seconds, keypoint_std_mm })
 }
 
 // The trust region runs on `&FixedLag` (the problem stays the caller's, for its terms after).
@@ -432,5 +481,33 @@ mod tests {
         let dg = central(|s| (&problem).gradient(&(&x + s * &d)).unwrap(), 1e-6);
         let err = (&h * &d - &dg).norm() / dg.norm();
         assert!(err < 1e-6, "relative error {err:e}");
+    }
+
+    /// The smoother's σ: finite and positive for every frame and keypoint, and it shrinks where a
+    /// window carries more evidence (keypoint detections on window 3).
+    #[test]
+    fn the_smoothers_sigma_is_finite_and_shrinks_with_evidence() {
+        let cfg = FitConfig { objective: ObjectiveConfig { lambda_cm: 0.0, ..ObjectiveConfig::fit() }, ..FitConfig::default() };
+        let (model, sim, motion, spans) = setup();
+        let cam = SimConfig::default().camera;
+        let held = [at(&motion, spans[0].0 - 66_667), at(&motion, spans[0].0)];
+        let x: Vec<f64> = spans.iter().flat_map(|&(_, b)| at(&motion, b).to_vec()).collect();
+        let free: Vec<usize> = (0..x.len()).filter(|i| i % NUM_PARAMS < 51).collect();
+        let sigma = |with_det: bool| {
+            let mut wins: Vec<FitWindow> = spans
+                .iter()
+                .map(|&(a, b)| FitWindow::new(&model, &cam, sim.events.window(a, b), (a, b), &held[1], &cfg.objective))
+                .collect();
+            if with_det {
+                let det = crate::objective::keypoints::exact_detections(&model, &cam, &at(&motion, spans[2].1), 2.0);
+                wins[2] = wins[2].clone().with_detections(Some(det));
+            }
+            frame_uncertainty(&problem_at(&mut wins, held, &cfg), &x, &free).unwrap()
+        };
+        let (without, with) = (sigma(false), sigma(true));
+        assert_eq!((without.len(), without[0].len()), (3, 21));
+        assert!(without.iter().chain(&with).flatten().all(|s| s.is_finite() && *s > 0.0));
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        assert!(mean(&with[2]) < 0.5 * mean(&without[2]), "{} vs {}", mean(&with[2]), mean(&without[2]));
     }
 }

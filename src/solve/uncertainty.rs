@@ -44,37 +44,46 @@ pub fn uncertainty(model: &HandModel, problem: &FitProblem<'_>, x: &[f64]) -> Re
             h[(a, b)] = (gp[i] - gm[i]) / (2.0 * step) + gn[(i, j)];
         }
     }
-    let h = (&h + h.transpose()) * 0.5;
-    let eig = h.symmetric_eigen();
-    let top = eig.eigenvalues.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-300);
-    let inv_vals = eig.eigenvalues.map(|v| 1.0 / v.max(1e-6 * top));
-    let cov = &eig.eigenvectors * DMatrix::from_diagonal(&inv_vals) * eig.eigenvectors.transpose();
+    let cov = laplace_covariance(&h);
     let mut param_std = vec![0.0; n];
     for (a, &i) in free.iter().enumerate() {
         param_std[i] = cov[(a, a)].max(0.0).sqrt();
     }
-    // Keypoint Jacobian rows (native order: 16 joints, then the 5 fingertip vertices).
     let p = HandParams::try_from_slice(x).map_err(|e| Error::msg(e.to_string()))?;
-    let (out, jac) = model.forward_with_jacobian(&p);
+    let keypoint_std_mm = keypoint_std_mm(model, &p, &cov, &free);
+    Ok(Uncertainty { param_std, keypoint_std_mm })
+}
+
+/// H⁻¹ of a Hessian estimate: symmetrised, its eigenvalues raised to 10⁻⁶ of the largest.
+pub fn laplace_covariance(h: &DMatrix<f64>) -> DMatrix<f64> {
+    let h = (h + h.transpose()) * 0.5;
+    let eig = h.symmetric_eigen();
+    let top = eig.eigenvalues.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-300);
+    let inv_vals = eig.eigenvalues.map(|v| 1.0 / v.max(1e-6 * top));
+    &eig.eigenvectors * DMatrix::from_diagonal(&inv_vals) * eig.eigenvectors.transpose()
+}
+
+/// Per keypoint (OpenPose order), sqrt(trace J_k Σ J_kᵀ) in mm at φ = `p`, where `cov` is the
+/// covariance of the parameters `free` (indices into φ; the others held).
+pub fn keypoint_std_mm(model: &HandModel, p: &HandParams, cov: &DMatrix<f64>, free: &[usize]) -> Vec<f64> {
+    let n = NUM_PARAMS;
+    // Keypoint Jacobian rows (native order: 16 joints, then the 5 fingertip vertices).
+    let (out, jac) = model.forward_with_jacobian(p);
     let mut rows: Vec<[f64; NUM_PARAMS]> = (0..16 * 3).map(|r| std::array::from_fn(|c| jac.joints()[r * n + c])).collect();
     for &v in &out.fingertip_ids {
         rows.extend(jac.vertex_rows(v));
     }
-    let native: Vec<f64> = (0..21)
-        .map(|k| {
-            let var: f64 = (0..3)
-                .map(|c| {
-                    let row = &rows[3 * k + c];
-                    free.iter()
-                        .enumerate()
-                        .map(|(a, &i)| free.iter().enumerate().map(|(b, &j)| row[i] * cov[(a, b)] * row[j]).sum::<f64>())
-                        .sum::<f64>()
-                })
-                .sum();
-            1e3 * var.max(0.0).sqrt()
-        })
-        .collect();
-    let native: [f64; 21] = std::array::from_fn(|k| native[k]);
-    let keypoint_std_mm = hand_model::keypoints::native_to_openpose(&native).to_vec();
-    Ok(Uncertainty { param_std, keypoint_std_mm })
+    let native: [f64; 21] = std::array::from_fn(|k| {
+        let var: f64 = (0..3)
+            .map(|c| {
+                let row = &rows[3 * k + c];
+                free.iter()
+                    .enumerate()
+                    .map(|(a, &i)| free.iter().enumerate().map(|(b, &j)| row[i] * cov[(a, b)] * row[j]).sum::<f64>())
+                    .sum::<f64>()
+            })
+            .sum();
+        1e3 * var.max(0.0).sqrt()
+    });
+    hand_model::keypoints::native_to_openpose(&native).to_vec()
 }
