@@ -91,3 +91,46 @@ fn train_resume_and_use_the_weights() {
     assert!(!ok && err.contains("multiple of 4"), "{err}");
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// `evhandfit keynet train` at tiny size resumes from its checkpoint like the FlowNet's, its
+/// weights evaluate and drive `track --keypoints`, and bad flags give one-line errors.
+#[test]
+fn keypoint_network_train_resume_and_use_the_weights() {
+    let root = std::env::temp_dir().join(format!("evhandfit-cli-keynet-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    std::fs::create_dir_all(&root).unwrap();
+    let part = root.join("part");
+    let tiny = ["--train-samples", "6", "--size", "16", "--width", "4", "--batch", "2", "--eval-samples", "4", "--checkpoint-every", "2"];
+    let train = |steps: &str| run(&[&["keynet", "train", "--out", part.to_str().unwrap(), "--steps", steps][..], &tiny].concat());
+    let (ok, out, err) = train("4");
+    assert!(ok, "{out}{err}");
+    std::fs::remove_file(part.join("keynet.safetensors")).unwrap();
+    let (ok, out, err) = train("6");
+    assert!(ok && err.contains("resuming at step 4"), "{out}{err}");
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(part.join("report.json")).unwrap()).unwrap();
+    assert_eq!((report["steps"].as_u64(), report["steps_this_run"].as_u64()), (Some(6), Some(2)));
+    let w = part.join("keynet.safetensors");
+    let (ok, out, err) = run(&["keynet", "eval", "--weights", w.to_str().unwrap(), "--samples", "3", "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(v["scores"]["error_px"].as_f64().unwrap().is_finite());
+    // A 16-px network in `track --keypoints`: every fit reads its keypoints.
+    let model = hand_model::builtin::load().unwrap();
+    let motion = evhandfit::sim::Motion::new(&model, evhandfit::sim::Gesture::Wave, 1.0, 0.45, 0.3, 3);
+    let sim = evhandfit::sim::simulate(&model, &motion, &evhandfit::sim::SimConfig::default(), 0.3, 3);
+    let seq = root.join("seq");
+    evhandfit::dataset::write_simulated(&seq, &model, &sim, &motion, &Default::default()).unwrap();
+    let tr = root.join("track");
+    let args = ["track", "--sequence", seq.to_str().unwrap(), "--out", tr.to_str().unwrap(), "--max-frames", "2", "--max-iters", "3"];
+    let (ok, out, err) = run(&[&args[..], &["--keynet-weights", w.to_str().unwrap()]].concat());
+    assert!(ok, "{out}{err}");
+    let doc: serde_json::Value = serde_json::from_slice(&std::fs::read(tr.join("seq.json")).unwrap()).unwrap();
+    for f in doc["frames"].as_array().unwrap() {
+        assert!(f["terms"]["keypoints"].as_f64().unwrap() > 0.0, "{f}");
+    }
+    let (ok, _, err) = run(&["keynet", "eval", "--weights", root.join("missing.safetensors").to_str().unwrap()]);
+    assert!(!ok && err.contains("missing.safetensors"), "{err}");
+    let (ok, _, err) = run(&["keynet", "train", "--out", root.join("bad").to_str().unwrap(), "--size", "18"]);
+    assert!(!ok && err.contains("multiple of 4"), "{err}");
+    let _ = std::fs::remove_dir_all(&root);
+}

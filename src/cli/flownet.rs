@@ -99,26 +99,66 @@ pub(super) fn bar(len: u64, what: &str) -> ProgressBar {
     b
 }
 
-/// A set drawn in chunks (for the progress bar), the same as one call.
-fn generate_with_bar(
-    model: &hand_model::HandModel,
-    cfg: &DataConfig,
-    seed: u64,
-    n: u64,
-    label: &str,
-) -> Vec<evhandfit::flownet::data::Sample> {
+/// A set drawn in chunks of 50 by `draw` (for the progress bar), the same as one call.
+pub(super) fn generate_with_bar<S>(n: u64, label: &str, draw: impl Fn(std::ops::Range<u64>) -> Vec<S>) -> Vec<S> {
     let b = bar(n, "windows");
     b.set_prefix(label.to_string());
-    let mut out = vec![];
-    let mut i = 0;
+    let (mut out, mut i) = (vec![], 0);
     while i < n {
         let j = (i + 50).min(n);
-        out.extend(generate(model, cfg, seed, i..j));
+        out.extend(draw(i..j));
         b.set_position(j);
         i = j;
     }
     b.finish_and_clear();
     out
+}
+
+/// The checks every training run makes of its flags; returns the final weights' path
+/// `out/<name>` (refused where it exists without `--force`), the folder made.
+pub(super) fn prepare_run(a: &TrainArgs, name: &str) -> Result<PathBuf> {
+    if a.train_samples == 0 || a.steps == 0 || a.batch == 0 || a.eval_samples == 0 || a.width == 0 {
+        bail!("--train-samples, --steps, --batch, --width and --eval-samples must be at least 1");
+    }
+    if !a.size.is_multiple_of(4) || a.size < 8 {
+        bail!("--size {} must be a multiple of 4 and at least 8", a.size);
+    }
+    let final_path = a.out.join(name);
+    if final_path.exists() && !a.force {
+        bail!("{} exists (pass --force to overwrite)", final_path.display());
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    Ok(final_path)
+}
+
+/// Runs `step` (one optimiser step: the steps done and the batch's loss) until `a.steps`, from
+/// `done` steps, with a progress bar, `save` every `a.checkpoint_every` steps and at the end;
+/// appends the losses; returns the seconds it took.
+pub(super) fn run_steps<T>(
+    t: &mut T,
+    a: &TrainArgs,
+    (done, losses): (usize, &mut Vec<f64>),
+    step: impl Fn(&mut T) -> Result<(usize, f64)>,
+    save: impl Fn(&T, &[f64]) -> Result<()>,
+) -> Result<f64> {
+    let b = bar(a.steps as u64, "steps");
+    b.set_prefix("train");
+    b.set_position(done as u64);
+    let clock = Instant::now();
+    let mut at = done;
+    while at < a.steps {
+        let (k, l) = step(t)?;
+        at = k;
+        losses.push(l);
+        let recent = &losses[losses.len().saturating_sub(50)..];
+        b.set_message(format!("loss {:.4}", recent.iter().sum::<f64>() / recent.len() as f64));
+        b.set_position(at as u64);
+        if at % a.checkpoint_every.max(1) == 0 || at == a.steps {
+            save(t, losses)?;
+        }
+    }
+    b.finish_and_clear();
+    Ok(clock.elapsed().as_secs_f64())
 }
 
 #[derive(Debug, serde::Serialize, serde::Deserialize)]
@@ -132,20 +172,7 @@ struct Checkpoint {
 }
 
 fn train(a: &TrainArgs) -> Result<()> {
-    if a.train_samples == 0 || a.steps == 0 || a.batch == 0 || a.eval_samples == 0 {
-        bail!("--train-samples, --steps, --batch and --eval-samples must be at least 1");
-    }
-    if !a.size.is_multiple_of(4) || a.size < 8 {
-        bail!("--size {} must be a multiple of 4 and at least 8", a.size);
-    }
-    if a.batch == 0 || a.width == 0 {
-        bail!("--batch and --width must be positive");
-    }
-    let final_path = a.out.join("flownet.safetensors");
-    if final_path.exists() && !a.force {
-        bail!("{} exists (pass --force to overwrite)", final_path.display());
-    }
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let final_path = prepare_run(a, "flownet.safetensors")?;
     let model = hand_model::builtin::load()?;
     let data = DataConfig { size: a.size, gestures: training_gestures(), ..DataConfig::default() };
     let tcfg =
@@ -167,7 +194,7 @@ fn train(a: &TrainArgs) -> Result<()> {
         Trainer::new(tcfg.clone())
     };
     let t_data = Instant::now();
-    let set = generate_with_bar(&model, &data, a.data_seed, a.train_samples, "train set");
+    let set = generate_with_bar(a.train_samples, "train set", |r| generate(&model, &data, a.data_seed, r));
     let data_s = t_data.elapsed().as_secs_f64();
     if set.is_empty() {
         bail!("the simulator produced no usable training window");
@@ -185,30 +212,24 @@ fn train(a: &TrainArgs) -> Result<()> {
         };
         write_atomic(&ck_j, &serde_json::to_vec_pretty(&ck)?, true)
     };
-    let b = bar(a.steps as u64, "steps");
-    b.set_prefix("train");
-    b.set_position(trainer.step as u64);
-    let t_train = Instant::now();
     let start_step = trainer.step;
-    while trainer.step < a.steps {
-        let l = trainer.step(&set)?;
-        losses.push(l);
-        let recent = &losses[losses.len().saturating_sub(50)..];
-        b.set_message(format!("loss {:.4}", recent.iter().sum::<f64>() / recent.len() as f64));
-        b.set_position(trainer.step as u64);
-        if trainer.step % a.checkpoint_every.max(1) == 0 || trainer.step == a.steps {
-            save_ck(&trainer, &losses)?;
-        }
-    }
-    b.finish_and_clear();
-    let train_s = t_train.elapsed().as_secs_f64();
+    let train_s = run_steps(
+        &mut trainer,
+        a,
+        (start_step, &mut losses),
+        |t| {
+            let l = t.step(&set)?;
+            Ok((t.step, l))
+        },
+        save_ck,
+    )?;
     let steps_run = trainer.step - start_step;
     let info = NetInfo { width: a.width, size: a.size, margin: data.margin };
     write_atomic(&final_path, &save(&trainer.model)?, a.force)?;
     write_atomic(&final_path.with_extension("json"), &serde_json::to_vec_pretty(&info)?, true)?;
     // Held-out EPE with the saved weights, as a user would load them.
     let net = FlowNet::load(&final_path)?;
-    let held = generate_with_bar(&model, &held_out_config(a.size), EVAL_SEED, a.eval_samples, "held out");
+    let held = generate_with_bar(a.eval_samples, "held out", |r| generate(&model, &held_out_config(a.size), EVAL_SEED, r));
     let (epe, zero) = net.evaluate(&held)?;
     let (train_epe, train_zero) = net.evaluate(&set[..set.len().min(200)])?;
     let mean = |s: &[f64]| s.iter().sum::<f64>() / s.len().max(1) as f64;
@@ -245,7 +266,7 @@ fn eval(a: &EvalArgs) -> Result<()> {
     let net = load_net(&path)?;
     let model = hand_model::builtin::load()?;
     let t = Instant::now();
-    let held = generate_with_bar(&model, &held_out_config(net.info.size), a.seed, a.samples, "held out");
+    let held = generate_with_bar(a.samples, "held out", |r| generate(&model, &held_out_config(net.info.size), a.seed, r));
     let (epe, zero) = net.evaluate(&held)?;
     let doc = serde_json::json!({"weights": path, "windows": held.len(), "seed": a.seed, "epe_px": epe, "zero_epe_px": zero, "seconds": t.elapsed().as_secs_f64()});
     if a.json {

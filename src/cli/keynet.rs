@@ -9,83 +9,28 @@ use clap::{Args, Subcommand};
 use evhandfit::flownet::data::{training_gestures, EVAL_SEED};
 use evhandfit::flownet::infer::NetInfo;
 use evhandfit::flownet::keynet::{KeyLossWeights, KeyScores, KeyTrainer, KeypointNet, SHIPPED_KEYNET};
-use evhandfit::flownet::keypoints::{generate_keys, held_out_ranges, KeySample, SceneRanges};
+use evhandfit::flownet::keypoints::{generate_keys, held_out_ranges, SceneRanges};
 use evhandfit::flownet::train::{parameter_count, save, TrainConfig};
 
 use super::common::write_atomic;
-use super::flownet::bar;
+pub use super::flownet::EvalArgs;
+use super::flownet::{generate_with_bar, prepare_run, run_steps, TrainArgs as RunArgs};
 
 #[derive(Debug, Subcommand)]
 pub enum KeynetCommand {
     /// Trains on randomised simulated windows; writes DIR/keynet.safetensors and DIR/keynet.json.
-    Train(TrainArgs),
+    Train(KeyTrainArgs),
     /// Keypoint error of a network on the held-out simulated set.
     Eval(EvalArgs),
 }
 
 #[derive(Debug, Args)]
-pub struct TrainArgs {
-    /// Output folder (checkpoints, the final weights, the report).
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Training windows.
-    #[arg(long, default_value_t = 3000)]
-    pub train_samples: u64,
-    /// Optimiser steps.
-    #[arg(long, default_value_t = 3000)]
-    pub steps: usize,
-    /// Samples per batch.
-    #[arg(long, default_value_t = 8)]
-    pub batch: usize,
-    /// U-Net base width.
-    #[arg(long, default_value_t = 16)]
-    pub width: usize,
-    /// Crop side (px, divisible by 4).
-    #[arg(long, default_value_t = 64)]
-    pub size: usize,
-    /// AdamW learning rate.
-    #[arg(long, default_value_t = 2e-3)]
-    pub lr: f64,
-    /// Seed of the weights and the batch order.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+pub struct KeyTrainArgs {
+    #[command(flatten)]
+    pub run: RunArgs,
     /// Weight of the keypoints' negative log-likelihood (the spread's calibration).
     #[arg(long, default_value_t = KeyLossWeights::default().nll_weight)]
     pub nll_weight: f64,
-    /// Seed of the training set.
-    #[arg(long, default_value_t = 1)]
-    pub data_seed: u64,
-    /// Held-out windows evaluated at the end.
-    #[arg(long, default_value_t = 200)]
-    pub eval_samples: u64,
-    /// Save a checkpoint every this many steps.
-    #[arg(long, default_value_t = 100)]
-    pub checkpoint_every: usize,
-    /// Start afresh even if the folder has a checkpoint.
-    #[arg(long)]
-    pub restart: bool,
-    /// Overwrite existing final weights.
-    #[arg(long)]
-    pub force: bool,
-    /// Print the report as JSON.
-    #[arg(long)]
-    pub json: bool,
-}
-
-#[derive(Debug, Args)]
-pub struct EvalArgs {
-    /// Weights (safetensors, with its .json beside it); default: the shipped ones.
-    #[arg(long)]
-    pub weights: Option<PathBuf>,
-    /// Held-out windows.
-    #[arg(long, default_value_t = 200)]
-    pub samples: u64,
-    /// Seed of the held-out set.
-    #[arg(long, default_value_t = EVAL_SEED)]
-    pub seed: u64,
-    /// Print the result as JSON.
-    #[arg(long)]
-    pub json: bool,
 }
 
 pub fn run(c: KeynetCommand) -> Result<()> {
@@ -93,21 +38,6 @@ pub fn run(c: KeynetCommand) -> Result<()> {
         KeynetCommand::Train(a) => train(&a),
         KeynetCommand::Eval(a) => eval(&a),
     }
-}
-
-/// A set drawn in chunks (for the progress bar), the same as one call.
-fn generate_with_bar(model: &hand_model::HandModel, ranges: &SceneRanges, seed: u64, n: u64, label: &str) -> Vec<KeySample> {
-    let b = bar(n, "windows");
-    b.set_prefix(label.to_string());
-    let (mut out, mut i) = (vec![], 0);
-    while i < n {
-        let j = (i + 50).min(n);
-        out.extend(generate_keys(model, ranges, seed, i..j));
-        b.set_position(j);
-        i = j;
-    }
-    b.finish_and_clear();
-    out
 }
 
 #[derive(Debug, serde::Serialize, serde::Deserialize)]
@@ -132,21 +62,12 @@ fn print_scores(label: &str, s: &KeyScores) {
     );
 }
 
-fn train(a: &TrainArgs) -> Result<()> {
-    if a.train_samples == 0 || a.steps == 0 || a.batch == 0 || a.eval_samples == 0 || a.width == 0 {
-        bail!("--train-samples, --steps, --batch, --width and --eval-samples must be at least 1");
-    }
-    if !a.size.is_multiple_of(4) || a.size < 8 {
-        bail!("--size {} must be a multiple of 4 and at least 8", a.size);
-    }
-    let final_path = a.out.join("keynet.safetensors");
-    if final_path.exists() && !a.force {
-        bail!("{} exists (pass --force to overwrite)", final_path.display());
-    }
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+fn train(args: &KeyTrainArgs) -> Result<()> {
+    let a = &args.run;
+    let final_path = prepare_run(a, "keynet.safetensors")?;
     let model = hand_model::builtin::load()?;
     let data = SceneRanges { size: a.size, gestures: training_gestures(), ..SceneRanges::default() };
-    let weights = KeyLossWeights { nll_weight: a.nll_weight, ..KeyLossWeights::default() };
+    let weights = KeyLossWeights { nll_weight: args.nll_weight, ..KeyLossWeights::default() };
     let tcfg =
         TrainConfig { width: a.width, size: a.size, batch: a.batch, steps: a.steps, lr: a.lr, seed: a.seed, ..TrainConfig::default() };
     let (ck_w, ck_j) = (a.out.join("checkpoint.safetensors"), a.out.join("checkpoint.json"));
@@ -165,7 +86,7 @@ fn train(a: &TrainArgs) -> Result<()> {
         KeyTrainer::new(tcfg.clone(), weights)
     };
     let t_data = Instant::now();
-    let set = generate_with_bar(&model, &data, a.data_seed, a.train_samples, "train set");
+    let set = generate_with_bar(a.train_samples, "train set", |r| generate_keys(&model, &data, a.data_seed, r));
     let data_s = t_data.elapsed().as_secs_f64();
     if set.is_empty() {
         bail!("the simulator produced no usable training window");
@@ -184,29 +105,23 @@ fn train(a: &TrainArgs) -> Result<()> {
         };
         write_atomic(&ck_j, &serde_json::to_vec_pretty(&ck)?, true)
     };
-    let b = bar(a.steps as u64, "steps");
-    b.set_prefix("train");
-    b.set_position(trainer.inner.step as u64);
-    let t_train = Instant::now();
     let start_step = trainer.inner.step;
-    while trainer.inner.step < a.steps {
-        let l = trainer.step(&set)?;
-        losses.push(l);
-        let recent = &losses[losses.len().saturating_sub(50)..];
-        b.set_message(format!("loss {:.4}", recent.iter().sum::<f64>() / recent.len() as f64));
-        b.set_position(trainer.inner.step as u64);
-        if trainer.inner.step % a.checkpoint_every.max(1) == 0 || trainer.inner.step == a.steps {
-            save_ck(&trainer, &losses)?;
-        }
-    }
-    b.finish_and_clear();
-    let train_s = t_train.elapsed().as_secs_f64();
+    let train_s = run_steps(
+        &mut trainer,
+        a,
+        (start_step, &mut losses),
+        |t| {
+            let l = t.step(&set)?;
+            Ok((t.inner.step, l))
+        },
+        save_ck,
+    )?;
     let info = NetInfo { width: a.width, size: a.size, margin: data.margin };
     write_atomic(&final_path, &save(&trainer.inner.model)?, a.force)?;
     write_atomic(&final_path.with_extension("json"), &serde_json::to_vec_pretty(&info)?, true)?;
     // Scores with the saved weights, as a user would load them.
     let net = KeypointNet::load(&final_path)?;
-    let held = generate_with_bar(&model, &held_out_ranges(a.size), EVAL_SEED, a.eval_samples, "held out");
+    let held = generate_with_bar(a.eval_samples, "held out", |r| generate_keys(&model, &held_out_ranges(a.size), EVAL_SEED, r));
     let (on_held, on_train) = (net.evaluate(&held)?, net.evaluate(&set[..set.len().min(200)])?);
     let mean = |s: &[f64]| s.iter().sum::<f64>() / s.len().max(1) as f64;
     let report = serde_json::json!({
@@ -235,7 +150,7 @@ fn eval(a: &EvalArgs) -> Result<()> {
     let path = a.weights.clone().unwrap_or_else(|| PathBuf::from(SHIPPED_KEYNET));
     let net = KeypointNet::load(&path).with_context(|| format!("loading the keypoint network from {}", path.display()))?;
     let model = hand_model::builtin::load()?;
-    let held = generate_with_bar(&model, &held_out_ranges(net.info.size), a.seed, a.samples, "held out");
+    let held = generate_with_bar(a.samples, "held out", |r| generate_keys(&model, &held_out_ranges(net.info.size), a.seed, r));
     let s = net.evaluate(&held)?;
     if a.json {
         println!(

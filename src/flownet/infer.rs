@@ -25,6 +25,15 @@ pub struct NetInfo {
     pub margin: f64,
 }
 
+/// A weights file's bytes and the [`NetInfo`] of its `.json` beside it (same stem).
+pub fn read_weights(weights: &std::path::Path) -> Result<(Vec<u8>, NetInfo), FlowNetError> {
+    let bytes = std::fs::read(weights).map_err(|e| FlowNetError::Weights(format!("{}: {e}", weights.display())))?;
+    let info_path = weights.with_extension("json");
+    let text = std::fs::read_to_string(&info_path).map_err(|e| FlowNetError::Weights(format!("{}: {e}", info_path.display())))?;
+    let info = serde_json::from_str(&text).map_err(|e| FlowNetError::Weights(format!("{}: {e}", info_path.display())))?;
+    Ok((bytes, info))
+}
+
 /// A loaded FlowNet.
 pub struct FlowNet {
     model: UNet,
@@ -44,10 +53,7 @@ impl FlowNet {
 
     /// From a weights file and its `.json` settings beside it (same stem).
     pub fn load(weights: &std::path::Path) -> Result<Self, FlowNetError> {
-        let bytes = std::fs::read(weights).map_err(|e| FlowNetError::Weights(format!("{}: {e}", weights.display())))?;
-        let info_path = weights.with_extension("json");
-        let text = std::fs::read_to_string(&info_path).map_err(|e| FlowNetError::Weights(format!("{}: {e}", info_path.display())))?;
-        let info: NetInfo = serde_json::from_str(&text).map_err(|e| FlowNetError::Weights(format!("{}: {e}", info_path.display())))?;
+        let (bytes, info) = read_weights(weights)?;
         Self::from_bytes(&bytes, info)
     }
 

@@ -213,10 +213,7 @@ impl KeypointNet {
 
     /// From a weights file and its `.json` settings beside it (same stem).
     pub fn load(weights: &std::path::Path) -> Result<Self, FlowNetError> {
-        let bytes = std::fs::read(weights).map_err(|e| FlowNetError::Weights(format!("{}: {e}", weights.display())))?;
-        let info_path = weights.with_extension("json");
-        let text = std::fs::read_to_string(&info_path).map_err(|e| FlowNetError::Weights(format!("{}: {e}", info_path.display())))?;
-        let info = serde_json::from_str(&text).map_err(|e| FlowNetError::Weights(format!("{}: {e}", info_path.display())))?;
+        let (bytes, info) = super::infer::read_weights(weights)?;
         Self::from_bytes(&bytes, info)
     }
 
