@@ -1,6 +1,7 @@
 //! FlowNet inference per window on one core (divan): the voxel grid of a simulated window's
 //! hand crop at 64² and 128² (width 16; the weights do not change the time), and the whole
-//! learned initialiser (crop, inference, flow → pose) with the shipped weights. Run:
+//! learned initialiser (crop, inference, flow → pose) with the shipped weights, and the keypoint
+//! network's detection (crop, inference, soft-argmax) with its shipped weights. Run:
 //! `cargo bench --bench flownet -- --sample-count 20` (the bench pins rayon to one thread).
 #![allow(clippy::unwrap_used, clippy::expect_used)] // bench scaffolding
 
@@ -53,4 +54,12 @@ fn learned_initialiser(b: Bencher) {
         let win = evhandfit::window::FitWindow::uncapped(&w.model, &w.sc.camera, ev, (133_333, 200_000), &w.p0);
         black_box(net.initialise(&win, &flow_cfg, &Default::default()).unwrap().iterations)
     });
+}
+
+#[divan::bench(sample_count = 20)]
+fn keypoint_detection(b: Bencher) {
+    let w = window();
+    let net = evhandfit::flownet::keynet::KeypointNet::shipped().unwrap();
+    let ev = w.sim.events.window(133_333, 200_000);
+    b.bench_local(|| black_box(net.detect_around(&w.model, &w.sc.camera, &ev, (133_333, 200_000), &w.p0).unwrap().sigma[0]));
 }
