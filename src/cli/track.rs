@@ -51,6 +51,9 @@ pub struct TrackArgs {
     /// 3-D annotations at the window ends; replaces `--keypoints`' network).
     #[arg(long)]
     pub oracle_keypoints: Option<f64>,
+    /// With `--oracle-keypoints`: also the root-relative depths, with noise of this σ (mm).
+    #[arg(long)]
+    pub oracle_depth: Option<f64>,
     #[command(flatten)]
     pub model: super::model::ModelArgs,
     #[command(flatten)]
@@ -216,7 +219,7 @@ fn run_one(dir: &Path, a: &TrackArgs, cfg: &TrackConfig, logger: Option<&Logger>
         Some((d, r)) => (keypoints_on.then_some(&**d), Some(&**r)),
         None => (None, None),
     };
-    let oracle = a.oracle_keypoints.map(|sigma| oracle_detector(&model, &seq, sigma));
+    let oracle = a.oracle_keypoints.map(|sigma| oracle_detector(&model, &seq, sigma, a.oracle_depth));
     if let Some(o) = &oracle {
         detector = Some(&**o);
     }
@@ -392,7 +395,12 @@ pub fn run(a: &TrackArgs) -> Result<()> {
 
 /// The detector of `--oracle-keypoints`: the annotation's keypoints at the window's end,
 /// projected, each moved by Gaussian noise of σ `sigma` px (seeded by the annotation id).
-fn oracle_detector<'a>(model: &'a hand_model::HandModel, seq: &'a Sequence, sigma: f64) -> Box<evhandfit::track::Detector<'a>> {
+fn oracle_detector<'a>(
+    model: &'a hand_model::HandModel,
+    seq: &'a Sequence,
+    sigma: f64,
+    depth_mm: Option<f64>,
+) -> Box<evhandfit::track::Detector<'a>> {
     use rand::SeedableRng;
     use rand_distr::{Distribution, Normal};
     Box::new(move |_w, (_, t1), _p| {
@@ -405,6 +413,11 @@ fn oracle_detector<'a>(model: &'a hand_model::HandModel, seq: &'a Sequence, sigm
             let q = seq.camera.pinhole_project(&k);
             [q[0] + noise.sample(&mut rng), q[1] + noise.sample(&mut rng)]
         });
-        Ok(evhandfit::objective::keypoints::Detections { uv, sigma: [sigma; 21] })
+        let depth = depth_mm.map(|sd| {
+            let n = Normal::new(0.0, (sd * 1e-3).max(1e-9)).unwrap_or(noise);
+            let z: [f64; 21] = std::array::from_fn(|j| native[j][2] - native[0][2] + if j > 0 { n.sample(&mut rng) } else { 0.0 });
+            (z, (sd * 1e-3).max(1e-4))
+        });
+        Ok(evhandfit::objective::keypoints::Detections { uv, sigma: [sigma; 21], depth })
     })
 }

@@ -241,7 +241,7 @@ impl KeypointNet {
         let s = crop.scale();
         let uv = std::array::from_fn(|j| crop.to_sensor(k[2 * j] as f64, k[2 * j + 1] as f64));
         let sigma = std::array::from_fn(|j| (var[j] as f64).sqrt() * s);
-        Ok((Detections { uv, sigma }, mask))
+        Ok((Detections { uv, sigma, depth: None }, mask))
     }
 
     /// [`KeypointNet::detect`] in the crop around φ's projected hand (at tracking time the

@@ -5,7 +5,9 @@
 //! L = (1/21) Σ_j ρ(‖π(K_j(φ₁)) − k_j‖² / σ_j²),  ρ(s) = τ² ln(1 + s/τ²) (Cauchy, τ in σ),
 //!
 //! with K_j the model's keypoints (MANO-native order). It reads φ₁ alone: ∂L/∂φ₀ = 0, and
-//! ∂L/∂φ₁ = (2/21) Σ_j ρ′(s_j) (π_j − k_j)ᵀ/σ_j² ∂π_j/∂φ₁, ρ′(s) = 1/(1 + s/τ²).
+//! ∂L/∂φ₁ = (2/21) Σ_j ρ′(s_j) (π_j − k_j)ᵀ/σ_j² ∂π_j/∂φ₁, ρ′(s) = 1/(1 + s/τ²). Detections
+//! with root-relative depths d_j (σ_d) add (1/21) Σ_{j≥1} ρ((z_j − z_0 − d_j)²/σ_d²), z the
+//! keypoints' camera-frame depth.
 
 use hand_model::{HandJacobian, HandModel, HandOutput, HandParams, KeypointOrder, NUM_KEYPOINTS, NUM_PARAMS};
 
@@ -19,6 +21,9 @@ pub struct Detections {
     pub uv: [[f64; 2]; NUM_KEYPOINTS],
     /// σ_j, sensor px (per axis).
     pub sigma: [f64; NUM_KEYPOINTS],
+    /// Root-relative depths z_j − z_0 (m) with their σ (m), if the detector gives them.
+    #[serde(default)]
+    pub depth: Option<([f64; NUM_KEYPOINTS], f64)>,
 }
 
 /// Settings.
@@ -72,6 +77,20 @@ pub fn keypoint_loss_from(cam: &Camera, (out, jac): (&HandOutput, &HandJacobian)
             g[c] += f * (d[0] * dp[0][c] + d[1] * dp[1][c]);
         }
     }
+    if let Some((dz, sz)) = det.depth {
+        let s2 = sz * sz;
+        let zrow = |j: usize| &jk[3 * NUM_PARAMS * j + 2 * NUM_PARAMS..][..NUM_PARAMS];
+        for j in 1..NUM_KEYPOINTS {
+            let r = kp[j][2] - kp[0][2] - dz[j];
+            let (v, dv) = cauchy(r * r / s2, cfg.tau);
+            loss += w * v;
+            let f = w * dv * 2.0 * r / s2;
+            let (a, b) = (zrow(j), zrow(0));
+            for c in 0..NUM_PARAMS {
+                g[c] += f * (a[c] - b[c]);
+            }
+        }
+    }
     Term::of_phi1(loss, g)
 }
 
@@ -102,6 +121,16 @@ pub fn keypoint_rows(
         let s = (cauchy(d2 / s2, cfg.tau).1 / (NUM_KEYPOINTS as f64 * s2)).sqrt();
         rows.extend(dp.iter().map(|r| r.map(|x| s * x)));
     }
+    if let Some((dz, sz)) = det.depth {
+        let s2 = sz * sz;
+        let zrow = |j: usize| &jk[3 * NUM_PARAMS * j + 2 * NUM_PARAMS..][..NUM_PARAMS];
+        for j in 1..NUM_KEYPOINTS {
+            let r = kp[j][2] - kp[0][2] - dz[j];
+            let s = (cauchy(r * r / s2, cfg.tau).1 / (NUM_KEYPOINTS as f64 * s2)).sqrt();
+            let (a, b) = (zrow(j), zrow(0));
+            rows.push(std::array::from_fn(|c| s * (a[c] - b[c])));
+        }
+    }
     rows
 }
 
@@ -109,7 +138,7 @@ pub fn keypoint_rows(
 /// projected keypoints, each with σ `sigma_px`.
 pub fn exact_detections(model: &HandModel, cam: &Camera, p: &HandParams, sigma_px: f64) -> Detections {
     let kp = model.forward(p).keypoints(KeypointOrder::Native);
-    Detections { uv: kp.map(|k| cam.pinhole_project(&k)), sigma: [sigma_px; NUM_KEYPOINTS] }
+    Detections { uv: kp.map(|k| cam.pinhole_project(&k)), sigma: [sigma_px; NUM_KEYPOINTS], depth: None }
 }
 
 #[cfg(test)]
@@ -129,6 +158,8 @@ mod tests {
         det.sigma[7] = 4.0;
         let cfg = KeypointConfig::default();
         let p1 = motion.params_at(0.25);
+        let kp = model.forward(&motion.params_at(0.3)).keypoints(KeypointOrder::Native);
+        det.depth = Some((std::array::from_fn(|j| kp[j][2] - kp[0][2] + 0.002 * (j % 3) as f64), 0.01));
         let t = keypoint_loss(&model, &cam, &p1, &det, &cfg);
         let x = p1.to_vec();
         let f = |y: &[f64]| keypoint_loss(&model, &cam, &HandParams::try_from_slice(y).unwrap(), &det, &cfg).loss;
