@@ -181,6 +181,8 @@ fn bad_inputs_answer_with_one_line_errors() {
         (vec!["track", "--sequence", sa, "--out", "/tmp/x", "--lag", "0"], "--lag counts windows"),
         (vec!["track", "--sequence", sa, "--out", "/tmp/x", "--lambda-cv=-1"], "--lambda-cv must be"),
         (vec!["track", "--sequence", sa, "--out", "/tmp/x", "--lag", "3", "--rerun-save", "/tmp/x.rrd"], "not with --lag 3"),
+        (vec!["fit", "--sequence", sa, "--frame", "2", "--keypoints"], "are `track` settings: `fit`"),
+        (vec!["refine", "--sequence", sa, "--predictions", "/tmp/p.json", "--out", "/tmp/r.json", "--lag", "3"], "are `track` settings"),
         (
             vec!["refine", "--sequence", sa, "--predictions", "/tmp/p.json", "--out", "/tmp/r.json", "--passes", "sideways"],
             "possible values: forward, backward, both",

@@ -132,6 +132,15 @@ pub struct SolveArgs {
 }
 
 impl SolveArgs {
+    /// Refuses the settings only `track` reads (`--lag`, `--keypoints`, `--keynet-weights`)
+    /// in `command`, which would otherwise ignore them.
+    pub fn track_only(&self, command: &str) -> Result<()> {
+        if self.lag.is_some_and(|n| n != 1) || self.keypoints || self.keynet_weights.is_some() {
+            bail!("--lag, --keypoints and --keynet-weights are `track` settings: `{command}` fits each window alone");
+        }
+        Ok(())
+    }
+
     /// The settings.
     pub fn track_config(&self) -> Result<TrackConfig> {
         let mut c = match &self.config {

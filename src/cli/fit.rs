@@ -53,6 +53,7 @@ pub struct FitArgs {
 }
 
 pub fn run(a: &FitArgs) -> Result<()> {
+    a.solve.track_only("fit")?;
     let cfg = a.solve.track_config()?;
     if a.frame == 0 {
         bail!("--frame must be ≥ 1 (the window runs from frame N − 1 to N)");

@@ -90,6 +90,7 @@ struct Row {
 }
 
 pub fn run(a: &RefineArgs) -> Result<()> {
+    a.solve.track_only("refine")?;
     let cfg = a.solve.track_config()?;
     if Format::of(&a.out)? != Format::of(&a.predictions)? {
         bail!("--out must have the input's format ({})", a.predictions.display());
