@@ -67,6 +67,16 @@ impl Crop {
         Some(Self { area: CropBox { x0: x0 as u16, y0: y0 as u16, width: s, height: s }, size })
     }
 
+    /// This crop with its side scaled by 1 + j·u₁ and its centre moved by j·side·(u₂, u₃), u
+    /// uniform in [−1, 1] (the previous frame's box is not the true one when tracking).
+    pub fn jittered(&self, cam: &Camera, jitter: f64, rng: &mut impl Rng) -> Option<Self> {
+        let mut u = || 2.0 * rng.random::<f64>() - 1.0;
+        let side = self.area.width as f64 * (1.0 + jitter * u());
+        let c = self.to_sensor(0.5 * self.size as f64 - 0.5, 0.5 * self.size as f64 - 0.5);
+        let shift = [jitter * side * u(), jitter * side * u()];
+        Self::square(cam, [c[0] + shift[0], c[1] + shift[1]], side, self.size)
+    }
+
     /// Sensor px per crop px, s/N.
     pub fn scale(&self) -> f64 {
         self.area.width as f64 / self.size as f64
@@ -222,10 +232,7 @@ pub fn sample(model: &HandModel, cfg: &DataConfig, seed: u64, index: u64) -> Opt
         }
         let (p0, p1) = (motion.params_at(t0_s), motion.params_at(t1_s));
         let Some(exact) = Crop::around_hand(model, &sim.camera, &p0, cfg.size, cfg.margin) else { continue };
-        let side = exact.area.width as f64 * (1.0 + cfg.jitter * (2.0 * rng.random::<f64>() - 1.0));
-        let c = exact.to_sensor(0.5 * cfg.size as f64 - 0.5, 0.5 * cfg.size as f64 - 0.5);
-        let shift = [cfg.jitter * side * (2.0 * rng.random::<f64>() - 1.0), cfg.jitter * side * (2.0 * rng.random::<f64>() - 1.0)];
-        let Some(crop) = Crop::square(&sim.camera, [c[0] + shift[0], c[1] + shift[1]], side, cfg.size) else { continue };
+        let Some(crop) = exact.jittered(&sim.camera, cfg.jitter, &mut rng) else { continue };
         let field = MeshFlow::compute(model, &sim.camera, &p0, &p1, &MeshFlowConfig::default()).into_field();
         let (target, mask) = target_of(&field, &crop);
         if mask.iter().sum::<f32>() < 16.0 {

@@ -184,12 +184,10 @@ pub fn key_sample(model: &HandModel, ranges: &SceneRanges, seed: u64, index: u64
         if w.len() < MIN_EVENTS {
             continue;
         }
-        let out1 = model.forward(&motion.params_at(t1_s));
-        let Some(exact) = Crop::around_hand(model, &camera, &motion.params_at(t1_s), ranges.size, ranges.margin) else { continue };
-        let side = exact.area.width as f64 * (1.0 + ranges.jitter * (2.0 * rng.random::<f64>() - 1.0));
-        let c = exact.to_sensor(0.5 * ranges.size as f64 - 0.5, 0.5 * ranges.size as f64 - 0.5);
-        let shift = [ranges.jitter * side * (2.0 * rng.random::<f64>() - 1.0), ranges.jitter * side * (2.0 * rng.random::<f64>() - 1.0)];
-        let Some(crop) = Crop::square(&camera, [c[0] + shift[0], c[1] + shift[1]], side, ranges.size) else { continue };
+        let p1 = motion.params_at(t1_s);
+        let out1 = model.forward(&p1);
+        let Some(exact) = Crop::around_hand(model, &camera, &p1, ranges.size, ranges.margin) else { continue };
+        let Some(crop) = exact.jittered(&camera, ranges.jitter, &mut rng) else { continue };
         let mut raster = Raster::default();
         rasterize_into(&camera, &out1.vertices, &model.faces, SIDES, &mut raster);
         let mask = mask_in_crop(&raster, &crop, &camera);
