@@ -1,23 +1,24 @@
 //! The automatic start: a pose from one window's detected keypoints alone, for a recording with
 //! no MANO annotation and no predictions.
 //!
-//! The 2-D keypoints are lifted to 3-D by fitting the hand model to them (the keypoint term,
-//! [`crate::objective::keypoints`]) from each of [`CANDIDATES`] global rotations — the palm to
-//! the camera with the fingers up, then turned about the optical axis by 0°, 90°, 180° and 270°,
-//! each with the palm or the back to the camera — in the mean pose, at the depth where the
-//! model's keypoint extent matches the detections' and on their centroid's ray. A quadratic
-//! prior of weight `lambda_prior` holds the articulation and the shape near the mean (2-D
-//! keypoints leave each finger's bend towards or away from the camera, and the hand's size
-//! against its depth, ambiguous); translation and global rotation are free. Each candidate is
-//! fitted twice, with a wide kernel (τ = `coarse_tau` σ) and then the objective's. The candidate
-//! whose fit has the lowest objective is the start.
+//! The 2-D keypoints (and their root-relative depths, when the detector gives them) are lifted
+//! to 3-D by fitting the hand model to them (the keypoint term, [`crate::objective::keypoints`])
+//! from each of [`CANDIDATES`] global rotations — the palm to the camera with the fingers up,
+//! then turned about the optical axis by 0°, 90°, 180° and 270°, each with the palm or the back
+//! to the camera — in the mean pose, at the depth where the model's keypoint extent matches the
+//! detections' and on their centroid's ray. A quadratic prior of weight `lambda_prior` holds the
+//! articulation and the shape near the mean (2-D keypoints leave each finger's bend towards or
+//! away from the camera, and the hand's size against its depth, ambiguous; the depths resolve
+//! both where the hand is not parallel to the image); translation and global rotation are free.
+//! Each candidate is fitted twice, with a wide kernel (τ = `coarse_tau` σ) and then the
+//! objective's. The candidate whose fit has the lowest objective is the start.
 
 use hand_model::{rotation, HandModel, HandParams, KeypointOrder};
 use nalgebra::Vector3;
 
 use crate::camera::Camera;
 use crate::events::Window;
-use crate::objective::keypoints::Detections;
+use crate::objective::keypoints::{Detections, KeypointConfig};
 use crate::objective::smooth::SmoothForm;
 use crate::objective::total::ObjectiveConfig;
 use crate::solve::{fit_window, FitConfig, FitWindow};
@@ -35,11 +36,13 @@ pub struct LiftConfig {
     pub max_iters: u64,
     /// The keypoint kernel's τ (in σ) of the first stage (the second uses the objective's).
     pub coarse_tau: f64,
+    /// Fit the detections' root-relative depths too, when they have them.
+    pub depth: bool,
 }
 
 impl Default for LiftConfig {
     fn default() -> Self {
-        Self { lambda_prior: 0.1, max_iters: 60, coarse_tau: 30.0 }
+        Self { lambda_prior: 0.1, max_iters: 60, coarse_tau: 30.0, depth: true }
     }
 }
 
@@ -95,6 +98,7 @@ pub fn lift(model: &HandModel, cam: &Camera, w: Window<'_>, span: (i64, i64), de
         lambda_smooth: cfg.lambda_prior,
         smooth: SmoothForm::Quadratic,
         smooth_scale: [0.0, 0.0, 1.0, 1.0],
+        keypoints: KeypointConfig { depth: cfg.depth, ..KeypointConfig::default() },
         ..ObjectiveConfig::fit()
     };
     let fine = FitConfig { objective, max_iters: cfg.max_iters, fix_shape: false, trans_bound_m: 1.0, ..FitConfig::default() };
@@ -154,6 +158,33 @@ mod tests {
             let depth = (lifted.params.trans[2] - truth.trans[2]).abs();
             assert!(e < 15.0 && e < 0.7 * placed, "{g:?}: lifted {e:.1} mm, best placed candidate {placed:.1} mm");
             assert!(depth < 0.05, "{g:?}: depth off by {depth:.3} m");
+        }
+    }
+
+    /// With exact root-relative depths too, the lift fixes the hand's size and so its distance:
+    /// within 10 mm root-aligned and 20 mm in the camera frame, under 0.6× the camera-frame error
+    /// from the 2-D keypoints alone.
+    #[test]
+    fn root_relative_depths_fix_the_lifted_hand_in_the_camera_frame() {
+        let model = hand_model::builtin::load().unwrap();
+        let cam = davis346();
+        let events = crate::events::EventStream::default();
+        for (g, seed, t) in [(Gesture::Grab, 1, 0.2), (Gesture::Wave, 2, 0.3), (Gesture::Count, 3, 0.9)] {
+            let truth = Motion::new(&model, g, 1.0, 0.45, 1.0, seed).params_at(t);
+            let gt = model.forward(&truth).keypoints(KeypointOrder::OpenPose);
+            let native = model.forward(&truth).keypoints(KeypointOrder::Native);
+            let mut det = exact_detections(&model, &cam, &truth, 2.0);
+            let flat = det;
+            det.depth = Some((std::array::from_fn(|j| native[j][2] - native[0][2]), [0.005; 21]));
+            let errs = |d: &Detections| {
+                let p = lift(&model, &cam, events.window(0, 1), (0, 1), d, &LiftConfig::default()).unwrap().params;
+                let k = model.forward(&p).keypoints(KeypointOrder::OpenPose);
+                let cam_mm = 1e3 * (0..21).map(|j| (0..3).map(|a| (k[j][a] - gt[j][a]).powi(2)).sum::<f64>().sqrt()).sum::<f64>() / 21.0;
+                (mpjpe_mm(&k, &gt, 0, RootInMean::Include).unwrap(), cam_mm)
+            };
+            let ((e, c), (_, c_flat)) = (errs(&det), errs(&flat));
+            assert!(e < 10.0 && c < 20.0, "{g:?}: with depths {e:.1} mm root-aligned, {c:.1} mm in the camera frame");
+            assert!(c < 0.6 * c_flat, "{g:?}: camera frame {c:.1} mm with depths, {c_flat:.1} without");
         }
     }
 }

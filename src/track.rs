@@ -740,8 +740,8 @@ impl Tracker<'_> {
             for (k, (p, (e, t))) in pending.iter_mut().zip(r.params.iter().zip(r.terms)).enumerate() {
                 p.estimate = *e;
                 p.fitted.terms = Some(t);
-                p.fitted.keypoint_std_mm =
-                    r.keypoint_std_mm.as_ref().and_then(|s| s.get(k)).map(|s| s.iter().map(|v| v * cfg.lag.sigma_scale).collect());
+                let scale = if p.win.detections().is_some() { cfg.lag.sigma_scale_keypoints } else { cfg.lag.sigma_scale };
+                p.fitted.keypoint_std_mm = r.keypoint_std_mm.as_ref().and_then(|s| s.get(k)).map(|s| s.iter().map(|v| v * scale).collect());
                 if k + 1 == n {
                     if let Some(t) = &p.fitted.terms {
                         self.count_lost(t, &p.win, &mut lost);

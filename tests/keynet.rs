@@ -1,5 +1,5 @@
 //! The keypoint network: training lowers the loss, the shipped weights load and reach their
-//! recorded held-out keypoint error, bad weights are refused with a typed error.
+//! recorded held-out keypoint and depth errors, bad weights are refused with a typed error.
 #![cfg(feature = "flownet")]
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test scaffolding
 
@@ -30,11 +30,12 @@ fn a_few_keypoint_training_steps_reduce_the_loss() {
     assert!(last < 0.8 * first, "loss {first} → {last}");
 }
 
-/// The held-out keypoint error of the shipped weights on the first 40 windows of the held-out
-/// set (seed `EVAL_SEED`), recorded in docs/RESULTS.md (`evhandfit keynet eval --samples 40`:
-/// 4.9294 crop px);
-/// margin 3 % (f32 sums may differ between machines).
-const SHIPPED_ERROR_40: f64 = 4.9294;
+/// The held-out keypoint and root-relative depth errors of the shipped weights on the first 40
+/// windows of the held-out set (seed `EVAL_SEED`), recorded in docs/RESULTS.md (`evhandfit
+/// keynet eval --samples 40 --json`: 5.2000 crop px, 12.594 mm); margin 3 % (f32 sums may differ
+/// between machines).
+const SHIPPED_ERROR_40: f64 = 5.2000;
+const SHIPPED_DEPTH_MM_40: f64 = 12.594;
 
 #[test]
 fn shipped_keypoint_weights_load_and_reach_the_recorded_error() {
@@ -47,13 +48,20 @@ fn shipped_keypoint_weights_load_and_reach_the_recorded_error() {
     assert!((s.error_px - SHIPPED_ERROR_40).abs() <= 0.03 * SHIPPED_ERROR_40, "error {} vs recorded {SHIPPED_ERROR_40}", s.error_px);
     assert!(s.error_px < 0.5 * s.centre_px, "the network must beat the crop's centre by 2×: {} vs {}", s.error_px, s.centre_px);
     assert!(s.mask_iou > 0.5, "mask IoU {}", s.mask_iou);
+    eprintln!("held-out depth error {:.4} mm (all at the wrist's depth {:.4})", s.depth_mm, s.zero_depth_mm);
+    assert!(
+        (s.depth_mm - SHIPPED_DEPTH_MM_40).abs() <= 0.03 * SHIPPED_DEPTH_MM_40,
+        "depth {} vs recorded {SHIPPED_DEPTH_MM_40}",
+        s.depth_mm
+    );
+    assert!(s.depth_mm < 0.8 * s.zero_depth_mm, "the depths must beat the wrist's depth by 20 %: {} vs {}", s.depth_mm, s.zero_depth_mm);
 }
 
 #[test]
 fn bad_keypoint_weights_are_refused() {
     let info = NetInfo { width: 16, size: 64, margin: 1.3 };
     assert!(matches!(KeypointNet::from_bytes(b"not safetensors", info), Err(FlowNetError::Weights(_))));
-    // The FlowNet's weights have 2 channels out, not 22.
+    // The FlowNet's weights have 2 channels out, not 64.
     let flow = std::fs::read(evhandfit::flownet::infer::SHIPPED_WEIGHTS).unwrap();
     assert!(matches!(KeypointNet::from_bytes(&flow, info), Err(FlowNetError::Weights(_))));
     let missing = KeypointNet::load(std::path::Path::new("/nonexistent/keynet.safetensors"));

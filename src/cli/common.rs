@@ -101,13 +101,16 @@ pub struct SolveArgs {
     /// shipped `data/flownet.safetensors`.
     #[arg(long)]
     pub flownet_weights: Option<PathBuf>,
-    /// The keypoint network's 2-D keypoints as absolute evidence in every window (`track`):
-    /// the shipped `data/keynet.safetensors`, or the weights given.
+    /// The keypoint network's 2-D keypoints and root-relative depths as absolute evidence in
+    /// every window (`track`): the shipped `data/keynet.safetensors`, or the weights given.
     #[arg(long)]
     pub keypoints: bool,
     /// Keypoint network weights for `--keypoints` (safetensors, its .json beside it).
     #[arg(long)]
     pub keynet_weights: Option<PathBuf>,
+    /// With `--keypoints`: the 2-D keypoints alone, not the network's root-relative depths.
+    #[arg(long)]
+    pub no_keypoint_depth: bool,
     /// λ_kp, the keypoint term's weight with `--keypoints` (default 1).
     #[arg(long)]
     pub lambda_keypoints: Option<f64>,
@@ -132,11 +135,11 @@ pub struct SolveArgs {
 }
 
 impl SolveArgs {
-    /// Refuses the settings only `track` reads (`--lag`, `--keypoints`, `--keynet-weights`)
-    /// in `command`, which would otherwise ignore them.
+    /// Refuses the settings only `track` reads (`--lag`, `--keypoints`, `--keynet-weights`,
+    /// `--no-keypoint-depth`) in `command`, which would otherwise ignore them.
     pub fn track_only(&self, command: &str) -> Result<()> {
-        if self.lag.is_some_and(|n| n != 1) || self.keypoints || self.keynet_weights.is_some() {
-            bail!("--lag, --keypoints and --keynet-weights are `track` settings: `{command}` fits each window alone");
+        if self.lag.is_some_and(|n| n != 1) || self.keypoints || self.keynet_weights.is_some() || self.no_keypoint_depth {
+            bail!("--lag, --keypoints, --keynet-weights and --no-keypoint-depth are `track` settings: `{command}` fits each window alone");
         }
         Ok(())
     }
@@ -172,6 +175,10 @@ impl SolveArgs {
                 }
                 *slot = v;
             }
+        }
+        if self.no_keypoint_depth {
+            o.keypoints.depth = false;
+            c.lift.depth = false;
         }
         if let Some(v) = &self.smooth_scale {
             o.smooth_scale = group_scale(v)?;

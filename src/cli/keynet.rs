@@ -28,9 +28,12 @@ pub enum KeynetCommand {
 pub struct KeyTrainArgs {
     #[command(flatten)]
     pub run: RunArgs,
-    /// Weight of the keypoints' negative log-likelihood (the spread's calibration).
+    /// Weight of the keypoints' and depths' negative log-likelihoods (the spreads' calibration).
     #[arg(long, default_value_t = KeyLossWeights::default().nll_weight)]
     pub nll_weight: f64,
+    /// Weight of the root-relative depths' L1 error (in cm).
+    #[arg(long, default_value_t = KeyLossWeights::default().depth_weight)]
+    pub depth_weight: f64,
 }
 
 pub fn run(c: KeynetCommand) -> Result<()> {
@@ -60,6 +63,13 @@ fn print_scores(label: &str, s: &KeyScores) {
         100.0 * s.within_2s,
         s.mask_iou
     );
+    println!(
+        "{label}: root-relative depth error {:.1} mm (all at the wrist's depth {:.1}); within 1σ {:.0} %, 2σ {:.0} % (calibrated 68 / 95 %)",
+        s.depth_mm,
+        s.zero_depth_mm,
+        100.0 * s.depth_within_1s,
+        100.0 * s.depth_within_2s
+    );
 }
 
 fn train(args: &KeyTrainArgs) -> Result<()> {
@@ -67,7 +77,7 @@ fn train(args: &KeyTrainArgs) -> Result<()> {
     let final_path = prepare_run(a, "keynet.safetensors")?;
     let model = hand_model::builtin::load()?;
     let data = SceneRanges { size: a.size, gestures: training_gestures(), ..SceneRanges::default() };
-    let weights = KeyLossWeights { nll_weight: args.nll_weight, ..KeyLossWeights::default() };
+    let weights = KeyLossWeights { nll_weight: args.nll_weight, depth_weight: args.depth_weight, ..KeyLossWeights::default() };
     let tcfg =
         TrainConfig { width: a.width, size: a.size, batch: a.batch, steps: a.steps, lr: a.lr, seed: a.seed, ..TrainConfig::default() };
     let (ck_w, ck_j) = (a.out.join("checkpoint.safetensors"), a.out.join("checkpoint.json"));

@@ -416,7 +416,7 @@ fn oracle_detector<'a>(
         let depth = depth_mm.map(|sd| {
             let n = Normal::new(0.0, (sd * 1e-3).max(1e-9)).unwrap_or(noise);
             let z: [f64; 21] = std::array::from_fn(|j| native[j][2] - native[0][2] + if j > 0 { n.sample(&mut rng) } else { 0.0 });
-            (z, (sd * 1e-3).max(1e-4))
+            (z, [(sd * 1e-3).max(1e-4); 21])
         });
         Ok(evhandfit::objective::keypoints::Detections { uv, sigma: [sigma; 21], depth })
     })

@@ -10,7 +10,8 @@
 //! tracked hand's previous box differs from the true one.
 //!
 //! **Keypoints** are MANO-native order (16 joints, then the 5 fingertips), in crop pixel
-//! coordinates ([`Crop::to_crop`]) of their projection at φ₁. **Mask**: the crop pixels whose
+//! coordinates ([`Crop::to_crop`]) of their projection at φ₁, with their root-relative depths
+//! z_j − z₀ in the camera frame (m). **Mask**: the crop pixels whose
 //! nearest sensor pixel shows the hand at φ₁ (front faces).
 
 use hand_model::{HandModel, KeypointOrder, NUM_KEYPOINTS};
@@ -31,6 +32,8 @@ pub struct KeySample {
     pub keypoints: Vec<f32>,
     /// The hand's mask at t₁, `N × N` (1/0).
     pub mask: Vec<f32>,
+    /// The keypoints' root-relative depths z_j − z₀ at t₁ (m, camera frame, native order), `[21]`.
+    pub depth: Vec<f32>,
 }
 
 /// The ranges each window's scene is drawn from (uniform).
@@ -195,7 +198,9 @@ pub fn key_sample(model: &HandModel, ranges: &SceneRanges, seed: u64, index: u64
             continue;
         }
         let keypoints = keypoints_in_crop(&camera, &out1, &crop).iter().flat_map(|k| [k[0] as f32, k[1] as f32]).collect();
-        return Some(KeySample { input: input_of(&w, t0, t1, &crop), keypoints, mask });
+        let kp = out1.keypoints(KeypointOrder::Native);
+        let depth = kp.iter().map(|k| (k[2] - kp[0][2]) as f32).collect();
+        return Some(KeySample { input: input_of(&w, t0, t1, &crop), keypoints, mask, depth });
     }
     None
 }
@@ -247,6 +252,9 @@ mod tests {
         let a = key_sample(&model, &ranges, 3, 1).unwrap();
         assert_eq!(a, key_sample(&model, &ranges, 3, 1).unwrap());
         assert_eq!((a.input.len(), a.keypoints.len(), a.mask.len()), (super::super::data::BINS * 32 * 32, 42, 32 * 32));
+        // Root-relative depths: the wrist's is 0, the others within a hand's length.
+        assert_eq!((a.depth.len(), a.depth[0]), (21, 0.0));
+        assert!(a.depth.iter().all(|d| d.abs() < 0.25) && a.depth.iter().any(|d| d.abs() > 0.005), "{:?}", a.depth);
         // The jittered crop keeps the wrist (joint 0) within a jitter's reach of the crop.
         let (u, v) = (a.keypoints[0], a.keypoints[1]);
         assert!((-16.0..48.0).contains(&u) && (-16.0..48.0).contains(&v), "{u} {v}");

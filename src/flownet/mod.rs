@@ -7,9 +7,9 @@
 //! - [`net`], [`train`], [`infer`]: the network in burn (CPU "flex" backend), its training and
 //!   inference (feature `flownet`);
 //! - [`init`]: flow → pose by Levenberg–Marquardt on the mesh flow (no network needed);
-//! - [`keypoints`], [`keynet`]: the keypoint network (the same U-Net with 21 keypoint heatmaps
-//!   and the hand's mask out), its randomised simulated training sets, its training and
-//!   inference.
+//! - [`keypoints`], [`keynet`]: the keypoint network (the same U-Net with 21 keypoint heatmaps,
+//!   the hand's mask and 21 root-relative depths out), its randomised simulated training sets,
+//!   its training and inference.
 
 pub mod data;
 #[cfg(feature = "flownet")]

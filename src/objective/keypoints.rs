@@ -6,8 +6,8 @@
 //!
 //! with K_j the model's keypoints (MANO-native order). It reads φ₁ alone: ∂L/∂φ₀ = 0, and
 //! ∂L/∂φ₁ = (2/21) Σ_j ρ′(s_j) (π_j − k_j)ᵀ/σ_j² ∂π_j/∂φ₁, ρ′(s) = 1/(1 + s/τ²). Detections
-//! with root-relative depths d_j (σ_d) add (1/21) Σ_{j≥1} ρ((z_j − z_0 − d_j)²/σ_d²), z the
-//! keypoints' camera-frame depth.
+//! with root-relative depths d_j (σ_{d,j}) add (1/21) Σ_{j≥1} ρ((z_j − z_0 − d_j)²/σ_{d,j}²), z
+//! the keypoints' camera-frame depth.
 
 use hand_model::{HandJacobian, HandModel, HandOutput, HandParams, KeypointOrder, NUM_KEYPOINTS, NUM_PARAMS};
 
@@ -23,7 +23,7 @@ pub struct Detections {
     pub sigma: [f64; NUM_KEYPOINTS],
     /// Root-relative depths z_j − z_0 (m) with their σ (m), if the detector gives them.
     #[serde(default)]
-    pub depth: Option<([f64; NUM_KEYPOINTS], f64)>,
+    pub depth: Option<([f64; NUM_KEYPOINTS], [f64; NUM_KEYPOINTS])>,
 }
 
 /// Settings.
@@ -35,11 +35,15 @@ pub struct KeypointConfig {
     /// σ_j is floored at this many sensor px (a detector's over-confident keypoint cannot
     /// outweigh the others).
     pub sigma_min_px: f64,
+    /// σ_{d,j} is floored at this many mm.
+    pub sigma_min_depth_mm: f64,
+    /// Read the detected root-relative depths (false: the 2-D keypoints alone).
+    pub depth: bool,
 }
 
 impl Default for KeypointConfig {
     fn default() -> Self {
-        Self { tau: 2.0, sigma_min_px: 1.5 }
+        Self { tau: 2.0, sigma_min_px: 1.5, sigma_min_depth_mm: 3.0, depth: true }
     }
 }
 
@@ -77,10 +81,10 @@ pub fn keypoint_loss_from(cam: &Camera, (out, jac): (&HandOutput, &HandJacobian)
             g[c] += f * (d[0] * dp[0][c] + d[1] * dp[1][c]);
         }
     }
-    if let Some((dz, sz)) = det.depth {
-        let s2 = sz * sz;
+    if let Some((dz, sz)) = det.depth.filter(|_| cfg.depth) {
         let zrow = |j: usize| &jk[3 * NUM_PARAMS * j + 2 * NUM_PARAMS..][..NUM_PARAMS];
         for j in 1..NUM_KEYPOINTS {
+            let s2 = sz[j].max(1e-3 * cfg.sigma_min_depth_mm).powi(2);
             let r = kp[j][2] - kp[0][2] - dz[j];
             let (v, dv) = cauchy(r * r / s2, cfg.tau);
             loss += w * v;
@@ -121,10 +125,10 @@ pub fn keypoint_rows(
         let s = (cauchy(d2 / s2, cfg.tau).1 / (NUM_KEYPOINTS as f64 * s2)).sqrt();
         rows.extend(dp.iter().map(|r| r.map(|x| s * x)));
     }
-    if let Some((dz, sz)) = det.depth {
-        let s2 = sz * sz;
+    if let Some((dz, sz)) = det.depth.filter(|_| cfg.depth) {
         let zrow = |j: usize| &jk[3 * NUM_PARAMS * j + 2 * NUM_PARAMS..][..NUM_PARAMS];
         for j in 1..NUM_KEYPOINTS {
+            let s2 = sz[j].max(1e-3 * cfg.sigma_min_depth_mm).powi(2);
             let r = kp[j][2] - kp[0][2] - dz[j];
             let s = (cauchy(r * r / s2, cfg.tau).1 / (NUM_KEYPOINTS as f64 * s2)).sqrt();
             let (a, b) = (zrow(j), zrow(0));
@@ -159,7 +163,10 @@ mod tests {
         let cfg = KeypointConfig::default();
         let p1 = motion.params_at(0.25);
         let kp = model.forward(&motion.params_at(0.3)).keypoints(KeypointOrder::Native);
-        det.depth = Some((std::array::from_fn(|j| kp[j][2] - kp[0][2] + 0.002 * (j % 3) as f64), 0.01));
+        det.depth = Some((
+            std::array::from_fn(|j| kp[j][2] - kp[0][2] + 0.002 * (j % 3) as f64),
+            std::array::from_fn(|j| 0.01 + 0.001 * (j % 4) as f64),
+        ));
         let t = keypoint_loss(&model, &cam, &p1, &det, &cfg);
         let x = p1.to_vec();
         let f = |y: &[f64]| keypoint_loss(&model, &cam, &HandParams::try_from_slice(y).unwrap(), &det, &cfg).loss;
