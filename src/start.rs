@@ -135,7 +135,7 @@ pub fn auto_start(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::metrics::{mpjpe_mm, RootInMean};
+    use crate::metrics::{camera_error, mpjpe_mm, RootInMean};
     use crate::objective::keypoints::exact_detections;
     use crate::sim::{davis346, Gesture, Motion};
 
@@ -179,8 +179,7 @@ mod tests {
             let errs = |d: &Detections| {
                 let p = lift(&model, &cam, events.window(0, 1), (0, 1), d, &LiftConfig::default()).unwrap().params;
                 let k = model.forward(&p).keypoints(KeypointOrder::OpenPose);
-                let cam_mm = 1e3 * (0..21).map(|j| (0..3).map(|a| (k[j][a] - gt[j][a]).powi(2)).sum::<f64>().sqrt()).sum::<f64>() / 21.0;
-                (mpjpe_mm(&k, &gt, 0, RootInMean::Include).unwrap(), cam_mm)
+                (mpjpe_mm(&k, &gt, 0, RootInMean::Include).unwrap(), camera_error(&k, &gt, 1000.0).unwrap())
             };
             let ((e, c), (_, c_flat)) = (errs(&det), errs(&flat));
             assert!(e < 10.0 && c < 20.0, "{g:?}: with depths {e:.1} mm root-aligned, {c:.1} mm in the camera frame");

@@ -5,7 +5,7 @@
 
 use evhandfit::flownet::data::{training_gestures, EVAL_SEED};
 use evhandfit::flownet::infer::NetInfo;
-use evhandfit::flownet::keynet::{KeyLossWeights, KeyTrainer, KeypointNet};
+use evhandfit::flownet::keynet::{key_batch, KeyLossWeights, KeyTrainer, KeypointNet};
 use evhandfit::flownet::keypoints::{generate_keys, held_out_ranges, SceneRanges};
 use evhandfit::flownet::train::{FlowNetError, TrainConfig};
 
@@ -66,4 +66,17 @@ fn bad_keypoint_weights_are_refused() {
     assert!(matches!(KeypointNet::from_bytes(&flow, info), Err(FlowNetError::Weights(_))));
     let missing = KeypointNet::load(std::path::Path::new("/nonexistent/keynet.safetensors"));
     assert!(matches!(missing, Err(FlowNetError::Weights(m)) if m.contains("/nonexistent")));
+}
+
+/// A sample of the wrong shape is refused with an error naming the part that is wrong.
+#[test]
+fn a_malformed_key_sample_is_refused_by_name() {
+    let model = hand_model::builtin::load().unwrap();
+    let ranges = SceneRanges { size: 32, gestures: training_gestures(), ..SceneRanges::default() };
+    let mut s = generate_keys(&model, &ranges, 3, 0..1).pop().unwrap();
+    let device = burn::tensor::Device::flex();
+    assert!(key_batch(&[&s], 32, &device).is_ok());
+    s.depth.pop();
+    assert!(matches!(key_batch(&[&s], 32, &device), Err(FlowNetError::Shape(m)) if m.contains("20 depths")));
+    assert!(matches!(key_batch(&[&s], 16, &device), Err(FlowNetError::Shape(m)) if m.contains("input values")));
 }

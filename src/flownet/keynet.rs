@@ -122,12 +122,15 @@ pub fn key_batch(samples: &[&KeySample], n: usize, device: &Device) -> Result<Ke
     let b = samples.len();
     let (mut x, mut k, mut m, mut z) = (vec![], vec![], vec![], vec![]);
     for s in samples {
-        if s.input.len() != BINS * n * n
-            || s.keypoints.len() != 2 * NUM_KEYPOINTS
-            || s.mask.len() != n * n
-            || s.depth.len() != NUM_KEYPOINTS
-        {
-            return Err(FlowNetError::Shape(format!("a sample of {} input values for a {n}×{n} network", s.input.len())));
+        for (what, got, want) in [
+            ("input values", s.input.len(), BINS * n * n),
+            ("keypoint coordinates", s.keypoints.len(), 2 * NUM_KEYPOINTS),
+            ("mask values", s.mask.len(), n * n),
+            ("depths", s.depth.len(), NUM_KEYPOINTS),
+        ] {
+            if got != want {
+                return Err(FlowNetError::Shape(format!("a sample with {got} {what} for a {n}×{n} network (needs {want})")));
+            }
         }
         x.extend_from_slice(&s.input);
         k.extend_from_slice(&s.keypoints);
