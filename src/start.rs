@@ -38,11 +38,22 @@ pub struct LiftConfig {
     pub coarse_tau: f64,
     /// Fit the detections' root-relative depths too, when they have them.
     pub depth: bool,
+    /// The automatic start's most detections again around the lifted hand (it stops earlier
+    /// once the hand's depth moves by less than 1 %).
+    pub redetect: usize,
+    /// The automatic start's crops over the tracking crop's side: the first, around the events,
+    /// and the re-detections' before the last, which is in the tracking crop (the network,
+    /// trained on widened crops too, finds a hand smaller than its crop).
+    pub widen: f64,
+    /// The automatic start lifts the window with the most events among the first this many
+    /// (the first windows of a hand that barely moves show little of it) and starts the track
+    /// from that pose at the first window's end.
+    pub windows: usize,
 }
 
 impl Default for LiftConfig {
     fn default() -> Self {
-        Self { lambda_prior: 0.1, max_iters: 60, coarse_tau: 30.0, depth: true }
+        Self { lambda_prior: 0.1, max_iters: 60, coarse_tau: 30.0, depth: true, redetect: 6, widen: 1.5, windows: 5 }
     }
 }
 
@@ -117,19 +128,33 @@ pub fn lift(model: &HandModel, cam: &Camera, w: Window<'_>, span: (i64, i64), de
 }
 
 /// The automatic start from window `span` of `w`: a lift from `first`, the detections in the
-/// crop around the window's events, then a second lift from the detections `redetect` finds in
-/// the crop around the first lift's hand (the crop the network was trained on). The second
-/// replaces the first when `redetect` succeeds.
+/// crop around the window's events, then lifts from the detections `redetect` finds in the crop
+/// around the last lift's hand (the crop the network tracks in), each replacing the last, until
+/// the hand's depth moves by less than 1 % or `cfg.redetect` times. The crop around the events
+/// misjudges the hand's size where few parts move; the network sees the hand's size in a crop of
+/// the wrong one, so each detection again brings the lift nearer.
 pub fn auto_start(
     model: &HandModel,
     cam: &Camera,
     (w, span): (Window<'_>, (i64, i64)),
     first: &Detections,
-    redetect: &dyn Fn(&HandParams) -> Option<Detections>,
+    redetect: &dyn Fn(&HandParams, f64) -> Option<Detections>,
     cfg: &LiftConfig,
 ) -> Option<Lifted> {
-    let one = lift(model, cam, w, span, first, cfg)?;
-    Some(redetect(&one.params).and_then(|det| lift(model, cam, w, span, &det, cfg)).unwrap_or(one))
+    let again = |p: &HandParams, widen: f64| redetect(p, widen).and_then(|det| lift(model, cam, w, span, &det, cfg));
+    let mut last = lift(model, cam, w, span, first, cfg)?;
+    for _ in 0..cfg.redetect {
+        let Some(next) = again(&last.params, cfg.widen) else { break };
+        let moved = (next.params.trans[2] - last.params.trans[2]).abs() / last.params.trans[2].abs().max(1e-3);
+        last = next;
+        if moved < 0.01 {
+            break;
+        }
+    }
+    if cfg.widen != 1.0 {
+        last = again(&last.params, 1.0).unwrap_or(last);
+    }
+    Some(last)
 }
 
 #[cfg(test)]
@@ -185,5 +210,35 @@ mod tests {
             assert!(e < 10.0 && c < 20.0, "{g:?}: with depths {e:.1} mm root-aligned, {c:.1} mm in the camera frame");
             assert!(c < 0.6 * c_flat, "{g:?}: camera frame {c:.1} mm with depths, {c_flat:.1} without");
         }
+    }
+
+    /// The start's detections again: with a detector that sees each time only halfway from the
+    /// hand it is given to the true one (as a network half-believing its crop) and a first
+    /// detection of a hand 0.6 times too small, the loop ends far nearer the truth than the
+    /// first lift, which is where it stays without re-detections.
+    #[test]
+    fn detecting_again_corrects_a_first_lift_at_the_wrong_size() {
+        let model = hand_model::builtin::load().unwrap();
+        let cam = davis346();
+        let events = crate::events::EventStream::default();
+        let truth = Motion::new(&model, Gesture::Grab, 1.0, 0.45, 1.0, 1).params_at(0.2);
+        let exact = exact_detections(&model, &cam, &truth, 2.0);
+        let c: [f64; 2] = std::array::from_fn(|a| exact.uv.iter().map(|k| k[a]).sum::<f64>() / 21.0);
+        let mut first = exact;
+        first.uv = exact.uv.map(|k| std::array::from_fn(|a| c[a] + 0.6 * (k[a] - c[a])));
+        let halfway = |p: &HandParams, _widen: f64| {
+            let seen = exact_detections(&model, &cam, p, 2.0);
+            let mut d = exact;
+            d.uv = std::array::from_fn(|j| std::array::from_fn(|a| 0.5 * (seen.uv[j][a] + exact.uv[j][a])));
+            Some(d)
+        };
+        let gt = model.forward(&truth).keypoints(KeypointOrder::OpenPose);
+        let err = |cfg: &LiftConfig| {
+            let p = auto_start(&model, &cam, (events.window(0, 1), (0, 1)), &first, &halfway, cfg).unwrap().params;
+            camera_error(&model.forward(&p).keypoints(KeypointOrder::OpenPose), &gt, 1000.0).unwrap()
+        };
+        let (once, looped) = (err(&LiftConfig { redetect: 0, ..LiftConfig::default() }), err(&LiftConfig::default()));
+        assert!(once > 50.0, "the first lift is only {once:.1} mm off");
+        assert!(looped < 0.2 * once, "after detecting again {looped:.1} mm, first lift {once:.1} mm");
     }
 }

@@ -75,6 +75,9 @@ pub struct TrackConfig {
     pub lift: crate::start::LiftConfig,
     /// When a track counts as lost and is restarted (with a restart given, [`Tracker::restart`]).
     pub lost: LostConfig,
+    /// The keypoint network's crop around the hand expected at the window's end, over the crop
+    /// it was trained on (a wider one still holds a hand that the track placed too far).
+    pub detect_widen: f64,
 }
 
 /// A track is lost when the fitted keypoint term (mean ρ over the 21 keypoints, in σ²) stays
@@ -109,6 +112,7 @@ impl Default for TrackConfig {
             lag: LagConfig::default(),
             lift: Default::default(),
             lost: LostConfig::default(),
+            detect_widen: 1.5,
         }
     }
 }

@@ -6,7 +6,7 @@
 use evhandfit::flownet::data::{training_gestures, EVAL_SEED};
 use evhandfit::flownet::infer::NetInfo;
 use evhandfit::flownet::keynet::{key_batch, KeyLossWeights, KeyTrainer, KeypointNet};
-use evhandfit::flownet::keypoints::{generate_keys, held_out_ranges, SceneRanges};
+use evhandfit::flownet::keypoints::{generate_keys, held_out_ranges, held_out_wide_ranges, SceneRanges};
 use evhandfit::flownet::train::{FlowNetError, TrainConfig};
 
 /// 60 steps of batch 4 on 8 windows (32 px, width 8) lower the loss on those windows by ≥ 20 %.
@@ -32,10 +32,11 @@ fn a_few_keypoint_training_steps_reduce_the_loss() {
 
 /// The held-out keypoint and root-relative depth errors of the shipped weights on the first 40
 /// windows of the held-out set (seed `EVAL_SEED`), recorded in docs/RESULTS.md (`evhandfit
-/// keynet eval --samples 40 --json`: 5.2000 crop px, 12.594 mm); margin 3 % (f32 sums may differ
-/// between machines).
-const SHIPPED_ERROR_40: f64 = 5.2000;
-const SHIPPED_DEPTH_MM_40: f64 = 12.594;
+/// keynet eval --samples 40 --json`: 4.8655 crop px, 12.024 mm; 3.6239 crop px in crops widened
+/// up to 3×); margin 3 % (f32 sums may differ between machines).
+const SHIPPED_ERROR_40: f64 = 4.8655;
+const SHIPPED_DEPTH_MM_40: f64 = 12.024;
+const SHIPPED_WIDE_ERROR_40: f64 = 3.6239;
 
 #[test]
 fn shipped_keypoint_weights_load_and_reach_the_recorded_error() {
@@ -55,6 +56,16 @@ fn shipped_keypoint_weights_load_and_reach_the_recorded_error() {
         s.depth_mm
     );
     assert!(s.depth_mm < 0.8 * s.zero_depth_mm, "the depths must beat the wrist's depth by 20 %: {} vs {}", s.depth_mm, s.zero_depth_mm);
+    // In crops up to 3× wider than the tracking crop the hand is found as well (its error in
+    // crop px shrinks with the hand).
+    let wide = net.evaluate(&generate_keys(&model, &held_out_wide_ranges(net.info.size), EVAL_SEED, 0..40)).unwrap();
+    eprintln!("widened crops: keypoint error {:.4} (centre {:.4})", wide.error_px, wide.centre_px);
+    assert!(
+        (wide.error_px - SHIPPED_WIDE_ERROR_40).abs() <= 0.03 * SHIPPED_WIDE_ERROR_40,
+        "widened: error {} vs recorded {SHIPPED_WIDE_ERROR_40}",
+        wide.error_px
+    );
+    assert!(wide.error_px < 0.3 * wide.centre_px, "widened: {} vs the centre's {}", wide.error_px, wide.centre_px);
 }
 
 #[test]

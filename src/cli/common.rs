@@ -276,15 +276,16 @@ pub fn load_flownet(weights: Option<&Path>) -> Result<evhandfit::flownet::infer:
 }
 
 /// The keypoint network's tools for `track`: the detector of `--keypoints` (the network in the
-/// crop around the pose expected at the window's end) and the restart of a lost track (the
-/// automatic start on the window, [`evhandfit::start::auto_start`]: the network in the crop
-/// around the window's events, lifted to 3-D, detected again around that hand and lifted again).
+/// crop around the pose expected at the window's end, `widen` times its training crop) and the
+/// restart of a lost track (the automatic start on the window, [`evhandfit::start::auto_start`]:
+/// the network in the crop around the window's events widened by `lift.widen`, lifted to 3-D,
+/// then detected again around the lifted hand and lifted again until it settles).
 #[cfg(feature = "flownet")]
 pub fn keypoint_tools<'a>(
     weights: Option<&Path>,
     model: &'a hand_model::HandModel,
     cam: &'a evhandfit::camera::Camera,
-    lift: evhandfit::start::LiftConfig,
+    (lift, widen): (evhandfit::start::LiftConfig, f64),
 ) -> Result<(Box<evhandfit::track::Detector<'a>>, Box<evhandfit::track::Restart<'a>>)> {
     use evhandfit::flownet::keynet::{KeypointNet, SHIPPED_KEYNET};
     use evhandfit::flownet::keypoints::crop_around_events;
@@ -292,12 +293,14 @@ pub fn keypoint_tools<'a>(
     let net = std::rc::Rc::new(KeypointNet::load(&path).with_context(|| format!("loading the keypoint network from {}", path.display()))?);
     let n = net.clone();
     let detector = Box::new(move |w: &evhandfit::events::Window<'_>, span, p: &hand_model::HandParams| {
-        n.detect_around(model, cam, w, span, p).map_err(|e| e.to_string())
+        n.detect_around_widened(model, cam, w, span, p, widen).map_err(|e| e.to_string())
     });
     let restart = Box::new(move |w: &evhandfit::events::Window<'_>, span: (i64, i64)| {
         let crop = crop_around_events(w, cam, net.info.size, net.info.margin)?;
+        let cap = (cam.width.max(cam.height) as f64 / crop.area.width as f64).max(1.0);
+        let crop = crop.widened(cam, lift.widen.clamp(1.0, cap), [0.0, 0.0])?;
         let (det, _) = net.detect(w, span, &crop).ok()?;
-        let redetect = |p: &hand_model::HandParams| net.detect_around(model, cam, w, span, p).ok();
+        let redetect = |p: &hand_model::HandParams, widen: f64| net.detect_around_widened(model, cam, w, span, p, widen).ok();
         evhandfit::start::auto_start(model, cam, (*w, span), &det, &redetect, &lift).map(|l| l.params)
     });
     Ok((detector, restart))
@@ -309,14 +312,15 @@ pub fn keypoint_tools<'a>(
     _weights: Option<&Path>,
     _model: &'a hand_model::HandModel,
     _cam: &'a evhandfit::camera::Camera,
-    _lift: evhandfit::start::LiftConfig,
+    _cfg: (evhandfit::start::LiftConfig, f64),
 ) -> Result<(Box<evhandfit::track::Detector<'a>>, Box<evhandfit::track::Restart<'a>>)> {
     bail!("--keypoints and the automatic start need a build with the `flownet` feature")
 }
 
-/// The automatic start: the restart of [`keypoint_tools`] on the first window that ends at an
-/// annotated frame (for the scores; the first window of events where none is). Returns the
-/// pose and the window's end.
+/// The automatic start: the restart of [`keypoint_tools`] on the window with the most events
+/// among the first `cfg.lift.windows` that end at annotated frames (for the scores; windows of
+/// events where there are none), its pose taken as the first window's. Returns the pose and the
+/// first window's end.
 pub fn auto_start(
     restart: &evhandfit::track::Restart<'_>,
     seq: &evhandfit::dataset::Sequence,
@@ -324,10 +328,17 @@ pub fn auto_start(
     cfg: &TrackConfig,
 ) -> Result<(hand_model::HandParams, i64)> {
     let first = events.t.first().copied().context("no events")?;
-    let t1 = seq.frames.iter().map(|f| f.t_us).filter(|&t| t >= first + cfg.window_us).min().unwrap_or(first + cfg.window_us);
-    let span = (t1 - cfg.window_us, t1);
-    let p = restart(&events.window(span.0, span.1), span).context("the keypoint network found no hand in the first window")?;
-    Ok((p, t1))
+    let mut ends: Vec<i64> = seq.frames.iter().map(|f| f.t_us).filter(|&t| t >= first + cfg.window_us).collect();
+    ends.sort_unstable();
+    if ends.is_empty() {
+        ends = (1..=cfg.lift.windows.max(1) as i64).map(|k| first + k * cfg.window_us).collect();
+    }
+    ends.truncate(cfg.lift.windows.max(1));
+    let count = |t1: i64| events.window(t1 - cfg.window_us, t1).len();
+    let best = ends.iter().copied().max_by_key(|&t| (count(t), std::cmp::Reverse(t))).context("no window")?;
+    let span = (best - cfg.window_us, best);
+    let p = restart(&events.window(span.0, span.1), span).context("the keypoint network found no hand in the first windows")?;
+    Ok((p, ends[0]))
 }
 
 /// The learned initialiser of `--init flownet`: the FlowNet's prediction on the window, then

@@ -9,7 +9,7 @@ use clap::{Args, Subcommand};
 use evhandfit::flownet::data::{training_gestures, EVAL_SEED};
 use evhandfit::flownet::infer::NetInfo;
 use evhandfit::flownet::keynet::{KeyLossWeights, KeyScores, KeyTrainer, KeypointNet, SHIPPED_KEYNET};
-use evhandfit::flownet::keypoints::{generate_keys, held_out_ranges, SceneRanges};
+use evhandfit::flownet::keypoints::{generate_keys, held_out_ranges, held_out_wide_ranges, SceneRanges};
 use evhandfit::flownet::train::{parameter_count, save, TrainConfig};
 
 use super::common::write_atomic;
@@ -34,6 +34,13 @@ pub struct KeyTrainArgs {
     /// Weight of the root-relative depths' L1 error (in cm).
     #[arg(long, default_value_t = KeyLossWeights::default().depth_weight)]
     pub depth_weight: f64,
+    /// Share of training windows whose crop is widened up to 3× (the network learns the hand's
+    /// size in the crop, so that a start or a track with the wrong size can correct it).
+    #[arg(long, default_value_t = SceneRanges::default().wide)]
+    pub wide: f64,
+    /// Start from these weights (same width and crop side) instead of random ones: fine-tuning.
+    #[arg(long)]
+    pub init_weights: Option<PathBuf>,
 }
 
 pub fn run(c: KeynetCommand) -> Result<()> {
@@ -51,6 +58,8 @@ struct Checkpoint {
     data: SceneRanges,
     train_samples: u64,
     data_seed: u64,
+    #[serde(default)]
+    init_weights: Option<PathBuf>,
     losses: Vec<f64>,
 }
 
@@ -76,7 +85,10 @@ fn train(args: &KeyTrainArgs) -> Result<()> {
     let a = &args.run;
     let final_path = prepare_run(a, "keynet.safetensors")?;
     let model = hand_model::builtin::load()?;
-    let data = SceneRanges { size: a.size, gestures: training_gestures(), ..SceneRanges::default() };
+    if !(0.0..=1.0).contains(&args.wide) {
+        bail!("--wide is a share of windows, in [0, 1]");
+    }
+    let data = SceneRanges { size: a.size, wide: args.wide, gestures: training_gestures(), ..SceneRanges::default() };
     let weights = KeyLossWeights { nll_weight: args.nll_weight, depth_weight: args.depth_weight, ..KeyLossWeights::default() };
     let tcfg =
         TrainConfig { width: a.width, size: a.size, batch: a.batch, steps: a.steps, lr: a.lr, seed: a.seed, ..TrainConfig::default() };
@@ -85,13 +97,22 @@ fn train(args: &KeyTrainArgs) -> Result<()> {
     let mut trainer = if ck_j.exists() && !a.restart {
         let ck: Checkpoint = serde_json::from_slice(&std::fs::read(&ck_j)?).with_context(|| format!("reading {}", ck_j.display()))?;
         let same = TrainConfig { steps: ck.train.steps, ..tcfg.clone() } == ck.train;
-        if !same || ck.data != data || ck.loss != weights || ck.train_samples != a.train_samples || ck.data_seed != a.data_seed {
+        if !same
+            || ck.data != data
+            || ck.loss != weights
+            || ck.train_samples != a.train_samples
+            || ck.data_seed != a.data_seed
+            || ck.init_weights != args.init_weights
+        {
             bail!("{} was made with other settings; pass the same flags, or --restart", ck_j.display());
         }
         let bytes = std::fs::read(&ck_w).with_context(|| format!("reading {}", ck_w.display()))?;
         losses = ck.losses;
         eprintln!("resuming at step {}", ck.step);
         KeyTrainer::resume(tcfg.clone(), weights, &bytes, ck.step)?
+    } else if let Some(init) = &args.init_weights {
+        let bytes = std::fs::read(init).with_context(|| format!("reading {}", init.display()))?;
+        KeyTrainer::resume(tcfg.clone(), weights, &bytes, 0).with_context(|| format!("starting from {}", init.display()))?
     } else {
         KeyTrainer::new(tcfg.clone(), weights)
     };
@@ -111,6 +132,7 @@ fn train(args: &KeyTrainArgs) -> Result<()> {
             data: data.clone(),
             train_samples: a.train_samples,
             data_seed: a.data_seed,
+            init_weights: args.init_weights.clone(),
             losses: losses.to_vec(),
         };
         write_atomic(&ck_j, &serde_json::to_vec_pretty(&ck)?, true)
@@ -132,14 +154,16 @@ fn train(args: &KeyTrainArgs) -> Result<()> {
     // Scores with the saved weights, as a user would load them.
     let net = KeypointNet::load(&final_path)?;
     let held = generate_with_bar(a.eval_samples, "held out", |r| generate_keys(&model, &held_out_ranges(a.size), EVAL_SEED, r));
-    let (on_held, on_train) = (net.evaluate(&held)?, net.evaluate(&set[..set.len().min(200)])?);
+    let wide = generate_with_bar(a.eval_samples, "held out, wide", |r| generate_keys(&model, &held_out_wide_ranges(a.size), EVAL_SEED, r));
+    let (on_held, on_wide, on_train) = (net.evaluate(&held)?, net.evaluate(&wide)?, net.evaluate(&set[..set.len().min(200)])?);
     let mean = |s: &[f64]| s.iter().sum::<f64>() / s.len().max(1) as f64;
     let report = serde_json::json!({
         "weights": final_path, "parameters": parameter_count(&trainer.inner.model),
         "train_windows": set.len(), "steps": trainer.inner.step, "steps_this_run": trainer.inner.step - start_step, "batch": a.batch,
         "seconds_data": data_s, "seconds_train": train_s,
         "loss_first_50": mean(&losses[..losses.len().min(50)]), "loss_last_50": mean(&losses[losses.len().saturating_sub(50)..]),
-        "train": on_train, "held_out_windows": held.len(), "held_out": on_held,
+        "train": on_train, "held_out_windows": held.len(), "held_out": on_held, "held_out_wide": on_wide,
+        "init_weights": args.init_weights,
     });
     write_atomic(&a.out.join("report.json"), &serde_json::to_vec_pretty(&report)?, true)?;
     if a.json {
@@ -148,6 +172,7 @@ fn train(args: &KeyTrainArgs) -> Result<()> {
         println!("{} steps in {train_s:.0} s (data {data_s:.0} s)", trainer.inner.step);
         print_scores("train (first 200)", &on_train);
         print_scores(&format!("held out ({} windows)", held.len()), &on_held);
+        print_scores(&format!("held out, crops widened ({} windows)", wide.len()), &on_wide);
         println!("weights: {}", final_path.display());
     }
     Ok(())
@@ -161,14 +186,18 @@ fn eval(a: &EvalArgs) -> Result<()> {
     let net = KeypointNet::load(&path).with_context(|| format!("loading the keypoint network from {}", path.display()))?;
     let model = hand_model::builtin::load()?;
     let held = generate_with_bar(a.samples, "held out", |r| generate_keys(&model, &held_out_ranges(net.info.size), a.seed, r));
-    let s = net.evaluate(&held)?;
+    let wide = generate_with_bar(a.samples, "held out, wide", |r| generate_keys(&model, &held_out_wide_ranges(net.info.size), a.seed, r));
+    let (s, w) = (net.evaluate(&held)?, net.evaluate(&wide)?);
     if a.json {
         println!(
             "{}",
-            serde_json::to_string_pretty(&serde_json::json!({"weights": path, "windows": held.len(), "seed": a.seed, "scores": s}))?
+            serde_json::to_string_pretty(
+                &serde_json::json!({"weights": path, "windows": held.len(), "seed": a.seed, "scores": s, "scores_wide": w})
+            )?
         );
     } else {
         print_scores(&format!("held out ({} windows, seed {})", held.len(), a.seed), &s);
+        print_scores(&format!("held out, crops widened up to 3× ({} windows)", wide.len()), &w);
     }
     Ok(())
 }

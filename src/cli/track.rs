@@ -41,9 +41,9 @@ pub struct TrackArgs {
     /// Print the summaries as JSON.
     #[arg(long)]
     pub json: bool,
-    /// Start from the keypoint network's estimate of the first window (its keypoints lifted to
-    /// 3-D) even where the folder has a MANO annotation or predictions; without either this is
-    /// the start anyway.
+    /// Start from the keypoint network's estimate of the busiest of the first windows (its
+    /// keypoints lifted to 3-D; `[lift]` in docs/CONFIG.md) even where the folder has a MANO
+    /// annotation or predictions; without either this is the start anyway.
     #[arg(long)]
     pub auto_start: bool,
     /// The keypoint term on the annotation's own keypoints, projected, with Gaussian noise of
@@ -209,7 +209,7 @@ fn run_one(dir: &Path, a: &TrackArgs, cfg: &TrackConfig, logger: Option<&Logger>
     };
     let no_start = seq.frames.iter().all(|f| f.params.is_none()) && preds.is_empty();
     let tools = if a.solve.keypoints || a.solve.keynet_weights.is_some() || a.auto_start || no_start {
-        Some(super::common::keypoint_tools(a.solve.keynet_weights.as_deref(), &model, &seq.camera, cfg.lift)?)
+        Some(super::common::keypoint_tools(a.solve.keynet_weights.as_deref(), &model, &seq.camera, (cfg.lift, cfg.detect_widen))?)
     } else {
         None
     };

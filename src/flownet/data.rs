@@ -77,6 +77,15 @@ impl Crop {
         Self::square(cam, [c[0] + shift[0], c[1] + shift[1]], side, self.size)
     }
 
+    /// This crop with its side times k ≥ 1, its centre moved by `at`·(k − 1)·side/2 (`at` in
+    /// [−1, 1]²), so that the crop still holds the original one.
+    pub fn widened(&self, cam: &Camera, k: f64, at: [f64; 2]) -> Option<Self> {
+        let side = self.area.width as f64;
+        let c = self.to_sensor(0.5 * self.size as f64 - 0.5, 0.5 * self.size as f64 - 0.5);
+        let reach = 0.5 * (k.max(1.0) - 1.0) * side;
+        Self::square(cam, [c[0] + at[0] * reach, c[1] + at[1] * reach], k.max(1.0) * side, self.size)
+    }
+
     /// Sensor px per crop px, s/N.
     pub fn scale(&self) -> f64 {
         self.area.width as f64 / self.size as f64
@@ -272,6 +281,25 @@ mod tests {
             let [u, v] = crop.to_crop(q[0], q[1]);
             assert!((-0.5..63.5).contains(&u) && (-0.5..63.5).contains(&v), "{u} {v}");
         }
+    }
+
+    /// A widened crop is k times the side and, wherever it is moved to, holds the original.
+    #[test]
+    fn a_widened_crop_holds_the_original() {
+        let model = hand_model::builtin::load().unwrap();
+        let cam = davis346();
+        let p = Motion::new(&model, Gesture::Grab, 1.0, 0.6, 0.5, 3).params_at(0.1);
+        let crop = Crop::around_hand(&model, &cam, &p, 64, 1.3).unwrap();
+        for at in [[0.0, 0.0], [1.0, 1.0], [-1.0, 0.5], [0.3, -1.0]] {
+            let w = crop.widened(&cam, 2.0, at).unwrap();
+            assert!((w.area.width as f64 / crop.area.width as f64 - 2.0).abs() < 0.02, "{:?} from {:?}", w.area, crop.area);
+            let (a, b) = (crop.area, w.area);
+            assert!(
+                b.x0 <= a.x0 && b.y0 <= a.y0 && b.x0 + b.width >= a.x0 + a.width && b.y0 + b.height >= a.y0 + a.height,
+                "{b:?} misses {a:?}"
+            );
+        }
+        assert_eq!(crop.widened(&cam, 0.5, [1.0, 1.0]), Some(crop), "k below 1 is 1");
     }
 
     #[test]

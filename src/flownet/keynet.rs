@@ -327,7 +327,20 @@ impl KeypointNet {
         span: (i64, i64),
         p: &hand_model::HandParams,
     ) -> Result<Detections, FlowNetError> {
-        let crop = Crop::around_hand(model, cam, p, self.info.size, self.info.margin)
+        self.detect_around_widened(model, cam, w, span, p, 1.0)
+    }
+
+    /// [`KeypointNet::detect_around`] in a crop `widen` times wider.
+    pub fn detect_around_widened(
+        &self,
+        model: &hand_model::HandModel,
+        cam: &Camera,
+        w: &Window<'_>,
+        span: (i64, i64),
+        p: &hand_model::HandParams,
+        widen: f64,
+    ) -> Result<Detections, FlowNetError> {
+        let crop = Crop::around_hand(model, cam, p, self.info.size, self.info.margin * widen)
             .ok_or_else(|| FlowNetError::Shape("the hand projects outside the image".into()))?;
         Ok(self.detect(w, span, &crop)?.0)
     }

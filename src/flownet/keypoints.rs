@@ -46,6 +46,11 @@ pub struct SceneRanges {
     pub margin: f64,
     /// Crop jitter: centre shift (fraction of the side) and side scale.
     pub jitter: f64,
+    /// Share of windows whose crop is widened by a factor k, log-uniform in [1, `wide_max`], and
+    /// moved so that the hand stays inside (the network learns the hand's size, not the crop's).
+    pub wide: f64,
+    /// The largest widening factor.
+    pub wide_max: f64,
     /// Window lengths (ms).
     pub window_ms: [f64; 2],
     /// Wrist distances (m).
@@ -84,6 +89,8 @@ impl Default for SceneRanges {
             size: 64,
             margin: 1.3,
             jitter: 0.15,
+            wide: 0.5,
+            wide_max: 3.0,
             window_ms: [10.0, 100.0],
             distance_m: [0.25, 0.8],
             speed: [0.3, 2.0],
@@ -104,9 +111,15 @@ impl Default for SceneRanges {
 }
 
 /// The held-out set's ranges at crop side `size`: the held-out gestures
-/// ([`super::data::HELD_OUT`]), the training ranges otherwise.
+/// ([`super::data::HELD_OUT`]) in the tracking crop (none widened), the training ranges
+/// otherwise.
 pub fn held_out_ranges(size: usize) -> SceneRanges {
-    SceneRanges { size, gestures: super::data::HELD_OUT.to_vec(), ..SceneRanges::default() }
+    SceneRanges { size, wide: 0.0, gestures: super::data::HELD_OUT.to_vec(), ..SceneRanges::default() }
+}
+
+/// [`held_out_ranges`] with every crop widened (up to `wide_max` times the tracking crop's side).
+pub fn held_out_wide_ranges(size: usize) -> SceneRanges {
+    SceneRanges { wide: 1.0, ..held_out_ranges(size) }
 }
 
 /// The 21 keypoints of `out` projected into `crop` (crop px, native order).
@@ -190,7 +203,13 @@ pub fn key_sample(model: &HandModel, ranges: &SceneRanges, seed: u64, index: u64
         let p1 = motion.params_at(t1_s);
         let out1 = model.forward(&p1);
         let Some(exact) = Crop::around_hand(model, &camera, &p1, ranges.size, ranges.margin) else { continue };
-        let Some(crop) = exact.jittered(&camera, ranges.jitter, &mut rng) else { continue };
+        let Some(mut crop) = exact.jittered(&camera, ranges.jitter, &mut rng) else { continue };
+        if ranges.wide > 0.0 && rng.random::<f64>() < ranges.wide {
+            let k = ranges.wide_max.max(1.0).powf(rng.random::<f64>());
+            let at = [2.0 * rng.random::<f64>() - 1.0, 2.0 * rng.random::<f64>() - 1.0];
+            let Some(c) = crop.widened(&camera, k, at) else { continue };
+            crop = c;
+        }
         let mut raster = Raster::default();
         rasterize_into(&camera, &out1.vertices, &model.faces, SIDES, &mut raster);
         let mask = mask_in_crop(&raster, &crop, &camera);
@@ -271,6 +290,23 @@ mod tests {
             })
             .count();
         assert!(on >= 15, "{on} of 21 keypoints on the mask");
+    }
+
+    /// Widened crops (every one, up to 3×) are wider than the tracking crop on average and still
+    /// hold the hand: every keypoint inside the crop, the mask smaller in it.
+    #[test]
+    fn widened_samples_hold_a_smaller_hand() {
+        let model = hand_model::builtin::load().unwrap();
+        let tight = SceneRanges { size: 32, wide: 0.0, ..SceneRanges::default() };
+        let wide = SceneRanges { wide: 1.0, ..tight.clone() };
+        let (mut area_tight, mut area_wide) = (0.0, 0.0);
+        for i in 0..6 {
+            let (a, b) = (key_sample(&model, &tight, 5, i).unwrap(), key_sample(&model, &wide, 5, i).unwrap());
+            area_tight += a.mask.iter().sum::<f32>();
+            area_wide += b.mask.iter().sum::<f32>();
+            assert!(b.keypoints.iter().all(|k| (-2.0..34.0).contains(k)), "keypoints out of the widened crop: {:?}", b.keypoints);
+        }
+        assert!(area_wide < 0.7 * area_tight, "mask area {area_wide} in widened crops against {area_tight}");
     }
 
     /// With noise events spread over the sensor (2 Hz per pixel), the crop around the events

@@ -61,40 +61,59 @@ fn projected(cam: &Camera, k: &[f64; 3], jk: &[f64], j: usize) -> ([f64; 2], [[f
     (p, std::array::from_fn(|d| std::array::from_fn(|c| (0..3).map(|a| jc[d][a] * rows[a * NUM_PARAMS + c]).sum())))
 }
 
-/// L and ∂L/∂φ₁ at φ₁ from its forward pass and Jacobian (`out`, `jac`).
-pub fn keypoint_loss_from(cam: &Camera, (out, jac): (&HandOutput, &HandJacobian), det: &Detections, cfg: &KeypointConfig) -> Term {
+/// One residual of L: its components r (2 for a keypoint's reprojection, 1 for a depth; unused
+/// ones 0), σ² and ∂r/∂φ₁ per component.
+struct Residual {
+    r: [f64; 2],
+    s2: f64,
+    rows: [[f64; NUM_PARAMS]; 2],
+    dims: usize,
+}
+
+/// Calls `f` on each residual of L at φ₁ (`out`, `jac`): each keypoint in front of the camera,
+/// then each root-relative depth (j ≥ 1) when the detections have them and `cfg.depth`.
+fn for_each_residual(
+    cam: &Camera,
+    (out, jac): (&HandOutput, &HandJacobian),
+    det: &Detections,
+    cfg: &KeypointConfig,
+    mut f: impl FnMut(&Residual),
+) {
     let kp = out.keypoints(KeypointOrder::Native);
     let jk = jac.keypoints(&out.fingertip_ids, KeypointOrder::Native);
-    let w = 1.0 / NUM_KEYPOINTS as f64;
-    let (mut loss, mut g) = (0.0, [0.0; NUM_PARAMS]);
     for j in 0..NUM_KEYPOINTS {
         if kp[j][2] <= 1e-6 {
             continue;
         }
-        let (p, dp) = projected(cam, &kp[j], &jk, j);
+        let (p, rows) = projected(cam, &kp[j], &jk, j);
         let s2 = det.sigma[j].max(cfg.sigma_min_px).powi(2);
-        let d = [p[0] - det.uv[j][0], p[1] - det.uv[j][1]];
-        let (r, dr) = cauchy((d[0] * d[0] + d[1] * d[1]) / s2, cfg.tau);
-        loss += w * r;
-        let f = w * dr * 2.0 / s2;
-        for c in 0..NUM_PARAMS {
-            g[c] += f * (d[0] * dp[0][c] + d[1] * dp[1][c]);
-        }
+        f(&Residual { r: [p[0] - det.uv[j][0], p[1] - det.uv[j][1]], s2, rows, dims: 2 });
     }
     if let Some((dz, sz)) = det.depth.filter(|_| cfg.depth) {
         let zrow = |j: usize| &jk[3 * NUM_PARAMS * j + 2 * NUM_PARAMS..][..NUM_PARAMS];
         for j in 1..NUM_KEYPOINTS {
             let s2 = sz[j].max(1e-3 * cfg.sigma_min_depth_mm).powi(2);
-            let r = kp[j][2] - kp[0][2] - dz[j];
-            let (v, dv) = cauchy(r * r / s2, cfg.tau);
-            loss += w * v;
-            let f = w * dv * 2.0 * r / s2;
             let (a, b) = (zrow(j), zrow(0));
-            for c in 0..NUM_PARAMS {
-                g[c] += f * (a[c] - b[c]);
-            }
+            let rows = [std::array::from_fn(|c| a[c] - b[c]), [0.0; NUM_PARAMS]];
+            f(&Residual { r: [kp[j][2] - kp[0][2] - dz[j], 0.0], s2, rows, dims: 1 });
         }
     }
+}
+
+/// L and ∂L/∂φ₁ at φ₁ from its forward pass and Jacobian (`out`, `jac`).
+pub fn keypoint_loss_from(cam: &Camera, fwd: (&HandOutput, &HandJacobian), det: &Detections, cfg: &KeypointConfig) -> Term {
+    let w = 1.0 / NUM_KEYPOINTS as f64;
+    let (mut loss, mut g) = (0.0, [0.0; NUM_PARAMS]);
+    for_each_residual(cam, fwd, det, cfg, |e| {
+        let (v, dv) = cauchy((e.r[0] * e.r[0] + e.r[1] * e.r[1]) / e.s2, cfg.tau);
+        loss += w * v;
+        let f = w * dv * 2.0 / e.s2;
+        for (r, row) in e.r.iter().zip(&e.rows).take(e.dims) {
+            for c in 0..NUM_PARAMS {
+                g[c] += f * r * row[c];
+            }
+        }
+    });
     Term::of_phi1(loss, g)
 }
 
@@ -106,35 +125,12 @@ pub fn keypoint_loss(model: &HandModel, cam: &Camera, p1: &HandParams, det: &Det
 
 /// The Gauss–Newton rows of L at φ₁ (ρ″ dropped, the iteratively reweighted form): ∂²L/∂φ₁² ≈
 /// 2 Σ rowᵀrow with row = sqrt(ρ′/21)/σ_j ∂π_a/∂φ₁ per keypoint j and axis a.
-pub fn keypoint_rows(
-    cam: &Camera,
-    (out, jac): (&HandOutput, &HandJacobian),
-    det: &Detections,
-    cfg: &KeypointConfig,
-) -> Vec<[f64; NUM_PARAMS]> {
-    let kp = out.keypoints(KeypointOrder::Native);
-    let jk = jac.keypoints(&out.fingertip_ids, KeypointOrder::Native);
-    let mut rows = Vec::with_capacity(2 * NUM_KEYPOINTS);
-    for j in 0..NUM_KEYPOINTS {
-        if kp[j][2] <= 1e-6 {
-            continue;
-        }
-        let (p, dp) = projected(cam, &kp[j], &jk, j);
-        let s2 = det.sigma[j].max(cfg.sigma_min_px).powi(2);
-        let d2 = (p[0] - det.uv[j][0]).powi(2) + (p[1] - det.uv[j][1]).powi(2);
-        let s = (cauchy(d2 / s2, cfg.tau).1 / (NUM_KEYPOINTS as f64 * s2)).sqrt();
-        rows.extend(dp.iter().map(|r| r.map(|x| s * x)));
-    }
-    if let Some((dz, sz)) = det.depth.filter(|_| cfg.depth) {
-        let zrow = |j: usize| &jk[3 * NUM_PARAMS * j + 2 * NUM_PARAMS..][..NUM_PARAMS];
-        for j in 1..NUM_KEYPOINTS {
-            let s2 = sz[j].max(1e-3 * cfg.sigma_min_depth_mm).powi(2);
-            let r = kp[j][2] - kp[0][2] - dz[j];
-            let s = (cauchy(r * r / s2, cfg.tau).1 / (NUM_KEYPOINTS as f64 * s2)).sqrt();
-            let (a, b) = (zrow(j), zrow(0));
-            rows.push(std::array::from_fn(|c| s * (a[c] - b[c])));
-        }
-    }
+pub fn keypoint_rows(cam: &Camera, fwd: (&HandOutput, &HandJacobian), det: &Detections, cfg: &KeypointConfig) -> Vec<[f64; NUM_PARAMS]> {
+    let mut rows = Vec::with_capacity(3 * NUM_KEYPOINTS);
+    for_each_residual(cam, fwd, det, cfg, |e| {
+        let s = (cauchy((e.r[0] * e.r[0] + e.r[1] * e.r[1]) / e.s2, cfg.tau).1 / (NUM_KEYPOINTS as f64 * e.s2)).sqrt();
+        rows.extend(e.rows[..e.dims].iter().map(|r| r.map(|x| s * x)));
+    });
     rows
 }
 

@@ -43,14 +43,14 @@ pub struct LagConfig {
     /// tracked from σ = 0.16 predictions with `--fast --lag 3` (docs/RESULTS.md).
     pub sigma_scale: f64,
     /// The same for windows with detected keypoints (`--keypoints`), whose term dominates the
-    /// curvature: 0.45 puts 61 % within 1σ on the same four sequences tracked from their first
+    /// curvature: 0.33 puts 61 % within 1σ on the same four sequences tracked from their first
     /// frame with `--keypoints --lag 3`.
     pub sigma_scale_keypoints: f64,
 }
 
 impl Default for LagConfig {
     fn default() -> Self {
-        Self { frames: 1, lambda_cv: 10.0, sigma_scale: 0.064, sigma_scale_keypoints: 0.45 }
+        Self { frames: 1, lambda_cv: 10.0, sigma_scale: 0.064, sigma_scale_keypoints: 0.33 }
     }
 }
 
