@@ -41,9 +41,9 @@ pub struct LiftConfig {
     /// The automatic start's most detections again around the lifted hand (it stops earlier
     /// once the hand's depth moves by less than 1 %).
     pub redetect: usize,
-    /// The automatic start's crops over the tracking crop's side: the first, around the events,
-    /// and the re-detections' before the last, which is in the tracking crop (the network,
-    /// trained on widened crops too, finds a hand smaller than its crop).
+    /// The automatic start's crops over the side of the network's hand crop: the first,
+    /// around the events, and the re-detections' before the last, which is in the hand
+    /// crop (the network, trained on widened crops too, finds a hand smaller than its crop).
     pub widen: f64,
     /// The automatic start lifts the window with the most events among the first this many
     /// (the first windows of a hand that barely moves show little of it) and starts the track
@@ -128,11 +128,12 @@ pub fn lift(model: &HandModel, cam: &Camera, w: Window<'_>, span: (i64, i64), de
 }
 
 /// The automatic start from window `span` of `w`: a lift from `first`, the detections in the
-/// crop around the window's events, then lifts from the detections `redetect` finds in the crop
-/// around the last lift's hand (the crop the network tracks in), each replacing the last, until
-/// the hand's depth moves by less than 1 % or `cfg.redetect` times. The crop around the events
-/// misjudges the hand's size where few parts move; the network sees the hand's size in a crop of
-/// the wrong one, so each detection again brings the lift nearer.
+/// crop around the window's events, then lifts from the detections `redetect(φ, k)` finds in the
+/// crop k times the network's hand crop around the last lift's hand (k = `cfg.widen`), each
+/// replacing the last, until the hand's depth moves by less than 1 % or `cfg.redetect` times,
+/// and a last one in the hand crop (k = 1). The crop around the events misjudges the hand's
+/// size where few parts move; the network sees the hand's size in a crop of the wrong one, so
+/// each detection again brings the lift nearer.
 pub fn auto_start(
     model: &HandModel,
     cam: &Camera,

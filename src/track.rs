@@ -75,8 +75,9 @@ pub struct TrackConfig {
     pub lift: crate::start::LiftConfig,
     /// When a track counts as lost and is restarted (with a restart given, [`Tracker::restart`]).
     pub lost: LostConfig,
-    /// The keypoint network's crop around the hand expected at the window's end, over the crop
-    /// it was trained on (a wider one still holds a hand that the track placed too far).
+    /// The keypoint network's crop around the hand expected at the window's end, over its hand
+    /// crop (1.3× the hand's box, as trained): a wider one still holds a hand that the track has
+    /// placed too far.
     pub detect_widen: f64,
 }
 

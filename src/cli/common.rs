@@ -276,7 +276,7 @@ pub fn load_flownet(weights: Option<&Path>) -> Result<evhandfit::flownet::infer:
 }
 
 /// The keypoint network's tools for `track`: the detector of `--keypoints` (the network in the
-/// crop around the pose expected at the window's end, `widen` times its training crop) and the
+/// crop around the pose expected at the window's end, `widen` times its hand crop) and the
 /// restart of a lost track (the automatic start on the window, [`evhandfit::start::auto_start`]:
 /// the network in the crop around the window's events widened by `lift.widen`, lifted to 3-D,
 /// then detected again around the lifted hand and lifted again until it settles).

@@ -7,7 +7,9 @@
 //! contrast thresholds and their mismatch, the refractory period, shot and leak noise, the skin
 //! albedo and the ambient light (shading), a static or drifting background, the wrist distance,
 //! the gesture's speed and the window length; the crop's centre and side are jittered as a
-//! tracked hand's previous box differs from the true one.
+//! tracked hand's previous box differs from the true one, and in a share of the windows
+//! ([`SceneRanges::wide`]) the crop is widened up to 3×, so that the network measures the
+//! hand's size instead of taking the crop's.
 //!
 //! **Keypoints** are MANO-native order (16 joints, then the 5 fingertips), in crop pixel
 //! coordinates ([`Crop::to_crop`]) of their projection at φ₁, with their root-relative depths
@@ -111,13 +113,13 @@ impl Default for SceneRanges {
 }
 
 /// The held-out set's ranges at crop side `size`: the held-out gestures
-/// ([`super::data::HELD_OUT`]) in the tracking crop (none widened), the training ranges
+/// ([`super::data::HELD_OUT`]) in the hand crop (none widened), the training ranges
 /// otherwise.
 pub fn held_out_ranges(size: usize) -> SceneRanges {
     SceneRanges { size, wide: 0.0, gestures: super::data::HELD_OUT.to_vec(), ..SceneRanges::default() }
 }
 
-/// [`held_out_ranges`] with every crop widened (up to `wide_max` times the tracking crop's side).
+/// [`held_out_ranges`] with every crop widened (up to `wide_max` times the hand crop's side).
 pub fn held_out_wide_ranges(size: usize) -> SceneRanges {
     SceneRanges { wide: 1.0, ..held_out_ranges(size) }
 }
@@ -292,7 +294,7 @@ mod tests {
         assert!(on >= 15, "{on} of 21 keypoints on the mask");
     }
 
-    /// Widened crops (every one, up to 3×) are wider than the tracking crop on average and still
+    /// Widened crops (every one, up to 3×) are wider than the hand crop on average and still
     /// hold the hand: every keypoint inside the crop, the mask smaller in it.
     #[test]
     fn widened_samples_hold_a_smaller_hand() {
