@@ -77,6 +77,13 @@ fn bad_keypoint_weights_are_refused() {
     assert!(matches!(KeypointNet::from_bytes(&flow, info), Err(FlowNetError::Weights(_))));
     let missing = KeypointNet::load(std::path::Path::new("/nonexistent/keynet.safetensors"));
     assert!(matches!(missing, Err(FlowNetError::Weights(m)) if m.contains("/nonexistent")));
+    // Fine-tuning (`keynet train --init-weights`) starts from the shipped weights, and refuses
+    // the FlowNet's.
+    let cfg = TrainConfig { width: 16, size: 64, batch: 1, steps: 1, ..TrainConfig::default() };
+    let shipped = std::fs::read(evhandfit::flownet::keynet::SHIPPED_KEYNET).unwrap();
+    let t = KeyTrainer::resume(cfg.clone(), KeyLossWeights::default(), &shipped, 0).unwrap();
+    assert_eq!(t.inner.step, 0);
+    assert!(matches!(KeyTrainer::resume(cfg, KeyLossWeights::default(), &flow, 0), Err(FlowNetError::Weights(_))));
 }
 
 /// A sample of the wrong shape is refused with an error naming the part that is wrong.
