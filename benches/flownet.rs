@@ -61,5 +61,5 @@ fn keypoint_detection(b: Bencher) {
     let w = window();
     let net = evhandfit::flownet::keynet::KeypointNet::shipped().unwrap();
     let ev = w.sim.events.window(133_333, 200_000);
-    b.bench_local(|| black_box(net.detect_around(&w.model, &w.sc.camera, &ev, (133_333, 200_000), &w.p0).unwrap().sigma[0]));
+    b.bench_local(|| black_box(net.detect_around(&w.model, &w.sc.camera, &ev, (133_333, 200_000), &w.p0, 1.0).unwrap().sigma[0]));
 }

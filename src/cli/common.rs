@@ -293,14 +293,14 @@ pub fn keypoint_tools<'a>(
     let net = std::rc::Rc::new(KeypointNet::load(&path).with_context(|| format!("loading the keypoint network from {}", path.display()))?);
     let n = net.clone();
     let detector = Box::new(move |w: &evhandfit::events::Window<'_>, span, p: &hand_model::HandParams| {
-        n.detect_around_widened(model, cam, w, span, p, widen).map_err(|e| e.to_string())
+        n.detect_around(model, cam, w, span, p, widen).map_err(|e| e.to_string())
     });
     let restart = Box::new(move |w: &evhandfit::events::Window<'_>, span: (i64, i64)| {
         let crop = crop_around_events(w, cam, net.info.size, net.info.margin)?;
         let cap = (cam.width.max(cam.height) as f64 / crop.area.width as f64).max(1.0);
         let crop = crop.widened(cam, lift.widen.clamp(1.0, cap), [0.0, 0.0])?;
         let (det, _) = net.detect(w, span, &crop).ok()?;
-        let redetect = |p: &hand_model::HandParams, widen: f64| net.detect_around_widened(model, cam, w, span, p, widen).ok();
+        let redetect = |p: &hand_model::HandParams, widen: f64| net.detect_around(model, cam, w, span, p, widen).ok();
         evhandfit::start::auto_start(model, cam, (*w, span), &det, &redetect, &lift).map(|l| l.params)
     });
     Ok((detector, restart))

@@ -318,20 +318,9 @@ impl KeypointNet {
     }
 
     /// [`KeypointNet::detect`] in the crop around φ's projected hand (at tracking time the
-    /// previous frame's estimate), with the margin the network was trained with.
+    /// previous frame's estimate): the hand crop the network was trained on (its margin around
+    /// the hand's box) times `widen`.
     pub fn detect_around(
-        &self,
-        model: &hand_model::HandModel,
-        cam: &Camera,
-        w: &Window<'_>,
-        span: (i64, i64),
-        p: &hand_model::HandParams,
-    ) -> Result<Detections, FlowNetError> {
-        self.detect_around_widened(model, cam, w, span, p, 1.0)
-    }
-
-    /// [`KeypointNet::detect_around`] in a crop `widen` times wider.
-    pub fn detect_around_widened(
         &self,
         model: &hand_model::HandModel,
         cam: &Camera,
