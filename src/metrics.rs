@@ -10,6 +10,9 @@
 //!   its own palm length (wrist to middle MCP).
 //! - Camera-frame error: the unaligned mean (1/N) Σ ‖p_i − g_i‖ over all N joints, in 3-D (mm)
 //!   or in the image (px): what a tracker gets wrong in the hand's position as well as its pose.
+//! - Palm rotation error: the angle of R_p R_gᵀ, R the palm's frame from the wrist and the index,
+//!   middle and pinky knuckles (x to the middle knuckle, z ⟂ x and the pinky→index line): how
+//!   far the hand is turned from the truth, which the root-aligned MPJPE mixes with the fingers.
 
 use nalgebra::{Matrix3, Vector3};
 
@@ -36,6 +39,9 @@ pub enum MetricsError {
     /// A palm of zero length cannot normalise.
     #[error("palm length is zero")]
     ZeroPalm,
+    /// The knuckles and the wrist are collinear: the palm has no frame.
+    #[error("the palm's joints are collinear")]
+    FlatPalm,
 }
 
 /// Whether the (zero-error) root joint counts in the MPJPE mean.
@@ -63,6 +69,23 @@ pub fn camera_error<const D: usize>(pred: &[[f64; D]], gt: &[[f64; D]], scale: f
     check(pred, gt, &[])?;
     let sum: f64 = pred.iter().zip(gt).map(|(p, g)| (0..D).map(|a| (p[a] - g[a]).powi(2)).sum::<f64>().sqrt()).sum();
     Ok(scale * sum / pred.len() as f64)
+}
+
+/// The palm's frame [x, y, z] (rows) from OpenPose-order joints: x = (J₉ − J₀)/‖·‖, z ∥ x × (J₅ − J₁₇),
+/// y = z × x.
+fn palm_frame(j: &[[f64; 3]]) -> Result<Matrix3<f64>, MetricsError> {
+    let v = |i: usize| Vector3::from(j[i]);
+    let x = (v(9) - v(0)).try_normalize(1e-12).ok_or(MetricsError::ZeroPalm)?;
+    let z = x.cross(&(v(5) - v(17))).try_normalize(1e-12).ok_or(MetricsError::FlatPalm)?;
+    Ok(Matrix3::from_rows(&[x.transpose(), z.cross(&x).transpose(), z.transpose()]))
+}
+
+/// The palm rotation error (degrees): the angle of R_p R_gᵀ between the palms' frames of two
+/// 21-joint OpenPose-order skeletons (module doc).
+pub fn palm_rotation_deg(pred: &[[f64; 3]], gt: &[[f64; 3]]) -> Result<f64, MetricsError> {
+    check(pred, gt, &[0, 5, 9, 17])?;
+    let r = palm_frame(pred)?.transpose() * palm_frame(gt)?;
+    Ok(((r.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees())
 }
 
 /// Per-joint root-aligned errors (mm), root included (its error is 0).
@@ -269,5 +292,26 @@ mod tests {
         assert!((mpjpe_2d_palm_normalised(&pred, &gt, 0, 1).unwrap() - 0.2).abs() < 1e-12);
         assert_eq!(mpjpe_2d_px(&pred[..2], &gt, 0), Err(MetricsError::SizeMismatch { pred: 2, gt: 3 }));
         assert_eq!(mpjpe_mm(&skeleton(), &skeleton(), 21, RootInMean::Include), Err(MetricsError::BadIndex { index: 21, n: 21 }));
+    }
+
+    /// A skeleton turned by a known rotation about its wrist (and moved) is that many degrees
+    /// off; the finger joints do not matter; a collinear palm is refused by name.
+    #[test]
+    fn the_palm_rotation_error_is_the_angle_turned() {
+        let gt: Vec<[f64; 3]> =
+            (0..21).map(|i| [0.01 * i as f64, 0.02 * ((i * 7) % 5) as f64, 0.5 + 0.003 * ((i * 3) % 4) as f64]).collect();
+        assert!(palm_rotation_deg(&gt, &gt).unwrap() < 1e-6);
+        let axis = nalgebra::Unit::new_normalize(Vector3::new(0.3, -0.5, 0.2));
+        let r = nalgebra::Rotation3::from_axis_angle(&axis, 25f64.to_radians()).into_inner();
+        let w = Vector3::from(gt[0]);
+        let mut turned: Vec<[f64; 3]> =
+            gt.iter().map(|p| (r * (Vector3::from(*p) - w) + w + Vector3::new(0.1, 0.0, 0.05)).into()).collect();
+        assert!((palm_rotation_deg(&turned, &gt).unwrap() - 25.0).abs() < 1e-9);
+        turned[20] = [9.0, 9.0, 9.0];
+        assert!((palm_rotation_deg(&turned, &gt).unwrap() - 25.0).abs() < 1e-9);
+        let mut flat = gt.clone();
+        flat[5] = flat[17];
+        assert_eq!(palm_rotation_deg(&flat, &gt), Err(MetricsError::FlatPalm));
+        assert!(matches!(palm_rotation_deg(&gt[..4], &gt[..4]), Err(MetricsError::BadIndex { .. })));
     }
 }

@@ -8,8 +8,8 @@ use hand_model::{HandModel, HandParams, KeypointOrder, NUM_PARAMS};
 use crate::dataset::{GtFrame, Sequence};
 use crate::events::EventStream;
 use crate::metrics::{
-    auc, camera_error, default_thresholds_mm, joint_errors_mm, mpjpe_2d_px, mpjpe_mm, pa_mpjpe_mm, pck_curve, reference_2d_errors,
-    RootInMean,
+    auc, camera_error, default_thresholds_mm, joint_errors_mm, mpjpe_2d_px, mpjpe_mm, pa_mpjpe_mm, palm_rotation_deg, pck_curve,
+    reference_2d_errors, RootInMean,
 };
 use crate::objective::keypoints::Detections;
 use crate::objective::total::Terms;
@@ -145,6 +145,13 @@ pub struct FrameMetrics {
     /// … and its camera-frame keypoint error (mm).
     #[serde(default)]
     pub hold_camera_mm: f64,
+    /// The palm's rotation error (degrees, [`crate::metrics::palm_rotation_deg`]): how far the
+    /// hand is turned from the truth.
+    #[serde(default)]
+    pub palm_deg: f64,
+    /// … and the start held's.
+    #[serde(default)]
+    pub hold_palm_deg: f64,
 }
 
 /// One tracked window.
@@ -241,6 +248,12 @@ pub struct Summary {
     /// … and mean camera-frame keypoint error (mm).
     #[serde(default)]
     pub hold_camera_mm: f64,
+    /// Mean palm rotation error (degrees) …
+    #[serde(default)]
+    pub palm_deg: f64,
+    /// … and the start held's.
+    #[serde(default)]
+    pub hold_palm_deg: f64,
     /// Mean MPJPE over the first, middle and last third of the frames with ground truth (mm):
     /// whether the error grows along the sequence.
     #[serde(default)]
@@ -342,6 +355,8 @@ pub fn summarise(frames: &[FrameResult], gt_keypoints: &dyn Fn(&FrameResult) -> 
         camera_2d_px: mean(&|m| m.camera_2d_px),
         hold_mpjpe_mm: mean(&|m| m.hold_mpjpe_mm),
         hold_camera_mm: mean(&|m| m.hold_camera_mm),
+        palm_deg: mean(&|m| m.palm_deg),
+        hold_palm_deg: mean(&|m| m.hold_palm_deg),
         thirds_mpjpe_mm: thirds(&with.iter().filter_map(|f| f.metrics.map(|m| m.mpjpe_mm)).collect::<Vec<_>>()),
         calibration: calibration(&sigma_error),
         fast_frames: fast.len(),
@@ -496,6 +511,8 @@ impl Tracker<'_> {
                 camera_2d_px: camera_error(&px(&keypoints), &px(&gt), 1.0).ok()?,
                 hold_mpjpe_mm: mpjpe_mm(hold_kp, &gt, 0, RootInMean::Include).ok()?,
                 hold_camera_mm: camera_error(hold_kp, &gt, 1000.0).ok()?,
+                palm_deg: palm_rotation_deg(&keypoints, &gt).ok()?,
+                hold_palm_deg: palm_rotation_deg(hold_kp, &gt).ok()?,
             })
         });
         let fast_2d = match (annotation.and_then(|id| seq.frames.iter().find(|f| f.id == id)), &seq.fast_camera) {

@@ -258,6 +258,8 @@ fn tracking_is_scored_beside_the_start_held() {
     assert_eq!(f(&fitted, "frames"), 4.0);
     assert!((f(&fitted, "hold_mpjpe_mm") - f(&held, "mpjpe_mm")).abs() < 1e-9, "{fitted} vs {held}");
     assert!((f(&fitted, "hold_camera_mm") - f(&held, "camera_mm")).abs() < 1e-9, "{fitted} vs {held}");
+    assert!((f(&fitted, "hold_palm_deg") - f(&held, "palm_deg")).abs() < 1e-9, "{fitted} vs {held}");
+    assert!(f(&fitted, "palm_deg") > 0.0 && f(&fitted, "palm_deg") < 90.0, "{fitted}");
     assert_eq!(f(&held, "hold_mpjpe_mm"), f(&held, "mpjpe_mm"));
     assert!(f(&fitted, "camera_mm") > 0.0 && f(&fitted, "camera_2d_px") > 0.0);
     assert!(f(&fitted, "mpjpe_mm") != f(&held, "mpjpe_mm"), "the fit moved the hand");

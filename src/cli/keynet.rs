@@ -9,7 +9,9 @@ use clap::{Args, Subcommand};
 use evhandfit::flownet::data::{training_gestures, EVAL_SEED};
 use evhandfit::flownet::infer::NetInfo;
 use evhandfit::flownet::keynet::{KeyLossWeights, KeyScores, KeyTrainer, KeypointNet, SHIPPED_KEYNET};
-use evhandfit::flownet::keypoints::{generate_keys, held_out_ranges, held_out_wide_ranges, SceneRanges};
+use evhandfit::flownet::keypoints::{
+    generate_keys, held_out_ranges, held_out_turned_ranges, held_out_wide_ranges, SceneRanges, HELD_OUT_TURN_RAD,
+};
 use evhandfit::flownet::train::{parameter_count, save, TrainConfig};
 
 use super::common::write_atomic;
@@ -41,6 +43,17 @@ pub struct KeyTrainArgs {
     /// Start from these weights (same width and crop side) instead of random ones: fine-tuning.
     #[arg(long)]
     pub init_weights: Option<PathBuf>,
+    /// Share of training windows with random motion (keyframes over each joint's whole range);
+    /// the others draw one of the training gestures (random motion among them).
+    #[arg(long, default_value_t = SceneRanges::default().random_share)]
+    pub random_share: f64,
+    /// Draw each training window anywhere in its gesture's first two cycles, not only near its
+    /// start.
+    #[arg(long)]
+    pub whole_cycle: bool,
+    /// Turn the hand about its wrist by a rotation vector with components uniform in ±this (rad).
+    #[arg(long, default_value_t = SceneRanges::default().turn_rad)]
+    pub turn: f64,
 }
 
 pub fn run(c: KeynetCommand) -> Result<()> {
@@ -88,7 +101,21 @@ fn train(args: &KeyTrainArgs) -> Result<()> {
     if !(0.0..=1.0).contains(&args.wide) {
         bail!("--wide is a share of windows, in [0, 1]");
     }
-    let data = SceneRanges { size: a.size, wide: args.wide, gestures: training_gestures(), ..SceneRanges::default() };
+    if !(0.0..=1.0).contains(&args.random_share) {
+        bail!("--random-share is a share of windows, in [0, 1]");
+    }
+    if !(0.0..=std::f64::consts::PI).contains(&args.turn) {
+        bail!("--turn is an angle in [0, π] rad");
+    }
+    let data = SceneRanges {
+        size: a.size,
+        wide: args.wide,
+        gestures: training_gestures(),
+        random_share: args.random_share,
+        whole_cycle: args.whole_cycle,
+        turn_rad: args.turn,
+        ..SceneRanges::default()
+    };
     let weights = KeyLossWeights { nll_weight: args.nll_weight, depth_weight: args.depth_weight, ..KeyLossWeights::default() };
     let tcfg =
         TrainConfig { width: a.width, size: a.size, batch: a.batch, steps: a.steps, lr: a.lr, seed: a.seed, ..TrainConfig::default() };
@@ -155,14 +182,17 @@ fn train(args: &KeyTrainArgs) -> Result<()> {
     let net = KeypointNet::load(&final_path)?;
     let held = generate_with_bar(a.eval_samples, "held out", |r| generate_keys(&model, &held_out_ranges(a.size), EVAL_SEED, r));
     let wide = generate_with_bar(a.eval_samples, "held out, wide", |r| generate_keys(&model, &held_out_wide_ranges(a.size), EVAL_SEED, r));
+    let turned =
+        generate_with_bar(a.eval_samples, "held out, turned", |r| generate_keys(&model, &held_out_turned_ranges(a.size), EVAL_SEED, r));
     let (on_held, on_wide, on_train) = (net.evaluate(&held)?, net.evaluate(&wide)?, net.evaluate(&set[..set.len().min(200)])?);
+    let on_turned = net.evaluate(&turned)?;
     let mean = |s: &[f64]| s.iter().sum::<f64>() / s.len().max(1) as f64;
     let report = serde_json::json!({
         "weights": final_path, "parameters": parameter_count(&trainer.inner.model),
         "train_windows": set.len(), "steps": trainer.inner.step, "steps_this_run": trainer.inner.step - start_step, "batch": a.batch,
         "seconds_data": data_s, "seconds_train": train_s,
         "loss_first_50": mean(&losses[..losses.len().min(50)]), "loss_last_50": mean(&losses[losses.len().saturating_sub(50)..]),
-        "train": on_train, "held_out_windows": held.len(), "held_out": on_held, "held_out_wide": on_wide,
+        "train": on_train, "held_out_windows": held.len(), "held_out": on_held, "held_out_wide": on_wide, "held_out_turned": on_turned,
         "init_weights": args.init_weights,
     });
     write_atomic(&a.out.join("report.json"), &serde_json::to_vec_pretty(&report)?, true)?;
@@ -173,6 +203,7 @@ fn train(args: &KeyTrainArgs) -> Result<()> {
         print_scores("train (first 200)", &on_train);
         print_scores(&format!("held out ({} windows)", held.len()), &on_held);
         print_scores(&format!("held out, crops widened ({} windows)", wide.len()), &on_wide);
+        print_scores(&format!("held out, hands turned ({} windows)", turned.len()), &on_turned);
         println!("weights: {}", final_path.display());
     }
     Ok(())
@@ -187,17 +218,23 @@ fn eval(a: &EvalArgs) -> Result<()> {
     let model = hand_model::builtin::load()?;
     let held = generate_with_bar(a.samples, "held out", |r| generate_keys(&model, &held_out_ranges(net.info.size), a.seed, r));
     let wide = generate_with_bar(a.samples, "held out, wide", |r| generate_keys(&model, &held_out_wide_ranges(net.info.size), a.seed, r));
-    let (s, w) = (net.evaluate(&held)?, net.evaluate(&wide)?);
+    let turned =
+        generate_with_bar(a.samples, "held out, turned", |r| generate_keys(&model, &held_out_turned_ranges(net.info.size), a.seed, r));
+    let (s, w, t) = (net.evaluate(&held)?, net.evaluate(&wide)?, net.evaluate(&turned)?);
     if a.json {
         println!(
             "{}",
             serde_json::to_string_pretty(
-                &serde_json::json!({"weights": path, "windows": held.len(), "seed": a.seed, "scores": s, "scores_wide": w})
+                &serde_json::json!({"weights": path, "windows": held.len(), "seed": a.seed, "scores": s, "scores_wide": w, "scores_turned": t})
             )?
         );
     } else {
         print_scores(&format!("held out ({} windows, seed {})", held.len(), a.seed), &s);
         print_scores(&format!("held out, crops widened up to 3× ({} windows)", wide.len()), &w);
+        print_scores(
+            &format!("held out, hands turned up to ±{HELD_OUT_TURN_RAD} rad, anywhere in the cycle ({} windows)", turned.len()),
+            &t,
+        );
     }
     Ok(())
 }

@@ -66,6 +66,8 @@ fn pooled(with: &[&Summary]) -> Option<Summary> {
             camera_2d_px: w(&|s| s.camera_2d_px),
             hold_mpjpe_mm: w(&|s| s.hold_mpjpe_mm),
             hold_camera_mm: w(&|s| s.hold_camera_mm),
+            palm_deg: w(&|s| s.palm_deg),
+            hold_palm_deg: w(&|s| s.hold_palm_deg),
             thirds_mpjpe_mm: [0, 1, 2].map(|k| w(&|s| s.thirds_mpjpe_mm[k])),
             calibration: pooled_calibration(with),
             fast_frames: nf,

@@ -136,7 +136,7 @@ fn name_of(dir: &Path) -> String {
 /// The CSV table of a sequence's frames.
 fn csv(frames: &[FrameResult]) -> String {
     let mut s = String::from(
-        "frame,t0_us,t1_us,annotation,events,iterations,ms,total,cm,edge,smooth,mpjpe_mm,pa_mpjpe_mm,mpjpe_2d_px,init_mpjpe_mm,camera_mm,camera_2d_px,hold_mpjpe_mm,hold_camera_mm,status",
+        "frame,t0_us,t1_us,annotation,events,iterations,ms,total,cm,edge,smooth,mpjpe_mm,pa_mpjpe_mm,mpjpe_2d_px,init_mpjpe_mm,camera_mm,camera_2d_px,hold_mpjpe_mm,hold_camera_mm,palm_deg,hold_palm_deg,status",
     );
     for k in 0..61 {
         s.push_str(&format!(",phi{k}"));
@@ -150,7 +150,7 @@ fn csv(frames: &[FrameResult]) -> String {
         let m = f.metrics.as_ref();
         let opt = |v: Option<f64>| v.map(|x| format!("{x:?}")).unwrap_or_default();
         s.push_str(&format!(
-            "{},{},{},{},{},{},{:.3},{},{},{},{},{},{},{},{},{},{},{},{},\"{}\"",
+            "{},{},{},{},{},{},{:.3},{},{},{},{},{},{},{},{},{},{},{},{},{},{},\"{}\"",
             f.frame,
             f.t0,
             f.t1,
@@ -170,6 +170,8 @@ fn csv(frames: &[FrameResult]) -> String {
             opt(m.map(|m| m.camera_2d_px)),
             opt(m.map(|m| m.hold_mpjpe_mm)),
             opt(m.map(|m| m.hold_camera_mm)),
+            opt(m.map(|m| m.palm_deg)),
+            opt(m.map(|m| m.hold_palm_deg)),
             f.status.replace('"', "'")
         ));
         for x in &f.params {
@@ -341,7 +343,7 @@ pub fn run(a: &TrackArgs) -> Result<()> {
             Ok(Some(s)) => {
                 if !a.json && s.frames > 0 {
                     println!(
-                        "{name}: {} frames with ground truth, MPJPE {:.2} mm over 21 joints ({:.2} over 20; initialisers {:.2}; thirds {:.2} / {:.2} / {:.2}), camera-frame keypoints {:.2} mm, {:.2} px; the start held: MPJPE {:.2} mm, camera-frame {:.2} mm; PA-MPJPE {:.2} mm, AUC {:.3}, 2D {:.2} px, {:.1} ms per frame (median), {:.1} iterations",
+                        "{name}: {} frames with ground truth, MPJPE {:.2} mm over 21 joints ({:.2} over 20; initialisers {:.2}; thirds {:.2} / {:.2} / {:.2}), camera-frame keypoints {:.2} mm, {:.2} px, the palm turned {:.1}° off; the start held: MPJPE {:.2} mm, camera-frame {:.2} mm, palm {:.1}°; PA-MPJPE {:.2} mm, AUC {:.3}, 2D {:.2} px, {:.1} ms per frame (median), {:.1} iterations",
                         s.frames,
                         s.mpjpe_mm,
                         s.mpjpe20_mm,
@@ -351,8 +353,10 @@ pub fn run(a: &TrackArgs) -> Result<()> {
                         s.thirds_mpjpe_mm[2],
                         s.camera_mm,
                         s.camera_2d_px,
+                        s.palm_deg,
                         s.hold_mpjpe_mm,
                         s.hold_camera_mm,
+                        s.hold_palm_deg,
                         s.pa_mpjpe_mm,
                         s.auc,
                         s.mpjpe_2d_px,

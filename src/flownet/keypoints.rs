@@ -6,7 +6,8 @@
 //! **Randomised per window** ([`SceneRanges`]): the focal length and principal point, the
 //! contrast thresholds and their mismatch, the refractory period, shot and leak noise, the skin
 //! albedo and the ambient light (shading), a static or drifting background, the wrist distance,
-//! the gesture's speed and the window length; the crop's centre and side are jittered as a
+//! the gesture's speed, the window length, where in the gesture's cycle it lies and how the hand
+//! is turned; the crop's centre and side are jittered as a
 //! tracked hand's previous box differs from the true one, and in a share of the windows
 //! ([`SceneRanges::wide`]) the crop is widened up to 3×, so that the network measures the
 //! hand's size instead of taking the crop's.
@@ -53,6 +54,14 @@ pub struct SceneRanges {
     pub wide: f64,
     /// The largest widening factor.
     pub wide_max: f64,
+    /// Each window taken anywhere in its gesture's first two cycles (the motion advanced by a
+    /// time uniform in [0, 2 / speed)), not only near its start (the simulations run ≤ 0.4 s):
+    /// at the slowest speeds a gesture barely leaves its first pose in 0.4 s.
+    pub whole_cycle: bool,
+    /// The hand turned about its wrist by a rotation vector with each component uniform in
+    /// ±this (rad), on top of its gesture: most gestures keep the palm facing the camera, a
+    /// real hand does not.
+    pub turn_rad: f64,
     /// Window lengths (ms).
     pub window_ms: [f64; 2],
     /// Wrist distances (m).
@@ -83,6 +92,10 @@ pub struct SceneRanges {
     pub background_px_s: f64,
     /// Gestures drawn from (empty: the 15 fixed ones and random motion).
     pub gestures: Vec<Gesture>,
+    /// Share of windows with random motion (random keyframes over each joint's whole range,
+    /// `sim::motion`) instead of one of `gestures`: the fixed gestures are narrow families of
+    /// poses, random motion covers the hand's range.
+    pub random_share: f64,
 }
 
 impl Default for SceneRanges {
@@ -93,6 +106,8 @@ impl Default for SceneRanges {
             jitter: 0.15,
             wide: 0.5,
             wide_max: 3.0,
+            whole_cycle: false,
+            turn_rad: 0.0,
             window_ms: [10.0, 100.0],
             distance_m: [0.25, 0.8],
             speed: [0.3, 2.0],
@@ -108,6 +123,7 @@ impl Default for SceneRanges {
             moving_background: 0.3,
             background_px_s: 60.0,
             gestures: vec![],
+            random_share: 0.0,
         }
     }
 }
@@ -117,6 +133,15 @@ impl Default for SceneRanges {
 /// otherwise.
 pub fn held_out_ranges(size: usize) -> SceneRanges {
     SceneRanges { size, wide: 0.0, gestures: super::data::HELD_OUT.to_vec(), ..SceneRanges::default() }
+}
+
+/// How far [`held_out_turned_ranges`] turns the hand (rad per rotation-vector component).
+pub const HELD_OUT_TURN_RAD: f64 = 0.8;
+
+/// [`held_out_ranges`] with the hand turned ([`HELD_OUT_TURN_RAD`]) and the windows anywhere in
+/// the gestures' cycles: poses beyond the gestures' own, which face the camera.
+pub fn held_out_turned_ranges(size: usize) -> SceneRanges {
+    SceneRanges { whole_cycle: true, turn_rad: HELD_OUT_TURN_RAD, ..held_out_ranges(size) }
 }
 
 /// [`held_out_ranges`] with every crop widened (up to `wide_max` times the hand crop's side).
@@ -148,22 +173,36 @@ pub fn mask_in_crop(raster: &Raster, crop: &Crop, cam: &Camera) -> Vec<f32> {
     mask
 }
 
+/// A window's gesture: random motion with probability `random_share`, else one of `gestures`
+/// (empty: the 15 fixed ones and random motion) uniformly.
+fn gesture_of(ranges: &SceneRanges, rng: &mut impl Rng) -> Gesture {
+    if ranges.random_share > 0.0 && rng.random::<f64>() < ranges.random_share {
+        return Gesture::Random;
+    }
+    if ranges.gestures.is_empty() {
+        let n = Gesture::FIXED.len();
+        let k = rng.random_range(0..=n);
+        if k == n {
+            Gesture::Random
+        } else {
+            Gesture::FIXED[k]
+        }
+    } else {
+        ranges.gestures[rng.random_range(0..ranges.gestures.len())]
+    }
+}
+
 /// Example `index` of the set drawn with `seed`: a fresh simulation of a randomised scene
 /// (module doc), deterministic in (seed, index). Windows with fewer than [`MIN_EVENTS`] events,
 /// or fewer than 16 mask pixels in the crop, are redrawn (sub-seeds), at most 16 times.
 pub fn key_sample(model: &HandModel, ranges: &SceneRanges, seed: u64, index: u64) -> Option<KeySample> {
-    let gestures: Vec<Gesture> = if ranges.gestures.is_empty() {
-        Gesture::FIXED.iter().copied().chain([Gesture::Random]).collect()
-    } else {
-        ranges.gestures.clone()
-    };
     for attempt in 0..16u64 {
         let s = seed.wrapping_mul(0xD6E8_FEB8_6659_FD93)
             ^ index.wrapping_mul(0xBF58_476D_1CE4_E5B9)
             ^ attempt.wrapping_mul(0x94D0_49BB_1331_11EB);
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(s);
         let pick = |rng: &mut rand_pcg::Pcg64Mcg, r: [f64; 2]| r[0] + (r[1] - r[0]) * rng.random::<f64>();
-        let gesture = gestures[rng.random_range(0..gestures.len())];
+        let gesture = gesture_of(ranges, &mut rng);
         let f = pick(&mut rng, ranges.focal_px);
         let base = davis346();
         let camera = Camera {
@@ -195,7 +234,11 @@ pub fn key_sample(model: &HandModel, ranges: &SceneRanges, seed: u64, index: u64
         let (speed, dist, len_ms) = (pick(&mut rng, ranges.speed), pick(&mut rng, ranges.distance_m), pick(&mut rng, ranges.window_ms));
         let t0_s = 0.05 + 0.25 * rng.random::<f64>();
         let t1_s = t0_s + len_ms * 1e-3;
-        let motion = Motion::new(model, gesture, speed, dist, t1_s + 0.05, rng.random());
+        let offset = if ranges.whole_cycle { 2.0 / speed * rng.random::<f64>() } else { 0.0 };
+        let mut motion = Motion::new(model, gesture, speed, dist, t1_s + 0.05 + offset, rng.random()).advanced(offset);
+        if ranges.turn_rad > 0.0 {
+            motion = motion.turned(std::array::from_fn(|_| ranges.turn_rad * (2.0 * rng.random::<f64>() - 1.0)));
+        }
         let sim = simulate(model, &motion, &sim_cfg, t1_s + 1e-3, rng.random());
         let (t0, t1) = ((t0_s * 1e6).round() as i64, (t1_s * 1e6).round() as i64);
         let w = sim.events.window(t0, t1);
@@ -309,6 +352,42 @@ mod tests {
             assert!(b.keypoints.iter().all(|k| (-2.0..34.0).contains(k)), "keypoints out of the widened crop: {:?}", b.keypoints);
         }
         assert!(area_wide < 0.7 * area_tight, "mask area {area_wide} in widened crops against {area_tight}");
+    }
+
+    /// `random_share` of the windows are random motion, the others the listed gestures.
+    #[test]
+    fn a_share_of_windows_is_random_motion() {
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(1);
+        let ranges = |share| SceneRanges { gestures: vec![Gesture::Grab, Gesture::Tap], random_share: share, ..SceneRanges::default() };
+        let count = |r: &SceneRanges, rng: &mut rand_pcg::Pcg64Mcg| (0..4000).filter(|_| gesture_of(r, rng) == Gesture::Random).count();
+        assert_eq!(count(&ranges(0.0), &mut rng), 0);
+        assert_eq!(count(&ranges(1.0), &mut rng), 4000);
+        let n = count(&ranges(0.3), &mut rng);
+        assert!((1100..1300).contains(&n), "{n} of 4000 random at a share of 0.3");
+        assert!((0..100).all(|_| [Gesture::Grab, Gesture::Tap, Gesture::Random].contains(&gesture_of(&ranges(0.3), &mut rng))));
+    }
+
+    /// A slow grab (0.3 cycles/s) barely closes in the first 0.4 s: the fingertips stay at the
+    /// open hand's depths. Drawn over its whole cycle, some windows show the fist (tips at least
+    /// 3 cm further from the wrist's depth).
+    #[test]
+    fn windows_drawn_over_the_whole_cycle_reach_the_closed_hand() {
+        let model = hand_model::builtin::load().unwrap();
+        let start = SceneRanges {
+            size: 32,
+            wide: 0.0,
+            whole_cycle: false,
+            speed: [0.3, 0.3],
+            window_ms: [20.0, 30.0],
+            gestures: vec![Gesture::Grab],
+            ..SceneRanges::default()
+        };
+        let whole = SceneRanges { whole_cycle: true, ..start.clone() };
+        let deepest = |r: &SceneRanges| {
+            (0..8).filter_map(|i| key_sample(&model, r, 7, i)).flat_map(|s| s.depth[16..].to_vec()).fold(0.0f32, |m, d| m.max(d.abs()))
+        };
+        let (a, b) = (deepest(&start), deepest(&whole));
+        assert!(b > a + 0.03, "fingertips' largest root-relative depth: {a} m near the start, {b} m over the cycle");
     }
 
     /// With noise events spread over the sensor (2 Hz per pixel), the crop around the events

@@ -91,6 +91,10 @@ pub struct Motion {
     axes: [[f64; 3]; 5],
     /// The rest wrist J_0(β) (global rotation turns the hand about it).
     wrist: [f64; 3],
+    /// Time the motion is advanced by (s): [`Motion::params_at`]`(t)` is the pose at t + this.
+    offset_s: f64,
+    /// A fixed extra rotation of the hand about its wrist (rotation vector, camera frame).
+    turn: [f64; 3],
 }
 
 /// Random keyframe spacing (s).
@@ -144,7 +148,19 @@ impl Motion {
             })
             .collect();
         let wrist = model.joints_for_shape(&betas)[0];
-        Self { gesture, speed, distance_m, betas, keys, hands_mean: model.hands_mean, flat_hand_mean: model.flat_hand_mean, axes, wrist }
+        Self {
+            gesture,
+            speed,
+            distance_m,
+            betas,
+            keys,
+            hands_mean: model.hands_mean,
+            flat_hand_mean: model.flat_hand_mean,
+            axes,
+            wrist,
+            offset_s: 0.0,
+            turn: [0.0; 3],
+        }
     }
 
     /// Full pose from finger curls (index, middle, pinky, ring, thumb) and a spread.
@@ -170,9 +186,24 @@ impl Motion {
         pose
     }
 
+    /// The same motion advanced by `offset_s` seconds: its pose at t is this one's at
+    /// t + `offset_s`, so that a simulation from t = 0 starts mid-gesture. The random gesture's
+    /// keyframes cover the `duration_s` given to [`Motion::new`] (make it t + `offset_s`); it
+    /// holds its last keyframe beyond.
+    pub fn advanced(self, offset_s: f64) -> Self {
+        Self { offset_s: self.offset_s + offset_s, ..self }
+    }
+
+    /// The same motion with the hand turned about its wrist by the rotation vector `turn`
+    /// (camera frame) throughout, on top of the gesture's own rotation.
+    pub fn turned(self, turn: [f64; 3]) -> Self {
+        Self { turn, ..self }
+    }
+
     /// Parameters at time `t_s` (camera frame).
     pub fn params_at(&self, t_s: f64) -> HandParams {
         use std::f64::consts::PI;
+        let t_s = t_s + self.offset_s;
         let ph = 2.0 * PI * self.speed * t_s;
         let wave = |phase: f64| 0.5 - 0.5 * phase.cos(); // 0 → 1 → 0 per cycle
         let mut rot_offset = Vector3::zeros();
@@ -228,7 +259,10 @@ impl Motion {
         // Palm to the camera, fingers up: R = Rz(90°)·Rx(90°), then the gesture's rotation
         // (camera frame, about the wrist).
         let base = rotation::exp(&(Vector3::z() * (PI / 2.0))) * rotation::exp(&(Vector3::x() * (PI / 2.0)));
-        let r: Matrix3<f64> = rotation::exp(&rot_offset) * base;
+        let mut r: Matrix3<f64> = rotation::exp(&rot_offset) * base;
+        if self.turn != [0.0; 3] {
+            r = rotation::exp(&Vector3::from(self.turn)) * r;
+        }
         let mut p = HandParams::zeros();
         p.global_orient = rotation::log(&r).into();
         for i in 0..NUM_POSE {

@@ -93,3 +93,38 @@ fn polarity_follows_the_brightness_change() {
     eprintln!("ON centroid x {on:.1}, OFF centroid x {off:.1}");
     assert!(on > off + 5.0, "ON events should lead (right) of OFF events: ON {on:.1}, OFF {off:.1}");
 }
+
+/// An advanced motion's pose at t is the original's at t + offset, the random gesture's too
+/// (its keyframes made long enough).
+#[test]
+fn an_advanced_motion_is_the_original_later() {
+    let model = hand_model::builtin::load().unwrap();
+    for g in [Gesture::Grab, Gesture::Count, Gesture::Random] {
+        let m = Motion::new(&model, g, 0.8, 0.5, 2.0, 4);
+        let later = m.clone().advanced(0.7);
+        for t in [0.0, 0.13, 0.5] {
+            let (a, b) = (later.params_at(t), m.params_at(t + 0.7));
+            assert_eq!(a.to_vec(), b.to_vec(), "{g:?} at {t} s");
+        }
+        assert_ne!(later.params_at(0.0).to_vec(), m.params_at(0.0).to_vec(), "{g:?} did not move");
+    }
+}
+
+/// A turned motion is the original rotated about the wrist: the wrist stays, every other joint
+/// keeps its distance to it, and the palm is turned by the rotation's angle.
+#[test]
+fn a_turned_motion_turns_about_the_wrist() {
+    let model = hand_model::builtin::load().unwrap();
+    let m = Motion::new(&model, Gesture::Grab, 1.0, 0.5, 1.0, 2);
+    let turn = [0.3, -0.4, 0.2];
+    let (a, b) = (model.forward(&m.params_at(0.3)), model.forward(&m.clone().turned(turn).params_at(0.3)));
+    let (ka, kb) = (a.keypoints(hand_model::KeypointOrder::OpenPose), b.keypoints(hand_model::KeypointOrder::OpenPose));
+    let dist = |p: [f64; 3], q: [f64; 3]| (0..3).map(|c| (p[c] - q[c]).powi(2)).sum::<f64>().sqrt();
+    assert!(dist(ka[0], kb[0]) < 1e-9, "the wrist moved");
+    for j in 1..21 {
+        assert!((dist(ka[j], ka[0]) - dist(kb[j], kb[0])).abs() < 1e-9, "joint {j}");
+    }
+    let angle = turn.iter().map(|x| x * x).sum::<f64>().sqrt().to_degrees();
+    let palm = crate::metrics::palm_rotation_deg(&kb, &ka).unwrap();
+    assert!((palm - angle).abs() < 1e-6, "palm turned {palm}°, the turn {angle}°");
+}
