@@ -179,17 +179,14 @@ fn gesture_of(ranges: &SceneRanges, rng: &mut impl Rng) -> Gesture {
     if ranges.random_share > 0.0 && rng.random::<f64>() < ranges.random_share {
         return Gesture::Random;
     }
-    if ranges.gestures.is_empty() {
-        let n = Gesture::FIXED.len();
-        let k = rng.random_range(0..=n);
-        if k == n {
-            Gesture::Random
-        } else {
-            Gesture::FIXED[k]
-        }
+    let all: Vec<Gesture>;
+    let from = if ranges.gestures.is_empty() {
+        all = Gesture::FIXED.iter().copied().chain([Gesture::Random]).collect();
+        &all
     } else {
-        ranges.gestures[rng.random_range(0..ranges.gestures.len())]
-    }
+        &ranges.gestures
+    };
+    from[rng.random_range(0..from.len())]
 }
 
 /// Example `index` of the set drawn with `seed`: a fresh simulation of a randomised scene

@@ -195,7 +195,8 @@ impl Motion {
     }
 
     /// The same motion with the hand turned about its wrist by the rotation vector `turn`
-    /// (camera frame) throughout, on top of the gesture's own rotation.
+    /// (camera frame) throughout, on top of the gesture's own rotation (replacing an earlier
+    /// turn).
     pub fn turned(self, turn: [f64; 3]) -> Self {
         Self { turn, ..self }
     }
