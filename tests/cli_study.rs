@@ -121,3 +121,24 @@ fn losses_and_flow_studies_write_their_tables() {
     assert!(out.lines().next().unwrap().contains("[radius ≥ 0.05] [≤ 2000 events] [dither]"), "{out}");
     std::fs::remove_dir_all(&root).ok();
 }
+
+#[cfg(feature = "flownet")]
+#[test]
+fn noise_study_adds_the_keypoint_rows_on_request() {
+    let root = std::env::temp_dir().join(format!("evhandfit-cli-study-kp-{}", std::process::id()));
+    std::fs::remove_dir_all(&root).ok();
+    let (ok, _, err) = run(&["study", "noise", "--out", s(&root.join("a")), "--keypoints", "--lambda-keypoints=-1"]);
+    assert!(!ok && err.contains("--lambda-keypoints"), "{err}");
+    let args = ["--samples", "1", "--sigmas", "0.2", "--no-flownet", "--rows", "keypoints"];
+    let (ok, out, err) =
+        run(&[&["study", "noise", "--out", s(&root.join("b")), "--keypoints", "--lambda-keypoints", "0.1"][..], &args].concat());
+    assert!(ok, "{err}");
+    let header = out.lines().next().unwrap();
+    assert!(header.contains("ours + keypoints: CM + keypoint term") && header.contains("[λ_kp 0.1]"), "{out}");
+    assert!(header.contains("velocities averaged through φ₀ [λ_kp 0.1]"), "{out}");
+    // Without --keypoints the rows are not there.
+    let (ok, out, err) = run(&[&["study", "noise", "--out", s(&root.join("c"))][..], &args].concat());
+    assert!(ok, "{err}");
+    assert!(!out.contains("keypoint"), "{out}");
+    std::fs::remove_dir_all(&root).ok();
+}

@@ -72,6 +72,16 @@ pub struct NoiseArgs {
     /// Leave out the FlowNet row (`noise`; it is in by default in builds with `flownet`).
     #[arg(long)]
     pub no_flownet: bool,
+    /// Add the keypoint rows (`noise`): ours with the keypoint network's keypoints of each
+    /// window as a second term (λ_kp, `--lambda-keypoints`), one window and both windows.
+    #[arg(long)]
+    pub keypoints: bool,
+    /// λ_kp of the keypoint rows (default 1, as `track --keypoints`).
+    #[arg(long)]
+    pub lambda_keypoints: Option<f64>,
+    /// Keypoint network weights for those rows (default: the shipped ones).
+    #[arg(long)]
+    pub keynet_weights: Option<PathBuf>,
     /// Add the diagnostic row: the paper's IWE-to-vertex objective minimised by the trust region
     /// (`noise`; about 4 extra minutes at the defaults).
     #[arg(long)]
@@ -208,6 +218,19 @@ fn noise_config(a: &NoiseArgs, study: &str) -> Result<NoiseConfig> {
     if !losses && !a.no_flownet && cfg!(feature = "flownet") {
         cfg.rows.push(noise::flownet_row());
     }
+    if !losses && a.keypoints {
+        let mut rows = noise::keypoint_rows();
+        if let Some(l) = a.lambda_keypoints {
+            if !(l.is_finite() && l >= 0.0) {
+                bail!("--lambda-keypoints must be finite and ≥ 0 (got {l})");
+            }
+            for r in &mut rows {
+                r.fit.objective.lambda_keypoints = l;
+                r.name += &format!(" [λ_kp {l}]");
+            }
+        }
+        cfg.rows.extend(rows);
+    }
     if !losses && a.extra_rows {
         let at = cfg.rows.iter().position(|r| r.kind == noise::RowKind::Ours).unwrap_or(cfg.rows.len());
         cfg.rows.insert(at, noise::paper_objective_trust_region_row());
@@ -306,12 +329,30 @@ fn flownet<'a>(_weights: Option<&Path>, _model: &'a hand_model::HandModel) -> Re
     bail!("the FlowNet row needs a build with the `flownet` feature (or pass --no-flownet)")
 }
 
+/// The keypoint rows' detector: the network in the crop around the pose's projected hand,
+/// widened as `track --keypoints` widens it.
+#[cfg(feature = "flownet")]
+fn keynet<'a>(weights: Option<&Path>, model: &'a hand_model::HandModel) -> Result<Box<noise::KeypointDetector<'a>>> {
+    use evhandfit::flownet::keynet::{KeypointNet, SHIPPED_KEYNET};
+    let path = weights.map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(SHIPPED_KEYNET));
+    let net = KeypointNet::load(&path).with_context(|| format!("loading the keypoint network from {}", path.display()))?;
+    let widen = evhandfit::track::TrackConfig::default().detect_widen;
+    Ok(Box::new(move |cam, w, span, p| net.detect_around(model, cam, w, span, p, widen).map_err(|e| e.to_string())))
+}
+
+#[cfg(not(feature = "flownet"))]
+fn keynet<'a>(_weights: Option<&Path>, _model: &'a hand_model::HandModel) -> Result<Box<noise::KeypointDetector<'a>>> {
+    bail!("the keypoint rows (--keypoints) need a build with the `flownet` feature")
+}
+
 fn run_noise(a: &NoiseArgs, study: &str) -> Result<()> {
     let cfg = noise_config(a, study)?;
     let shard = shard_of(&a.run)?;
     let model = a.model.load()?;
     let learned =
         if cfg.rows.iter().any(|r| r.start == noise::Start::FlowNet) { Some(flownet(a.flownet_weights.as_deref(), &model)?) } else { None };
+    let detector = if cfg.rows.iter().any(|r| r.keypoints) { Some(keynet(a.keynet_weights.as_deref(), &model)?) } else { None };
+    let nets = noise::Networks { initialiser: learned.as_deref(), detector: detector.as_deref() };
     let journal = Journal::open(&a.run.out, study, &cfg, a.run.force)?;
     let (keys, units) = (cfg.keys(), noise::units(&cfg));
     let kept = journal.done().len();
@@ -319,7 +360,7 @@ fn run_noise(a: &NoiseArgs, study: &str) -> Result<()> {
     let jobs: usize = todo.iter().map(|u| u.keys.len()).sum();
     let b = bar(jobs, a.run.json);
     let t = Instant::now();
-    let new = noise::run(&model, &cfg, &journal, todo, learned.as_deref(), &|| b.inc(1))?;
+    let new = noise::run(&model, &cfg, &journal, todo, nets, &|| b.inc(1))?;
     b.finish_and_clear();
     let wall = t.elapsed().as_secs_f64();
     let records = journal.finish(new);

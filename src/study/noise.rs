@@ -25,6 +25,7 @@ use crate::dataset::Sequence;
 use crate::events::{EventStream, Window};
 use crate::metrics::{mpjpe_mm, pa_mpjpe_mm, RootInMean};
 use crate::objective::edge::EdgeForm;
+use crate::objective::keypoints::Detections;
 use crate::objective::total::ObjectiveConfig;
 use crate::sim::{simulate, Gesture, Motion, SimConfig};
 use crate::solve::joint::fit_constant_velocity;
@@ -109,6 +110,10 @@ pub struct Row {
     /// through the middle frame from both windows' events.
     #[serde(default)]
     pub combine: Combine,
+    /// The fit also reads the keypoint network's 21 keypoints of its window (the keypoint term,
+    /// λ_kp of the row's objective; the crop around φ_k's projected hand, [`Networks::detector`]).
+    #[serde(default)]
+    pub keypoints: bool,
 }
 
 impl Row {
@@ -118,7 +123,7 @@ impl Row {
     }
 
     fn new(name: &str, kind: RowKind, fit: FitConfig) -> Self {
-        Self { name: name.into(), kind, fit, start: Start::Perturbed, combine: Combine::Separate }
+        Self { name: name.into(), kind, fit, start: Start::Perturbed, combine: Combine::Separate, keypoints: false }
     }
 
     /// A row whose estimate is `start` itself, no fit.
@@ -205,6 +210,16 @@ pub fn paper_objective_trust_region_row() -> Row {
         RowKind::Paper,
         FitConfig { objective: paper_adam(EdgeForm::IweToVertex).objective, ..FitConfig::default() },
     )
+}
+
+/// [`ours_row`] with the keypoint network's keypoints of each window ([`Row::keypoints`]), one
+/// fit per window and the two combined through φ₀ ([`Combine::Averaged`]): absolute evidence of
+/// the pose beside the contrast's evidence of its motion.
+pub fn keypoint_rows() -> [Row; 2] {
+    let kp = Row { keypoints: true, ..ours_row() }.named("ours + keypoints: CM + keypoint term + weak prior from φ₀");
+    let both = Row { combine: Combine::Averaged, ..kp.clone() }
+        .named("ours + keypoints, both windows: CM + keypoint term + weak prior from φ₀, velocities averaged through φ₀");
+    [kp, both]
 }
 
 /// Ours started from the FlowNet's prediction instead of the perturbed frame.
@@ -382,6 +397,19 @@ pub struct SampleResult {
 /// What the FlowNet row calls: (camera, window, t0, t1, φ₀) → φ₁.
 pub type Initialiser<'a> = dyn Fn(&Camera, &Window<'_>, i64, i64, &HandParams) -> Result<HandParams, String> + Sync + 'a;
 
+/// What the keypoint rows call: (camera, window, (t0, t1), the pose whose projected hand is the
+/// crop) → the 21 keypoints at t1.
+pub type KeypointDetector<'a> = dyn Fn(&Camera, &Window<'_>, (i64, i64), &HandParams) -> Result<Detections, String> + Sync + 'a;
+
+/// The learned parts a study's rows may call.
+#[derive(Clone, Copy, Default)]
+pub struct Networks<'a> {
+    /// The FlowNet's start ([`Start::FlowNet`] rows).
+    pub initialiser: Option<&'a Initialiser<'a>>,
+    /// The keypoint network ([`Row::keypoints`] rows).
+    pub detector: Option<&'a KeypointDetector<'a>>,
+}
+
 /// Fits triple `tr` (sample `i`) at noise σ with `row` (noise seeds: (cfg.seed, i, frame)).
 pub fn run_sample(
     model: &HandModel,
@@ -390,7 +418,7 @@ pub fn run_sample(
     i: usize,
     sigma: f64,
     row: &Row,
-    learned: Option<&Initialiser<'_>>,
+    nets: Networks<'_>,
 ) -> Result<SampleResult, String> {
     let cam = tr.camera;
     let kp = |p: &HandParams| model.forward(p).keypoints(KeypointOrder::OpenPose);
@@ -415,17 +443,22 @@ pub fn run_sample(
         let clock = std::time::Instant::now();
         let start = match row.start {
             Start::Perturbed => perturbed,
-            Start::FlowNet => learned.ok_or("the FlowNet row needs the learned initialiser")?(&cam, &w, t0, t1, &tr.gt[1])?,
+            Start::FlowNet => nets.initialiser.ok_or("the FlowNet row needs the learned initialiser")?(&cam, &w, t0, t1, &tr.gt[1])?,
             Start::Phi0 => tr.gt[1],
             Start::ConstantVelocity => constant_velocity(&tr.gt[2 - 2 * side], &tr.gt[1]),
+        };
+        let detections = match (row.keypoints, nets.detector) {
+            (false, _) => None,
+            (true, Some(d)) => Some(d(&cam, &w, (t0, t1), &tr.gt[1])?),
+            (true, None) => return Err("the keypoint rows need the keypoint network".into()),
         };
         let init_s = clock.elapsed().as_secs_f64();
         let (estimate, iterations, seconds) = if row.kind == RowKind::Baseline || row.combine == Combine::Joint {
             // No fit, or one fit of both windows below.
             (start, 0, 0.0)
         } else {
-            let fit = fit_window(&FitWindow::new(model, &cam, w, (t0, t1), &tr.gt[1], &row.fit.objective), &start, &row.fit)
-                .map_err(|e| e.to_string())?;
+            let win = FitWindow::new(model, &cam, w, (t0, t1), &tr.gt[1], &row.fit.objective).with_detections(detections);
+            let fit = fit_window(&win, &start, &row.fit).map_err(|e| e.to_string())?;
             (fit.params, fit.iterations, fit.seconds)
         };
         r.before_mm += err(&perturbed, &gt)? / 2.0;
@@ -504,7 +537,7 @@ pub fn run(
     cfg: &NoiseConfig,
     journal: &Journal<SampleResult>,
     todo: Vec<Unit>,
-    learned: Option<&Initialiser<'_>>,
+    nets: Networks<'_>,
     progress: &(dyn Fn() + Sync),
 ) -> Result<Vec<Record<SampleResult>>, StudyError> {
     let loaded = match &cfg.source {
@@ -519,7 +552,7 @@ pub fn run(
         })
     };
     let nr = cfg.rows.len();
-    let eval = |tr: &Triple, i: usize, k: usize| run_sample(model, cfg, tr, i, cfg.sigmas[k / nr], &cfg.rows[k % nr], learned);
+    let eval = |tr: &Triple, i: usize, k: usize| run_sample(model, cfg, tr, i, cfg.sigmas[k / nr], &cfg.rows[k % nr], nets);
     run_units(journal, &keys, todo, &prepare, &eval, progress)
 }
 
@@ -639,7 +672,7 @@ mod tests {
         let run_in = |sub: &str, shard: Shard| {
             let j = Journal::open(&dir.join(sub), "noise", &cfg, true).unwrap();
             let todo = super::super::pending(&j, &cfg.keys(), &units(&cfg), shard);
-            let new = run(&model, &cfg, &j, todo, None, &|| {}).unwrap();
+            let new = run(&model, &cfg, &j, todo, Networks::default(), &|| {}).unwrap();
             j.finish(new)
         };
         let a = run_in("a", Shard::ALL);
@@ -689,16 +722,44 @@ mod tests {
     /// The hold baseline's figure does not depend on σ (its estimate is φ₀ whatever the
     /// perturbation), and constant velocity is taken from the other outer frame's truth.
     #[test]
+    fn keypoint_rows_read_the_detector_and_need_one() {
+        let model = hand_model::builtin::load().unwrap();
+        let cfg = NoiseConfig { samples: 1, ..NoiseConfig::default() };
+        let tr = simulated_triple(&model, &cfg, 0);
+        let [kp, _] = keypoint_rows();
+        let err = run_sample(&model, &cfg, &tr, 0, 0.16, &kp, Networks::default()).unwrap_err();
+        assert!(err.contains("keypoint network"), "{err}");
+        // A detector that knows the truth: the keypoints of the frame at the window's far end
+        // (frame k − 1 for the reversed window), 2 px σ.
+        let exact = |cam: &Camera, _w: &Window<'_>, span: (i64, i64), p: &HandParams| -> Result<Detections, String> {
+            assert_eq!(*p, tr.gt[1], "the crop is around φ_k");
+            let side = if span.1 == tr.t[2] { 2 } else { 0 };
+            Ok(crate::objective::keypoints::exact_detections(&model, cam, &tr.gt[side], 2.0))
+        };
+        let nets = Networks { initialiser: None, detector: Some(&exact) };
+        let with = run_sample(&model, &cfg, &tr, 0, 0.16, &kp, nets).unwrap();
+        let hold = run_sample(&model, &cfg, &tr, 0, 0.16, &baseline_rows()[0], nets).unwrap();
+        let without = run_sample(&model, &cfg, &tr, 0, 0.16, &ours_row(), nets).unwrap();
+        assert!(
+            with.after_mm < 0.5 * hold.after_mm && with.after_mm < without.after_mm,
+            "{} {} {}",
+            with.after_mm,
+            without.after_mm,
+            hold.after_mm
+        );
+    }
+
+    #[test]
     fn the_baselines_do_not_depend_on_sigma() {
         let model = hand_model::builtin::load().unwrap();
         let cfg = NoiseConfig { samples: 1, ..NoiseConfig::default() };
         let tr = simulated_triple(&model, &cfg, 0);
         let [hold, cv] = [0, 1].map(|k| baseline_rows()[k].clone());
-        let a = run_sample(&model, &cfg, &tr, 0, 0.16, &hold, None).unwrap();
-        let b = run_sample(&model, &cfg, &tr, 0, 0.32, &hold, None).unwrap();
+        let a = run_sample(&model, &cfg, &tr, 0, 0.16, &hold, Networks::default()).unwrap();
+        let b = run_sample(&model, &cfg, &tr, 0, 0.32, &hold, Networks::default()).unwrap();
         assert_eq!(a.after_mm, b.after_mm);
         assert!(a.before_mm < b.before_mm && a.iterations == 0.0);
-        let c = run_sample(&model, &cfg, &tr, 0, 0.16, &cv, None).unwrap();
+        let c = run_sample(&model, &cfg, &tr, 0, 0.16, &cv, Networks::default()).unwrap();
         assert!(c.after_mm != a.after_mm && c.after_mm.is_finite());
     }
 
