@@ -105,6 +105,10 @@ fn keypoint_network_train_resume_and_use_the_weights() {
     let (ok, out, err) = train("4");
     assert!(ok, "{out}{err}");
     std::fs::remove_file(part.join("keynet.safetensors")).unwrap();
+    // Another loss weight is another run: resuming with it is refused.
+    let (ok, _, err) =
+        run(&[&["keynet", "train", "--out", part.to_str().unwrap(), "--steps", "6", "--mask-weight", "2"][..], &tiny].concat());
+    assert!(!ok && err.contains("other settings"), "{err}");
     let (ok, out, err) = train("6");
     assert!(ok && err.contains("resuming at step 4"), "{out}{err}");
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(part.join("report.json")).unwrap()).unwrap();

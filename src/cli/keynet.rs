@@ -36,6 +36,9 @@ pub struct KeyTrainArgs {
     /// Weight of the root-relative depths' L1 error (in cm).
     #[arg(long, default_value_t = KeyLossWeights::default().depth_weight)]
     pub depth_weight: f64,
+    /// Weight of the mask's cross-entropy.
+    #[arg(long, default_value_t = KeyLossWeights::default().mask_weight)]
+    pub mask_weight: f64,
     /// Share of training windows whose crop is widened up to 3× (the network learns the hand's
     /// size in the crop, so that a start or a track with the wrong size can correct it).
     #[arg(long, default_value_t = SceneRanges::default().wide)]
@@ -116,7 +119,7 @@ fn train(args: &KeyTrainArgs) -> Result<()> {
         turn_rad: args.turn,
         ..SceneRanges::default()
     };
-    let weights = KeyLossWeights { nll_weight: args.nll_weight, depth_weight: args.depth_weight, ..KeyLossWeights::default() };
+    let weights = KeyLossWeights { nll_weight: args.nll_weight, depth_weight: args.depth_weight, mask_weight: args.mask_weight };
     let tcfg =
         TrainConfig { width: a.width, size: a.size, batch: a.batch, steps: a.steps, lr: a.lr, seed: a.seed, ..TrainConfig::default() };
     let (ck_w, ck_j) = (a.out.join("checkpoint.safetensors"), a.out.join("checkpoint.json"));
