@@ -130,13 +130,12 @@ fn noise_study_adds_the_keypoint_rows_on_request() {
     let (ok, _, err) = run(&["study", "noise", "--out", s(&root.join("a")), "--keypoints", "--lambda-keypoints=-1"]);
     assert!(!ok && err.contains("--lambda-keypoints"), "{err}");
     let args = ["--samples", "1", "--sigmas", "0.2", "--no-flownet", "--rows", "keypoints"];
-    let (ok, out, err) =
-        run(&[&["study", "noise", "--out", s(&root.join("b")), "--keypoints", "--lambda-keypoints", "0.1"][..], &args].concat());
+    let (ok, out, err) = run(&[&["study", "noise", "--out", s(&root.join("b")), "--lambda-keypoints", "0.1"][..], &args].concat());
     assert!(ok, "{err}");
     let header = out.lines().next().unwrap();
     assert!(header.contains("ours + keypoints: CM + keypoint term") && header.contains("[λ_kp 0.1]"), "{out}");
     assert!(header.contains("velocities averaged through φ₀ [λ_kp 0.1]"), "{out}");
-    // Without --keypoints the rows are not there.
+    // `--lambda-keypoints` implies `--keypoints`; without either the rows are not there.
     let (ok, out, err) = run(&[&["study", "noise", "--out", s(&root.join("c"))][..], &args].concat());
     assert!(ok, "{err}");
     assert!(!out.contains("keypoint"), "{out}");

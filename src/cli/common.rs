@@ -280,6 +280,14 @@ pub fn load_flownet(weights: Option<&Path>) -> Result<evhandfit::flownet::infer:
 /// restart of a lost track (the automatic start on the window, [`evhandfit::start::auto_start`]:
 /// the network in the crop around the window's events widened by `lift.widen`, lifted to 3-D,
 /// then detected again around the lifted hand and lifted again until it settles).
+/// The keypoint network from `weights` (default: the shipped ones).
+#[cfg(feature = "flownet")]
+pub fn load_keynet(weights: Option<&Path>) -> Result<evhandfit::flownet::keynet::KeypointNet> {
+    use evhandfit::flownet::keynet::{KeypointNet, SHIPPED_KEYNET};
+    let path = weights.map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(SHIPPED_KEYNET));
+    KeypointNet::load(&path).with_context(|| format!("loading the keypoint network from {}", path.display()))
+}
+
 #[cfg(feature = "flownet")]
 pub fn keypoint_tools<'a>(
     weights: Option<&Path>,
@@ -287,10 +295,8 @@ pub fn keypoint_tools<'a>(
     cam: &'a evhandfit::camera::Camera,
     (lift, widen): (evhandfit::start::LiftConfig, f64),
 ) -> Result<(Box<evhandfit::track::Detector<'a>>, Box<evhandfit::track::Restart<'a>>)> {
-    use evhandfit::flownet::keynet::{KeypointNet, SHIPPED_KEYNET};
     use evhandfit::flownet::keypoints::crop_around_events;
-    let path = weights.map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(SHIPPED_KEYNET));
-    let net = std::rc::Rc::new(KeypointNet::load(&path).with_context(|| format!("loading the keypoint network from {}", path.display()))?);
+    let net = std::rc::Rc::new(load_keynet(weights)?);
     let n = net.clone();
     let detector = Box::new(move |w: &evhandfit::events::Window<'_>, span, p: &hand_model::HandParams| {
         n.detect_around(model, cam, w, span, p, widen).map_err(|e| e.to_string())

@@ -76,10 +76,10 @@ pub struct NoiseArgs {
     /// window as a second term (λ_kp, `--lambda-keypoints`), one window and both windows.
     #[arg(long)]
     pub keypoints: bool,
-    /// λ_kp of the keypoint rows (default 1, as `track --keypoints`).
+    /// λ_kp of the keypoint rows (default 1, as `track --keypoints`; implies `--keypoints`).
     #[arg(long)]
     pub lambda_keypoints: Option<f64>,
-    /// Keypoint network weights for those rows (default: the shipped ones).
+    /// Keypoint network weights for those rows (default: the shipped ones; implies `--keypoints`).
     #[arg(long)]
     pub keynet_weights: Option<PathBuf>,
     /// Add the diagnostic row: the paper's IWE-to-vertex objective minimised by the trust region
@@ -218,7 +218,7 @@ fn noise_config(a: &NoiseArgs, study: &str) -> Result<NoiseConfig> {
     if !losses && !a.no_flownet && cfg!(feature = "flownet") {
         cfg.rows.push(noise::flownet_row());
     }
-    if !losses && a.keypoints {
+    if !losses && (a.keypoints || a.lambda_keypoints.is_some() || a.keynet_weights.is_some()) {
         let mut rows = noise::keypoint_rows();
         if let Some(l) = a.lambda_keypoints {
             if !(l.is_finite() && l >= 0.0) {
@@ -333,9 +333,7 @@ fn flownet<'a>(_weights: Option<&Path>, _model: &'a hand_model::HandModel) -> Re
 /// widened as `track --keypoints` widens it.
 #[cfg(feature = "flownet")]
 fn keynet<'a>(weights: Option<&Path>, model: &'a hand_model::HandModel) -> Result<Box<noise::KeypointDetector<'a>>> {
-    use evhandfit::flownet::keynet::{KeypointNet, SHIPPED_KEYNET};
-    let path = weights.map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(SHIPPED_KEYNET));
-    let net = KeypointNet::load(&path).with_context(|| format!("loading the keypoint network from {}", path.display()))?;
+    let net = super::common::load_keynet(weights)?;
     let widen = evhandfit::track::TrackConfig::default().detect_widen;
     Ok(Box::new(move |cam, w, span, p| net.detect_around(model, cam, w, span, p, widen).map_err(|e| e.to_string())))
 }
