@@ -89,6 +89,8 @@ fn train_resume_and_use_the_weights() {
     assert!(!ok && err.contains("missing.safetensors"), "{err}");
     let (ok, _, err) = run(&["flownet", "train", "--out", root.join("bad").to_str().unwrap(), "--size", "18"]);
     assert!(!ok && err.contains("multiple of 4"), "{err}");
+    let (ok, _, err) = run(&["keynet", "train", "--out", root.join("bad").to_str().unwrap(), "--mask-weight=-1"]);
+    assert!(!ok && err.contains("--mask-weight"), "{err}");
     let _ = std::fs::remove_dir_all(&root);
 }
 

@@ -275,11 +275,6 @@ pub fn load_flownet(weights: Option<&Path>) -> Result<evhandfit::flownet::infer:
     FlowNet::load(&path).with_context(|| format!("loading the FlowNet from {}", path.display()))
 }
 
-/// The keypoint network's tools for `track`: the detector of `--keypoints` (the network in the
-/// crop around the pose expected at the window's end, `widen` times its hand crop) and the
-/// restart of a lost track (the automatic start on the window, [`evhandfit::start::auto_start`]:
-/// the network in the crop around the window's events widened by `lift.widen`, lifted to 3-D,
-/// then detected again around the lifted hand and lifted again until it settles).
 /// The keypoint network from `weights` (default: the shipped ones).
 #[cfg(feature = "flownet")]
 pub fn load_keynet(weights: Option<&Path>) -> Result<evhandfit::flownet::keynet::KeypointNet> {
@@ -288,6 +283,11 @@ pub fn load_keynet(weights: Option<&Path>) -> Result<evhandfit::flownet::keynet:
     KeypointNet::load(&path).with_context(|| format!("loading the keypoint network from {}", path.display()))
 }
 
+/// The keypoint network's tools for `track`: the detector of `--keypoints` (the network in the
+/// crop around the pose expected at the window's end, `widen` times its hand crop) and the
+/// restart of a lost track (the automatic start on the window, [`evhandfit::start::auto_start`]:
+/// the network in the crop around the window's events widened by `lift.widen`, lifted to 3-D,
+/// then detected again around the lifted hand and lifted again until it settles).
 #[cfg(feature = "flownet")]
 pub fn keypoint_tools<'a>(
     weights: Option<&Path>,

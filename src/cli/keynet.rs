@@ -119,6 +119,11 @@ fn train(args: &KeyTrainArgs) -> Result<()> {
         turn_rad: args.turn,
         ..SceneRanges::default()
     };
+    for (flag, w) in [("--nll-weight", args.nll_weight), ("--depth-weight", args.depth_weight), ("--mask-weight", args.mask_weight)] {
+        if !(w.is_finite() && w >= 0.0) {
+            bail!("{flag} must be finite and ≥ 0 (got {w})");
+        }
+    }
     let weights = KeyLossWeights { nll_weight: args.nll_weight, depth_weight: args.depth_weight, mask_weight: args.mask_weight };
     let tcfg =
         TrainConfig { width: a.width, size: a.size, batch: a.batch, steps: a.steps, lr: a.lr, seed: a.seed, ..TrainConfig::default() };
